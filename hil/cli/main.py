@@ -1,0 +1,59 @@
+"""``hil``: entry point. Errors a user can cause print one line (``error: ...``) and exit 2 for
+usage errors; ``--debug`` shows the traceback instead."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import signal
+import sys
+
+from hil import __version__
+from hil.errors import HilError
+
+#: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
+SUBCOMMANDS = ["paper", "offline", "sweep"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's usage errors: one line, exit 2
+        self.exit(2, f"error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="hil", description="Resolver-to-digital HIL bench over CAN (Liu & Wu 2018).")
+    parser.add_argument("--version", action="version", version=f"hil {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in SUBCOMMANDS:
+        try:
+            importlib.import_module(f"hil.cli.{name}").add_subparser(sub)
+        except ImportError as e:  # one broken subcommand must not break the others
+            logging.getLogger(__name__).warning("subcommand %s unavailable: %s", name, e)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    # SIGTERM ends the process like Ctrl-C: every command's KeyboardInterrupt path cleans up.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except HilError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 141
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,211 @@
+"""Demodulators: one interface for the arctangent method, the type II loop and the type III PLL.
+
+Each demodulator is a small object with explicit state. ``process(y_s, y_c)`` consumes a block of
+envelope samples (any length, state carried across calls) and returns one estimate per sample:
+the estimate for sample k uses samples < k for the loops (a causal prediction, see
+:mod:`hil.core.loops`) and samples <= k for the arctangent method. Feeding a signal in blocks gives
+bit-identical results to feeding it whole. ``demodulate(config, ...)`` is the batch form.
+
+Positions are wrapped to (-pi, pi] rad; velocities are rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.signal
+
+from hil.core import kernels
+from hil.core.loops import DiscreteLoop, TrackingLoop, discretize, type2_loop, type3_loop
+from hil.errors import expect
+
+NORMALIZATIONS = ("none", "nominal", "instantaneous")
+INITS = ("atan2", "zero")
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """Per-sample estimates: ``theta_rad`` wrapped to (-pi, pi], ``omega_rad_s``."""
+
+    theta_rad: np.ndarray
+    omega_rad_s: np.ndarray
+
+    def __len__(self) -> int:
+        return self.theta_rad.size
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """Options shared by every tracking loop.
+
+    normalization: how the envelope amplitude A enters the loop gain.
+      ``none``: the detector output is A sin(theta~), so A multiplies the open-loop gain (the paper);
+      ``nominal``: divide by ``nominal_amplitude_v`` (the designed bandwidth holds when A is nominal);
+      ``instantaneous``: divide by hypot(y_s, y_c) each sample (bandwidth independent of A).
+    init: ``atan2`` starts theta_hat at atan2 of the first sample (no 180-degree false lock);
+      ``zero`` starts at 0 rad like a cold RDC (for comparison and tests).
+    """
+
+    normalization: str = "none"
+    nominal_amplitude_v: float = 2.5
+    init: str = "atan2"
+
+    def __post_init__(self):
+        expect(self.normalization in NORMALIZATIONS, "normalization", self.normalization, f"one of {NORMALIZATIONS}")
+        expect(self.init in INITS, "init", self.init, f"one of {INITS}")
+        a = self.nominal_amplitude_v
+        expect(isinstance(a, (int, float)) and math.isfinite(a) and a > 0, "nominal_amplitude_v", a, "an amplitude > 0 V")
+
+    def detector_gain(self, amplitude_v: float) -> float:
+        """Linearised detector gain for an envelope of amplitude ``amplitude_v`` (used for analysis)."""
+        if self.normalization == "none":
+            return float(amplitude_v)
+        if self.normalization == "nominal":
+            return float(amplitude_v) / self.nominal_amplitude_v
+        return 1.0
+
+    @property
+    def mode(self) -> int:
+        return {"none": kernels.GAIN_NONE, "nominal": kernels.GAIN_NOMINAL, "instantaneous": kernels.GAIN_INSTANTANEOUS}[
+            self.normalization
+        ]
+
+    @property
+    def scale(self) -> float:
+        return 1.0 / self.nominal_amplitude_v if self.normalization == "nominal" else 1.0
+
+
+@dataclass(frozen=True)
+class Type2Config:
+    """The conventional type II tracking loop, AD2S1210 model (eq. 5-7), paper defaults."""
+
+    ka_per_s2: float = 46.3e3
+    t1_s: float = 8e-3
+    t2_s: float = 728e-6
+    loop: LoopOptions = field(default_factory=LoopOptions)
+    kind: str = "type2"
+
+    def tracking_loop(self) -> TrackingLoop:
+        return type2_loop(self.ka_per_s2, self.t1_s, self.t2_s)
+
+
+@dataclass(frozen=True)
+class Type3Config:
+    """The prototype-placed type III PLL (eq. 8-14). ``prototype``: chebyshev, butterworth or bessel."""
+
+    omega0_rad_s: float = 378.0
+    ripple_db: float = 1.0
+    order: int = 3
+    prototype: str = "chebyshev"
+    loop: LoopOptions = field(default_factory=LoopOptions)
+    kind: str = "type3"
+
+    def tracking_loop(self) -> TrackingLoop:
+        return type3_loop(self.omega0_rad_s, self.ripple_db, self.order, self.prototype)
+
+
+@dataclass(frozen=True)
+class AtanConfig:
+    """The arctangent ("trigonometric") method: atan2, unwrap, differentiate, Butterworth low-pass.
+
+    The default cut-off, 95.7 Hz = 601 rad/s, equals the velocity bandwidth of the paper's loops.
+    """
+
+    cutoff_hz: float = 601.0 / (2.0 * math.pi)
+    lowpass_order: int = 2
+    kind: str = "atan"
+
+    def __post_init__(self):
+        c = self.cutoff_hz
+        expect(isinstance(c, (int, float)) and math.isfinite(c) and c > 0, "cutoff_hz", c, "a cut-off > 0 Hz")
+        o = self.lowpass_order
+        expect(isinstance(o, int) and 1 <= o <= 8, "lowpass_order", o, "an integer from 1 to 8")
+
+
+DemodulatorConfig = Type2Config | Type3Config | AtanConfig
+
+
+class LoopDemodulator:
+    """A tracking loop (type II or type III) run at ``sample_rate_hz``."""
+
+    def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None):
+        self.config = config
+        self.name = name or config.kind
+        self.sample_rate_hz = float(sample_rate_hz)
+        # Stability is checked at the nominal detector gain (unity after normalisation).
+        gain = config.loop.detector_gain(config.loop.nominal_amplitude_v)
+        self.discrete: DiscreteLoop = discretize(config.tracking_loop(), sample_rate_hz, gain)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = np.zeros(self.discrete.loop.order)
+        self.started = False
+
+    @property
+    def state(self) -> dict:
+        return {"theta_hat_rad": float(self.x[0]), "omega_hat_rad_s": float(self.x[1]), "x": self.x.tolist(), "started": self.started}
+
+    def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
+        y_s = np.ascontiguousarray(y_s, dtype=np.float64)
+        y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+        theta = np.empty(y_s.size)
+        omega = np.empty(y_s.size)
+        if y_s.size and not self.started:
+            if self.config.loop.init == "atan2":
+                self.x[0] = math.atan2(y_s[0], y_c[0])
+            self.started = True
+        opts = self.config.loop
+        kernels.track(y_s, y_c, self.discrete.phi, self.discrete.gamma, opts.mode, opts.scale, self.x, theta, omega)
+        return Estimates(theta, omega)
+
+
+class AtanDemodulator:
+    """atan2 of each sample (unfiltered position) and a low-passed first difference (velocity)."""
+
+    def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None):
+        self.config = config
+        self.name = name or config.kind
+        self.sample_rate_hz = float(sample_rate_hz)
+        nyquist = sample_rate_hz / 2.0
+        expect(config.cutoff_hz < nyquist, "cutoff_hz", config.cutoff_hz, f"a cut-off below Nyquist ({nyquist} Hz)")
+        self.sos = scipy.signal.butter(config.lowpass_order, config.cutoff_hz, fs=sample_rate_hz, output="sos")
+        self.reset()
+
+    def reset(self) -> None:
+        self.unwrap_state = np.zeros(2)
+        self.zi = np.zeros((self.sos.shape[0], 2))
+
+    @property
+    def state(self) -> dict:
+        return {"previous_theta_rad": float(self.unwrap_state[0]), "filter_zi": self.zi.tolist()}
+
+    def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
+        y_s = np.ascontiguousarray(y_s, dtype=np.float64)
+        y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+        theta = np.empty(y_s.size)
+        raw = np.empty(y_s.size)
+        kernels.atan_track(y_s, y_c, self.sample_rate_hz, self.unwrap_state, theta, raw)
+        omega, self.zi = scipy.signal.sosfilt(self.sos, raw, zi=self.zi)
+        return Estimates(theta, omega)
+
+
+Demodulator = LoopDemodulator | AtanDemodulator
+
+
+def build_demodulator(config: DemodulatorConfig, sample_rate_hz: float, name: str | None = None) -> Demodulator:
+    """Make a fresh streaming demodulator for ``config``."""
+    if isinstance(config, AtanConfig):
+        return AtanDemodulator(config, sample_rate_hz, name)
+    return LoopDemodulator(config, sample_rate_hz, name)
+
+
+def demodulate(config: DemodulatorConfig, y_s: np.ndarray, y_c: np.ndarray, sample_rate_hz: float) -> Estimates:
+    """Batch form: run a fresh demodulator over whole arrays."""
+    return build_demodulator(config, sample_rate_hz).process(y_s, y_c)
+
+
+def config_dict(config: DemodulatorConfig) -> dict:
+    """The configuration as plain data (for reports, recordings and ``--json``)."""
+    return asdict(config)

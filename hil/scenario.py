@@ -1,0 +1,266 @@
+"""Scenario files: one TOML format drives offline runs, the paper reproduction and the live bench.
+
+    [scenario]      name, description, duration_s, sample_rate_hz
+    [trajectory]    kind = constant_speed | constant_acceleration | sinusoidal_speed |
+                    speed_reversal | position_step | table, plus that kind's parameters
+    [resolver]      amplitude_v, noise_std_v, amplitude_imbalance, offsets, phase_shift_rad,
+                    interference_v/_hz, seed; [resolver.adc] enabled, bits, full_scale_v
+    [demodulators.NAME]  kind = type2 | type3 | atan, plus its parameters; loops also take
+                    normalization, nominal_amplitude_v, init
+    [metrics]       start_s, end_s, settle_pos_rad, settle_vel_rad_s
+    [bench]         live-only settings (see hil.bench); ignored offline
+
+Every key is checked: an unknown key, a wrong type or an out-of-range value is a
+:class:`~hil.errors.UsageError` naming the dotted key and the value. ``--set a.b=value`` overrides
+(value parsed as TOML, else taken as a string) are applied before checking.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hil.core import trajectories
+from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config
+from hil.core.metrics import Window
+from hil.core.resolver import Adc, Resolver
+from hil.errors import UsageError
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+DEMODULATOR_KINDS = {"type2": Type2Config, "type3": Type3Config, "atan": AtanConfig}
+LOOP_OPTION_KEYS = tuple(f.name for f in dataclasses.fields(LoopOptions))
+
+#: extra top-level tables other modules validate themselves (name -> validator(dict) -> object)
+SECTION_VALIDATORS: dict = {}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration_s: float
+    sample_rate_hz: float
+    trajectory: object
+    resolver: Resolver
+    demodulators: dict  # name -> Type2Config | Type3Config | AtanConfig, in file order
+    window: Window
+    description: str = ""
+    sections: dict = field(default_factory=dict)  # validated extra sections (e.g. "bench")
+    data: dict = field(default_factory=dict)  # the merged TOML data, for recordings and reports
+    source_text: str = ""
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration_s * self.sample_rate_hz))
+
+
+def _type_name(default) -> str:
+    if isinstance(default, bool):
+        return "true or false"
+    if isinstance(default, int):
+        return "an integer"
+    if isinstance(default, float) or default is None:
+        return "a number"
+    if isinstance(default, str):
+        return "a string"
+    if isinstance(default, tuple):
+        return "an array of numbers"
+    return type(default).__name__
+
+
+def _coerce(key: str, value, default):
+    """Check ``value`` against the type of the field's default (ints are accepted for floats)."""
+    ok = True
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, float) or default is None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok:
+            value = float(value)
+            ok = math.isfinite(value)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    elif isinstance(default, tuple):
+        ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        value = tuple(float(v) for v in value) if ok else value
+    if not ok:
+        raise UsageError(f"{key}: expected {_type_name(default)}, but got {value!r}")
+    return value
+
+
+def _build(cls, table: dict, prefix: str, skip: tuple = ("kind",), extra: dict | None = None):
+    """Instantiate dataclass ``cls`` from a TOML table, checking every key."""
+    if not isinstance(table, dict):
+        raise UsageError(f"{prefix}: expected a table, but got {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")}
+    allowed = [n for n in fields if n not in skip] + list(extra or {})
+    kwargs = {}
+    for key, value in table.items():
+        if key in skip and key in fields:
+            continue
+        if extra and key in extra:
+            continue
+        if key not in fields or key in skip:
+            raise UsageError(f"{prefix}.{key}: unknown key; expected one of {', '.join(sorted(allowed))}")
+        f = fields[key]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kwargs[key] = _coerce(f"{prefix}.{key}", value, default)
+    try:
+        return cls(**kwargs)
+    except UsageError as e:
+        msg = str(e)
+        raise UsageError(msg if msg.startswith(prefix) else f"{prefix}.{msg}") from None
+
+
+def _trajectory(table: dict, base_dir: Path | None):
+    kind = table.get("kind")
+    if kind not in trajectories.TRAJECTORIES:
+        raise UsageError(f"trajectory.kind: expected one of {', '.join(trajectories.TRAJECTORIES)}, but got {kind!r}")
+    table = dict(table)
+    if kind == "table" and "file" in table:
+        path = Path(table.pop("file"))
+        if base_dir is not None and not path.is_absolute():
+            path = base_dir / path
+        try:
+            arr = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+        except (OSError, ValueError) as e:
+            raise UsageError(f"trajectory.file: expected a CSV of t_s,theta_rad rows, but got {str(path)!r} ({e})") from None
+        if arr.shape[1] != 2:
+            raise UsageError(f"trajectory.file: expected 2 columns (t_s,theta_rad), but got {arr.shape[1]} in {str(path)!r}")
+        table["t_s"], table["theta_rad"] = arr[:, 0].tolist(), arr[:, 1].tolist()
+    return _build(trajectories.TRAJECTORIES[kind], table, "trajectory")
+
+
+def _resolver(table: dict) -> Resolver:
+    table = dict(table)
+    adc_table = table.pop("adc", {})
+    r = _build(Resolver, table, "resolver", skip=("adc",))
+    return dataclasses.replace(r, adc=_build(Adc, adc_table, "resolver.adc"))
+
+
+def _demodulator(name: str, table: dict):
+    prefix = f"demodulators.{name}"
+    if not isinstance(table, dict):
+        raise UsageError(f"{prefix}: expected a table, but got {table!r}")
+    kind = table.get("kind", name if name in DEMODULATOR_KINDS else None)
+    if kind not in DEMODULATOR_KINDS:
+        raise UsageError(f"{prefix}.kind: expected one of {', '.join(DEMODULATOR_KINDS)}, but got {kind!r}")
+    cls = DEMODULATOR_KINDS[kind]
+    if cls is AtanConfig:
+        return _build(cls, table, prefix)
+    opts = {k: table[k] for k in LOOP_OPTION_KEYS if k in table}
+    rest = {k: v for k, v in table.items() if k not in LOOP_OPTION_KEYS}
+    loop = _build(LoopOptions, opts, prefix)
+    cfg = _build(cls, rest, prefix, skip=("kind", "loop"), extra=dict.fromkeys(LOOP_OPTION_KEYS))
+    try:
+        cfg.tracking_loop()  # validate the loop parameters now, with the key names
+    except UsageError as e:
+        raise UsageError(f"{prefix}.{e}") from None
+    return dataclasses.replace(cfg, loop=loop)
+
+
+def _check_runnable(name: str, config, sample_rate_hz: float) -> None:
+    """Build the demodulator once, so an unstable rate or a bad cut-off is reported with its key."""
+    from hil.core.demodulators import build_demodulator
+
+    try:
+        build_demodulator(config, sample_rate_hz)
+    except UsageError as e:
+        raise UsageError(f"demodulators.{name}: {e}") from None
+
+
+def parse_value(text: str):
+    """A ``--set`` value: TOML syntax (1e-3, true, "x", [1, 2]) or else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply dotted ``key=value`` overrides to a copy of ``data``."""
+    data = copy.deepcopy(data)
+    for item in overrides or []:
+        if "=" not in item:
+            raise UsageError(f"--set: expected key=value, but got {item!r}")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise UsageError(f"--set: expected a dotted key such as demodulators.type3.ripple_db, but got {key!r}")
+        node = data
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise UsageError(f"--set {key}: {p!r} is not a table")
+        node[parts[-1]] = parse_value(text.strip())
+    return data
+
+
+TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics")
+
+
+def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
+    allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
+    for key in data:
+        if key not in allowed:
+            raise UsageError(f"{key}: unknown section; expected one of {', '.join(allowed)}")
+    head = dict(data.get("scenario", {}))
+    for key in head:
+        if key not in ("name", "description", "duration_s", "sample_rate_hz"):
+            raise UsageError(f"scenario.{key}: unknown key; expected one of description, duration_s, name, sample_rate_hz")
+    name = _coerce("scenario.name", head.get("name", "scenario"), "")
+    description = _coerce("scenario.description", head.get("description", ""), "")
+    duration_s = _coerce("scenario.duration_s", head.get("duration_s", 2.0), 0.0)
+    rate = _coerce("scenario.sample_rate_hz", head.get("sample_rate_hz", 10e3), 0.0)
+    if not duration_s > 0:
+        raise UsageError(f"scenario.duration_s: expected a duration > 0 s, but got {duration_s!r}")
+    if not rate > 0:
+        raise UsageError(f"scenario.sample_rate_hz: expected a rate > 0 Hz, but got {rate!r}")
+    if "trajectory" not in data:
+        raise UsageError("trajectory: expected a [trajectory] table with a kind, but got none")
+    traj = _trajectory(data["trajectory"], base_dir)
+    resolver = _resolver(data.get("resolver", {}))
+    demod_tables = data.get("demodulators", {"type2": {}, "type3": {}, "atan": {}})
+    if not isinstance(demod_tables, dict) or not demod_tables:
+        raise UsageError(f"demodulators: expected at least one [demodulators.NAME] table, but got {demod_tables!r}")
+    demods = {n: _demodulator(n, t) for n, t in demod_tables.items()}
+    for n, c in demods.items():
+        _check_runnable(n, c, rate)
+    window = _build(Window, data.get("metrics", {}), "metrics")
+    if window.start_s >= duration_s:
+        raise UsageError(f"metrics.start_s: expected a start before the end of the run ({duration_s} s), but got {window.start_s!r}")
+    sections = {k: SECTION_VALIDATORS[k](data.get(k, {})) for k in SECTION_VALIDATORS}
+    return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text)
+
+
+def resolve_path(name_or_path: str) -> Path:
+    """A scenario file path, or the name of a shipped scenario (``paper-case1``)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    shipped = SCENARIO_DIR / f"{name_or_path}.toml"
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
+    raise UsageError(f"scenario: expected a TOML file or one of {names}, but got {name_or_path!r}")
+
+
+def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
+    path = resolve_path(name_or_path)
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"{path}: expected valid TOML, but got an error: {e}") from None
+    return from_dict(apply_overrides(data, overrides or []), path.parent, text)
+
+
+def shipped() -> list[str]:
+    return sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
