@@ -1,0 +1,309 @@
+"""The wire: protocols/hil.dbc read with cantools (the only module that imports cantools).
+
+Everything that turns values into frame payloads or back goes through the DBC here: no byte is
+packed by hand anywhere in the project. Also here: the angle/velocity quantisation the DBC implies
+(so tests can compare wire values with offline values exactly), the JSON schemas of the decoded
+messages (for MCAP/Foxglove), and the worst-case bit count of each frame with bit stuffing, from
+which ``hil protocol`` computes the bus load.
+
+Frame payloads are ``bytes``; frame ids are 11-bit standard ids. Times are integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+import numpy as np
+
+from hil.errors import UsageError
+
+DBC_PATH = Path(__file__).resolve().parent.parent / "protocols" / "hil.dbc"
+
+#: node ids (HEARTBEAT_NODE = 0x700 + id, STATUS_NODE = 0x720 + id; CtlTarget values)
+NODE_IDS = {"SIM": 1, "BOARD": 2, "DEMOD": 3, "LOGGER": 4, "BENCH": 5}
+STATES = {"BOOT": 0, "READY": 1, "RUNNING": 2, "STOPPED": 3, "FAULT": 4}
+STATE_NAMES = {v: k for k, v in STATES.items()}
+COMMANDS = {"NOP": 0, "START": 1, "STOP": 2, "CONFIGURE": 3, "RESET": 4}
+FAULTS = {"PACING_OVERRUN": 1, "RX_LOSS": 2, "BUS_ERROR": 4, "CONFIG_ERROR": 8, "TX_OVERFLOW": 16}
+EST_FLAGS = {"VALID": 1, "GAP": 2, "OUT_OF_ORDER": 4, "ADC_CLIP": 8, "REINIT": 16}
+STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}
+CTL_FLAG_TRUTH = 1
+
+SAMPLES_PER_ENVELOPE = 2
+ENVELOPE = "ENVELOPE"
+TRUTH = "TRUTH"
+CONTROL = "CONTROL"
+MAX_ESTIMATE_SLOTS = 8
+
+
+@functools.cache
+def database(path: str | None = None):
+    """The loaded DBC (cached). ``path`` defaults to protocols/hil.dbc."""
+    p = Path(path) if path else DBC_PATH
+    try:
+        return cantools.database.load_file(str(p), strict=True)
+    except (OSError, cantools.database.Error) as e:
+        raise UsageError(f"dbc: expected a loadable DBC file, but got {str(p)!r} ({e})") from None
+
+
+def dbc_text() -> str:
+    return DBC_PATH.read_text()
+
+
+def message(name: str):
+    return database().get_message_by_name(name)
+
+
+def frame_id(name: str) -> int:
+    return message(name).frame_id
+
+
+def estimate_name(slot: int) -> str:
+    return f"ESTIMATE_{slot}"
+
+
+def heartbeat_name(node: str) -> str:
+    return f"HEARTBEAT_{node}"
+
+
+def status_name(node: str) -> str:
+    return f"STATUS_{node}"
+
+
+def is_fd(name: str) -> bool:
+    return bool(message(name).is_fd)
+
+
+def encode(name: str, values: dict, scaling: bool = True) -> bytes:
+    """Payload of message ``name`` (physical values; raw integers when ``scaling`` is False)."""
+    return bytes(message(name).encode(values, scaling=scaling, strict=True))
+
+
+@functools.cache
+def _by_id():
+    return {m.frame_id: m for m in database().messages}
+
+
+def lookup(frame_id_: int):
+    """The cantools message for a frame id, or None when the DBC does not define it."""
+    return _by_id().get(frame_id_)
+
+
+def decode(frame_id_: int, data: bytes, scaling: bool = True) -> tuple[str, dict] | None:
+    """(message name, signal values) of a frame, or None when the id is not in the DBC.
+    Values are physical floats (raw integers when ``scaling`` is False); choices are not decoded."""
+    m = _by_id().get(frame_id_)
+    if m is None:
+        return None
+    return m.name, m.decode(bytes(data), decode_choices=False, scaling=scaling, allow_truncated=True)
+
+
+# --- quantisation the DBC implies -------------------------------------------------------------
+
+def _scale(name: str, signal: str) -> float:
+    return message(name).get_signal_by_name(signal).scale
+
+
+@functools.cache
+def angle_lsb_rad() -> float:
+    """LSB of every angle signal (2 pi / 2^32)."""
+    return _scale(estimate_name(0), "EstPosition0")
+
+
+@functools.cache
+def velocity_lsb_rad_s() -> float:
+    return _scale(estimate_name(0), "EstVelocity0")
+
+
+@functools.cache
+def envelope_lsb_v() -> tuple[float, float]:
+    """(scale, offset) of the envelope code signals."""
+    s = message(ENVELOPE).get_signal_by_name("Sin0")
+    return s.scale, s.offset
+
+
+def angle_raw(theta_rad) -> np.ndarray:
+    """Raw int32 angle values as carried on the wire: round(theta / LSB), wrapped modulo 2^32
+    (so +pi and -pi both become -2^31)."""
+    r = np.rint(np.asarray(theta_rad, dtype=np.float64) / angle_lsb_rad()).astype(np.int64)
+    return ((r + (1 << 31)) % (1 << 32)) - (1 << 31)
+
+
+def velocity_raw(omega_rad_s) -> np.ndarray:
+    """Raw int32 velocity values: round(omega / LSB), saturated at the int32 range."""
+    r = np.rint(np.asarray(omega_rad_s, dtype=np.float64) / velocity_lsb_rad_s())
+    return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
+
+
+def envelope_payload(counter: int, code_s, code_c) -> bytes:
+    """ENVELOPE payload for the two samples starting at sample index ``counter`` (ADC codes)."""
+    return encode(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": int(code_s[0]), "Cos0": int(code_c[0]),
+                             "Sin1": int(code_s[1]), "Cos1": int(code_c[1])}, scaling=False)
+
+
+def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
+    """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw ADC codes of an ENVELOPE payload."""
+    v = message(ENVELOPE).decode(bytes(data), decode_choices=False, scaling=False)
+    return v["EnvCounter"], (v["Sin0"], v["Sin1"]), (v["Cos0"], v["Cos1"])
+
+
+def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s) -> bytes:
+    """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout)."""
+    p, v = angle_raw(theta_rad), velocity_raw(omega_rad_s)
+    return encode(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status),
+                                     "EstPosition0": int(p[0]), "EstVelocity0": int(v[0]),
+                                     "EstPosition1": int(p[1]), "EstVelocity1": int(v[1])}, scaling=False)
+
+
+def truth_payload(index: int, theta_rad, omega_rad_s) -> bytes:
+    p, v = angle_raw(theta_rad), velocity_raw(omega_rad_s)
+    return encode(TRUTH, {"TruthCounter": int(index) & 0xFFFFFFFF, "TruthTheta0": int(p[0]), "TruthOmega0": int(v[0]),
+                          "TruthTheta1": int(p[1]), "TruthOmega1": int(v[1])}, scaling=False)
+
+
+def control_payload(command: str, target: str = "ALL", seq: int = 0, sample_rate_hz: float = 0.0,
+                    duration_s: float = 0.0, flags: int = 0) -> bytes:
+    if command not in COMMANDS:
+        raise UsageError(f"command: expected one of {', '.join(COMMANDS)}, but got {command!r}")
+    tgt = 0 if target == "ALL" else NODE_IDS[target]
+    return encode(CONTROL, {"CtlCommand": COMMANDS[command], "CtlTarget": tgt, "CtlSeq": seq & 0xFF,
+                            "CtlSampleRateHz": int(round(sample_rate_hz)), "CtlFlags": flags,
+                            "CtlDuration": round(duration_s, 1)})
+
+
+def _sat(value: float, signal) -> float:
+    hi = signal.maximum if signal.maximum is not None else value
+    return min(max(value, 0.0), hi)
+
+
+def heartbeat_payload(node: str, state: str, faults: int, ctl_seq: int, counter: int, uptime_s: float) -> bytes:
+    m = message(heartbeat_name(node))
+    return encode(m.name, {"HbState": STATES[state], "HbFaults": faults & 0xFF, "HbCtlSeq": ctl_seq & 0xFF,
+                           "HbCounter": counter & 0xFF,
+                           "HbUptime": round(_sat(uptime_s, m.get_signal_by_name("HbUptime")), 3)})
+
+
+def status_payloads(node: str, values: dict) -> list[bytes]:
+    """One payload per STATUS page; ``values`` maps signal names to physical values (missing = 0);
+    every value saturates at its signal's range."""
+    m = message(status_name(node))
+    out = []
+    for page in STATUS_PAGES.values():
+        sigs = [s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids]
+        d = {"StPage": page}
+        for s in sigs:
+            v = _sat(float(values.get(s.name, 0.0)), s)
+            d[s.name] = int(v) if s.scale == 1 else round(v / s.scale) * s.scale
+        out.append(encode(m.name, d))
+    return out
+
+
+# --- JSON schemas for the decoded channels (MCAP / Foxglove) ---------------------------------
+
+def json_schema(name: str) -> dict:
+    """A JSON Schema for the decoded values of message ``name``: one number per signal."""
+    m = message(name)
+    props = {}
+    for s in m.signals:
+        p = {"type": "number" if (s.scale != 1 or s.offset != 0) else "integer"}
+        desc = [s.comment] if s.comment else []
+        if s.unit:
+            desc.append(f"unit: {s.unit}")
+        if s.multiplexer_ids:
+            desc.append(f"only on page {', '.join(map(str, s.multiplexer_ids))}")
+        if desc:
+            p["description"] = "; ".join(desc)
+        if s.minimum is not None:
+            p["minimum"] = s.minimum
+        if s.maximum is not None:
+            p["maximum"] = s.maximum
+        props[s.name] = p
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": f"hil.dbc.{name}",
+            "description": m.comment or name, "type": "object", "properties": props}
+
+
+# --- bit timing and bus load -------------------------------------------------------------------
+
+def classic_frame_bits(dlc: int, extended: bool = False) -> int:
+    """Worst-case length in bits of a classic CAN data frame with ``dlc`` bytes, including the
+    3-bit interframe space. Stuffable part (SOF .. CRC): 34 + 8 dlc bits (standard id), 54 + 8 dlc
+    (extended); worst-case stuffing adds floor((g - 1) / 4) bits (Davis et al., 2007); then CRC
+    delimiter, ACK slot and delimiter, 7-bit EOF and 3-bit IFS (13 bits) are never stuffed."""
+    g = (54 if extended else 34) + 8 * dlc
+    return g + (g - 1) // 4 + 13
+
+
+FD_DLC_BYTES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def fd_frame_bits(n_bytes: int) -> tuple[int, int]:
+    """Worst-case (nominal-rate bits, data-rate bits) of a CAN FD frame with bit-rate switch and a
+    standard id (ISO 11898-1:2015), an approximation documented here:
+    arbitration phase SOF, id 11, RRS, IDE, FDF, res, BRS = 17 bits, +4 dynamic stuff bits;
+    data phase ESI, DLC (5) + 8 n data bits with dynamic stuffing at worst one bit per 4,
+    the stuff count (4) and CRC (17 up to 16 bytes, 21 above) with one fixed stuff bit per 4 bits
+    (+1 before the stuff count), the CRC delimiter; back at the nominal rate ACK slot, ACK
+    delimiter, EOF 7 and IFS 3 (12 bits)."""
+    if n_bytes not in FD_DLC_BYTES:
+        raise UsageError(f"n_bytes: expected a CAN FD length {FD_DLC_BYTES}, but got {n_bytes!r}")
+    arb = 17 + 4 + 12
+    g = 5 + 8 * n_bytes
+    crc = 17 if n_bytes <= 16 else 21
+    data = g + g // 4 + (4 + crc) + math.ceil((4 + crc) / 4) + 1
+    return arb, data
+
+
+@dataclass(frozen=True)
+class StreamLoad:
+    name: str
+    frame_id: int
+    fd: bool
+    board_facing: bool
+    frames_per_s: float
+    bits_nominal: int  # worst case per frame at the nominal bit rate
+    bits_data: int  # worst case per frame at the data bit rate (CAN FD only)
+    why: str
+
+    def seconds_per_frame(self, bitrate: float, data_bitrate: float) -> float:
+        return self.bits_nominal / bitrate + (self.bits_data / data_bitrate if self.fd else 0.0)
+
+    def load(self, bitrate: float, data_bitrate: float) -> float:
+        return self.frames_per_s * self.seconds_per_frame(bitrate, data_bitrate)
+
+
+def _every(n: int) -> str:
+    return "one per envelope frame" if n == 1 else f"one per {n} envelope frames (decimated)"
+
+
+def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_every: int = 10,
+                 estimate_every: int = 1, control_per_s: float = 1.0, status_hz: float = 10.0) -> list[StreamLoad]:
+    """The messages of a bench run and their rates (see protocols/README.md)."""
+    db = database()
+    env_fps = sample_rate_hz / SAMPLES_PER_ENVELOPE
+    n_pages = len(STATUS_PAGES)
+    rows = []
+
+    def add(name, fps, board, why):
+        m = db.get_message_by_name(name)
+        if m.is_fd:
+            nb, db_ = fd_frame_bits(m.length)
+        else:
+            nb, db_ = classic_frame_bits(m.length), 0
+        rows.append(StreamLoad(name, m.frame_id, bool(m.is_fd), board, fps, nb, db_, why))
+
+    add(CONTROL, control_per_s, True, "classic: the board receives it (eCAN has no FD); event-driven, budgeted at 1/s")
+    add(ENVELOPE, env_fps, True, f"classic: board-facing; {SAMPLES_PER_ENVELOPE} samples per 8-byte frame")
+    add(heartbeat_name("BOARD"), status_hz, True, "classic: sent by the board")
+    add(status_name("BOARD"), status_hz * n_pages, True, f"classic: sent by the board, {n_pages} pages")
+    add(TRUTH, env_fps / truth_every, False, "CAN FD, bench-internal: 32-bit angle+speed x2 do not fit 8 bytes; " + _every(truth_every))
+    for k in range(n_demodulators):
+        add(estimate_name(k), env_fps / estimate_every, False,
+            "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
+    for node in ("SIM", "DEMOD", "LOGGER", "BENCH"):
+        add(heartbeat_name(node), status_hz, False, "classic, bench node")
+        add(status_name(node), status_hz * n_pages, False, "classic, bench node")
+    return rows

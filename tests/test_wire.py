@@ -1,0 +1,116 @@
+"""The wire contract: the DBC loads, its fixed board-facing part is as specified, payloads
+round-trip, the quantisation is what the DBC says, and the default bus load fits its budget."""
+
+import argparse
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil import wire
+from hil.cli import protocol
+from hil.core.resolver import Adc
+
+
+def test_envelope_is_the_fixed_board_contract():
+    m = wire.message("ENVELOPE")
+    assert (m.frame_id, m.length, m.is_fd, m.is_extended_frame) == (0x100, 8, False, False)
+    layout = {s.name: (s.start, s.length, s.is_signed, s.byte_order, s.scale, s.offset) for s in m.signals}
+    assert layout["EnvCounter"][:4] == (0, 16, False, "little_endian")
+    for name, start in (("Sin0", 16), ("Cos0", 28), ("Sin1", 40), ("Cos1", 52)):
+        assert layout[name] == (start, 12, False, "little_endian", 0.00146484375, -3.0)
+    assert set(m.senders) == {"SIM", "BOARD"}
+
+
+def test_board_facing_messages_are_classic():
+    for name in ("CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD"):
+        m = wire.message(name)
+        assert not m.is_fd and m.length <= 8 and m.frame_id < 0x800, name
+
+
+def test_envelope_codes_round_trip_and_match_the_adc_model():
+    codes_s, codes_c = (0, 4095), (2048, 1234)
+    data = wire.envelope_payload(70000, codes_s, codes_c)  # counter wraps mod 65536
+    counter, s, c = wire.envelope_codes(data)
+    assert (counter, s, c) == (70000 - 65536, codes_s, codes_c)
+    scale, offset = wire.envelope_lsb_v()
+    adc = Adc(bits=12, full_scale_v=3.0, enabled=True)
+    codes = np.arange(4096)
+    # the DBC's physical value and the core ADC model give the same volts, bit for bit
+    assert np.array_equal(codes * scale + offset, adc.to_volts(codes))
+
+
+def test_angle_quantisation_resolves_1e_7_rad_and_wraps():
+    lsb = wire.angle_lsb_rad()
+    assert lsb == 2 * math.pi / 2**32 and lsb < 1e-8
+    raw = wire.angle_raw([math.pi, -math.pi, 0.0, 1e-7])
+    assert raw[0] == raw[1] == -(2**31)
+    assert raw[2] == 0 and raw[3] == round(1e-7 / lsb)
+
+
+def test_estimate_payload_round_trips_through_the_dbc():
+    theta, omega = np.array([1.2345678, -3.0]), np.array([6.283185, -12.5])
+    data = wire.estimate_payload(65537, 1, theta, omega)
+    assert len(data) == 20
+    name, v = wire.decode(0x203, data)
+    assert name == "ESTIMATE_3" and v["EstCounter"] == 1 and v["EstStatus"] == 1
+    assert abs(v["EstPosition0"] - theta[0]) <= wire.angle_lsb_rad() / 2 + 1e-15
+    assert abs(v["EstVelocity1"] - omega[1]) <= wire.velocity_lsb_rad_s() / 2 + 1e-12
+    _, raw = wire.decode(0x200, data, scaling=False)
+    assert raw["EstPosition0"] == wire.angle_raw(theta)[0]
+
+
+def test_status_pages_carry_their_counters():
+    pages = wire.status_payloads("DEMOD", {"StFramesReceived": 12345, "StFramesLost": 7, "StLatencyP99": 0.00123,
+                                           "StLatencyP999": 1.0})  # saturates at 65.535 ms
+    seen = {}
+    for data in pages:
+        _, v = wire.decode(wire.frame_id("STATUS_DEMOD"), data)
+        seen.update(v)
+    assert seen["StFramesReceived"] == 12345 and seen["StFramesLost"] == 7
+    assert seen["StLatencyP99"] == pytest.approx(0.00123, abs=1e-6)
+    assert seen["StLatencyP999"] == pytest.approx(0.065535)
+
+
+def test_unknown_id_decodes_to_none():
+    assert wire.decode(0x7FF, b"\0" * 8) is None
+
+
+def test_classic_frame_bits_worst_case():
+    # 8-byte standard frame: 34 + 64 = 98 stuffable bits, +24 stuff bits, +13 fixed = 135
+    assert wire.classic_frame_bits(8) == 135
+    assert wire.classic_frame_bits(0) == 34 + 8 + 13
+
+
+def _args(**kw):
+    d = dict(bitrate=1e6, data_bitrate=2e6, sample_rate=10e3, demodulators=3, truth_every=10, estimate_every=1)
+    d.update(kw)
+    return argparse.Namespace(**d)
+
+
+def test_default_board_facing_stream_within_70_percent_of_1_mbit():
+    t = protocol.table(_args())
+    board = [r for r in t["messages"] if r["board_facing"]]
+    assert {r["message"] for r in board} == {"CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD"}
+    assert t["board_facing_load"] == pytest.approx(sum(r["load"] for r in board))
+    # ENVELOPE alone: 5000 frames/s x 135 bits = 67.5% of 1 Mbit/s
+    env = next(r for r in board if r["message"] == "ENVELOPE")
+    assert env["load"] == pytest.approx(0.675)
+    assert t["board_facing_load"] <= 0.70 and t["board_within_budget"]
+
+
+def test_budget_is_exceeded_at_half_the_bitrate():
+    assert not protocol.table(_args(bitrate=500e3))["board_within_budget"]
+
+
+def test_dbc_generates_c_source(tmp_path):
+    cantools = [sys.executable, "-m", "cantools", "generate_c_source", "-o", str(tmp_path), str(wire.DBC_PATH)]
+    subprocess.run(cantools, check=True, capture_output=True)
+    assert (tmp_path / "hil.h").read_text().count("HIL_ENVELOPE_FRAME_ID") >= 1
+
+
+def test_json_schema_has_every_signal():
+    s = wire.json_schema("STATUS_SIM")
+    assert set(s["properties"]) == {sig.name for sig in wire.message("STATUS_SIM").signals}
