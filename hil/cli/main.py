@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         try:
             importlib.import_module(f"hil.cli.{name}").add_subparser(sub)
-        except ImportError as e:  # one broken subcommand must not break the others
+        except Exception as e:  # one broken subcommand must not break the others
             logging.getLogger(__name__).warning("subcommand %s unavailable: %s", name, e)
     return parser
 

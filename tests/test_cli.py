@@ -1,0 +1,48 @@
+"""Bad input at the command line: one line naming the value, exit code 2, no traceback."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def hil(*args):
+    return subprocess.run([sys.executable, "-m", "hil", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["offline", "paper-case1", "--set", "demodulators.type3.ripple_db=0"], "ripple_db"),
+    (["offline", "paper-case1", "--set", "demodulators.type3.ripple_db=-1"], "but got -1"),
+    (["offline", "paper-case1", "--set", "demodulators.type3.omega0_rad_s=0"], "omega0_rad_s"),
+    (["offline", "paper-case1", "--set", "scenario.sample_rate_hz=100"], "but got 100"),
+    (["offline", "paper-case1", "--set", "resolver.colour=1"], "resolver.colour: unknown key"),
+    (["offline", "no-such-scenario"], "no-such-scenario"),
+    (["sweep", "paper-case1", "--grid", "omega0_rad_s=a:b:c"], "omega0_rad_s"),
+    (["sweep", "paper-case1", "--demod", "atan"], "atan"),
+    (["offline"], "scenario"),
+])
+def test_usage_errors(args, needle):
+    r = hil(*args)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0]
+
+
+def test_offline_json_twin():
+    human = hil("offline", "paper-case1")
+    machine = hil("offline", "paper-case1", "--json")
+    assert human.returncode == 0 and machine.returncode == 0
+    data = json.loads(machine.stdout)
+    assert set(data["metrics"]) == {"type2", "type3", "atan"}
+    # the table printed for people carries the same numbers
+    assert f"{data['metrics']['type2']['vel_std']:.4g}" in human.stdout
+
+
+def test_sweep_ranks_and_json():
+    r = hil("sweep", "paper-case2", "--grid", "ripple_db=0.5,1,2", "--grid", "omega0_rad_s=300:450:3", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    assert len(rows) == 9
+    assert [abs(x["vel_std"]) for x in rows] == sorted(abs(x["vel_std"]) for x in rows)

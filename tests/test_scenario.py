@@ -1,0 +1,68 @@
+import math
+
+import pytest
+
+from hil import paper, scenario
+from hil.errors import UsageError
+
+
+def test_shipped_paper_scenarios_are_the_paper_cases():
+    c1, c2 = scenario.load("paper-case1"), scenario.load("paper-case2")
+    assert c1.trajectory.kind == "constant_speed" and c1.trajectory.omega_rad_s == pytest.approx(2 * math.pi)
+    assert c2.trajectory.kind == "constant_acceleration" and c2.trajectory.alpha_rad_s2 == pytest.approx(10 * math.pi)
+    for s in (c1, c2):
+        assert s.sample_rate_hz == 10e3
+        assert list(s.demodulators) == ["type2", "type3", "atan"]
+        t3 = s.demodulators["type3"]
+        assert (t3.ripple_db, t3.omega0_rad_s, t3.order, t3.prototype) == (1.0, 378.0, 3, "chebyshev")
+        assert s.demodulators["type2"].ka_per_s2 == 46.3e3
+
+
+def test_scenario_amplitude_and_noise_are_the_inferred_values():
+    # The shipped numbers must be what `hil paper` infers from Table 2 (to the 3 digits written).
+    c1, c2 = scenario.load("paper-case1"), scenario.load("paper-case2")
+    inf = paper.infer(c1, c2)
+    assert c1.resolver.amplitude_v == pytest.approx(inf["amplitude_v"], rel=1e-3)
+    assert c1.resolver.noise_std_v == pytest.approx(inf["noise_std_v"], rel=1e-3)
+
+
+def test_overrides_are_parsed_as_toml():
+    s = scenario.load("paper-case1", ["demodulators.type3.ripple_db=0.5", "resolver.adc.enabled=true", "scenario.name=\"x y\""])
+    assert s.demodulators["type3"].ripple_db == 0.5 and s.resolver.adc.enabled is True and s.name == "x y"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("demodulators.type3.ripple=1", r"demodulators\.type3\.ripple: unknown key"),
+    ("resolver.noise=1", r"resolver\.noise: unknown key"),
+    ("bogus.x=1", r"bogus: unknown section"),
+    ("resolver.noise_std_v=\"loud\"", r"resolver\.noise_std_v: expected a number, but got 'loud'"),
+    ("resolver.adc.bits=12.5", r"resolver\.adc\.bits: expected an integer, but got 12\.5"),
+    ("demodulators.type3.ripple_db=0", r"demodulators\.type3\.ripple_db: expected a pass-band ripple > 0 dB, but got 0"),
+    ("demodulators.type3.omega0_rad_s=-5", r"demodulators\.type3\.omega0_rad_s: .* but got -5"),
+    ("demodulators.type2.t1_s=1e-4", r"demodulators\.type2\.t1_s: expected t1_s > t2_s"),
+    ("scenario.sample_rate_hz=150", r"demodulators\.type2: sample_rate_hz: .* stable .* but got 150"),
+    ("demodulators.type3.kind=\"type9\"", r"demodulators\.type3\.kind: expected one of"),
+    ("trajectory.kind=\"spiral\"", r"trajectory\.kind: expected one of"),
+    ("metrics.start_s=5", r"metrics\.start_s: expected a start before the end"),
+    ("scenario.duration_s=0", r"scenario\.duration_s: expected a duration > 0"),
+])
+def test_bad_scenarios_name_the_key_and_the_value(override, message):
+    with pytest.raises(UsageError, match=message):
+        scenario.load("paper-case1", [override])
+
+
+def test_missing_file_and_bad_toml(tmp_path):
+    with pytest.raises(UsageError, match="expected a TOML file"):
+        scenario.load(str(tmp_path / "none.toml"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario\nname=1")
+    with pytest.raises(UsageError, match="expected valid TOML"):
+        scenario.load(str(bad))
+
+
+def test_table_trajectory_from_csv(tmp_path):
+    (tmp_path / "traj.csv").write_text("# t_s,theta_rad\n0,0\n1,2\n2,3\n")
+    f = tmp_path / "s.toml"
+    f.write_text('[scenario]\nduration_s = 2.0\n[trajectory]\nkind = "table"\nfile = "traj.csv"\n[demodulators.type3]\n')
+    s = scenario.load(str(f))
+    assert s.trajectory.t_s == (0.0, 1.0, 2.0) and s.trajectory.theta_rad == (0.0, 2.0, 3.0)
