@@ -1,0 +1,256 @@
+"""The bus: python-can, imported here and nowhere else.
+
+Bus selection follows python-can's conventions, in this order: command-line arguments
+(``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``), then the ``CAN_INTERFACE`` /
+``CAN_CHANNEL`` / ``CAN_BITRATE`` environment variables, then python-can's config file
+(``~/can.conf`` and friends), then the default, SocketCAN ``vcan0``.
+
+:class:`Bus` is a thin wrapper that speaks in (frame id, payload bytes) and :class:`Frame`, so the
+nodes never see a python-can object. Receive timestamps are integer nanoseconds of the wall clock
+(the backend's own timestamp: the kernel's for SocketCAN and udp_multicast, the sender's for the
+virtual bus). The socket receive buffer is enlarged where the interface has a socket: at 10 kHz the
+default ~200 KiB holds a few hundred frames, tens of milliseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import time
+from dataclasses import dataclass, field
+
+import can
+import can.util
+
+from hil.errors import HilError, UsageError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_INTERFACE = "socketcan"
+DEFAULT_CHANNELS = {"socketcan": "vcan0", "virtual": "hil", "udp_multicast": "239.74.163.2"}
+#: requested receive buffer; SO_RCVBUFFORCE (root) bypasses net.core.rmem_max
+RCVBUF_BYTES = 64 << 20
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+
+
+class BusError(HilError):
+    """The bus could not be opened or a frame could not be sent."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str
+    channel: str
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    source: str = "default"  # where the interface came from: arguments, environment/config file, default
+
+    def describe(self) -> str:
+        s = f"{self.interface}:{self.channel}"
+        if self.bitrate:
+            s += f" @ {self.bitrate / 1e6:g} Mbit/s"
+        return s + (" (CAN FD)" if self.fd else "")
+
+    def as_dict(self) -> dict:
+        return {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd,
+                "data_bitrate": self.data_bitrate, "source": self.source}
+
+
+@dataclass(slots=True)
+class Frame:
+    """One received (or to-be-sent) frame. ``t_ns``: receive time, wall-clock integer ns."""
+
+    frame_id: int
+    data: bytes
+    fd: bool = False
+    t_ns: int = 0
+    extended: bool = False
+    brs: bool = False
+    error: bool = False
+    remote: bool = False
+
+
+def add_bus_arguments(parser, fd_default: bool = False) -> None:
+    """The shared bus flags (python-can style) for every node command."""
+    g = parser.add_argument_group("bus (python-can: arguments > CAN_INTERFACE/CAN_CHANNEL > can.conf > socketcan vcan0)")
+    g.add_argument("-i", "--interface", help="python-can interface: socketcan, virtual, udp_multicast, ... (default socketcan)")
+    g.add_argument("-c", "--channel", help="channel: vcan0, can0, a virtual bus name, a multicast group (default per interface)")
+    g.add_argument("-b", "--bitrate", type=int, help="nominal bit rate, bit/s (hardware interfaces)")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s (hardware interfaces)")
+    g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=fd_default,
+                   help=f"CAN FD (needed for TRUTH/ESTIMATE at full rate; default {'on' if fd_default else 'off'})")
+
+
+def config_from_args(args) -> BusConfig:
+    """Resolve the bus from parsed arguments, the environment, python-can's config file, the default."""
+    given = {k: v for k, v in (("interface", getattr(args, "interface", None)), ("channel", getattr(args, "channel", None))) if v}
+    source = "arguments" if "interface" in given else "default"
+    layered = {}
+    for cfg in (can.util.load_environment_config(), can.util.load_file_config()):
+        for k, v in cfg.items():
+            layered.setdefault(k, v)
+    if "interface" not in given:
+        if layered.get("interface") or layered.get("bustype"):
+            given["interface"] = layered.get("interface") or layered.get("bustype")
+            source = "environment/config file"
+        else:
+            given["interface"] = DEFAULT_INTERFACE
+    if "channel" not in given and layered.get("channel"):  # python-can: each key from the first source that has it
+        given["channel"] = layered["channel"]
+    interface = str(given["interface"])
+    if interface not in can.VALID_INTERFACES:
+        raise UsageError(f"--interface: expected one of {', '.join(sorted(can.VALID_INTERFACES))}, but got {interface!r}")
+    channel = str(given.get("channel") or DEFAULT_CHANNELS.get(interface, "0"))
+    bitrate = getattr(args, "bitrate", None) or _int_or_none(layered.get("bitrate"))
+    return BusConfig(interface, channel, bitrate, bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None), source)
+
+
+def _int_or_none(v):
+    try:
+        return int(v) if v is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def socketcan_available(channel: str = "vcan0") -> tuple[bool, str]:
+    """(True, "") when a SocketCAN socket can be bound to ``channel``, else (False, why)."""
+    af_can = getattr(socket, "AF_CAN", None)
+    if af_can is None:
+        return False, "this Python has no AF_CAN (not Linux)"
+    try:
+        s = socket.socket(af_can, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as e:
+        return False, f"the kernel has no SocketCAN ({e.strerror})"
+    try:
+        s.bind((channel,))
+    except OSError as e:
+        return False, f"no SocketCAN interface {channel!r} ({e.strerror}; try `hil vcan up`)"
+    finally:
+        s.close()
+    return True, ""
+
+
+def _raw_socket(bus) -> socket.socket | None:
+    """The receiving socket of a python-can bus, where it has one."""
+    sock = getattr(bus, "socket", None)  # socketcan
+    if isinstance(sock, socket.socket):
+        return sock
+    mc = getattr(bus, "_multicast", None)  # udp_multicast
+    sock = getattr(mc, "_socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def enlarge_receive_buffer(sock: socket.socket, n_bytes: int = RCVBUF_BYTES) -> int:
+    """Ask for ``n_bytes`` of receive buffer (forced as root, else capped by rmem_max); returns
+    what the kernel granted (it reports double the usable size)."""
+    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, n_bytes)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+class Bus:
+    """A python-can bus that speaks frames. Use as a context manager; ``close()`` is idempotent."""
+
+    def __init__(self, config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None):
+        self.config = config
+        kwargs = {"interface": config.interface, "channel": config.channel}
+        if config.interface in ("socketcan", "virtual", "udp_multicast"):
+            kwargs["fd"] = config.fd
+        elif config.fd:
+            kwargs["fd"] = True
+        if config.bitrate and config.interface not in ("socketcan", "virtual", "udp_multicast"):
+            kwargs["bitrate"] = config.bitrate
+            if config.fd and config.data_bitrate:
+                kwargs["data_bitrate"] = config.data_bitrate
+        if receive_own_messages and config.interface in ("virtual", "socketcan"):
+            kwargs["receive_own_messages"] = True
+        if filters:
+            kwargs["can_filters"] = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in filters]
+        try:
+            self._bus = can.Bus(**kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            raise BusError(f"bus: expected to open {config.describe()}, but got {type(e).__name__}: {e}") from None
+        self.rcvbuf_bytes = 0
+        sock = _raw_socket(self._bus)
+        if sock is not None:
+            self.rcvbuf_bytes = enlarge_receive_buffer(sock)
+            log.info("%s: receive buffer %d bytes", config.describe(), self.rcvbuf_bytes)
+        self.send_errors = 0
+        self._closed = False
+
+    def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
+        """Send one frame; False (and counted in ``send_errors``) when the backend refused it."""
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd)
+        try:
+            self._bus.send(msg)
+            return True
+        except can.CanError as e:
+            self.send_errors += 1
+            if self.send_errors in (1, 10, 100, 1000):
+                log.warning("send of 0x%x failed (%d so far): %s", frame_id, self.send_errors, e)
+            return False
+
+    def recv(self, timeout_s: float | None) -> Frame | None:
+        """The next frame, or None after ``timeout_s`` seconds (0: do not wait)."""
+        msg = self._bus.recv(timeout_s)
+        if msg is None:
+            return None
+        t_ns = int(msg.timestamp * 1e9) if msg.timestamp else time.time_ns()
+        return Frame(msg.arbitration_id, bytes(msg.data), bool(msg.is_fd), t_ns, bool(msg.is_extended_id),
+                     bool(msg.bitrate_switch), bool(msg.is_error_frame), bool(msg.is_remote_frame))
+
+    def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
+        """Wait up to ``timeout_s`` for a frame, then take every frame already queued (up to ``max_frames``)."""
+        first = self.recv(timeout_s)
+        if first is None:
+            return []
+        frames = [first]
+        while len(frames) < max_frames:
+            f = self.recv(0.0)
+            if f is None:
+                break
+            frames.append(f)
+        return frames
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._bus.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None) -> Bus:
+    return Bus(config, receive_own_messages, filters)
+
+
+def versions() -> dict:
+    return {"python-can": can.__version__}
+
+
+@dataclass
+class VirtualBusFactory:
+    """Buses on one python-can virtual channel, for nodes run in one process (tests, fallback)."""
+
+    channel: str = "hil"
+    fd: bool = True
+    opened: list = field(default_factory=list)
+
+    def __call__(self) -> Bus:
+        b = Bus(BusConfig("virtual", self.channel, fd=self.fd, source="in-process"))
+        self.opened.append(b)
+        return b
+
+    def close_all(self) -> None:
+        for b in self.opened:
+            b.close()
