@@ -139,3 +139,58 @@ def coefficients_header(configs: dict, sample_rate_hz: float, source: str = "") 
         ]
     lines += ["#endif /* HIL_LOOP_COEFFS_H */", ""]
     return "\n".join(lines)
+
+
+#: float32 unit roundoff: every float32 operation's relative error is at most this
+UNIT_ROUNDOFF_F32 = 2.0**-24
+
+
+def float32_deviation_bound(config: Type2Config | Type3Config, sample_rate_hz: float, amplitude_v: float,
+                            x_abs_max, y_abs_max_v: float) -> tuple[float, float]:
+    """Worst-case |float32 - float64| of (theta_hat rad, omega_hat rad/s) for a loop in lock.
+
+    Model (linearised about the float64 trajectory, valid while the two differ by far less than a
+    radian): each sample the float32 recursion adds a rounding error r_k to the state and the
+    deviation d obeys d_(k+1) = A d_k + r_k with A = phi - g gamma e0^T the closed-loop matrix
+    (g the detector gain at amplitude_v), so |d| <= sum_k |C A^k| |r|, an l1 bound:
+      - state update x_i <- gamma_i e + sum_j phi_ij x_j: three additions rounded at |x_i|
+        (3 u max|x_i|) plus the float32 rounding of the coefficients (u sum_j |phi_ij| max|x_j|
+        + u |gamma_i| max|e|);
+      - phase detector e = y_s cos x0 - y_c sin x0: inputs, sin/cos (1 ulp), two products and a
+        difference, at most 5 u (|y_s| + |y_c|), entering through gamma.
+    ``x_abs_max`` = max |x_i| over the run (float64 reference), ``y_abs_max_v`` = max |y_s| + |y_c|.
+    The dominant term is theta's rounding (|x0| up to pi), which the loop sees as a velocity bias of
+    up to ~u pi fs; it is why omega differs by ~1e-3 rad/s while theta differs by ~1e-6 rad.
+    """
+    u = UNIT_ROUNDOFF_F32
+    ref = LoopDemodulator(config, sample_rate_hz)
+    phi, gamma = ref.discrete.phi, ref.discrete.gamma
+    g = config.loop.detector_gain(amplitude_v)
+    a_cl = phi - g * np.outer(gamma, np.eye(3)[0])
+    xm = np.abs(np.asarray(x_abs_max, dtype=float))
+    e_max = float(y_abs_max_v)
+    if config.loop.mode == 1:
+        e_max *= config.loop.scale
+    elif config.loop.mode == 2:
+        e_max = 1.0
+
+    def l1(b):
+        # sum_k |(A^k b)[0:2]| until the impulse response has died out (the loop is stable)
+        v, s = np.array(b, dtype=float), np.zeros(2)
+        for _ in range(1_000_000):
+            s += np.abs(v[:2])
+            v = a_cl @ v
+            if not np.any(np.abs(v) > 1e-15 * np.max(np.abs(b))):
+                break
+        return s
+
+    total = np.zeros(2)
+    for i in range(3):
+        r_i = 3 * u * xm[i] + u * float(np.abs(phi[i]) @ xm) + u * abs(gamma[i]) * e_max
+        total += l1(np.eye(3)[i]) * r_i
+    if config.loop.mode == 2:  # normalised detector: |e| <= 1, a few more roundings (sqrt, divide)
+        det = 8 * u
+    else:
+        det = 5 * u * y_abs_max_v * (config.loop.scale if config.loop.mode == 1 else 1.0)
+    total += l1(gamma) * det
+    return float(total[0]), float(total[1])

@@ -1,0 +1,35 @@
+/*
+ * hal_host.h - the host side of host/hal_host.c: how the stand-in board (hil/board.py, through
+ * ctypes) plays the board's hardware. One board per process (the HAL is global, as on a board).
+ *
+ *   CAN:   frames the board sends queue up until host_can_tx_pop; frames for the board are
+ *          queued with host_can_rx_push. host_can_set_connected(0) makes every send fail (a bus
+ *          without acknowledgement), to exercise recovery.
+ *   ADC:   host_board_run feeds one (sin, cos) code pair per sample interrupt.
+ *   timer: host_timer_rate_hz / host_timer_running report what the board asked for.
+ *   time:  host_set_time_us sets what hal_time_us returns.
+ */
+#ifndef HIL_HAL_HOST_H
+#define HIL_HAL_HOST_H
+
+#include <stdint.h>
+
+#include "board.h"
+
+#define HOST_TX_CAPACITY 8192u
+#define HOST_RX_CAPACITY 256u
+
+void host_hal_reset(void);
+void host_set_time_us(uint32_t now_us);
+void host_can_set_connected(int32_t connected);
+int32_t host_can_rx_push(uint16_t id, const uint8_t *data, uint8_t dlc);
+uint32_t host_can_tx_pop(uint16_t *ids, uint8_t *dlcs, uint8_t *data, uint32_t max_frames);
+uint32_t host_timer_rate_hz(void);
+int32_t host_timer_running(void);
+
+/* Run up to n sample interrupts with the given ADC codes while the sample timer runs. Writes the
+ * on-board estimate of each sample taken (when the loop is enabled). Returns the samples taken. */
+uint32_t host_board_run(hil_board_t *b, const uint16_t *code_sin, const uint16_t *code_cos, uint32_t n,
+                        float *theta_rad, float *omega_rad_s);
+
+#endif /* HIL_HAL_HOST_H */

@@ -1,0 +1,263 @@
+/*
+ * board.c - sampling-to-frames loop, control handling, heartbeat and status (see board.h).
+ *
+ * Every frame is packed and unpacked by the cantools-generated code (generated/hil.h, from
+ * protocols/hil.dbc); this file only decides what goes into the frames and when.
+ */
+#include "board.h"
+
+#include "hal.h"
+#include "hil.h"
+
+#define ADC_MID_CODE 2048
+#define ADC_LSB_V 0.00146484375f /* 6 V / 4096, exact in float32 */
+#define MAX_RATE_HZ 100000u       /* 50 k ENVELOPE frames/s would already exceed a 1 Mbit/s bus */
+
+static void send_or_count(hil_board_t *b, uint16_t id, const uint8_t *data, int len, uint8_t fault)
+{
+    if (len < 0 || hal_can_send(id, data, (uint8_t)len) != 0) {
+        b->faults |= fault;
+    }
+}
+
+static void stop_run(hil_board_t *b)
+{
+    if (b->state == HIL_STATE_RUNNING) {
+        hal_sample_timer_stop();
+        b->state = HIL_STATE_STOPPED;
+    }
+}
+
+static void clear_counters(hil_board_t *b)
+{
+    b->frames_sent = 0u;
+    b->frames_received = 0u;
+    b->unknown_frames = 0u;
+    b->frames_lost = 0u;
+    b->sample_index = 0u;
+}
+
+void hil_board_init(hil_board_t *b)
+{
+    b->sample_rate_hz = HIL_BOARD_DEFAULT_RATE_HZ;
+    b->duration_samples = 0u;
+    b->state = HIL_STATE_READY;
+    b->faults = 0u;
+    b->ctl_seq = 0u;
+    b->hb_counter = 0u;
+    b->pending_sin = 0u;
+    b->pending_cos = 0u;
+    clear_counters(b);
+    b->last_us = hal_time_us();
+    b->uptime_ms = 0u;
+    b->uptime_rem_us = 0u;
+    b->next_beat_ms = 0u;
+    b->next_page = 0u;
+    b->loop_enabled = 0;
+    b->theta_rad[0] = b->theta_rad[1] = 0.0f;
+    b->omega_rad_s[0] = b->omega_rad_s[1] = 0.0f;
+}
+
+void hil_board_set_loop(hil_board_t *b, const hil_loop_coeffs_t *coeffs)
+{
+    if (coeffs == 0) {
+        b->loop_enabled = 0;
+        return;
+    }
+    hil_loop_init(&b->loop, coeffs);
+    b->loop_enabled = 1;
+}
+
+static void send_envelope(hil_board_t *b, uint16_t code_sin, uint16_t code_cos)
+{
+    struct hil_envelope_t m;
+    uint8_t data[HIL_ENVELOPE_LENGTH];
+    int len;
+
+    m.env_counter = (uint16_t)((b->sample_index - 2u) & 0xffffu); /* index of the frame's first sample */
+    m.sin0 = b->pending_sin;
+    m.cos0 = b->pending_cos;
+    m.sin1 = code_sin;
+    m.cos1 = code_cos;
+    len = hil_envelope_pack(data, &m, sizeof(data));
+    if (len >= 0 && hal_can_send(HIL_ENVELOPE_FRAME_ID, data, (uint8_t)len) == 0) {
+        b->frames_sent++;
+    } else {
+        b->frames_lost++;
+        b->faults |= HIL_FAULT_TX_OVERFLOW;
+    }
+}
+
+int hil_board_on_sample(hil_board_t *b)
+{
+    uint16_t code_sin, code_cos;
+    uint32_t slot;
+    int done = 0;
+
+    if (b->state != HIL_STATE_RUNNING) {
+        return 0;
+    }
+    hal_adc_read(&code_sin, &code_cos);
+    code_sin &= 0x0fffu;
+    code_cos &= 0x0fffu;
+    slot = b->sample_index & 1u;
+    if (b->loop_enabled) {
+        float y_s = (float)((int32_t)code_sin - ADC_MID_CODE) * ADC_LSB_V;
+        float y_c = (float)((int32_t)code_cos - ADC_MID_CODE) * ADC_LSB_V;
+        hil_loop_step(&b->loop, y_s, y_c, &b->theta_rad[slot], &b->omega_rad_s[slot]);
+    }
+    b->sample_index++;
+    if (slot == 0u) {
+        b->pending_sin = code_sin;
+        b->pending_cos = code_cos;
+    } else {
+        send_envelope(b, code_sin, code_cos);
+        done = 1;
+    }
+    if (b->duration_samples != 0u && b->sample_index >= b->duration_samples) {
+        stop_run(b);
+    }
+    return done;
+}
+
+static void start_run(hil_board_t *b)
+{
+    b->sample_index = 0u;
+    if (b->loop_enabled) {
+        hil_loop_reset(&b->loop);
+    }
+    if (hal_sample_timer_start(b->sample_rate_hz) != 0) {
+        b->faults |= HIL_FAULT_CONFIG_ERROR;
+        b->state = HIL_STATE_FAULT;
+        return;
+    }
+    b->state = HIL_STATE_RUNNING;
+}
+
+/* Returns 1 when the command was applied (its CtlSeq is then echoed in the heartbeat). */
+static int apply_control(hil_board_t *b, const struct hil_control_t *m)
+{
+    switch (m->ctl_command) {
+    case HIL_CONTROL_CTL_COMMAND_NOP_CHOICE:
+        return 1;
+    case HIL_CONTROL_CTL_COMMAND_START_CHOICE:
+        if (b->state == HIL_STATE_RUNNING) {
+            return 0; /* a START while RUNNING is ignored */
+        }
+        start_run(b);
+        return b->state == HIL_STATE_RUNNING;
+    case HIL_CONTROL_CTL_COMMAND_STOP_CHOICE:
+        stop_run(b);
+        return 1;
+    case HIL_CONTROL_CTL_COMMAND_CONFIGURE_CHOICE:
+        if (b->state == HIL_STATE_RUNNING || m->ctl_sample_rate_hz > MAX_RATE_HZ) {
+            b->faults |= HIL_FAULT_CONFIG_ERROR;
+            return 0;
+        }
+        if (m->ctl_sample_rate_hz != 0u) {
+            b->sample_rate_hz = m->ctl_sample_rate_hz;
+        }
+        /* CtlDuration has a 0.1 s LSB */
+        b->duration_samples = (uint32_t)(((uint64_t)m->ctl_duration * b->sample_rate_hz) / 10u);
+        return 1;
+    case HIL_CONTROL_CTL_COMMAND_RESET_CHOICE:
+        stop_run(b);
+        b->state = HIL_STATE_READY;
+        b->faults = 0u;
+        clear_counters(b);
+        if (b->loop_enabled) {
+            hil_loop_reset(&b->loop);
+        }
+        return 1;
+    default:
+        b->faults |= HIL_FAULT_CONFIG_ERROR;
+        return 0;
+    }
+}
+
+void hil_board_on_frame(hil_board_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
+{
+    struct hil_control_t m;
+
+    if (id != HIL_CONTROL_FRAME_ID || dlc != HIL_CONTROL_LENGTH || hil_control_unpack(&m, data, dlc) != 0) {
+        b->unknown_frames++;
+        return;
+    }
+    if (m.ctl_target != HIL_CONTROL_CTL_TARGET_ALL_CHOICE && m.ctl_target != HIL_BOARD_NODE_ID) {
+        return; /* for another node */
+    }
+    if (apply_control(b, &m)) {
+        b->ctl_seq = m.ctl_seq;
+    }
+    b->frames_received++;
+}
+
+static void send_heartbeat(hil_board_t *b)
+{
+    struct hil_heartbeat_board_t hb;
+    uint8_t data[HIL_HEARTBEAT_BOARD_LENGTH];
+
+    hb.hb_state = b->state;
+    hb.hb_faults = b->faults;
+    hb.hb_ctl_seq = b->ctl_seq;
+    hb.hb_counter = b->hb_counter++;
+    hb.hb_uptime = b->uptime_ms; /* 1 ms LSB */
+    send_or_count(b, HIL_HEARTBEAT_BOARD_FRAME_ID, data, hil_heartbeat_board_pack(data, &hb, sizeof(data)),
+                  HIL_FAULT_BUS_ERROR);
+}
+
+static void send_status_page(hil_board_t *b, uint8_t page)
+{
+    struct hil_status_board_t st;
+    uint8_t data[HIL_STATUS_BOARD_LENGTH];
+    uint32_t lost = b->frames_lost > 0xffffffu ? 0xffffffu : b->frames_lost;
+    uint32_t unknown = b->unknown_frames > 0xffffffu ? 0xffffffu : b->unknown_frames;
+
+    /* pages the board has nothing for (duplicates, out of order, latency, pacing) go as zeros */
+    st.st_page = page;
+    st.st_frames_sent = b->frames_sent;
+    st.st_sample_rate_hz = b->sample_rate_hz;
+    st.st_frames_received = b->frames_received;
+    st.st_unknown_frames = unknown;
+    st.st_frames_lost = lost;
+    st.st_frames_duplicated = 0u;
+    st.st_frames_out_of_order = 0u;
+    st.st_latency_p50 = st.st_latency_p99 = st.st_latency_p999 = 0u;
+    st.st_pacing_err_p50 = st.st_pacing_err_p99 = 0u;
+    st.st_pacing_err_max = 0u;
+    send_or_count(b, HIL_STATUS_BOARD_FRAME_ID, data, hil_status_board_pack(data, &st, sizeof(data)),
+                  HIL_FAULT_BUS_ERROR);
+}
+
+void hil_board_poll(hil_board_t *b)
+{
+    uint16_t id;
+    uint8_t data[HAL_CAN_MAX_DLC];
+    uint8_t dlc;
+    uint32_t now = hal_time_us();
+    uint8_t page;
+
+    b->uptime_rem_us += now - b->last_us; /* unsigned: correct across the 2^32 us wrap */
+    b->last_us = now;
+    b->uptime_ms += b->uptime_rem_us / 1000u;
+    b->uptime_rem_us %= 1000u;
+
+    while (hal_can_receive(&id, data, &dlc)) {
+        hil_board_on_frame(b, id, data, dlc);
+    }
+    if ((int32_t)(b->uptime_ms - b->next_beat_ms) >= 0) {
+        send_heartbeat(b);
+        for (page = 0u; page < HIL_BOARD_STATUS_PAGES; ++page) {
+            send_status_page(b, page);
+        }
+        b->next_beat_ms += HIL_BOARD_HEARTBEAT_PERIOD_US / 1000u;
+        if ((int32_t)(b->uptime_ms - b->next_beat_ms) >= 0) {
+            b->next_beat_ms = b->uptime_ms + HIL_BOARD_HEARTBEAT_PERIOD_US / 1000u; /* fell behind: no burst */
+        }
+    }
+}
+
+uint32_t hil_board_sizeof(void)
+{
+    return (uint32_t)sizeof(hil_board_t);
+}
