@@ -1,10 +1,10 @@
-"""Parameter sweeps: many tracking-loop configurations over one signal in a single pass.
+"""Parameter sweeps: many tracking-loop configurations over one signal in one call.
 
-The time loop runs once; at each sample every configuration's detector and state update run side
-by side (vectorised over the parameter axis inside the compiled kernel) and their error
-statistics accumulate on the fly, so no per-configuration estimate arrays are stored. A grid of
-ripple x omega0 values over a long recording costs little more than one run per configuration
-of arithmetic, with the signal read from memory once.
+All configurations of the same loop order are stacked along a parameter axis (phi (P, n, n),
+gamma (P, n)) and handed to one compiled kernel, which runs them in parallel on numba's threads
+and reduces each to its error statistics on the fly: no Python per sample or per configuration,
+and no estimate arrays returned. A grid of ripple x omega0 values over a long recording costs the
+arithmetic of the loops and nothing else (see benchmarks/bench_core.py for the figures).
 """
 
 from __future__ import annotations

@@ -1,0 +1,36 @@
+"""Run the SocketCAN-marked tests where SocketCAN exists.
+
+This machine's kernel has no CAN support. When the project's sibling ``../shared/vm/vcan-vm.sh`` is
+there (and we are root), this test boots its small VM, whose kernel has vcan0 and vcan1, and runs
+``pytest -m vcan`` inside it with this very interpreter and checkout. Where the kernel has vcan
+itself, the vcan tests run directly and this wrapper is skipped.
+"""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+VM = ROOT.parent / "shared" / "vm" / "vcan-vm.sh"
+
+
+def _host_has_vcan() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+@pytest.mark.skipif(_host_has_vcan(), reason="vcan0 exists here: the vcan tests run directly")
+@pytest.mark.skipif(not VM.exists(), reason=f"no {VM} to run SocketCAN tests in")
+@pytest.mark.skipif(os.geteuid() != 0, reason="vcan-vm.sh needs root")
+def test_socketcan_tests_pass_inside_the_vcan_vm():
+    cmd = [str(VM), "--timeout", "900", "--", sys.executable, "-m", "pytest", "-m", "vcan", "-q", "-p", "no:cacheprovider",
+           "-o", "addopts=", str(ROOT / "tests")]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1000)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-4000:]
+    m = re.search(r"(\d+) passed", out)
+    assert m and int(m.group(1)) > 0, out[-2000:]  # at least one SocketCAN test really ran
+    assert "failed" not in out.split("\n")[-2], out[-2000:]
