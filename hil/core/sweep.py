@@ -59,11 +59,11 @@ def sweep(configs, y_s, y_c, theta_true, omega_true, sample_rate_hz: float, wind
             n, s1, s2, v1, v2, pp, vp, ps, vs = stats[row]
             pm, vm = s1 / n, v1 / n
             results[i] = {
-                "pos_avg": ps + pm,
+                "pos_avg": float(ps + pm),
                 "pos_std": math.sqrt(max(s2 / n - pm * pm, 0.0)),
-                "vel_avg": vs + vm,
+                "vel_avg": float(vs + vm),
                 "vel_std": math.sqrt(max(v2 / n - vm * vm, 0.0)),
-                "pos_peak": pp,
-                "vel_peak": vp,
+                "pos_peak": float(pp),
+                "vel_peak": float(vp),
             }
     return results

@@ -1,0 +1,109 @@
+"""Tuning: sweep loop parameters over a run's envelope samples and pick the best by a metric,
+subject to bounds on others (for example velocity STD subject to |position AVG| <= 1e-6 rad).
+
+Works on any :class:`~hil.run.Run` with truth on every sample (a recording or an offline run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import operator
+import re
+from pathlib import Path
+
+import numpy as np
+
+from hil.core.demodulators import AtanConfig
+from hil.core.metrics import Window
+from hil.core.sweep import grid, sweep
+from hil.errors import UsageError
+from hil.run import Run
+
+METRICS = ("pos_avg", "pos_std", "vel_avg", "vel_std", "pos_peak", "vel_peak")
+_OPS = {"<=": operator.le, "<": operator.lt, ">=": operator.ge, ">": operator.gt}
+
+
+def parse_constraint(text: str) -> tuple[str, str, float]:
+    """``pos_peak<=1e-3`` -> ("pos_peak", "<=", 1e-3); the metric's absolute value is compared."""
+    m = re.fullmatch(r"\s*(\w+)\s*(<=|>=|<|>)\s*([-+0-9.eE]+)\s*", text)
+    if not m or m.group(1) not in METRICS:
+        raise UsageError(f"--subject-to: expected METRIC<=VALUE with METRIC one of {', '.join(METRICS)}, but got {text!r}")
+    try:
+        value = float(m.group(3))
+    except ValueError:
+        raise UsageError(f"--subject-to: expected a number after {m.group(2)}, but got {m.group(3)!r}") from None
+    return m.group(1), m.group(2), value
+
+
+def signal_arrays(run: Run):
+    """(y_s, y_c, theta_true, omega_true) on the run's contiguous envelope samples."""
+    if run.truth is None:
+        raise UsageError("recording: expected truth for every sample (a scenario or TRUTH frames), but got none")
+    if not run.contiguous():
+        raise UsageError("recording: expected contiguous envelope samples to sweep over, but got gaps (lost frames)")
+    pos = np.searchsorted(run.truth.sample_index, run.sample_index)
+    pos = np.clip(pos, 0, max(run.truth.sample_index.size - 1, 0))
+    if run.truth.sample_index.size == 0 or not np.array_equal(run.truth.sample_index[pos], run.sample_index):
+        raise UsageError("recording: expected truth for every envelope sample, but some are missing")
+    return run.y_s, run.y_c, run.truth.theta_rad[pos], run.truth.omega_rad_s[pos]
+
+
+def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=()) -> dict:
+    """Sweep ``axes`` over ``base`` (a loop config); rank feasible configurations by |by|."""
+    if isinstance(base, AtanConfig):
+        raise UsageError("--demod: expected a tracking loop (type2 or type3), but got an atan demodulator")
+    if by not in METRICS:
+        raise UsageError(f"--by: expected one of {', '.join(METRICS)}, but got {by!r}")
+    fields = {f.name for f in dataclasses.fields(base)} - {"kind", "loop"}
+    for name in axes:
+        if name not in fields:
+            raise UsageError(f"--grid: expected a parameter of {base.kind} ({', '.join(sorted(fields))}), but got {name!r}")
+    axes = {n: [int(v) if n == "order" else float(v) for v in vals] for n, vals in axes.items()}
+    configs = grid(base, **axes)
+    y_s, y_c, th, om = signal_arrays(run)
+    results = sweep(configs, y_s, y_c, th, om, run.sample_rate_hz, window)
+    rows = []
+    for c, r in zip(configs, results):
+        ok = all(_OPS[op](abs(r[m]), v) for m, op, v in constraints)
+        rows.append({**{n: getattr(c, n) for n in axes}, **r, "feasible": ok})
+    feasible = sorted((r for r in rows if r["feasible"]), key=lambda r: abs(r[by]))
+    return {"by": by, "constraints": [f"{m}{op}{v:g}" for m, op, v in constraints], "axes": list(axes),
+            "configurations": len(rows), "feasible": len(feasible), "best": feasible[0] if feasible else None,
+            "ranked": feasible, "rows": rows, "samples": int(y_s.size)}
+
+
+def plot_tradeoff(result: dict, path: Path, x_metric: str = "pos_peak") -> Path:
+    """Scatter of |by| against |x_metric| for every configuration; feasible ones filled, best ringed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    by = result["by"]
+    color_axis = result["axes"][-1]
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    xs = np.array([abs(r[x_metric]) for r in rows])
+    ys = np.array([abs(r[by]) for r in rows])
+    cs = np.array([float(r[color_axis]) for r in rows])
+    feas = np.array([r["feasible"] for r in rows])
+    sc = ax.scatter(xs[feas], ys[feas], c=cs[feas], cmap="viridis", s=22, label="feasible")
+    ax.scatter(xs[~feas], ys[~feas], facecolors="none", edgecolors="grey", s=22, label="violates a bound")
+    if result["best"] is not None:
+        b = result["best"]
+        ax.scatter([abs(b[x_metric])], [abs(b[by])], s=160, facecolors="none", edgecolors="red", linewidths=2, label="best")
+    if feas.any():
+        fig.colorbar(sc, ax=ax, label=color_axis)
+    ax.set_xlabel(f"|{x_metric}|")
+    ax.set_ylabel(f"|{by}|")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax.set_title("Tuning trade-off" + (f" subject to {', '.join(result['constraints'])}" if result["constraints"] else ""))
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
