@@ -1,0 +1,203 @@
+"""``DemodulatorNode``: decodes ENVELOPE frames by the DBC and runs every configured demodulator
+(:func:`hil.core.demodulators.build_demodulator`, unchanged) on each frame as it arrives;
+publishes one ESTIMATE_k frame per demodulator per envelope frame (every ``estimate_every``-th).
+
+Sequence checks, by the 16-bit sample counter unwrapped against the next expected sample index:
+  - counter == expected: in order, processed;
+  - counter ahead: the frames in between are lost (counted), this one is processed (GAP flag);
+  - counter behind and already processed: duplicated (counted, dropped);
+  - counter behind and never seen: out of order (counted, dropped: the loops have moved on; it
+    had been counted as lost, so it is taken off the lost count).
+Latency: from the frame's receive timestamp (wall clock, the backend's) to the end of the
+sends that follow its processing (its ESTIMATE frames), in ns.
+
+The node keeps what it received (sample indices, ADC codes) and its in-process float64 estimates,
+so the bench can show they equal an offline run of the same samples, bit for bit.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from hil import wire
+from hil.core.demodulators import build_demodulator
+from hil.errors import UsageError
+from hil.live.node import Node
+from hil.live.simulator import check_wire_adc
+from hil.live.stats import Samples
+
+log = logging.getLogger(__name__)
+
+SEEN_WINDOW = 4096  # frames remembered for duplicate / out-of-order classification
+
+
+class _Store:
+    """Growing per-sample arrays: index, codes, and estimates per demodulator."""
+
+    def __init__(self, names, capacity: int):
+        self.n = 0
+        self.names = list(names)
+        self.index = np.empty(capacity, np.int64)
+        self.code_s = np.empty(capacity, np.int64)
+        self.code_c = np.empty(capacity, np.int64)
+        self.theta = {n: np.empty(capacity) for n in self.names}
+        self.omega = {n: np.empty(capacity) for n in self.names}
+
+    def _grow(self, need: int) -> None:
+        cap = max(need, 2 * self.index.size)
+        for attr in ("index", "code_s", "code_c"):
+            a = getattr(self, attr)
+            b = np.empty(cap, a.dtype)
+            b[:self.n] = a[:self.n]
+            setattr(self, attr, b)
+        for d in (self.theta, self.omega):
+            for k, a in d.items():
+                b = np.empty(cap)
+                b[:self.n] = a[:self.n]
+                d[k] = b
+
+    def reserve(self, m: int) -> slice:
+        if self.n + m > self.index.size:
+            self._grow(self.n + m)
+        s = slice(self.n, self.n + m)
+        self.n += m
+        return s
+
+    def arrays(self) -> dict:
+        out = {"sample_index": self.index[:self.n], "code_s": self.code_s[:self.n], "code_c": self.code_c[:self.n]}
+        for k in self.names:
+            out[f"theta_rad.{k}"] = self.theta[k][:self.n]
+            out[f"omega_rad_s.{k}"] = self.omega[k][:self.n]
+        return out
+
+
+class DemodulatorNode(Node):
+    node = "DEMOD"
+
+    def __init__(self, scn, estimate_every: int = 1, fd: bool = True, keep: bool = True, warm_up: bool = True):
+        super().__init__(fd)
+        check_wire_adc(scn)
+        if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
+            raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS} (ESTIMATE_0..7), but got {len(scn.demodulators)}")
+        if estimate_every < 1:
+            raise UsageError(f"estimate_every: expected an integer >= 1, but got {estimate_every!r}")
+        self.scn = scn
+        self.adc = scn.resolver.adc
+        self.estimate_every = estimate_every
+        self.slots = list(scn.demodulators)  # slot k = k-th demodulator in file order
+        self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n) for n in self.slots]
+        if warm_up:  # compile the kernels now (numba), not on the first live frame
+            z = np.zeros(2)
+            for d in self.demods:
+                d.process(z + 0.1, z + 1.0)
+        self._est_ids = [wire.frame_id(wire.estimate_name(k)) for k in range(len(self.slots))]
+        self._env_id = wire.frame_id(wire.ENVELOPE)
+        self.keep = keep
+        self._capacity = max(scn.n_samples, 1024)
+        self._reset_run()
+
+    def _reset_run(self) -> None:
+        for d in self.demods:
+            d.reset()
+        self.expected: int | None = None  # next expected sample index
+        self.received = self.lost = self.duplicated = self.out_of_order = self.processed = 0
+        self.estimates_sent = 0
+        self._seen: dict[int, None] = {}
+        self._flags = wire.EST_FLAGS["REINIT"]
+        self.latency = Samples()
+        self._pending: list[int] = []
+        self.store = _Store(self.slots, self._capacity) if self.keep else None
+        self.first_index: int | None = None
+
+    def on_control(self, command: str, v: dict, now_ns: int) -> None:
+        if command in ("START", "RESET"):  # a new run: sample indices start again at 0
+            self._reset_run()
+            self.expected = 0 if command == "START" else None
+            self.state = "RUNNING" if command == "START" else "READY"
+        elif command == "STOP":
+            self.state = "STOPPED"
+
+    def _unwrap(self, counter: int) -> int:
+        if self.expected is None:
+            return counter
+        delta = ((counter - self.expected + 32768) & 0xFFFF) - 32768
+        return self.expected + delta
+
+    def update(self, now_ns: int, frames: list) -> list:
+        out = []
+        for f in frames:
+            if f.frame_id != self._env_id:
+                self.handle_control(f, now_ns)
+                continue
+            counter, cs, cc = wire.envelope_codes(f.data)
+            self.received += 1
+            idx = self._unwrap(counter)
+            flags = self._flags
+            if self.expected is not None and idx != self.expected:
+                if idx > self.expected:
+                    self.lost += (idx - self.expected) // wire.SAMPLES_PER_ENVELOPE
+                    flags |= wire.EST_FLAGS["GAP"]
+                    self.faults |= wire.FAULTS["RX_LOSS"]
+                elif idx in self._seen:
+                    self.duplicated += 1
+                    continue
+                else:
+                    self.out_of_order += 1
+                    self.lost -= 1
+                    self._flags |= wire.EST_FLAGS["OUT_OF_ORDER"]
+                    continue
+            if self.state == "READY":
+                self.state = "RUNNING"
+            if self.first_index is None:
+                self.first_index = idx
+            self.expected = idx + wire.SAMPLES_PER_ENVELOPE
+            self._seen[idx] = None
+            if len(self._seen) > SEEN_WINDOW:
+                del self._seen[next(iter(self._seen))]
+            ys = self.adc.to_volts(np.array(cs))
+            yc = self.adc.to_volts(np.array(cc))
+            if cs[0] in (0, 4095) or cs[1] in (0, 4095) or cc[0] in (0, 4095) or cc[1] in (0, 4095):
+                flags |= wire.EST_FLAGS["ADC_CLIP"]
+            flags |= wire.EST_FLAGS["VALID"]
+            send = self.processed % self.estimate_every == 0
+            sl = self.store.reserve(2) if self.store is not None else None
+            if sl is not None:
+                self.store.index[sl] = (idx, idx + 1)
+                self.store.code_s[sl] = cs
+                self.store.code_c[sl] = cc
+            for k, d in enumerate(self.demods):
+                e = d.process(ys, yc)
+                if sl is not None:
+                    self.store.theta[d.name][sl] = e.theta_rad
+                    self.store.omega[d.name][sl] = e.omega_rad_s
+                if send and self.fd:
+                    out.append((self._est_ids[k], wire.estimate_payload(counter, flags, e.theta_rad, e.omega_rad_s), True))
+            if send and self.fd:
+                self.estimates_sent += len(self.demods)
+            self._flags = 0
+            self.processed += 1
+            self._pending.append(f.t_ns)
+        out += self.housekeeping(now_ns)
+        return out
+
+    def after_send(self, now_ns: int, wall_ns: int) -> None:
+        for t in self._pending:
+            self.latency.add(wall_ns - t)
+        self._pending = []
+
+    def status_values(self) -> dict:
+        p50, p99, p999 = self.latency.percentiles_s(recent_only=True)
+        return {"StFramesSent": self.estimates_sent, "StSampleRateHz": self.scn.sample_rate_hz,
+                "StFramesReceived": self.received, "StUnknownFrames": self.unknown_frames,
+                "StFramesLost": max(self.lost, 0), "StFramesDuplicated": self.duplicated,
+                "StFramesOutOfOrder": self.out_of_order,
+                "StLatencyP50": p50, "StLatencyP99": p99, "StLatencyP999": p999}
+
+    def report(self) -> dict:
+        return {"node": self.node, "state": self.state, "slots": self.slots, "frames_received": self.received,
+                "frames_processed": self.processed, "frames_lost": max(self.lost, 0), "frames_duplicated": self.duplicated,
+                "frames_out_of_order": self.out_of_order, "estimates_sent": self.estimates_sent,
+                "first_sample_index": self.first_index, "estimate_every": self.estimate_every,
+                "latency": self.latency.summary()}

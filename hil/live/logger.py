@@ -1,0 +1,44 @@
+"""``LoggerNode``: every frame on the bus into an MCAP :class:`hil.mcap_io.Recorder`; its own
+HEARTBEAT/STATUS frames are recorded too (directly when the bus does not echo them back)."""
+
+from __future__ import annotations
+
+from hil.can_bus import Frame
+from hil.live.node import Node
+
+
+class LoggerNode(Node):
+    node = "LOGGER"
+
+    def __init__(self, recorder, records_own: bool = True, fd: bool = True):
+        super().__init__(fd)
+        self.recorder = recorder
+        self.records_own = records_own
+        self.state = "RUNNING"
+        self.received = 0
+        self.counts: dict[int, int] = {}
+        self._own: list = []
+
+    def update(self, now_ns: int, frames: list) -> list:
+        rec = self.recorder
+        for f in frames:
+            rec.write(f)
+            self.counts[f.frame_id] = self.counts.get(f.frame_id, 0) + 1
+        self.received += len(frames)
+        out = self.housekeeping(now_ns)
+        if self.records_own:
+            self._own = out
+        return out
+
+    def after_send(self, now_ns: int, wall_ns: int) -> None:
+        for fid, data, fd in self._own:
+            self.recorder.write(Frame(fid, data, fd, wall_ns))
+        self._own = []
+
+    def status_values(self) -> dict:
+        return {"StFramesReceived": self.received, "StUnknownFrames": self.recorder.unknown}
+
+    def report(self) -> dict:
+        return {"node": self.node, "frames_received": self.received, "frames_recorded": self.recorder.frames,
+                "unknown_frames": self.recorder.unknown, "by_id": {f"0x{k:03x}": v for k, v in sorted(self.counts.items())},
+                "path": str(self.recorder.path)}

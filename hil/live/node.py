@@ -1,0 +1,88 @@
+"""What every node shares: state, faults, CONTROL handling, HEARTBEAT and STATUS frames.
+
+A node is driven by ``update(now_ns, frames) -> [(frame_id, payload, fd), ...]`` with
+``now_ns`` from the monotonic clock, then ``after_send(now_ns, wall_ns)`` once the frames are out.
+No clock is read inside a node: the same code runs live, in tests with made-up time, and on replay.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from hil import wire
+
+log = logging.getLogger(__name__)
+
+STATUS_PERIOD_NS = 100_000_000  # HEARTBEAT and STATUS pages at 10 Hz
+
+Out = tuple  # (frame_id, payload bytes, fd)
+
+
+class Node:
+    node = "NODE"  # DBC node name
+
+    def __init__(self, fd: bool = True):
+        self.fd = fd
+        self.state = "READY"
+        self.faults = 0
+        self.ctl_seq = 0
+        self.hb_counter = 0
+        self.boot_ns: int | None = None
+        self.next_status_ns: int | None = None
+        self.unknown_frames = 0
+        self.control_frames = 0
+        self.finished = False
+        self._control_id = wire.frame_id(wire.CONTROL)
+        self._hb_id = wire.frame_id(wire.heartbeat_name(self.node))
+        self._st_id = wire.frame_id(wire.status_name(self.node))
+
+    # --- to override -----------------------------------------------------------------------
+    def status_values(self) -> dict:
+        return {}
+
+    def on_control(self, command: str, values: dict, now_ns: int) -> None:
+        pass
+
+    def next_wakeup_ns(self) -> int:
+        return self.next_status_ns if self.next_status_ns is not None else 0
+
+    def after_send(self, now_ns: int, wall_ns: int) -> None:
+        pass
+
+    # --- shared ----------------------------------------------------------------------------
+    def handle_control(self, frame, now_ns: int) -> bool:
+        """Apply a CONTROL frame addressed to this node (or to all); True if it was one."""
+        if frame.frame_id != self._control_id:
+            return False
+        self.control_frames += 1
+        _, v = wire.decode(frame.frame_id, frame.data)
+        target = int(v["CtlTarget"])
+        if target not in (0, wire.NODE_IDS.get(self.node, -1)):
+            return True
+        names = {c: n for n, c in wire.COMMANDS.items()}
+        command = names.get(int(v["CtlCommand"]), "NOP")
+        self.ctl_seq = int(v["CtlSeq"])
+        log.info("%s: CONTROL %s seq %d", self.node, command, self.ctl_seq)
+        self.on_control(command, v, now_ns)
+        return True
+
+    def housekeeping(self, now_ns: int) -> list:
+        """HEARTBEAT and STATUS pages when they are due."""
+        if self.boot_ns is None:
+            self.boot_ns = now_ns
+            self.next_status_ns = now_ns
+        if now_ns < self.next_status_ns:
+            return []
+        self.next_status_ns += STATUS_PERIOD_NS
+        if self.next_status_ns <= now_ns:  # we were away for more than a period: do not burst
+            self.next_status_ns = now_ns + STATUS_PERIOD_NS
+        self.hb_counter += 1
+        out = [(self._hb_id, wire.heartbeat_payload(self.node, self.state, self.faults, self.ctl_seq, self.hb_counter,
+                                                     (now_ns - self.boot_ns) * 1e-9), False)]
+        out += [(self._st_id, p, False) for p in wire.status_payloads(self.node, self.status_values())]
+        return out
+
+    def final_status(self, now_ns: int) -> list:
+        """One last HEARTBEAT + STATUS, whatever the schedule (sent at exit)."""
+        self.next_status_ns = now_ns
+        return self.housekeeping(now_ns)

@@ -1,0 +1,100 @@
+"""Run nodes against the clock: one node on its own bus (one OS process per node), or several
+nodes in one process on a shared python-can virtual bus (tests, and where there is no SocketCAN).
+
+The loop: wait for frames until the node's next deadline, hand them to ``update(now_ns, frames)``
+with the monotonic clock, send what it returns, then ``after_send(monotonic_ns, wall_ns)``.
+Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+log = logging.getLogger(__name__)
+
+MAX_WAIT_S = 0.05  # never block longer than this (status frames, stop requests)
+
+
+def _send_all(bus, out) -> None:
+    for fid, data, fd in out:
+        bus.send(fid, data, fd)
+
+
+def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time) -> dict:
+    """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
+    Returns the node's report plus CPU time and wall time of the loop."""
+    t0, c0 = time.monotonic_ns(), cpu_clock()
+    deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
+    interrupted = False
+    try:
+        while not node.finished:
+            now = time.monotonic_ns()
+            if deadline is not None and now >= deadline:
+                break
+            wait_s = min(max((node.next_wakeup_ns() - now) * 1e-9, 0.0), MAX_WAIT_S)
+            frames = bus.drain(wait_s)
+            out = node.update(time.monotonic_ns(), frames)
+            if out:
+                _send_all(bus, out)
+            node.after_send(time.monotonic_ns(), time.time_ns())
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        try:
+            _send_all(bus, node.final_status(time.monotonic_ns()))
+            node.after_send(time.monotonic_ns(), time.time_ns())
+        except Exception as e:  # the bus may already be gone; the report still matters
+            log.warning("%s: final status not sent: %s", node.node, e)
+    wall = (time.monotonic_ns() - t0) * 1e-9
+    cpu = cpu_clock() - c0
+    r = node.report()
+    r.update({"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else 0.0, "interrupted": interrupted,
+              "send_errors": bus.send_errors})
+    return r
+
+
+def run_together(pairs, stop_after_s: float | None = None, until=None) -> list[dict]:
+    """Run several (node, bus) pairs round-robin in this process, until ``until(nodes)`` is true
+    (default: the first node has finished), ``stop_after_s`` or KeyboardInterrupt."""
+    nodes = [n for n, _ in pairs]
+    until = until or (lambda ns: ns[0].finished)
+    t0, c0 = time.monotonic_ns(), time.process_time()
+    deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
+    interrupted = False
+    try:
+        while not until(nodes):
+            now = time.monotonic_ns()
+            if deadline is not None and now >= deadline:
+                break
+            wake = min(n.next_wakeup_ns() for n in nodes)
+            wait_s = min(max((wake - now) * 1e-9, 0.0), 0.002)
+            for i, (node, bus) in enumerate(pairs):
+                frames = bus.drain(wait_s if i == 0 else 0.0)
+                out = node.update(time.monotonic_ns(), frames)
+                if out:
+                    _send_all(bus, out)
+                node.after_send(time.monotonic_ns(), time.time_ns())
+    except KeyboardInterrupt:
+        interrupted = True
+    try:
+        for node, bus in pairs:  # every node's last HEARTBEAT/STATUS, then let the others read what is queued
+            _send_all(bus, node.final_status(time.monotonic_ns()))
+            node.after_send(time.monotonic_ns(), time.time_ns())
+        for _ in range(3):
+            for node, bus in pairs:
+                frames = bus.drain(0.005)
+                out = node.update(time.monotonic_ns(), frames) if frames else []
+                _send_all(bus, out)
+                node.after_send(time.monotonic_ns(), time.time_ns())
+    except KeyboardInterrupt:
+        interrupted = True
+    wall = (time.monotonic_ns() - t0) * 1e-9
+    cpu = time.process_time() - c0
+    reports = []
+    for node, bus in pairs:
+        r = node.report()
+        r.update({"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else 0.0, "interrupted": interrupted,
+                  "cpu_note": "one process runs every node: cpu is the whole process", "send_errors": bus.send_errors})
+        reports.append(r)
+    return reports

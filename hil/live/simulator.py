@@ -1,0 +1,166 @@
+"""``SimulatorNode``: plays a scenario's envelope samples as ENVELOPE frames, paced at the scenario's
+sample rate against the monotonic clock; TRUTH for every ``truth_every``-th frame (CAN FD); obeys
+CONTROL (START, STOP, CONFIGURE, RESET).
+
+Frame j carries samples 2j and 2j+1 and is due when its second sample has been taken:
+t_start + (2j + 1) / sample_rate. The pacing error of a frame is how late it left against that
+schedule (measured after the send returns). Samples come from :func:`hil.core.resolver.sample` in
+blocks, as ADC codes: the ENVELOPE frame carries 12-bit codes, so the scenario's ADC must be on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+from hil import wire
+from hil.core.resolver import sample
+from hil.errors import UsageError
+from hil.live.node import Node
+from hil.live.stats import Samples
+
+log = logging.getLogger(__name__)
+
+BLOCK_SAMPLES = 512  # samples generated at a time (~0.2 ms of work at 10 kHz: less than a frame period)
+MAX_BURST_FRAMES = 64  # frames sent per update when catching up after a stall
+
+
+def check_wire_adc(scn) -> None:
+    """The ENVELOPE contract: 12-bit codes, 3 V full scale, raw 2048 = 0 V."""
+    adc = scn.resolver.adc
+    if not adc.enabled:
+        raise UsageError("resolver.adc.enabled: expected true for the live bench (ENVELOPE carries 12-bit ADC codes), but got false")
+    if adc.bits != 12 or adc.full_scale_v != 3.0:
+        raise UsageError(f"resolver.adc: expected bits = 12, full_scale_v = 3.0 (the ENVELOPE contract), but got bits = {adc.bits}, full_scale_v = {adc.full_scale_v}")
+
+
+class SimulatorNode(Node):
+    node = "SIM"
+
+    def __init__(self, scn, truth_every: int = 10, autostart: bool = True, fd: bool = True, node: str = "SIM",
+                 exit_when_done: bool = True):
+        self.node = node
+        super().__init__(fd)
+        check_wire_adc(scn)
+        if truth_every < 0:
+            raise UsageError(f"truth_every: expected an integer >= 0 (0 = no TRUTH), but got {truth_every!r}")
+        self.scn = scn
+        self.truth_every = truth_every if fd else 0
+        self.autostart = autostart
+        self.exit_when_done = exit_when_done
+        self._env_id = wire.frame_id(wire.ENVELOPE)
+        self._truth_id = wire.frame_id(wire.TRUTH)
+        self._configure(scn.sample_rate_hz, scn.duration_s)
+        self.frames_sent = 0
+        self.truth_sent = 0
+        self.pacing = Samples()
+        self._pending: list[int] = []
+        self.t_start_ns: int | None = None
+        self.runs = 0
+
+    def _configure(self, rate_hz: float, duration_s: float) -> None:
+        if rate_hz != self.scn.sample_rate_hz or duration_s != self.scn.duration_s:
+            self.scn = dataclasses.replace(self.scn, sample_rate_hz=float(rate_hz), duration_s=float(duration_s))
+        self.rate_hz = float(rate_hz)
+        self.n_frames = self.scn.n_samples // wire.SAMPLES_PER_ENVELOPE if duration_s > 0 else None
+        self._block = None
+
+    def _start(self, now_ns: int) -> None:
+        self.state = "RUNNING"
+        self.t_start_ns = now_ns
+        self.next_frame = 0
+        self.frames_sent = 0
+        self.truth_sent = 0
+        self.pacing = Samples()
+        self._block = None
+        self.runs += 1
+        log.info("SIM: start, %s frames at %g Hz", self.n_frames, self.rate_hz)
+
+    def due_ns(self, j: int) -> int:
+        return self.t_start_ns + int(round((wire.SAMPLES_PER_ENVELOPE * j + 1) * 1e9 / self.rate_hz))
+
+    def on_control(self, command: str, v: dict, now_ns: int) -> None:
+        if command == "START" and self.state != "RUNNING":
+            self._start(now_ns)
+        elif command == "STOP" and self.state == "RUNNING":
+            self.state = "STOPPED"
+        elif command == "CONFIGURE":
+            if self.state == "RUNNING":
+                self.faults |= wire.FAULTS["CONFIG_ERROR"]
+                return
+            rate = float(v["CtlSampleRateHz"]) or self.rate_hz
+            dur = float(v["CtlDuration"])
+            self._configure(rate, dur if dur > 0 else 0.0)
+            if self.fd:
+                self.truth_every = self.truth_every if int(v["CtlFlags"]) & wire.CTL_FLAG_TRUTH else 0
+        elif command == "RESET":
+            self.state = "READY"
+            self.faults = 0
+            self.frames_sent = 0
+            self.pacing = Samples()
+
+    def _samples(self, j: int):
+        """The block of samples holding frame j's two samples."""
+        first = wire.SAMPLES_PER_ENVELOPE * j
+        b = self._block
+        if b is None or not (b.sample_index[0] <= first and first + 1 <= b.sample_index[-1]):
+            self._block = b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
+        return b, first - int(b.sample_index[0])
+
+    def update(self, now_ns: int, frames: list) -> list:
+        for f in frames:
+            if not self.handle_control(f, now_ns) and f.frame_id not in (self._env_id, self._truth_id):
+                pass  # everything else on the bus is someone else's business
+        if self.autostart and self.state == "READY" and self.runs == 0:
+            self._start(now_ns)
+        out = []
+        if self.state == "RUNNING":
+            sent = 0
+            while sent < MAX_BURST_FRAMES and (self.n_frames is None or self.next_frame < self.n_frames):
+                due = self.due_ns(self.next_frame)
+                if due > now_ns:
+                    break
+                j = self.next_frame
+                b, i = self._samples(j)
+                out.append((self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False))
+                if self.truth_every and j % self.truth_every == 0:
+                    out.append((self._truth_id, wire.truth_payload(2 * j, b.theta_rad[i:i + 2], b.omega_rad_s[i:i + 2]), True))
+                    self.truth_sent += 1
+                self._pending.append(due)
+                self.next_frame += 1
+                sent += 1
+            if self.n_frames is not None and self.next_frame >= self.n_frames and sent == 0:
+                self.state = "STOPPED"
+        out += self.housekeeping(now_ns)
+        if self.state == "STOPPED" and self.exit_when_done:
+            self.finished = True
+        return out
+
+    def after_send(self, now_ns: int, wall_ns: int) -> None:
+        for due in self._pending:
+            late = now_ns - due
+            self.pacing.add(late)
+            if late > 1e9 / self.rate_hz * wire.SAMPLES_PER_ENVELOPE:
+                self.faults |= wire.FAULTS["PACING_OVERRUN"]
+        self.frames_sent += len(self._pending)
+        self._pending = []
+
+    def next_wakeup_ns(self) -> int:
+        t = self.next_status_ns if self.next_status_ns is not None else 0
+        if self.state == "RUNNING" and (self.n_frames is None or self.next_frame < self.n_frames):
+            t = min(t, self.due_ns(self.next_frame))
+        elif self.state == "RUNNING":
+            t = 0  # finish now
+        return t
+
+    def status_values(self) -> dict:
+        p50, p99 = self.pacing.percentiles_s((50, 99), recent_only=True)
+        return {"StFramesSent": self.frames_sent, "StSampleRateHz": self.rate_hz,
+                "StFramesReceived": self.control_frames, "StUnknownFrames": self.unknown_frames,
+                "StPacingErrP50": max(p50, 0.0), "StPacingErrP99": max(p99, 0.0),
+                "StPacingErrMax": max(self.pacing.max_s(recent_only=True), 0.0)}
+
+    def report(self) -> dict:
+        return {"node": self.node, "state": self.state, "sample_rate_hz": self.rate_hz, "frames_sent": self.frames_sent,
+                "frames_expected": self.n_frames, "truth_sent": self.truth_sent, "faults": self.faults,
+                "pacing_error": self.pacing.summary()}

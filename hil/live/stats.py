@@ -1,0 +1,39 @@
+"""Small running statistics for the nodes: integer-ns samples, percentiles on demand."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Samples:
+    """A growing int64 array of durations in ns, with a bounded recent window for status frames."""
+
+    def __init__(self, capacity: int = 1 << 16, recent: int = 8192):
+        self._a = np.empty(capacity, dtype=np.int64)
+        self.n = 0
+        self.recent = recent
+
+    def add(self, value_ns: int) -> None:
+        if self.n == self._a.size:
+            self._a = np.concatenate([self._a, np.empty(self._a.size, dtype=np.int64)])
+        self._a[self.n] = value_ns
+        self.n += 1
+
+    @property
+    def values(self) -> np.ndarray:
+        return self._a[:self.n]
+
+    def percentiles_s(self, qs=(50, 99, 99.9), recent_only: bool = False) -> list[float]:
+        v = self.values[-self.recent:] if recent_only else self.values
+        if v.size == 0:
+            return [0.0 for _ in qs]
+        return [float(x) * 1e-9 for x in np.percentile(v, qs)]
+
+    def max_s(self, recent_only: bool = False) -> float:
+        v = self.values[-self.recent:] if recent_only else self.values
+        return float(v.max()) * 1e-9 if v.size else 0.0
+
+    def summary(self) -> dict:
+        p50, p99, p999 = self.percentiles_s()
+        return {"count": self.n, "p50_s": p50, "p99_s": p99, "p999_s": p999, "max_s": self.max_s(),
+                "mean_s": float(self.values.mean()) * 1e-9 if self.n else 0.0}
