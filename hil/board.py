@@ -1,0 +1,231 @@
+"""The stand-in board: the board firmware (firmware_stub/, compiled for this machine) on a bus.
+
+It behaves like the TMS320F28335 on the bench's bus: it waits READY, obeys CONTROL, sends
+HEARTBEAT_BOARD and the STATUS_BOARD pages at 10 Hz and, while running, streams ENVELOPE frames
+packed by the generated C. The ADC codes it "converts" come from a scenario's resolver model
+(hil.core.resolver), sampled at the configured rate. Optionally it runs the on-board float32
+tracking loop and publishes its estimates as ESTIMATE_k (slot k), so the bench can compare the
+board's float32 against the host's float64.
+
+Deliberate faults (:class:`BoardFaults`) make it a broken board, to show that the conformance suite
+catches each kind of breakage. They act outside the firmware (on the sample timer and on the
+frames it sent), as a faulty board or a faulty driver would.
+
+Time is passed in (:meth:`StandInBoard.step` takes ``now_ns``), so the same code runs live
+(:meth:`StandInBoard.run`) and in tests with a simulated clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hil import wire
+from hil.board_firmware import BoardFirmware
+from hil.core.demodulators import AtanConfig
+from hil.core.resolver import sample
+from hil.errors import UsageError, expect
+from hil.firmware_loop import coefficients
+from hil.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+#: at most this much sampling is caught up in one step after a stall (the rest is caught up later)
+MAX_CATCH_UP_S = 0.05
+
+
+@dataclass(frozen=True)
+class BoardFaults:
+    """Ways to break the contract on purpose (all off by default).
+
+    rate_factor: the sample timer runs at configured rate x factor (wrong rate).
+    skip_every:  every Nth ENVELOPE frame is dropped after packing (counter gaps); 0 = off.
+    envelope_dlc: ENVELOPE frames are sent truncated/padded to this DLC (bad DLC); None = off.
+    ignore_stop: STOP frames never reach the firmware (control not obeyed).
+    """
+
+    rate_factor: float = 1.0
+    skip_every: int = 0
+    envelope_dlc: int | None = None
+    ignore_stop: bool = False
+
+    def __post_init__(self):
+        expect(isinstance(self.rate_factor, (int, float)) and math.isfinite(self.rate_factor) and self.rate_factor > 0,
+               "rate_factor", self.rate_factor, "a factor > 0")
+        expect(isinstance(self.skip_every, int) and self.skip_every >= 0, "skip_every", self.skip_every, "an integer >= 0")
+        expect(self.envelope_dlc is None or (isinstance(self.envelope_dlc, int) and 0 <= self.envelope_dlc <= 8),
+               "envelope_dlc", self.envelope_dlc, "a classic CAN DLC 0..8")
+
+    @property
+    def any(self) -> bool:
+        return self != BoardFaults()
+
+
+@dataclass
+class BoardCounters:
+    frames_out: int = 0
+    envelopes_out: int = 0
+    estimates_out: int = 0
+    frames_in: int = 0
+    samples: int = 0
+    runs: int = 0
+    send_errors: int = 0
+    dropped_by_fault: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class StandInBoard:
+    """The firmware plus a resolver model and a clock. One per process (the firmware's HAL is global)."""
+
+    def __init__(self, scenario: Scenario, demodulator: str | None = None, estimate_slot: int | None = None,
+                 faults: BoardFaults = BoardFaults()):
+        self.scenario = scenario
+        self.faults = faults
+        adc = scenario.resolver.adc
+        # the board always converts: use the scenario's ADC model, enabled
+        self.resolver = dataclasses.replace(scenario.resolver, adc=dataclasses.replace(adc, enabled=True))
+        expect(adc.bits == 12 and adc.full_scale_v == 3.0, "resolver.adc", (adc.bits, adc.full_scale_v),
+               "the board's 12-bit +-3 V ADC (bits = 12, full_scale_v = 3.0), as ENVELOPE carries it")
+        self.demodulator = demodulator
+        self.loop_config = None
+        if demodulator is not None:
+            if demodulator not in scenario.demodulators:
+                raise UsageError(f"--demodulator: expected one of {', '.join(scenario.demodulators)}, but got {demodulator!r}")
+            cfg = scenario.demodulators[demodulator]
+            if isinstance(cfg, AtanConfig) or getattr(cfg, "order", 3) != 3:
+                raise UsageError(f"--demodulator {demodulator}: expected a type2 or order-3 type3 loop (the board's float32 loops), but got {cfg.kind}")
+            self.loop_config = cfg
+        expect(estimate_slot is None or (isinstance(estimate_slot, int) and 0 <= estimate_slot < wire.MAX_ESTIMATE_SLOTS),
+               "--estimate-slot", estimate_slot, f"a slot 0..{wire.MAX_ESTIMATE_SLOTS - 1}")
+        expect(estimate_slot is None or demodulator is not None, "--estimate-slot", estimate_slot, "--demodulator as well")
+        self.estimate_slot = estimate_slot
+        self.fw = BoardFirmware()
+        self.counters = BoardCounters()
+        self._t0_ns: int | None = None
+        self._sampling = False
+        self._run_start_ns = 0
+        self._run_rate_hz = 0
+        self._loop_rate_hz = 0
+        self._envelope_index = 0  # ENVELOPE frames the firmware sent in this process (for skip_every)
+        self._first_estimate = True
+        self._envelope_id = wire.frame_id("ENVELOPE")
+        self._control_id = wire.frame_id("CONTROL")
+
+    def close(self) -> None:
+        self.fw.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- one step of the board's life --------------------------------------------------------------
+    def receive(self, frame_id: int, data: bytes) -> None:
+        """A frame from the bus (classic CAN only reaches the eCAN)."""
+        self.counters.frames_in += 1
+        if self.faults.ignore_stop and frame_id == self._control_id and len(data) == 8 and data[0] == wire.COMMANDS["STOP"]:
+            return
+        self.fw.receive(frame_id, data)
+
+    def autostart(self) -> None:
+        """Apply a START as if the bench had sent one (``hil board --autostart``)."""
+        self.fw.receive(self._control_id, wire.control_payload("START", "BOARD", seq=0))
+
+    def step(self, now_ns: int) -> list[tuple[int, bytes, bool]]:
+        """Advance the board to ``now_ns`` (monotonic ns): returns the frames to send (id, data, fd)."""
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+        self.fw.set_time_us((now_ns - self._t0_ns) // 1000)
+        self.fw.poll()
+        estimates = self._sample(now_ns)
+        out = []
+        for fid, data in self.fw.sent():
+            if fid == self._envelope_id:
+                self._envelope_index += 1
+                f = self.faults
+                if f.skip_every and self._envelope_index % f.skip_every == 0:
+                    self.counters.dropped_by_fault += 1
+                    continue
+                if f.envelope_dlc is not None:
+                    data = (data + bytes(8))[: f.envelope_dlc]
+                self.counters.envelopes_out += 1
+            out.append((fid, data, False))
+        out += estimates
+        self.counters.frames_out += len(out)
+        return out
+
+    def _sample(self, now_ns: int) -> list[tuple[int, bytes, bool]]:
+        if not self.fw.sampling:
+            self._sampling = False
+            return []
+        if not self._sampling:  # a run has just started: sample 0 is taken now
+            self._sampling = True
+            self._run_start_ns = now_ns
+            self._run_rate_hz = self.fw.sample_rate_hz
+            self._done = 0
+            self._first_estimate = True
+            self.counters.runs += 1
+            if self.loop_config is not None and self._loop_rate_hz != self._run_rate_hz:
+                # the board's coefficients are for one rate: the host discretises again (a real board
+                # would carry a table per rate, generated by `hil firmware coefficients`)
+                self.fw.set_loop(coefficients(self.loop_config, self._run_rate_hz))
+                self._loop_rate_hz = self._run_rate_hz
+        timer_hz = self._run_rate_hz * self.faults.rate_factor
+        due = int((now_ns - self._run_start_ns) * timer_hz // 1_000_000_000) + 1 - self._done
+        due = min(due, max(2, int(MAX_CATCH_UP_S * timer_hz)))
+        due -= due % 2  # whole frames, so each step's estimates pair up with its frames
+        if due <= 0:
+            return []
+        s = sample(self.resolver, self.scenario.trajectory, self._done, due, float(self._run_rate_hz))
+        n, th, om = self.fw.run_samples(s.code_s, s.code_c)
+        first = self._done
+        self._done += n
+        self.counters.samples += n
+        if self.estimate_slot is None or n < 2:
+            return []
+        name = wire.estimate_name(self.estimate_slot)
+        fid = wire.frame_id(name)
+        out = []
+        for j in range(0, n - 1, 2):
+            status = wire.EST_FLAGS["VALID"]
+            if self._first_estimate:
+                status |= wire.EST_FLAGS["REINIT"]
+                self._first_estimate = False
+            codes = np.concatenate([s.code_s[j:j + 2], s.code_c[j:j + 2]])
+            if np.any(codes == 0) or np.any(codes == 4095):
+                status |= wire.EST_FLAGS["ADC_CLIP"]
+            out.append((fid, wire.estimate_payload(first + j, status, th[j:j + 2].astype(float), om[j:j + 2].astype(float)), True))
+        self.counters.estimates_out += len(out)
+        return out
+
+    # --- live ------------------------------------------------------------------------------------
+    def run(self, bus, stop=None, duration_s: float | None = None, autostart: bool = False, poll_s: float = 0.0005) -> BoardCounters:
+        """Serve ``bus`` (a :class:`hil.can_bus.Bus`) until ``stop`` is set, ``duration_s`` passes or Ctrl-C."""
+        start = time.monotonic_ns()
+        end = None if duration_s is None else start + int(duration_s * 1e9)
+        if autostart:
+            self.autostart()
+        try:
+            while not (stop is not None and stop.is_set()) and (end is None or time.monotonic_ns() < end):
+                for f in bus.drain(poll_s):
+                    if not (f.fd or f.error or f.remote or f.extended):
+                        self.receive(f.frame_id, f.data)
+                for fid, data, fd in self.step(time.monotonic_ns()):
+                    if not bus.send(fid, data, fd):
+                        self.counters.send_errors += 1
+        except KeyboardInterrupt:
+            log.info("board: interrupted")
+        return self.counters
+
+    def summary(self) -> dict:
+        c = self.counters
+        return {"frames_out": c.frames_out, "envelopes_out": c.envelopes_out, "estimates_out": c.estimates_out,
+                "frames_in": c.frames_in, "samples": c.samples, "runs": c.runs, "send_errors": c.send_errors,
+                "dropped_by_fault": c.dropped_by_fault, "faults": dataclasses.asdict(self.faults),
+                "demodulator": self.demodulator, "estimate_slot": self.estimate_slot, "scenario": self.scenario.name}

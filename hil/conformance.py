@@ -1,0 +1,432 @@
+"""The conformance suite: does the board on the bus honour the wire contract?
+
+It runs against whatever node sends ENVELOPE (the board, the stand-in board, or the simulator)
+through :mod:`hil.can_bus`, drives it with CONTROL and checks, each with a pass/fail and a reason:
+
+  heartbeat          HEARTBEAT_<node> present, at its DBC cycle time, HbCounter +1 each beat
+  dbc_decode         every frame seen is in the DBC, has the DBC's length and decodes
+  control_start      START starts a run at sample 0 (state RUNNING, HbCtlSeq echoed)
+  counter            EnvCounter advances by 2 per frame: monotonic, no gaps, no repeats
+  sample_rate        samples per second (counter against time) within tolerance of the configured rate
+  control_stop       STOP stops the stream (nothing after a grace time) and the state says STOPPED
+  control_configure  a CONFIGURE to another rate takes effect (measured rate and StSampleRateHz)
+  recovery           after the suite drops off the bus and comes back, heartbeat and stream are
+                     back, the counter went on at the configured rate (no reboot, no stall) and
+                     STOP is still obeyed
+
+The suite owns the sequence: RESET, CONFIGURE, START, measure, STOP, CONFIGURE at another rate,
+START, measure, drop off the bus, come back, STOP, then RESET and CONFIGURE back to the first rate.
+Times are wall-clock integer ns (the bus's receive timestamps).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from hil import wire
+from hil.errors import expect
+
+log = logging.getLogger(__name__)
+
+COUNTER_MOD = 1 << 16
+SAMPLES_PER_FRAME = wire.SAMPLES_PER_ENVELOPE
+
+
+@dataclass(frozen=True)
+class ConformanceOptions:
+    node: str = "BOARD"
+    sample_rate_hz: float = 10_000.0
+    changed_rate_hz: float | None = None  # default: half the sample rate
+    rate_tolerance: float = 0.02  # relative
+    measure_s: float = 1.5
+    interruption_s: float = 0.5
+    response_s: float = 0.5  # how long a node may take to act on a CONTROL frame
+    stop_grace_s: float = 0.1  # ENVELOPE frames already queued when STOP arrives
+    heartbeat_tolerance: float = 0.25  # relative, on the mean period; the longest gap may be 2.5 periods
+
+    def __post_init__(self):
+        expect(self.node in wire.NODE_IDS, "--node", self.node, f"one of {', '.join(wire.NODE_IDS)}")
+        expect(self.sample_rate_hz > 0, "--sample-rate-hz", self.sample_rate_hz, "a rate > 0 Hz")
+        expect(0 < self.rate_tolerance < 1, "--rate-tolerance", self.rate_tolerance, "a fraction between 0 and 1")
+        expect(self.measure_s >= 0.3, "--measure-s", self.measure_s, "at least 0.3 s (three heartbeats)")
+        expect(self.interruption_s >= 0, "--interruption-s", self.interruption_s, "a duration >= 0 s")
+
+    @property
+    def second_rate_hz(self) -> float:
+        return self.changed_rate_hz if self.changed_rate_hz else self.sample_rate_hz / 2
+
+
+@dataclass
+class Check:
+    name: str
+    passed: bool | None = None  # None: not reached
+    reason: str = "not run"
+    details: dict = field(default_factory=dict)
+
+    def ok(self, reason: str, **details) -> None:
+        if self.passed is None:
+            self.passed, self.reason = True, reason
+        elif self.passed:  # several passing parts: keep them all
+            self.reason += "; " + reason
+        self.details.update(details)
+
+    def fail(self, reason: str, **details) -> None:
+        if self.passed is not False:
+            self.passed, self.reason = False, reason
+        self.details.update(details)
+
+
+CHECKS = ("heartbeat", "dbc_decode", "control_start", "counter", "sample_rate", "control_stop", "control_configure", "recovery")
+
+
+@dataclass
+class Report:
+    options: ConformanceOptions
+    checks: dict  # name -> Check
+    frames_seen: int = 0
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks.values())
+
+    def as_dict(self) -> dict:
+        return {"passed": self.passed, "options": asdict(self.options), "frames_seen": self.frames_seen,
+                "checks": [asdict(c) for c in self.checks.values()]}
+
+
+def unwrap_counters(counters) -> np.ndarray:
+    """16-bit counters to a running sample index (each step taken as the shortest forward/back move)."""
+    c = np.asarray(counters, dtype=np.int64)
+    if c.size == 0:
+        return c
+    d = np.diff(c) % COUNTER_MOD
+    d = np.where(d >= COUNTER_MOD // 2, d - COUNTER_MOD, d)
+    return np.concatenate([[c[0]], c[0] + np.cumsum(d)])
+
+
+def fit_rate_hz(t_ns, index) -> float:
+    """Samples per second: least-squares slope of sample index against receive time."""
+    t = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) / 1e9
+    k = np.asarray(index, dtype=float)
+    return float(np.polyfit(t, k, 1)[0])
+
+
+class _Listener:
+    """Receives everything, remembers it, and answers the suite's questions about it."""
+
+    def __init__(self, open_bus, node: str):
+        self.open_bus = open_bus
+        self.bus = open_bus()
+        self.frames = []  # every frame received, in order
+        self.node = node
+        self.hb_id = wire.frame_id(wire.heartbeat_name(node))
+        self.st_id = wire.frame_id(wire.status_name(node))
+        self.env_id = wire.frame_id(wire.ENVELOPE)
+        self.gaps = []  # (from_ns, to_ns) when the suite was off the bus
+
+    def pump(self, duration_s: float) -> list:
+        """Receive for ``duration_s``; the frames received."""
+        end = time.monotonic() + duration_s
+        got = []
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            got += self.bus.drain(min(left, 0.01), max_frames=4096)
+        self.frames += got
+        return got
+
+    def wait_for(self, predicate, timeout_s: float):
+        """Receive until a frame satisfies ``predicate`` (that frame) or ``timeout_s`` passes (None)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            got = self.bus.drain(0.01, max_frames=4096)
+            self.frames += got
+            for f in got:
+                if predicate(f):
+                    return f
+        return None
+
+    def heartbeat(self, f):
+        if f.frame_id != self.hb_id or len(f.data) != wire.message(wire.heartbeat_name(self.node)).length:
+            return None
+        return wire.decode(f.frame_id, f.data)[1]
+
+    def send_control(self, command: str, seq: int, **kw) -> int:
+        t = time.time_ns()
+        self.bus.send(wire.frame_id(wire.CONTROL), wire.control_payload(command, self.node, seq=seq, **kw))
+        return t
+
+    def reopen(self, off_s: float) -> None:
+        t0 = time.time_ns()
+        self.bus.close()
+        time.sleep(off_s)
+        self.bus = self.open_bus()
+        self.gaps.append((t0, time.time_ns()))
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+def _envelopes(frames, env_id):
+    out = []
+    for f in frames:
+        if f.frame_id == env_id and not f.fd and len(f.data) >= 2:
+            out.append((f.t_ns, wire.decode(env_id, f.data, scaling=False)[1]["EnvCounter"]))
+    return out
+
+
+def _check_counter(check: Check, env, label: str) -> None:
+    counters = [c for _, c in env]
+    if len(counters) < 2:
+        check.fail(f"{label}: expected a stream of ENVELOPE frames, but got {len(counters)}")
+        return
+    steps = (np.diff(np.asarray(counters, dtype=np.int64)) % COUNTER_MOD)
+    bad = np.flatnonzero(steps != SAMPLES_PER_FRAME)
+    if bad.size:
+        i = int(bad[0])
+        step = int(steps[i])
+        if step == 0:
+            what = "repeated"
+        elif step >= COUNTER_MOD // 2:
+            what = f"went back by {COUNTER_MOD - step}"
+        else:
+            what = f"jumped by {step} ({step - SAMPLES_PER_FRAME} samples missing)"
+        check.fail(f"{label}: EnvCounter {what} from {counters[i]} to {counters[i + 1]} "
+                   f"(expected +{SAMPLES_PER_FRAME} per frame); {bad.size} bad steps in {len(counters)} frames",
+                   bad_steps=int(bad.size))
+        return
+    check.ok(f"{label}: {len(counters)} frames, EnvCounter +{SAMPLES_PER_FRAME} each, no gaps")
+
+
+def _check_rate(check: Check, env, want_hz: float, tol: float, label: str) -> float | None:
+    if len(env) < 10:
+        check.fail(f"{label}: expected ENVELOPE frames to measure the rate, but got {len(env)}")
+        return None
+    t = [t for t, _ in env]
+    k = unwrap_counters([c for _, c in env])
+    got = fit_rate_hz(t, k)
+    err = got / want_hz - 1.0
+    d = {f"{label}_measured_hz": got, f"{label}_configured_hz": want_hz}
+    if abs(err) > tol:
+        check.fail(f"{label}: measured {got:.1f} samples/s against a configured {want_hz:g} Hz "
+                   f"({100 * err:+.1f} %, tolerance {100 * tol:g} %)", **d)
+    else:
+        check.ok(f"{label}: measured {got:.1f} samples/s, configured {want_hz:g} Hz ({100 * err:+.2f} %)", **d)
+    return got
+
+
+def _check_heartbeat(check: Check, lis: _Listener, period_s: float, tol: float) -> None:
+    beats = [(f.t_ns, lis.heartbeat(f)) for f in lis.frames if lis.heartbeat(f) is not None]
+    if len(beats) < 3:
+        check.fail(f"{wire.heartbeat_name(lis.node)}: expected a heartbeat every {period_s:g} s, but got {len(beats)} in the whole run")
+        return
+    t = np.array([b[0] for b in beats], dtype=np.int64)
+    dt = np.diff(t) / 1e9
+    # intervals spanning a time the suite was off the bus say nothing about the node
+    keep = np.array([not any(t[i] <= b and t[i + 1] >= a for a, b in lis.gaps) for i in range(dt.size)], dtype=bool)
+    dt, cnt = dt[keep], [b[1]["HbCounter"] for b in beats]
+    steps = [((cnt[i + 1] - cnt[i]) % 256) for i in range(len(cnt) - 1)]
+    steps = [s for s, k in zip(steps, keep) if k]
+    mean = float(np.mean(dt)) if dt.size else float("nan")
+    d = {"heartbeats": len(beats), "mean_period_s": mean, "max_gap_s": float(np.max(dt)) if dt.size else None}
+    if not dt.size:
+        check.fail("heartbeat: expected beats outside the interruption, but got none", **d)
+    elif abs(mean / period_s - 1) > tol:
+        check.fail(f"heartbeat: mean period {1e3 * mean:.1f} ms, expected {1e3 * period_s:g} ms +- {100 * tol:g} %", **d)
+    elif np.max(dt) > 2.5 * period_s:
+        check.fail(f"heartbeat: a gap of {1e3 * np.max(dt):.0f} ms between beats (period {1e3 * period_s:g} ms)", **d)
+    elif any(s != 1 for s in steps):
+        bad = next(s for s in steps if s != 1)
+        check.fail(f"heartbeat: HbCounter advanced by {bad} between consecutive beats, expected 1", **d)
+    else:
+        check.ok(f"heartbeat: {len(beats)} beats, mean period {1e3 * mean:.1f} ms (expected {1e3 * period_s:g} ms)", **d)
+
+
+def _check_decode(check: Check, frames) -> None:
+    bad_len, unknown, undecodable, n = {}, {}, {}, 0
+    for f in frames:
+        if f.error or f.remote:
+            continue
+        n += 1
+        m = wire.lookup(f.frame_id)
+        if m is None:
+            unknown[f.frame_id] = unknown.get(f.frame_id, 0) + 1
+            continue
+        if len(f.data) != m.length:
+            bad_len.setdefault(m.name, (len(f.data), m.length, 0))
+            a, b, c = bad_len[m.name]
+            bad_len[m.name] = (a, b, c + 1)
+            continue
+        try:
+            m.decode(bytes(f.data), decode_choices=False, scaling=False)
+        except Exception as e:  # cantools raises several types; any of them means "does not decode"
+            undecodable[m.name] = str(e)
+    if bad_len:
+        name, (got, want, count) = next(iter(bad_len.items()))
+        check.fail(f"dbc_decode: {count} {name} frames with DLC {got}, expected {want} (the DBC's length)",
+                   bad_length={k: v[2] for k, v in bad_len.items()})
+    elif unknown:
+        fid, count = next(iter(unknown.items()))
+        check.fail(f"dbc_decode: {count} frames with id 0x{fid:03x}, which is not in the DBC", unknown_ids=[hex(i) for i in unknown])
+    elif undecodable:
+        name, e = next(iter(undecodable.items()))
+        check.fail(f"dbc_decode: a {name} frame does not decode by the DBC: {e}")
+    else:
+        check.ok(f"dbc_decode: all {n} frames are in the DBC, with its lengths, and decode", frames=n)
+
+
+def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
+    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.can_bus.Bus` (called again to come
+    back after the interruption)."""
+    o = options
+    checks = {name: Check(name) for name in CHECKS}
+    lis = _Listener(open_bus, o.node)
+    hb_period_s = (wire.message(wire.heartbeat_name(o.node)).cycle_time or 100) / 1e3
+    seq = [100]
+
+    def nseq() -> int:
+        seq[0] = (seq[0] + 1) & 0xFF
+        return seq[0]
+
+    def state_is(name: str, s: int | None = None):
+        def pred(f):
+            hb = lis.heartbeat(f)
+            return hb is not None and hb["HbState"] == wire.STATES[name] and (s is None or hb["HbCtlSeq"] == s)
+        return pred
+
+    def envelopes_since(t_ns: int):
+        return _envelopes([f for f in lis.frames if f.t_ns >= t_ns], lis.env_id)
+
+    try:
+        # --- reset to a known state -----------------------------------------------------------
+        if lis.wait_for(lambda f: lis.heartbeat(f) is not None, 3 * hb_period_s + o.response_s) is None:
+            checks["heartbeat"].fail(f"heartbeat: expected {wire.heartbeat_name(o.node)} within {3 * hb_period_s + o.response_s:g} s, but got none")
+        s = nseq()
+        lis.send_control("RESET", s)
+        ready = lis.wait_for(state_is("READY", s), o.response_s + hb_period_s)
+        s = nseq()
+        lis.send_control("CONFIGURE", s, sample_rate_hz=o.sample_rate_hz)
+        lis.wait_for(lambda f: False, 2 * hb_period_s)  # let the configuration land
+
+        # --- START: a run at sample 0, counter and rate ----------------------------------------
+        st = checks["control_start"]
+        s = nseq()
+        t_start = lis.send_control("START", s)
+        first = lis.wait_for(lambda f: f.frame_id == lis.env_id and not f.fd, o.response_s)
+        running = lis.wait_for(state_is("RUNNING", s), o.response_s + 2 * hb_period_s)
+        if ready is None:
+            st.fail(f"control_start: expected the node READY after RESET (HbCtlSeq echoing it), but it never said so")
+        if first is None:
+            st.fail(f"control_start: expected ENVELOPE frames within {o.response_s:g} s of START, but got none")
+        else:
+            c0 = wire.decode(lis.env_id, first.data, scaling=False)[1]["EnvCounter"] if len(first.data) >= 2 else None
+            if c0 != 0:
+                st.fail(f"control_start: expected the first ENVELOPE of a run to carry EnvCounter 0, but got {c0}")
+        if running is None:
+            st.fail("control_start: expected HbState RUNNING with HbCtlSeq echoing the START, but the heartbeat never said so")
+        st.ok(f"control_start: streaming {((first.t_ns if first else t_start) - t_start) / 1e6:.1f} ms after START, from sample 0, state RUNNING")
+        t_measure = time.time_ns()
+        lis.pump(o.measure_s)
+        env = _envelopes([f for f in lis.frames if f.t_ns >= t_start], lis.env_id)
+        _check_counter(checks["counter"], env, "first run")
+        _check_rate(checks["sample_rate"], [e for e in env if e[0] >= t_measure], o.sample_rate_hz, o.rate_tolerance, "first_run")
+
+        # --- STOP -----------------------------------------------------------------------------
+        sp = checks["control_stop"]
+        s = nseq()
+        t_stop = lis.send_control("STOP", s)
+        stopped = lis.wait_for(state_is("STOPPED", s), o.response_s + 2 * hb_period_s)
+        lis.pump(max(0.0, o.response_s - (time.time_ns() - t_stop) / 1e9))
+        late = [e for e in envelopes_since(t_stop + int(o.stop_grace_s * 1e9))]
+        if late:
+            sp.fail(f"control_stop: {len(late)} ENVELOPE frames arrived more than {o.stop_grace_s:g} s after STOP")
+        if stopped is None:
+            sp.fail("control_stop: expected HbState STOPPED with HbCtlSeq echoing the STOP, but the heartbeat never said so")
+        sp.ok(f"control_stop: no ENVELOPE later than {o.stop_grace_s:g} s after STOP, state STOPPED")
+
+        # --- CONFIGURE another rate, START ------------------------------------------------------
+        cf = checks["control_configure"]
+        r2 = o.second_rate_hz
+        s = nseq()
+        lis.send_control("CONFIGURE", s, sample_rate_hz=r2)
+        configured = lis.wait_for(lambda f: (lis.heartbeat(f) or {}).get("HbCtlSeq") == s, o.response_s + 2 * hb_period_s)
+        if configured is None:
+            cf.fail(f"control_configure: expected HbCtlSeq to echo the CONFIGURE ({s}), but it never did")
+        s = nseq()
+        t_start2 = lis.send_control("START", s)
+        lis.wait_for(state_is("RUNNING", s), o.response_s + 2 * hb_period_s)
+        t_measure2 = time.time_ns()
+        lis.pump(o.measure_s)
+        env2 = envelopes_since(t_start2)
+        _check_counter(checks["counter"], env2, "second run")
+        got2 = _check_rate(cf, [e for e in env2 if e[0] >= t_measure2], r2, o.rate_tolerance, "second_run")
+        pages = [wire.decode(f.frame_id, f.data)[1] for f in lis.frames if f.frame_id == lis.st_id and f.t_ns >= t_measure2
+                 and len(f.data) == 8]
+        rates = [p["StSampleRateHz"] for p in pages if p.get("StPage") == 0 and "StSampleRateHz" in p]
+        if not rates:
+            cf.fail(f"control_configure: expected {wire.status_name(o.node)} page 0 (StSampleRateHz), but got none")
+        elif rates[-1] != round(r2):
+            cf.fail(f"control_configure: {wire.status_name(o.node)} reports StSampleRateHz {rates[-1]:g}, expected {r2:g}")
+        if got2 is not None:
+            cf.ok(f"control_configure: the rate changed to {got2:.1f} samples/s (configured {r2:g} Hz), StSampleRateHz {rates[-1] if rates else '?'}")
+
+        # --- recovery after a bus interruption -------------------------------------------------
+        rc = checks["recovery"]
+        before = envelopes_since(t_start2)
+        uptime_before = [(f.t_ns, lis.heartbeat(f)["HbUptime"]) for f in lis.frames if lis.heartbeat(f) is not None][-1:]
+        lis.reopen(o.interruption_s)
+        t_back = time.time_ns()
+        hb_back = lis.wait_for(lambda f: lis.heartbeat(f) is not None, o.response_s + 2 * hb_period_s)
+        lis.pump(0.5)
+        after = [e for e in envelopes_since(t_back)]
+        if hb_back is None:
+            rc.fail(f"recovery: expected {wire.heartbeat_name(o.node)} again within {o.response_s + 2 * hb_period_s:g} s of coming back, but got none")
+        elif not after:
+            rc.fail("recovery: expected ENVELOPE frames again after the interruption, but got none")
+        elif not before:
+            rc.fail("recovery: no ENVELOPE frames before the interruption to compare with")
+        else:
+            hb = lis.heartbeat(hb_back)
+            k_before = unwrap_counters([c for _, c in before])[-1]
+            k_after = unwrap_counters([c for _, c in before] + [c for _, c in after])[len(before)]
+            dt_s = (after[0][0] - before[-1][0]) / 1e9
+            # against the rate measured just before (whether that rate is right is sample_rate's and
+            # control_configure's question): did the node keep sampling while the suite was away?
+            rate = got2 if got2 else r2
+            expected = dt_s * rate
+            slack = max(o.rate_tolerance * expected, 0.05 * rate)  # plus 50 ms of arrival jitter
+            d = {"off_s": dt_s, "samples_across": int(k_after - k_before), "samples_expected": expected}
+            up_ok = not uptime_before or hb["HbUptime"] >= uptime_before[0][1] + 0.8 * (hb_back.t_ns - uptime_before[0][0]) / 1e9 - 0.2
+            if hb["HbState"] != wire.STATES["RUNNING"]:
+                rc.fail(f"recovery: after the interruption the node says {wire.STATE_NAMES.get(hb['HbState'], hb['HbState'])}, expected RUNNING", **d)
+            elif not up_ok:
+                rc.fail(f"recovery: HbUptime went from {uptime_before[0][1]:g} s to {hb['HbUptime']:g} s across the interruption: the node restarted", **d)
+            elif abs((k_after - k_before) - expected) > slack:
+                rc.fail(f"recovery: the counter advanced {k_after - k_before} samples over {dt_s:.3f} s off the bus, expected "
+                        f"{expected:.0f} +- {slack:.0f} at the {rate:.0f} samples/s measured before (the node stalled or restarted its count)", **d)
+            else:
+                rc.ok(f"recovery: back after {dt_s:.2f} s, counter advanced {k_after - k_before} samples (expected {expected:.0f})", **d)
+        _check_counter(checks["counter"], after, "after the interruption")
+        s = nseq()
+        t_stop2 = lis.send_control("STOP", s)
+        stopped2 = lis.wait_for(state_is("STOPPED", s), o.response_s + 2 * hb_period_s)
+        lis.pump(max(0.0, o.response_s - (time.time_ns() - t_stop2) / 1e9))
+        late2 = envelopes_since(t_stop2 + int(o.stop_grace_s * 1e9))
+        if stopped2 is None or late2:
+            rc.fail(f"recovery: STOP after the interruption not obeyed ({len(late2)} ENVELOPE frames later than {o.stop_grace_s:g} s)")
+            checks["control_stop"].fail(f"control_stop: STOP after the interruption not obeyed ({len(late2)} late ENVELOPE frames)")
+
+        # --- leave the node as found: READY at the first rate ----------------------------------
+        lis.send_control("RESET", nseq())
+        lis.send_control("CONFIGURE", nseq(), sample_rate_hz=o.sample_rate_hz)
+        lis.pump(2 * hb_period_s)
+    finally:
+        lis.close()
+    _check_heartbeat(checks["heartbeat"], lis, hb_period_s, o.heartbeat_tolerance)
+    _check_decode(checks["dbc_decode"], lis.frames)
+    return Report(o, checks, len(lis.frames))
