@@ -78,9 +78,11 @@ def is_fd(name: str) -> bool:
     return bool(message(name).is_fd)
 
 
-def encode(name: str, values: dict, scaling: bool = True) -> bytes:
-    """Payload of message ``name`` (physical values; raw integers when ``scaling`` is False)."""
-    return bytes(message(name).encode(values, scaling=scaling, strict=True))
+def encode(name: str, values: dict, scaling: bool = True, strict: bool = True) -> bytes:
+    """Payload of message ``name`` (physical values; raw integers when ``scaling`` is False).
+    ``strict=False`` skips cantools' range checks: only for the hot paths below, whose raw values
+    are in range by construction (masked counters, codes 0..4095, wrapped or saturated int32)."""
+    return bytes(message(name).encode(values, scaling=scaling, strict=strict))
 
 
 @functools.cache
@@ -139,10 +141,17 @@ def velocity_raw(omega_rad_s) -> np.ndarray:
     return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
 
 
+def _code(c) -> int:
+    c = int(c)
+    if not 0 <= c <= 4095:
+        raise UsageError(f"ADC code: expected 0..4095, but got {c!r}")
+    return c
+
+
 def envelope_payload(counter: int, code_s, code_c) -> bytes:
     """ENVELOPE payload for the two samples starting at sample index ``counter`` (ADC codes)."""
-    return encode(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": int(code_s[0]), "Cos0": int(code_c[0]),
-                             "Sin1": int(code_s[1]), "Cos1": int(code_c[1])}, scaling=False)
+    return encode(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]),
+                             "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])}, scaling=False, strict=False)
 
 
 def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
@@ -151,18 +160,29 @@ def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
     return v["EnvCounter"], (v["Sin0"], v["Sin1"]), (v["Cos0"], v["Cos1"])
 
 
+def _angle1(theta: float) -> int:
+    """:func:`angle_raw` of one value, without numpy (hot path; same rounding: half to even)."""
+    r = round(float(theta) / angle_lsb_rad())
+    return ((r + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+
+
+def _vel1(omega: float) -> int:
+    r = round(float(omega) / velocity_lsb_rad_s())
+    return min(max(r, -(1 << 31)), (1 << 31) - 1)
+
+
 def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s) -> bytes:
     """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout)."""
-    p, v = angle_raw(theta_rad), velocity_raw(omega_rad_s)
-    return encode(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status),
-                                     "EstPosition0": int(p[0]), "EstVelocity0": int(v[0]),
-                                     "EstPosition1": int(p[1]), "EstVelocity1": int(v[1])}, scaling=False)
+    return encode(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status) & 0xFF,
+                                     "EstPosition0": _angle1(theta_rad[0]), "EstVelocity0": _vel1(omega_rad_s[0]),
+                                     "EstPosition1": _angle1(theta_rad[1]), "EstVelocity1": _vel1(omega_rad_s[1])},
+                  scaling=False, strict=False)
 
 
 def truth_payload(index: int, theta_rad, omega_rad_s) -> bytes:
-    p, v = angle_raw(theta_rad), velocity_raw(omega_rad_s)
-    return encode(TRUTH, {"TruthCounter": int(index) & 0xFFFFFFFF, "TruthTheta0": int(p[0]), "TruthOmega0": int(v[0]),
-                          "TruthTheta1": int(p[1]), "TruthOmega1": int(v[1])}, scaling=False)
+    return encode(TRUTH, {"TruthCounter": int(index) & 0xFFFFFFFF, "TruthTheta0": _angle1(theta_rad[0]),
+                          "TruthOmega0": _vel1(omega_rad_s[0]), "TruthTheta1": _angle1(theta_rad[1]),
+                          "TruthOmega1": _vel1(omega_rad_s[1])}, scaling=False, strict=False)
 
 
 def control_payload(command: str, target: str = "ALL", seq: int = 0, sample_rate_hz: float = 0.0,
@@ -307,3 +327,7 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
         add(heartbeat_name(node), status_hz, False, "classic, bench node")
         add(status_name(node), status_hz * n_pages, False, "classic, bench node")
     return rows
+
+
+def cantools_version() -> str:
+    return cantools.__version__

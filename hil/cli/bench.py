@@ -1,0 +1,104 @@
+"""``hil bench [SCENARIO]``: logger, demodulator and simulator on one bus, one run, then a
+Table-2-style comparison of the live run beside the offline result of the same samples.
+
+Without SocketCAN the nodes run in this process on python-can's virtual bus (said in one line);
+``-i udp_multicast`` runs them as processes across udp_multicast, allowed only inside a private
+network namespace; ``--netns`` creates one (root) and runs the bench inside it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from hil import can_bus
+from hil.cli.common import TABLE2_COLUMNS
+from hil.cli.live_common import add_scenario_argument, fmt_s
+from hil.live import bench, netns
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("bench", help="live bench run (sim + demod + log) compared with the offline result")
+    add_scenario_argument(p)
+    can_bus.add_bus_arguments(p, fd_default=True)
+    p.add_argument("--netns", action="store_true", help="run inside a new private network namespace on udp_multicast (root)")
+    p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame (default 10)")
+    p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
+    p.add_argument("--out-dir", default="recordings", help="where the recording goes (default recordings/)")
+    p.add_argument("--no-verify-wire", dest="verify_wire", action="store_false", help="skip checking the recorded ESTIMATE frames")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=run)
+
+
+def _reexec_in_netns(argv: list[str]) -> int:
+    rest = [a for a in argv if a != "--netns"]
+    if "-i" not in rest and "--interface" not in rest:
+        rest += ["-i", "udp_multicast"]
+    return subprocess.call(netns.netns_command([sys.executable, "-m", "hil", *rest]))
+
+
+def choose_bus(args):
+    """(bus config or None for in-process virtual, one-line note)."""
+    cfg = can_bus.config_from_args(args)
+    if cfg.interface == "virtual":
+        return None, ""
+    if cfg.interface == "udp_multicast":
+        netns.check_udp_multicast_allowed()
+        return cfg, ""
+    if cfg.interface == "socketcan":
+        ok, why = can_bus.socketcan_available(cfg.channel)
+        if not ok:
+            return None, f"SocketCAN unavailable ({why}): running the nodes in one process on python-can's virtual bus"
+    return cfg, ""
+
+
+def run(args) -> int:
+    if args.netns:
+        return _reexec_in_netns(sys.argv[1:])
+    cfg, note = choose_bus(args)
+    if note:
+        print(note, file=sys.stderr, flush=True)
+    opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
+                              truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire)
+    out = bench.run(opts)
+    out["bus_note"] = note
+    if args.json:
+        out.pop("reports", None)
+        print(json.dumps(out, indent=2, default=str))
+        return 0
+    print(render(out))
+    return 0
+
+
+def render(out: dict) -> str:
+    f, c = out["frames"], out["comparison"]
+    lines = [f"bench {out['scenario']}: {out['duration_s']:g} s at {out['sample_rate_hz']:g} Hz, {out['mode']} on "
+             f"{out['bus']['interface']}:{out['bus']['channel']}"]
+    if out["note"]:
+        lines.append(f"note: {out['note']}")
+    lines.append(f"frames: {f['sent']}/{f['expected']} ENVELOPE sent, {f['received']} received, {f['lost']} lost, "
+                 f"{f['duplicated']} duplicated, {f['out_of_order']} out of order; {f['estimates_sent']} ESTIMATE sent; "
+                 f"{f['recorded']} frames recorded")
+    lat, pac = out["latency"], out["pacing_error"]
+    lines.append(f"latency (ENVELOPE arrival -> ESTIMATE sent): p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
+                 f"p99.9 {fmt_s(lat['p999_s'])}, max {fmt_s(lat['max_s'])}")
+    lines.append(f"pacing error (sim): p50 {fmt_s(pac['p50_s'])}, p99 {fmt_s(pac['p99_s'])}, max {fmt_s(pac['max_s'])}")
+    lines.append("cpu: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in out["cpu_fraction"].items()) + f" of a core ({out['cpu_basis']})")
+    lines.append("")
+    head = f"{'demodulator':14}{'run':9}" + "".join(f"{label:>16}" for _, label in TABLE2_COLUMNS) + "  identical"
+    lines.append(head)
+    for name in out["slots"]:
+        for src, key in (("live", "live_metrics"), ("offline", "offline_metrics")):
+            m = c[key][name]
+            ident = ("yes" if c["bit_identical"][name] else "NO") if src == "live" else ""
+            lines.append(f"{name:14}{src:9}" + "".join(f"{m[k]:16.4g}" for k, _ in TABLE2_COLUMNS) + f"  {ident}")
+    lines.append("")
+    lines.append(f"live == offline: metrics {'equal' if c['metrics_equal'] else 'DIFFER'}; estimates bit-identical "
+                 f"({c['bit_identical_basis']}): {'all' if all(c['bit_identical'].values()) else 'NOT all'}")
+    if "wire" in c:
+        w = c["wire"]
+        lines.append(f"recorded ESTIMATE frames vs offline quantised by the DBC: {sum(w['frames'].values())} frames, "
+                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched")
+    lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
+    return "\n".join(lines)

@@ -1,0 +1,56 @@
+"""``hil demod [SCENARIO]``: run every demodulator of the scenario on each ENVELOPE frame as it
+arrives; ESTIMATE_k frames (with --fd); frames received/lost/duplicated/out of order and latency
+in STATUS frames and at exit (Ctrl-C / SIGTERM)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from hil import can_bus, scenario, wire
+from hil.cli.live_common import add_report_arguments, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
+from hil.live.demodulator import DemodulatorNode
+from hil.live.runner import run_node
+
+log = logging.getLogger(__name__)
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("demod", help="demodulators on the live ENVELOPE stream; ESTIMATE frames, loss and latency")
+    add_scenario_argument(p)
+    can_bus.add_bus_arguments(p)
+    p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--dump", metavar="PATH.npz", help="at exit, save received sample indices, ADC codes and the in-process estimates")
+    add_report_arguments(p)
+    p.set_defaults(func=run)
+
+
+def save_dump(path: str, node: DemodulatorNode) -> None:
+    arrays = node.store.arrays()
+    np.savez(path, slots=np.array(node.slots), **arrays)
+
+
+def run(args) -> int:
+    scn = scenario.load(args.scenario, args.overrides)
+    cfg = can_bus.config_from_args(args)
+    if not cfg.fd:
+        log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
+    node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd)
+    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)]) as bus:
+        report = run_node(node, bus, stop_after_s=args.duration)
+    held = hold_signals()
+    try:
+        if args.dump:
+            save_dump(args.dump, node)
+        report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes, "dump": args.dump})
+        lat = report["latency"]
+        human = (f"demod {scn.name} on {cfg.describe()}: {report['frames_received']} ENVELOPE frames received, "
+                 f"{report['frames_lost']} lost, {report['frames_duplicated']} duplicated, {report['frames_out_of_order']} out of order; "
+                 f"{report['estimates_sent']} ESTIMATE frames; latency p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
+                 f"p99.9 {fmt_s(lat['p999_s'])}; cpu {100 * report['cpu_fraction']:.1f}% of a core")
+        emit_report(args, report, human)
+    finally:
+        release_signals(held)
+    return 0

@@ -1,0 +1,51 @@
+"""Helpers shared by the live-bench commands (sim, demod, log, bench)."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+from hil import scenario
+from hil.cli.common import add_set_argument
+
+DEFAULT_SCENARIO = "bench-default"
+
+
+def add_scenario_argument(p, required: bool = False) -> None:
+    kw = {} if required else {"nargs": "?", "default": DEFAULT_SCENARIO}
+    p.add_argument("scenario", help=f"scenario TOML file or shipped name (default {DEFAULT_SCENARIO}; "
+                                    f"shipped: {', '.join(scenario.shipped())})", **kw)
+    add_set_argument(p)
+
+
+def add_report_arguments(p) -> None:
+    p.add_argument("--report", metavar="PATH", help="write the exit report as JSON to PATH")
+    p.add_argument("--json", action="store_true", help="print the exit report as JSON")
+
+
+def hold_signals():
+    """Ignore SIGINT/SIGTERM while writing results (a second Ctrl-C must not lose them)."""
+    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def release_signals(held) -> None:
+    for s, h in held.items():
+        signal.signal(s, h)
+
+
+def emit_report(args, report: dict, human: str) -> None:
+    if getattr(args, "report", None):
+        p = Path(args.report)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(p.suffix + ".part")
+        tmp.write_text(json.dumps(report, indent=2, default=str))
+        tmp.replace(p)
+    if args.json:
+        print(json.dumps(report, indent=2, default=str), flush=True)
+    else:
+        print(human, flush=True)
+
+
+def fmt_s(x: float) -> str:
+    return f"{x * 1e3:.3f} ms"

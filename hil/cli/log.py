@@ -1,0 +1,62 @@
+"""``hil log [-o FILE.mcap]``: record everything on the bus to MCAP until Ctrl-C / SIGTERM (or
+--duration): raw frames, decoded messages per DBC message, metadata, the DBC (and scenario) attached."""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+from hil import __version__, can_bus, mcap_io, scenario, wire
+from hil.cli.live_common import add_report_arguments, emit_report, hold_signals, release_signals
+from hil.live.logger import LoggerNode
+from hil.live.runner import run_node
+
+RECORDINGS = Path("recordings")
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("log", help="record everything on the bus to MCAP (Foxglove-ready)")
+    p.add_argument("-o", "--output", help="MCAP file (default recordings/UTC-TIME_SCENARIO.mcap)")
+    p.add_argument("--scenario", help="scenario this recording belongs to (metadata + attachment)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides (as for --scenario)")
+    can_bus.add_bus_arguments(p)
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    add_report_arguments(p)
+    p.set_defaults(func=run)
+
+
+def recording_name(scenario_name: str, t_ns: int | None = None) -> str:
+    t = time.gmtime((t_ns or time.time_ns()) / 1e9)
+    return time.strftime("%Y%m%dT%H%M%SZ", t) + f"_{scenario_name}.mcap"
+
+
+def recorder_for(path: Path, cfg, scn=None, slots=None) -> mcap_io.Recorder:
+    meta = {"hil": {"hil": __version__, "python": platform.python_version(), **can_bus.versions(), **mcap_io.versions(),
+                    "cantools": wire.cantools_version(), "bus": cfg.describe(), "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
+    att = {"hil.dbc": ("text/plain", wire.dbc_text())}
+    if scn is not None:
+        slots = slots or list(scn.demodulators)
+        meta["scenario"] = {"name": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s,
+                            "demodulator_slots": ",".join(f"{k}={n}" for k, n in enumerate(slots))}
+        att[f"{scn.name}.toml"] = ("application/toml", scn.source_text)
+    return mcap_io.Recorder(path, meta, att)
+
+
+def run(args) -> int:
+    cfg = can_bus.config_from_args(args)
+    scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
+    path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
+    with can_bus.open_bus(cfg) as bus:
+        with recorder_for(path, cfg, scn) as rec:
+            node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd)  # udp_multicast echoes own frames
+            report = run_node(node, bus, stop_after_s=args.duration)
+    held = hold_signals()
+    try:
+        report.update({"bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
+        human = (f"log on {cfg.describe()}: {report['frames_recorded']} frames to {path} "
+                 f"({report['unknown_frames']} not in the DBC); cpu {100 * report['cpu_fraction']:.1f}% of a core")
+        emit_report(args, report, human)
+    finally:
+        release_signals(held)
+    return 0

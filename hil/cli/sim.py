@@ -1,0 +1,40 @@
+"""``hil sim [SCENARIO]``: play a scenario's envelope samples as ENVELOPE frames at its sample
+rate (the resolver simulator and ADC of the paper's Fig. 8); TRUTH with --fd; obeys CONTROL."""
+
+from __future__ import annotations
+
+from hil import can_bus, scenario, wire
+from hil.cli.live_common import add_report_arguments, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
+from hil.live.runner import run_node
+from hil.live.simulator import SimulatorNode
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("sim", help="resolver + ADC simulator: ENVELOPE frames paced at the scenario's sample rate")
+    add_scenario_argument(p)
+    can_bus.add_bus_arguments(p)
+    p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
+    p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
+    p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
+    add_report_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    scn = scenario.load(args.scenario, args.overrides)
+    cfg = can_bus.config_from_args(args)
+    node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
+                         exit_when_done=not args.keep_running)
+    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)]) as bus:
+        report = run_node(node, bus)
+    held = hold_signals()
+    try:
+        report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
+        p = report["pacing_error"]
+        human = (f"sim {scn.name} on {cfg.describe()}: {report['frames_sent']}/{report['frames_expected']} ENVELOPE frames "
+                 f"at {report['sample_rate_hz']:g} Hz, {report['truth_sent']} TRUTH; pacing error p50 {fmt_s(p['p50_s'])}, "
+                 f"p99 {fmt_s(p['p99_s'])}, max {fmt_s(p['max_s'])}; cpu {100 * report['cpu_fraction']:.1f}% of a core")
+        emit_report(args, report, human)
+    finally:
+        release_signals(held)
+    return 0

@@ -1,0 +1,367 @@
+"""The live bench: logger, demodulator and simulator as separate OS processes on one bus (or, where
+there is no bus to share, as nodes in this process on python-can's virtual bus), one run of a
+scenario, then the comparison with the offline path.
+
+Process mode: start ``hil log``, ``hil demod``, ``hil sim --wait-start`` in any order; wait for the
+three HEARTBEATs; send CONTROL START; wait for the simulator to finish and the demodulator to have
+seen every frame; stop the demodulator, then the logger, with SIGINT (each by its pid); read their
+reports. Every child is killed in the ``finally`` if it is still there.
+
+The comparison: the demodulator keeps the samples it received (indices, ADC codes) and its
+in-process float64 estimates. The offline path (:mod:`hil.offline`) runs the same demodulators
+over the same samples; live == offline is checked bit for bit on the in-process values, and the
+ESTIMATE frames in the recording are checked against the offline estimates quantised as the DBC
+says (raw integers equal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hil import can_bus, mcap_io, offline, scenario, wire
+from hil.core.resolver import Samples
+from hil.errors import HilError, UsageError
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT_S = 60.0  # imports and numba compilation of three processes on a slow machine
+DRAIN_TIMEOUT_S = 5.0
+STOP_TIMEOUT_S = 20.0
+
+
+class BenchError(HilError):
+    exit_code = 1
+
+
+@dataclass
+class BenchOptions:
+    scenario: str = "bench-default"
+    overrides: list = field(default_factory=list)
+    bus: can_bus.BusConfig | None = None  # None: in-process virtual bus
+    out_dir: Path = Path("recordings")
+    truth_every: int = 10
+    estimate_every: int = 1
+    verify_wire: bool = True
+    python: str = sys.executable
+
+
+def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
+    """The scenario with the ADC switched on if needed (the wire carries ADC codes); returns the
+    scenario, the overrides actually used and a note ('' when nothing was changed)."""
+    scn = scenario.load(name, overrides)
+    note = ""
+    if not scn.resolver.adc.enabled:
+        overrides = list(overrides) + ["resolver.adc.enabled=true"]
+        scn = scenario.load(name, overrides)
+        note = "resolver.adc.enabled set to true: the ENVELOPE frame carries 12-bit ADC codes"
+    if scn.n_samples % wire.SAMPLES_PER_ENVELOPE:
+        raise UsageError(f"scenario.duration_s: expected a whole number of ENVELOPE frames ({wire.SAMPLES_PER_ENVELOPE} samples each), "
+                         f"but got {scn.n_samples} samples")
+    return scn, overrides, note
+
+
+def recording_path(out_dir: Path, scn_name: str) -> Path:
+    t = time.gmtime()
+    return Path(out_dir) / (time.strftime("%Y%m%dT%H%M%SZ", t) + f"_{scn_name}.mcap")
+
+
+# --- /proc CPU accounting -----------------------------------------------------------------------
+
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a process in seconds (Linux /proc), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _TICK
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+# --- the comparison -----------------------------------------------------------------------------
+
+def received_samples(scn, dump: dict) -> tuple[Samples, dict]:
+    """The samples the demodulator received, rebuilt from the scenario (truth and volts), checked
+    against the ADC codes that came over the wire; and the live estimates."""
+    idx = np.asarray(dump["sample_index"], dtype=np.int64)
+    full = offline.simulate(scn, 0, int(idx.max()) + 1 if idx.size else 0)
+    sel = idx
+    s = Samples(full.sample_index[sel], full.t_s[sel], full.theta_rad[sel], full.omega_rad_s[sel], full.y_s[sel], full.y_c[sel],
+                full.code_s[sel], full.code_c[sel])
+    codes_ok = bool(np.array_equal(s.code_s, dump["code_s"]) and np.array_equal(s.code_c, dump["code_c"]))
+    if not codes_ok:  # what the demodulator saw is what counts: volts from the received codes
+        adc = scn.resolver.adc
+        s = dataclasses.replace(s, code_s=np.asarray(dump["code_s"]), code_c=np.asarray(dump["code_c"]),
+                                y_s=adc.to_volts(dump["code_s"]), y_c=adc.to_volts(dump["code_c"]))
+    from hil.core.demodulators import Estimates
+
+    live = {n: Estimates(np.asarray(dump[f"theta_rad.{n}"]), np.asarray(dump[f"omega_rad_s.{n}"])) for n in scn.demodulators}
+    return s, {"codes_match_scenario": codes_ok, "estimates": live}
+
+
+def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarray) -> dict:
+    """ESTIMATE frames in the recording vs the reference estimates quantised by the DBC."""
+    pos_of = {int(i): k for k, i in enumerate(sample_index)}
+    ids = {wire.frame_id(wire.estimate_name(k)): n for k, n in enumerate(slots)}
+    ref_raw = {n: (wire.angle_raw(e.theta_rad), wire.velocity_raw(e.omega_rad_s)) for n, e in reference.items()}
+    counts = {n: 0 for n in slots}
+    mismatches = {n: 0 for n in slots}
+    unmatched = 0
+    last_full = {n: -2 for n in slots}
+    for _t, f in mcap_io.iter_raw_frames(path):
+        name = ids.get(f["id"])
+        if name is None:
+            continue
+        _, v = wire.decode(f["id"], bytes.fromhex(f["data"]), scaling=False)
+        # unwrap the 16-bit counter against the previous frame of this slot
+        prev = last_full[name] + 2
+        full = prev + (((v["EstCounter"] - prev + 32768) & 0xFFFF) - 32768)
+        last_full[name] = full
+        k = pos_of.get(full)
+        if k is None or k + 1 >= sample_index.size:
+            unmatched += 1
+            continue
+        counts[name] += 1
+        p, w = ref_raw[name]
+        if (v["EstPosition0"], v["EstVelocity0"], v["EstPosition1"], v["EstVelocity1"]) != (p[k], w[k], p[k + 1], w[k + 1]):
+            mismatches[name] += 1
+    return {"frames": counts, "mismatches": mismatches, "unmatched": unmatched,
+            "identical": all(m == 0 for m in mismatches.values()) and unmatched == 0}
+
+
+def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool) -> dict:
+    samples, live = received_samples(scn, dump)
+    same = offline.demodulate_all(scn, samples)  # the offline path on exactly the received samples
+    identical = {n: bool(np.array_equal(live["estimates"][n].theta_rad, same[n].theta_rad)
+                         and np.array_equal(live["estimates"][n].omega_rad_s, same[n].omega_rad_s)) for n in scn.demodulators}
+    full = offline.run(scn)
+    out = {
+        "samples_received": int(samples.sample_index.size),
+        "samples_scenario": scn.n_samples,
+        "codes_match_scenario": live["codes_match_scenario"],
+        "bit_identical": identical,
+        "bit_identical_basis": "in-process float64 estimates of the live demodulator vs hil.offline on the received samples",
+        "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()},
+        "offline_metrics": full.metrics_dict(),
+    }
+    out["metrics_equal"] = out["live_metrics"] == out["offline_metrics"]
+    if verify_wire and recording is not None and recording.exists():
+        out["wire"] = wire_check(recording, slots, same, samples.sample_index)
+    return out
+
+
+# --- process mode -------------------------------------------------------------------------------
+
+def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
+    a = ["-i", cfg.interface, "-c", cfg.channel, "--fd" if cfg.fd else "--no-fd"]
+    if cfg.bitrate:
+        a += ["-b", str(cfg.bitrate)]
+    if cfg.data_bitrate:
+        a += ["--data-bitrate", str(cfg.data_bitrate)]
+    return a
+
+
+class _Children:
+    """Child processes started by the bench, stopped and reaped whatever happens."""
+
+    def __init__(self):
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+
+    def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
+        self.logs[name] = log_path
+        with open(log_path, "wb") as out:
+            p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs[name] = p
+        log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
+        return p
+
+    def tail(self, name: str, n: int = 5) -> str:
+        try:
+            return " | ".join(self.logs[name].read_text(errors="replace").strip().splitlines()[-n:])
+        except OSError:
+            return ""
+
+    def stop(self, name: str, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                log.warning("%s (pid %d) did not stop on SIGINT; SIGKILL", name, p.pid)
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def kill_all(self) -> None:
+        for name, p in self.procs.items():
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> bool:
+    """Read HEARTBEAT/STATUS frames into ``status`` until ``until(status)`` or the timeout; a child
+    that died is an error."""
+    end = time.monotonic() + timeout_s
+    hb_ids = {wire.frame_id(wire.heartbeat_name(n)): n for n in wire.NODE_IDS}
+    st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
+    while time.monotonic() < end:
+        for f in bus.drain(0.05):
+            if f.frame_id in hb_ids:
+                _, v = wire.decode(f.frame_id, f.data)
+                status.setdefault(hb_ids[f.frame_id], {}).update(v, state=wire.STATE_NAMES.get(int(v["HbState"]), "?"))
+            elif f.frame_id in st_ids:
+                _, v = wire.decode(f.frame_id, f.data)
+                status.setdefault(st_ids[f.frame_id], {}).update(v)
+        if until(status):
+            return True
+        for name, p in children.procs.items():
+            if p.poll() is not None and p.returncode != 0:
+                raise BenchError(f"{name}: expected it to run, but it exited with code {p.returncode}: {children.tail(name)}")
+    return until(status)
+
+
+def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> dict:
+    cfg = opts.bus
+    scn_path = str(scenario.resolve_path(opts.scenario).resolve())
+    sets = [x for o in overrides for x in ("--set", o)]
+    work = Path(tempfile.mkdtemp(prefix="hil-bench-"))
+    r = {n: work / f"{n}.json" for n in ("sim", "demod", "log")}
+    dump = work / "demod.npz"
+    hil = [opts.python, "-m", "hil"]
+    children = _Children()
+    status: dict = {}
+    cpu0: dict = {}
+    timing = {}
+    try:
+        with can_bus.open_bus(cfg) as bus:
+            children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg), "--report", str(r["log"])], work / "log.out")
+            children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
+                                           "--dump", str(dump), "--report", str(r["demod"])], work / "demod.out")
+            children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every", str(opts.truth_every),
+                                         "--report", str(r["sim"])], work / "sim.out")
+            ready = lambda s: all(s.get(n, {}).get("state") in ("READY", "RUNNING") for n in ("SIM", "DEMOD", "LOGGER"))
+            t = time.monotonic()
+            if not _watch(bus, ready, READY_TIMEOUT_S, children, status):
+                raise BenchError(f"nodes: expected HEARTBEATs from SIM, DEMOD and LOGGER within {READY_TIMEOUT_S:g} s, "
+                                 f"but got {sorted(status)} on {cfg.describe()}")
+            timing["ready_s"] = time.monotonic() - t
+            for name, p in children.procs.items():
+                cpu0[name] = proc_cpu_s(p.pid)
+            t_start = time.monotonic()
+            bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
+            sim = children.procs["sim"]
+            try:
+                sim.wait(scn.duration_s * 3 + 30)
+            except subprocess.TimeoutExpired:
+                raise BenchError(f"sim: expected the run to end within {scn.duration_s * 3 + 30:g} s, but it is still running") from None
+            t_sim_end = time.monotonic()
+            cpu1 = {n: proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim"}
+            if sim.returncode != 0:
+                raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
+            sim_report = json.loads(r["sim"].read_text())
+            n_sent = sim_report["frames_sent"]
+            seen_all = lambda s: (s.get("DEMOD", {}).get("StFramesReceived", 0) + s.get("DEMOD", {}).get("StFramesLost", 0)) >= n_sent
+            _watch(bus, seen_all, DRAIN_TIMEOUT_S, children, status)
+            timing["run_s"] = t_sim_end - t_start
+        # stop the demodulator first (its last STATUS is recorded), then the logger
+        rc_demod = children.stop("demod")
+        rc_log = children.stop("log")
+        if rc_demod != 0 or rc_log != 0:
+            raise BenchError(f"demod/log: expected a clean exit on SIGINT, but got {rc_demod}/{rc_log}: "
+                             f"{children.tail('demod')} {children.tail('log')}")
+        reports = {n: json.loads(r[n].read_text()) for n in r}
+        sim_cpu = sim_report["cpu_s"]
+        cpu = {"sim": sim_cpu / timing["run_s"] if timing["run_s"] else 0.0}
+        for n in ("demod", "log"):
+            if cpu0.get(n) is not None and cpu1.get(n) is not None:
+                cpu[n] = (cpu1[n] - cpu0[n]) / (t_sim_end - t_start)
+        with np.load(dump) as z:
+            arrays = {k: z[k] for k in z.files}
+        return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu,
+                "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
+                "timing": timing, "dump": arrays, "work_dir": str(work)}
+    finally:
+        children.kill_all()
+
+
+# --- in-process mode ----------------------------------------------------------------------------
+
+def run_in_process(opts: BenchOptions, scn, rec_path: Path, channel: str | None = None) -> dict:
+    from hil.cli.log import recorder_for
+    from hil.live.demodulator import DemodulatorNode
+    from hil.live.logger import LoggerNode
+    from hil.live.runner import run_together
+    from hil.live.simulator import SimulatorNode
+
+    channel = channel or f"hil-bench-{os.getpid()}"
+    factory = can_bus.VirtualBusFactory(channel, fd=True)
+    cfg = can_bus.BusConfig("virtual", channel, fd=True, source="in-process")
+    sim = SimulatorNode(scn, truth_every=opts.truth_every, autostart=True, fd=True)
+    demod = DemodulatorNode(scn, estimate_every=opts.estimate_every, fd=True)
+    try:
+        with recorder_for(rec_path, cfg, scn) as rec:
+            logger = LoggerNode(rec, records_own=True, fd=True)
+            t0 = time.monotonic()
+            reports = run_together([(sim, factory()), (demod, factory()), (logger, factory())])
+            run_s = time.monotonic() - t0
+    finally:
+        factory.close_all()
+    rs = dict(zip(("sim", "demod", "log"), reports))
+    return {"mode": "in-process", "bus": cfg.as_dict(), "reports": rs, "cpu_fraction": {"all": rs["sim"]["cpu_fraction"]},
+            "cpu_basis": "one process runs all three nodes", "timing": {"run_s": run_s}, "dump": demod.store.arrays()}
+
+
+# --- the whole bench ----------------------------------------------------------------------------
+
+def run(opts: BenchOptions) -> dict:
+    scn, overrides, note = load_bench_scenario(opts.scenario, opts.overrides)
+    if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
+        raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS}, but got {len(scn.demodulators)}")
+    rec_path = recording_path(opts.out_dir, scn.name)
+    t0 = time.time_ns()
+    if opts.bus is None:
+        res = run_in_process(opts, scn, rec_path)
+    else:
+        res = run_processes(opts, scn, overrides, rec_path)
+    slots = list(scn.demodulators)
+    cmp_ = compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire)
+    rep = res["reports"]
+    d = rep["demod"]
+    out = {
+        "scenario": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s, "note": note,
+        "overrides": overrides, "recording": str(rec_path), "started_utc_ns": t0, "slots": slots,
+        "mode": res["mode"], "bus": res["bus"],
+        "frames": {"sent": rep["sim"]["frames_sent"], "expected": rep["sim"]["frames_expected"], "received": d["frames_received"],
+                   "lost": d["frames_lost"], "duplicated": d["frames_duplicated"], "out_of_order": d["frames_out_of_order"],
+                   "estimates_sent": d["estimates_sent"], "recorded": rep["log"]["frames_recorded"]},
+        "latency": d["latency"], "pacing_error": rep["sim"]["pacing_error"],
+        "cpu_fraction": res["cpu_fraction"], "cpu_basis": res["cpu_basis"], "timing": res["timing"],
+        "comparison": cmp_, "reports": rep,
+    }
+    summary = rec_path.with_suffix(".json")
+    summary.write_text(json.dumps(out, indent=2, default=str))
+    out["summary_file"] = str(summary)
+    return out
