@@ -266,7 +266,9 @@ def _check_decode(check: Check, frames) -> None:
             m.decode(bytes(f.data), decode_choices=False, scaling=False)
         except Exception as e:  # cantools raises several types; any of them means "does not decode"
             undecodable[m.name] = str(e)
-    if bad_len:
+    if n == 0:
+        check.fail("dbc_decode: expected frames from the node to decode, but got none")
+    elif bad_len:
         name, (got, want, count) = next(iter(bad_len.items()))
         check.fail(f"dbc_decode: {count} {name} frames with DLC {got}, expected {want} (the DBC's length)",
                    bad_length={k: v[2] for k, v in bad_len.items()})

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from hil import firmware
-from hil.core.demodulators import Estimates, LoopDemodulator, Type2Config, Type3Config
+from hil.core.demodulators import AtanConfig, Estimates, LoopDemodulator, Type2Config, Type3Config
 from hil.errors import expect
 
 INIT_ZERO, INIT_ATAN2 = 0, 1
@@ -42,6 +42,16 @@ class LoopState(ctypes.Structure):
 _F32P = np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS")
 
 
+def reference_loop(config: Type2Config | Type3Config, sample_rate_hz: float) -> LoopDemodulator:
+    """The host's float64 loop doing exactly the board's recursion: the bare loop, without the
+    host's fault supervisor (hil.core.faults, when present), which the board firmware does not run."""
+    try:
+        from hil.core.faults import Detection
+    except ImportError:  # a core without the supervisor: the bare loop already
+        return LoopDemodulator(config, sample_rate_hz)
+    return LoopDemodulator(config, sample_rate_hz, detection=Detection(enabled=False))
+
+
 def _lib() -> ctypes.CDLL:
     lib = firmware.load()
     if not getattr(lib, "_hil_loop_typed", False):
@@ -57,7 +67,7 @@ def _lib() -> ctypes.CDLL:
 
 def coefficients(config: Type2Config | Type3Config, sample_rate_hz: float) -> LoopCoeffs:
     """The float32 coefficients of a three-state loop, discretised on the host in float64."""
-    ref = LoopDemodulator(config, sample_rate_hz)  # the host's own discretisation and checks
+    ref = reference_loop(config, sample_rate_hz)  # the host's own discretisation and checks
     order = ref.discrete.loop.order
     expect(order == 3, "order", order, "a three-state loop (type II or type III, order 3) for the board")
     c = LoopCoeffs()
@@ -163,7 +173,7 @@ def float32_deviation_bound(config: Type2Config | Type3Config, sample_rate_hz: f
     up to ~u pi fs; it is why omega differs by ~1e-3 rad/s while theta differs by ~1e-6 rad.
     """
     u = UNIT_ROUNDOFF_F32
-    ref = LoopDemodulator(config, sample_rate_hz)
+    ref = reference_loop(config, sample_rate_hz)
     phi, gamma = ref.discrete.phi, ref.discrete.gamma
     g = config.loop.detector_gain(amplitude_v)
     a_cl = phi - g * np.outer(gamma, np.eye(3)[0])
@@ -194,3 +204,32 @@ def float32_deviation_bound(config: Type2Config | Type3Config, sample_rate_hz: f
         det = 5 * u * y_abs_max_v * (config.loop.scale if config.loop.mode == 1 else 1.0)
     total += l1(gamma) * det
     return float(total[0]), float(total[1])
+
+
+def agreement(scn, names=None) -> dict:
+    """Float32 (board C) against float64 (host) over a scenario: per loop, the largest deviations of
+    theta_hat and omega_hat and the rounding bound they must stay within."""
+    from hil import offline
+    from hil.core.metrics import wrap_pi
+
+    s = offline.simulate(scn)
+    out = {}
+    for name, cfg in scn.demodulators.items():
+        if (names and name not in names) or isinstance(cfg, AtanConfig) or getattr(cfg, "order", 3) != 3:
+            continue
+        d = reference_loop(cfg, scn.sample_rate_hz)
+        ref = d.process(s.y_s, s.y_c)
+        d.reset()
+        xmax = np.zeros(3)
+        for k in range(s.y_s.size):  # sample by sample, for the state magnitudes of the bound
+            d.process(s.y_s[k:k + 1], s.y_c[k:k + 1])
+            xmax = np.maximum(xmax, np.abs(d.x))
+        xmax[0] = math.pi
+        f32 = Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)
+        y_max = float(np.max(np.abs(s.y_s)) + np.max(np.abs(s.y_c)))
+        b_th, b_om = float32_deviation_bound(cfg, scn.sample_rate_hz, scn.resolver.amplitude_v, xmax, y_max)
+        d_th = float(np.max(np.abs(wrap_pi(ref.theta_rad - f32.theta_rad))))
+        d_om = float(np.max(np.abs(ref.omega_rad_s - f32.omega_rad_s)))
+        out[name] = {"kind": cfg.kind, "max_theta_dev_rad": d_th, "max_omega_dev_rad_s": d_om,
+                     "bound_theta_rad": b_th, "bound_omega_rad_s": b_om, "within_bound": d_th <= b_th and d_om <= b_om}
+    return out

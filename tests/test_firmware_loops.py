@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from hil import offline, scenario
-from hil.core.demodulators import LoopDemodulator, Type3Config
+from hil.core.demodulators import Type3Config
 from hil.core.metrics import wrap_pi
 from hil.core.trajectories import PositionStep
-from hil.firmware_loop import Float32Loop, coefficients, coefficients_header, float32_deviation_bound
+from hil.firmware_loop import Float32Loop, coefficients, coefficients_header, float32_deviation_bound, reference_loop
 
 LOOPS = ("type2", "type3")
 
@@ -36,7 +36,7 @@ CASES = {"paper-case1": lambda: scenario.load("paper-case1"), "paper-case2": lam
 
 def _reference_with_states(cfg, fs, y_s, y_c):
     """The float64 reference estimates and max |x_i| over the run (sample by sample, for the bound)."""
-    d = LoopDemodulator(cfg, fs)
+    d = reference_loop(cfg, fs)
     est = d.process(y_s, y_c)
     d.reset()
     xmax = np.zeros(3)
@@ -74,7 +74,7 @@ def test_float32_loop_gives_the_same_table2_metrics(case, name):
     """Table 2 from the board's float32 loop matches the host's to within the same bound."""
     scn, s = case
     cfg = scn.demodulators[name]
-    ref = offline.score(scn, s, {name: LoopDemodulator(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)})[name]
+    ref = offline.score(scn, s, {name: reference_loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)})[name]
     got = offline.score(scn, s, {name: Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)})[name]
     # the mean/STD of errors move by at most the max deviation (~2e-6 rad, ~2e-3 rad/s measured);
     # the paper's values are 1e-4..1e-1, so float32 changes no reported digit that matters

@@ -1,0 +1,58 @@
+"""``hil board [SCENARIO] -i INTERFACE -c CHANNEL``: the stand-in board on a bus.
+
+The board firmware (firmware_stub/, compiled for this machine) with a simulated resolver: it waits
+READY, obeys CONTROL, sends its heartbeat and status, and streams ENVELOPE while running. With
+``--demodulator NAME --estimate-slot K --fd`` it also runs that loop on board in float32 and
+publishes ESTIMATE_K. ``--fault-*`` options make it a deliberately broken board (for the
+conformance suite). Runs until Ctrl-C / SIGTERM or ``--duration``.
+"""
+
+from __future__ import annotations
+
+import json
+
+from hil import can_bus, scenario
+from hil.board import BoardFaults, StandInBoard
+from hil.cli.common import add_set_argument
+from hil.errors import UsageError
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("board", help="stand-in board: the board firmware (C, host build) on a bus")
+    p.add_argument("scenario", nargs="?", default="paper-case1", help=f"resolver and trajectory to sample (default paper-case1; {', '.join(scenario.shipped())})")
+    add_set_argument(p)
+    can_bus.add_bus_arguments(p)
+    p.add_argument("--demodulator", metavar="NAME", help="run this type2/type3 loop of the scenario on board (float32)")
+    p.add_argument("--estimate-slot", type=int, metavar="K", help="publish the on-board estimates as ESTIMATE_K (CAN FD: needs --fd)")
+    p.add_argument("--autostart", action="store_true", help="start a run at once instead of waiting for START")
+    p.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    f = p.add_argument_group("deliberate faults (a broken board, for testing the conformance suite)")
+    f.add_argument("--fault-rate-factor", type=float, default=1.0, metavar="F", help="sample timer at F x the configured rate")
+    f.add_argument("--fault-skip-every", type=int, default=0, metavar="N", help="drop every Nth ENVELOPE frame (counter gaps)")
+    f.add_argument("--fault-envelope-dlc", type=int, metavar="N", help="send ENVELOPE with DLC N instead of 8")
+    f.add_argument("--fault-ignore-stop", action="store_true", help="ignore STOP")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    scn = scenario.load(args.scenario, args.overrides)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration: expected a time > 0 s, but got {args.duration!r}")
+    if args.estimate_slot is not None and not args.fd:
+        raise UsageError(f"--estimate-slot: expected --fd as well (ESTIMATE_{args.estimate_slot} is a CAN FD frame), but got a classic bus")
+    faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
+    config = can_bus.config_from_args(args)
+    with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, can_bus.open_bus(config) as bus:
+        if not args.json:
+            print(f"board on {config.describe()}: scenario {scn.name}"
+                  + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")
+                  + (f", FAULTS {faults}" if faults.any else "") + ("; autostart" if args.autostart else "; waiting for START"), flush=True)
+        board.run(bus, duration_s=args.duration, autostart=args.autostart)
+        summary = board.summary() | {"bus": config.as_dict()}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"board: {summary['envelopes_out']} ENVELOPE frames in {summary['runs']} runs, {summary['estimates_out']} estimates, "
+              f"{summary['frames_in']} frames received, {summary['send_errors']} send errors")
+    return 0

@@ -1,0 +1,45 @@
+"""``hil conformance -i INTERFACE -c CHANNEL [--json]``: does the board on the bus honour the contract?
+
+Drives the node with CONTROL (RESET, CONFIGURE, START, STOP), watches its frames and reports each
+check (heartbeat, dbc_decode, control_start, counter, sample_rate, control_stop, control_configure,
+recovery) as PASS or FAIL with a reason. Exit 0 when all pass, 1 otherwise. Takes about
+2 x --measure-s + --interruption-s + 3 s.
+"""
+
+from __future__ import annotations
+
+import json
+
+from hil import can_bus, conformance, wire
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("conformance", help="check the board on the bus against the wire contract")
+    can_bus.add_bus_arguments(p)
+    d = conformance.ConformanceOptions()
+    p.add_argument("--node", default=d.node, choices=[n for n in wire.NODE_IDS if n in ("BOARD", "SIM")],
+                   help="the node under test (default BOARD; SIM checks the simulator)")
+    p.add_argument("--sample-rate-hz", type=float, default=d.sample_rate_hz, help=f"rate to configure and expect (default {d.sample_rate_hz:g})")
+    p.add_argument("--changed-rate-hz", type=float, help="rate for the configuration-change check (default half the rate)")
+    p.add_argument("--rate-tolerance", type=float, default=d.rate_tolerance, help=f"relative rate tolerance (default {d.rate_tolerance:g})")
+    p.add_argument("--measure-s", type=float, default=d.measure_s, help=f"measurement time per run, s (default {d.measure_s:g})")
+    p.add_argument("--interruption-s", type=float, default=d.interruption_s, help=f"time off the bus in the recovery check, s (default {d.interruption_s:g})")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    opts = conformance.ConformanceOptions(node=args.node, sample_rate_hz=args.sample_rate_hz, changed_rate_hz=args.changed_rate_hz,
+                                          rate_tolerance=args.rate_tolerance, measure_s=args.measure_s,
+                                          interruption_s=args.interruption_s)
+    config = can_bus.config_from_args(args)
+    report = conformance.run(lambda: can_bus.open_bus(config), opts)
+    if args.json:
+        print(json.dumps(report.as_dict() | {"bus": config.as_dict()}, indent=2))
+    else:
+        print(f"conformance of {opts.node} on {config.describe()}: {report.frames_seen} frames seen")
+        for c in report.checks.values():
+            mark = {True: "PASS", False: "FAIL", None: "----"}[c.passed]
+            print(f"{mark}  {c.name:18} {c.reason}")
+        print("all checks passed" if report.passed else f"{sum(1 for c in report.checks.values() if not c.passed)} checks failed")
+    return 0 if report.passed else 1

@@ -1,0 +1,80 @@
+"""The conformance suite against the stand-in board, and against deliberately broken boards.
+
+The board runs in a thread on a python-can virtual bus (one process); the suite talks to it through
+its own bus connection, which it closes and reopens for the recovery check. Each broken variant must
+fail exactly the check that its fault breaks, with the reason naming that fault, while the checks
+it does not touch still pass.
+"""
+
+import itertools
+import threading
+
+import pytest
+
+from hil import conformance, scenario
+from hil.board import BoardFaults, StandInBoard
+from hil.can_bus import Bus, BusConfig
+
+#: short measurements keep the suite ~4 s per run; rates are still fitted over thousands of frames
+OPTIONS = conformance.ConformanceOptions(measure_s=0.8, interruption_s=0.3)
+_channels = itertools.count()
+
+
+def run_suite(faults=BoardFaults(), options=OPTIONS):
+    config = BusConfig("virtual", f"conformance-{next(_channels)}", fd=True, source="test")
+    stop = threading.Event()
+    with StandInBoard(scenario.load("paper-case1"), faults=faults) as board, Bus(config) as board_bus:
+        t = threading.Thread(target=board.run, args=(board_bus, stop), daemon=True)
+        t.start()
+        try:
+            return conformance.run(lambda: Bus(config), options)
+        finally:
+            stop.set()
+            t.join(timeout=10)
+            assert not t.is_alive()
+
+
+def _passed(report):
+    return {name for name, c in report.checks.items() if c.passed}
+
+
+def test_stand_in_board_passes_every_check():
+    report = run_suite()
+    failed = {n: c.reason for n, c in report.checks.items() if not c.passed}
+    assert failed == {}
+    assert set(report.checks) == set(conformance.CHECKS)
+    d = report.as_dict()
+    assert d["passed"] is True and len(d["checks"]) == len(conformance.CHECKS)
+    # the measured rates are what was configured (the suite's numbers, not just its verdict)
+    sr = report.checks["sample_rate"].details["first_run_measured_hz"]
+    cf = report.checks["control_configure"].details["second_run_measured_hz"]
+    assert abs(sr / 10_000 - 1) < 0.02 and abs(cf / 5_000 - 1) < 0.02
+
+
+@pytest.mark.parametrize("faults, check, needles, untouched", [
+    (BoardFaults(rate_factor=0.9), "sample_rate", ["against a configured 10000 Hz", "-10."],
+     {"heartbeat", "dbc_decode", "counter", "control_start", "control_stop", "recovery"}),
+    (BoardFaults(skip_every=40), "counter", ["EnvCounter jumped by 4", "2 samples missing"],
+     {"heartbeat", "dbc_decode", "sample_rate", "control_start", "control_stop", "control_configure"}),
+    (BoardFaults(envelope_dlc=6), "dbc_decode", ["ENVELOPE frames with DLC 6, expected 8"],
+     {"heartbeat", "counter", "sample_rate", "control_start", "control_stop", "control_configure", "recovery"}),
+    (BoardFaults(ignore_stop=True), "control_stop", ["ENVELOPE frames arrived more than 0.1 s after STOP"],
+     {"heartbeat", "dbc_decode", "counter", "sample_rate", "control_start"}),
+], ids=["wrong-rate", "skipped-counters", "bad-dlc", "ignores-stop"])
+def test_broken_board_fails_the_right_check_for_the_right_reason(faults, check, needles, untouched):
+    report = run_suite(faults)
+    c = report.checks[check]
+    assert c.passed is False, f"{check} should fail for {faults}, but: {c.reason}"
+    for needle in needles:
+        assert needle in c.reason, c.reason
+    assert untouched <= _passed(report), {n: report.checks[n].reason for n in untouched - _passed(report)}
+    assert report.passed is False
+
+
+def test_silent_bus_fails_with_reasons_and_does_not_hang():
+    """No board at all: every check fails (nothing is assumed), each saying what it missed."""
+    config = BusConfig("virtual", f"conformance-{next(_channels)}", fd=True, source="test")
+    report = conformance.run(lambda: Bus(config), conformance.ConformanceOptions(measure_s=0.3, interruption_s=0.0, response_s=0.2))
+    assert not any(c.passed for c in report.checks.values())
+    assert "HEARTBEAT_BOARD" in report.checks["heartbeat"].reason
+    assert "expected ENVELOPE frames" in report.checks["control_start"].reason
