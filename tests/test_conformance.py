@@ -77,4 +77,6 @@ def test_silent_bus_fails_with_reasons_and_does_not_hang():
     report = conformance.run(lambda: Bus(config), conformance.ConformanceOptions(measure_s=0.3, interruption_s=0.0, response_s=0.2))
     assert not any(c.passed for c in report.checks.values())
     assert "HEARTBEAT_BOARD" in report.checks["heartbeat"].reason
-    assert "expected ENVELOPE frames" in report.checks["control_start"].reason
+    assert "READY after RESET" in report.checks["control_start"].reason
+    assert "expected a stream of ENVELOPE frames, but got 0" in report.checks["counter"].reason
+    assert "but got none" in report.checks["dbc_decode"].reason
