@@ -1,0 +1,187 @@
+"""The board firmware's behaviour (board.c on the host HAL) with a simulated clock: control
+semantics from protocols/README.md, heartbeat timing, duration, TX overflow, the on-board loop,
+and the stand-in board's pacing and faults."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hil import scenario, wire
+from hil.board import BoardFaults, StandInBoard
+from hil.board_firmware import BoardFirmware
+from hil.core.resolver import sample
+from hil.errors import HilError
+from hil.firmware_loop import Float32Loop, coefficients
+
+CTL = wire.frame_id("CONTROL")
+ENV = wire.frame_id("ENVELOPE")
+HB = wire.frame_id("HEARTBEAT_BOARD")
+ST = wire.frame_id("STATUS_BOARD")
+
+
+@pytest.fixture
+def fw():
+    with BoardFirmware() as b:
+        b.set_time_us(0)
+        b.poll()
+        b.sent()
+        yield b
+
+
+def control(fw, command, seq, target="BOARD", **kw):
+    fw.receive(CTL, wire.control_payload(command, target, seq=seq, **kw))
+    fw.poll()
+
+
+def heartbeats(frames):
+    return [wire.decode(i, d)[1] for i, d in frames if i == HB]
+
+
+def last_heartbeat(fw, t_us):
+    fw.set_time_us(t_us)
+    fw.poll()
+    hbs = heartbeats(fw.sent())
+    assert hbs, "no heartbeat due"
+    return hbs[-1]
+
+
+def test_one_firmware_per_process(fw):
+    with pytest.raises(HilError, match="one board per process"):
+        BoardFirmware()
+
+
+def test_heartbeat_every_100_ms_of_board_time(fw):
+    got = []
+    for t_ms in range(1, 1001):
+        fw.set_time_us(t_ms * 1000)
+        fw.poll()
+        got += [(t_ms, hb) for hb in heartbeats(fw.sent())]
+    assert [t for t, _ in got] == list(range(100, 1001, 100))
+    assert [hb["HbCounter"] for _, hb in got] == list(range(1, 11))
+    assert all(hb["HbState"] == wire.STATES["READY"] for _, hb in got)
+
+
+def test_start_stop_configure_reset_semantics(fw):
+    control(fw, "CONFIGURE", 10, sample_rate_hz=8000)
+    assert not fw.sampling
+    control(fw, "START", 11)
+    assert fw.sampling and fw.sample_rate_hz == 8000
+    control(fw, "START", 12)  # a START while RUNNING is ignored: its seq is not echoed
+    control(fw, "CONFIGURE", 13, sample_rate_hz=2000)  # CONFIGURE while RUNNING: CONFIG_ERROR
+    hb = last_heartbeat(fw, 100_000)
+    assert hb["HbState"] == wire.STATES["RUNNING"] and hb["HbCtlSeq"] == 11
+    assert hb["HbFaults"] == wire.FAULTS["CONFIG_ERROR"]
+    control(fw, "STOP", 14, target="SIM")  # for another node: ignored
+    assert fw.sampling
+    control(fw, "STOP", 15, target="ALL")
+    assert not fw.sampling
+    hb = last_heartbeat(fw, 200_000)
+    assert hb["HbState"] == wire.STATES["STOPPED"] and hb["HbCtlSeq"] == 15
+    control(fw, "RESET", 16)
+    hb = last_heartbeat(fw, 300_000)
+    assert hb["HbState"] == wire.STATES["READY"] and hb["HbFaults"] == 0 and hb["HbCtlSeq"] == 16
+    control(fw, "START", 17)  # the configuration survives RESET; a new run starts at sample 0
+    assert fw.sample_rate_hz == 8000
+    fw.run_samples([2048] * 4, [2048] * 4)
+    counters = [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV]
+    assert counters == [0, 2]
+
+
+def test_duration_stops_the_run_after_exactly_that_many_samples(fw):
+    control(fw, "CONFIGURE", 1, sample_rate_hz=10000, duration_s=0.1)
+    control(fw, "START", 2)
+    taken, _, _ = fw.run_samples(np.full(1500, 2048), np.full(1500, 2048))
+    assert taken == 1000 and not fw.sampling
+    assert sum(1 for i, _ in fw.sent() if i == ENV) == 500
+    assert last_heartbeat(fw, 100_000)["HbState"] == wire.STATES["STOPPED"]
+
+
+def test_unknown_and_malformed_frames_are_counted_not_obeyed(fw):
+    fw.receive(CTL, wire.control_payload("START", "BOARD", seq=3)[:6])  # CONTROL with DLC 6
+    fw.receive(0x555, b"\x00")
+    fw.poll()
+    assert not fw.sampling
+    fw.set_time_us(100_000)
+    fw.poll()
+    pages = [wire.decode(i, d)[1] for i, d in fw.sent() if i == ST]
+    rx = next(p for p in pages if p["StPage"] == wire.STATUS_PAGES["RX"])
+    assert rx["StUnknownFrames"] == 2 and rx["StFramesReceived"] == 0
+
+
+def test_tx_overflow_counts_lost_frames_and_sets_the_fault(fw):
+    control(fw, "START", 1)
+    fw.set_connected(False)  # nobody acknowledges: every send fails
+    fw.run_samples(np.full(20, 2048), np.full(20, 2048))
+    fw.set_connected(True)
+    fw.set_time_us(100_000)
+    fw.poll()
+    frames = fw.sent()
+    hb = heartbeats(frames)[-1]
+    assert hb["HbFaults"] & wire.FAULTS["TX_OVERFLOW"]
+    loss = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["LOSS"])
+    assert loss["StFramesLost"] == 10
+    fw.run_samples(np.full(2, 2048), np.full(2, 2048))  # the bus is back: the stream goes on
+    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [20]
+
+
+def test_on_board_loop_equals_the_standalone_float32_loop(fw):
+    """The board runs the same C loop on its ADC codes: estimates identical to Float32Loop on the
+    same volts (code - 2048) x 6/4096 V, which is exact in float32."""
+    scn = scenario.load("paper-case2", ["resolver.adc.enabled=true"])
+    cfg = scn.demodulators["type3"]
+    fw.set_loop(coefficients(cfg, scn.sample_rate_hz))
+    control(fw, "START", 1)
+    s = sample(scn.resolver, scn.trajectory, 0, 4000, scn.sample_rate_hz)
+    taken, th, om = fw.run_samples(s.code_s, s.code_c)
+    ref = Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)
+    assert taken == 4000
+    assert np.array_equal(th.astype(float), ref.theta_rad) and np.array_equal(om.astype(float), ref.omega_rad_s)
+
+
+# --- the stand-in board, with a simulated clock -------------------------------------------------
+
+def _run_stand_in(board, seconds, step_ms=1, rate_hz=10000):
+    board.receive(CTL, wire.control_payload("CONFIGURE", "BOARD", seq=1, sample_rate_hz=rate_hz))
+    board.receive(CTL, wire.control_payload("START", "BOARD", seq=2))
+    out = []
+    for k in range(int(seconds * 1000 / step_ms) + 1):
+        out += board.step(k * step_ms * 1_000_000)
+    return out
+
+
+def test_stand_in_paces_samples_by_its_clock_and_streams_the_scenario():
+    scn = scenario.load("paper-case1")
+    with StandInBoard(scn) as board:
+        frames = _run_stand_in(board, 0.5)
+    env = [wire.envelope_codes(d) for i, d, fd in frames if i == ENV]
+    # at t = 0.5 s samples 0 .. 5000 are due (sample 0 at t = 0); whole frames only: 0 .. 4999
+    assert [c for c, _, _ in env] == list(range(0, 5000, 2))
+    adc = dataclasses.replace(scn.resolver, adc=dataclasses.replace(scn.resolver.adc, enabled=True))
+    truth = sample(adc, scn.trajectory, 0, 5000, scn.sample_rate_hz)
+    assert [s for _, s, _ in env] == [tuple(truth.code_s[k:k + 2]) for k in range(0, 5000, 2)]
+    assert [c for _, _, c in env] == [tuple(truth.code_c[k:k + 2]) for k in range(0, 5000, 2)]
+
+
+def test_stand_in_faults_act_on_the_stream():
+    scn = scenario.load("paper-case1")
+    with StandInBoard(scn, faults=BoardFaults(rate_factor=0.5, skip_every=10, envelope_dlc=5)) as board:
+        frames = _run_stand_in(board, 0.2)
+    env = [d for i, d, fd in frames if i == ENV]
+    assert all(len(d) == 5 for d in env)
+    counters = [int.from_bytes(d[:2], "little") for d in env]
+    # the timer at 5 kHz instead of 10: 1000 samples by t = 0.2 s, 500 frames, every 10th dropped
+    assert counters == [2 * j for j in range(500) if (j + 1) % 10 != 0]
+
+
+def test_stand_in_publishes_on_board_estimates():
+    scn = scenario.load("paper-case1")
+    with StandInBoard(scn, demodulator="type3", estimate_slot=3) as board:
+        frames = _run_stand_in(board, 0.3)
+    est = [wire.decode(i, d)[1] for i, d, fd in frames if i == wire.frame_id("ESTIMATE_3") and fd]
+    env = [i for i, d, fd in frames if i == ENV]
+    assert len(est) == len(env) > 1000
+    assert est[0]["EstStatus"] == wire.EST_FLAGS["VALID"] | wire.EST_FLAGS["REINIT"]
+    assert est[-1]["EstStatus"] == wire.EST_FLAGS["VALID"]
+    # in lock at 2 pi rad/s after 0.3 s (the loop settles within 0.1 s)
+    assert est[-1]["EstVelocity1"] == pytest.approx(2 * np.pi, abs=0.2)
