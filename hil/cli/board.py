@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 
-from hil import can_bus, scenario
+from hil import can_bus, scenario, wire
 from hil.board import BoardFaults, StandInBoard
 from hil.cli.common import add_set_argument
 from hil.errors import UsageError
@@ -43,7 +43,9 @@ def run(args) -> int:
         raise UsageError(f"--estimate-slot: expected --fd as well (ESTIMATE_{args.estimate_slot} is a CAN FD frame), but got a classic bus")
     faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
     config = can_bus.config_from_args(args)
-    with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, can_bus.open_bus(config) as bus:
+    # like the eCAN's acceptance filter: only CONTROL reaches the board
+    with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, \
+            can_bus.open_bus(config, filters=[wire.frame_id(wire.CONTROL)]) as bus:
         if not args.json:
             print(f"board on {config.describe()}: scenario {scn.name}"
                   + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")

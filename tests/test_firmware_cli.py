@@ -1,0 +1,108 @@
+"""The firmware, board and conformance commands: usage errors, --json twins, and the stand-in board
+and the suite as two processes on a udp_multicast bus inside a private network namespace."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def hil(*args, timeout=120):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "hil", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["board", "-i", "virtual", "--estimate-slot", "1", "--demodulator", "type3"], "--estimate-slot: expected --fd"),
+    (["board", "-i", "virtual", "--fault-envelope-dlc", "9"], "envelope_dlc: expected a classic CAN DLC"),
+    (["board", "-i", "virtual", "--demodulator", "atan"], "--demodulator atan"),
+    (["board", "-i", "virtual", "--demodulator", "nope"], "--demodulator: expected one of"),
+    (["board", "-i", "virtual", "--duration", "0"], "--duration"),
+    (["conformance", "-i", "virtual", "--rate-tolerance", "2"], "--rate-tolerance"),
+    (["firmware", "coefficients", "no-such-scenario"], "no-such-scenario"),
+])
+def test_usage_errors_are_one_line(args, needle):
+    r = hil(*args)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("WARNING")]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_generate_check_and_its_json_twin():
+    human, machine = hil("firmware", "generate", "--check"), hil("firmware", "generate", "--check", "--json")
+    assert human.returncode == 0 and machine.returncode == 0
+    assert json.loads(machine.stdout) == {"stale": [], "up_to_date": True}
+    assert "up to date" in human.stdout
+
+
+def test_agreement_reports_the_same_figures_in_both_forms():
+    human, machine = hil("firmware", "agreement", "paper-case1"), hil("firmware", "agreement", "paper-case1", "--json")
+    assert human.returncode == 0 and machine.returncode == 0, human.stderr
+    loops = json.loads(machine.stdout)["loops"]
+    assert set(loops) == {"type2", "type3"} and all(r["within_bound"] for r in loops.values())
+    for r in loops.values():
+        assert f"{r['max_omega_dev_rad_s']:.3g}" in human.stdout
+
+
+def test_board_runs_for_a_duration_and_reports(tmp_path):
+    r = hil("board", "-i", "virtual", "-c", "cli-board", "--autostart", "--duration", "0.5", "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    # nobody else on the channel: the board streams on its own after --autostart, at ~5000 frames/s
+    assert s["runs"] == 1 and 1500 < s["envelopes_out"] <= 2600 and s["send_errors"] == 0
+
+
+NETNS_SCRIPT = """
+set -e
+ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo
+{py} -m hil board -i udp_multicast -c 239.74.163.9 {board_args} --json > {out}/board.json 2> {out}/board.err &
+BOARD=$!
+trap 'kill -TERM $BOARD 2>/dev/null || true' EXIT
+sleep 1.5
+set +e
+{py} -m hil conformance -i udp_multicast -c 239.74.163.9 --measure-s 0.8 --interruption-s 0.3 --json > {out}/conformance.json
+RC=$?
+kill -TERM $BOARD; wait $BOARD; echo $? > {out}/board.rc
+exit $RC
+"""
+
+
+def _in_netns(tmp_path, board_args=""):
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs root, unshare and ip to create a private network namespace")
+    script = NETNS_SCRIPT.format(py=sys.executable, out=tmp_path, board_args=board_args)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(["unshare", "-n", "sh", "-c", script], cwd=ROOT, env=env, start_new_session=True)
+    try:
+        rc = p.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)  # the namespace's shell and the board we started
+        p.wait()
+        raise
+    return rc, json.loads((tmp_path / "conformance.json").read_text()), json.loads((tmp_path / "board.json").read_text())
+
+
+@pytest.mark.netns
+def test_conformance_passes_against_the_board_process_across_processes(tmp_path):
+    rc, report, board = _in_netns(tmp_path)
+    assert rc == 0 and report["passed"], [c for c in report["checks"] if not c["passed"]]
+    assert (tmp_path / "board.rc").read_text().strip() == "0"  # SIGTERM: clean exit with a summary
+    assert board["runs"] == 2 and board["envelopes_out"] > 3000
+
+
+@pytest.mark.netns
+def test_conformance_fails_against_a_skipping_board_process(tmp_path):
+    rc, report, board = _in_netns(tmp_path, "--fault-skip-every 25")
+    checks = {c["name"]: c for c in report["checks"]}
+    assert rc == 1 and not report["passed"]
+    assert checks["counter"]["passed"] is False and "EnvCounter jumped by 4" in checks["counter"]["reason"]
+    assert checks["sample_rate"]["passed"] and checks["heartbeat"]["passed"]
+    assert board["dropped_by_fault"] > 0
