@@ -29,7 +29,8 @@ def simulate(scn: Scenario, start: int = 0, n: int | None = None) -> Samples:
 
 def demodulate_all(scn: Scenario, samples: Samples) -> dict:
     """Every configured demodulator over the samples, in batch."""
-    return {name: build_demodulator(cfg, scn.sample_rate_hz, name).process(samples.y_s, samples.y_c) for name, cfg in scn.demodulators.items()}
+    return {name: build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection).process(samples.y_s, samples.y_c)
+            for name, cfg in scn.demodulators.items()}
 
 
 def score(scn: Scenario, samples: Samples, estimates: dict) -> dict:

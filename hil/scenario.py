@@ -8,6 +8,7 @@
     [demodulators.NAME]  kind = type2 | type3 | atan, plus its parameters; loops also take
                     normalization, nominal_amplitude_v, init
     [metrics]       start_s, end_s, settle_pos_rad, settle_vel_rad_s
+    [detection]     fault thresholds shared by every demodulator (hil.core.faults.Detection)
     [bench]         live-only settings (see hil.bench); ignored offline
 
 Every key is checked: an unknown key, a wrong type or an out-of-range value is a
@@ -28,6 +29,7 @@ import numpy as np
 
 from hil.core import trajectories
 from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config
+from hil.core.faults import Detection
 from hil.core.metrics import Window
 from hil.core.resolver import Adc, Resolver
 from hil.errors import UsageError
@@ -53,6 +55,7 @@ class Scenario:
     sections: dict = field(default_factory=dict)  # validated extra sections (e.g. "bench")
     data: dict = field(default_factory=dict)  # the merged TOML data, for recordings and reports
     source_text: str = ""
+    detection: Detection = field(default_factory=Detection)
 
     @property
     def n_samples(self) -> int:
@@ -203,7 +206,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics")
+TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "detection")
 
 
 def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
@@ -236,8 +239,9 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
     window = _build(Window, data.get("metrics", {}), "metrics")
     if window.start_s >= duration_s:
         raise UsageError(f"metrics.start_s: expected a start before the end of the run ({duration_s} s), but got {window.start_s!r}")
+    detection = _build(Detection, data.get("detection", {}), "detection")
     sections = {k: SECTION_VALIDATORS[k](data.get(k, {})) for k in SECTION_VALIDATORS}
-    return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text)
+    return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text, detection)
 
 
 def resolve_path(name_or_path: str) -> Path:

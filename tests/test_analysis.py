@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from hil.core import analysis, kernels
+from hil.core import analysis
+from hil.core.demodulators import Type2Config, Type3Config, demodulate
+from hil.core.faults import Detection
 from hil.core.loops import discretize, type2_loop, type3_loop
 from hil.errors import UsageError
 
@@ -64,16 +66,15 @@ def test_discrete_loop_keeps_designed_bandwidth_and_converges():
         assert abs(d100 / bw - 1) < 0.003
 
 
-@pytest.mark.parametrize("loop", [type2_loop(), type3_loop()], ids=["type2", "type3"])
-def test_discrete_analysis_describes_what_the_kernel_runs(loop):
+@pytest.mark.parametrize("config", [Type2Config(), Type3Config()], ids=["type2", "type3"])
+def test_discrete_analysis_describes_what_the_kernel_runs(config):
     # Drive the compiled loop with a small sinusoidal angle (linear regime) and compare the measured
     # gain and phase of theta_hat with discrete_response at that frequency.
     fs, f = 10e3, 100.0
-    dl = discretize(loop, fs)
+    dl = discretize(config.tracking_loop(), fs)
     k = np.arange(40000)
     theta = 1e-4 * np.sin(2 * math.pi * f * k / fs)
-    th, om, x = np.empty(k.size), np.empty(k.size), np.zeros(3)
-    kernels.track(np.sin(theta), np.cos(theta), dl.phi, dl.gamma, kernels.GAIN_NONE, 1.0, x, th, om)
+    th = demodulate(config, np.sin(theta), np.cos(theta), fs, Detection(enabled=False)).theta_rad
     ref = np.exp(1j * 2 * math.pi * f * k / fs)[20000:]
     measured = 2 * np.mean(th[20000:] * np.conj(ref)) / 1e-4 * 1j  # sin = Im -> phasor of the output
     predicted = analysis.discrete_response(dl, [2 * math.pi * f])[0][0]

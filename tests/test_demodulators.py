@@ -6,6 +6,7 @@ import pytest
 
 from hil import offline, scenario
 from hil.core import trajectories as tr
+from hil.core.faults import FLAGS, Detection
 from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config, build_demodulator, demodulate
 from hil.core.metrics import errors
 from hil.core.resolver import Resolver, sample
@@ -62,7 +63,7 @@ def test_how_the_amplitude_enters_the_loop_gain(normalization, expected_gain):
 def test_instantaneous_normalization_is_independent_of_amplitude():
     cfg = Type3Config(loop=LoopOptions(normalization="instantaneous"))
     out = []
-    for amp in (0.5, 2.5):
+    for amp in (1.0, 2.5):  # both above the default loss-of-signal threshold (0.75 V)
         s = sample(Resolver(amplitude_v=amp), tr.SinusoidalSpeed(), 0, 10000, FS_HZ)
         out.append(demodulate(cfg, s.y_s, s.y_c, FS_HZ).omega_rad_s)
     assert np.allclose(out[0], out[1], rtol=0, atol=1e-9)
@@ -75,8 +76,9 @@ def test_atan2_start_avoids_the_180_degree_false_lock(kind):
     # out of it, about ln(pi / 1e-16) / (loop bandwidth) = 30-50 ms here. Started from atan2 of the
     # first sample, there is nothing to escape from.
     s = clean_samples(tr.ConstantSpeed(0.0, theta0_rad=math.pi), seconds=0.5)
-    cold = demodulate(kind(loop=LoopOptions(init="zero")), s.y_s, s.y_c, FS_HZ)
-    warm = demodulate(kind(loop=LoopOptions(init="atan2")), s.y_s, s.y_c, FS_HZ)
+    off = Detection(enabled=False)  # without the false-lock detector, to show the phenomenon
+    cold = demodulate(kind(loop=LoopOptions(init="zero")), s.y_s, s.y_c, FS_HZ, off)
+    warm = demodulate(kind(loop=LoopOptions(init="atan2")), s.y_s, s.y_c, FS_HZ, off)
     pe_cold, _ = errors(s.theta_rad, s.omega_rad_s, cold.theta_rad, cold.omega_rad_s)
     pe_warm, _ = errors(s.theta_rad, s.omega_rad_s, warm.theta_rad, warm.omega_rad_s)
     assert np.all(np.abs(pe_cold[:200]) > 3.1)  # stuck half a turn away for at least 20 ms
@@ -85,9 +87,22 @@ def test_atan2_start_avoids_the_180_degree_false_lock(kind):
 
 
 @pytest.mark.parametrize("kind", [Type2Config, Type3Config])
+def test_false_lock_detector_breaks_a_cold_start_at_180_degrees(kind):
+    s = clean_samples(tr.ConstantSpeed(0.0, theta0_rad=math.pi), seconds=0.1)
+    det = Detection()
+    e = demodulate(kind(loop=LoopOptions(init="zero")), s.y_s, s.y_c, FS_HZ, det)
+    pe, _ = errors(s.theta_rad, s.omega_rad_s, e.theta_rad, e.omega_rad_s)
+    n = det.false_lock_samples
+    # flagged on the n-th sample in a row near 180 degrees, re-initialised from atan2 there
+    assert e.flags[n - 1] & FLAGS["FALSE_LOCK"] and e.flags[n - 1] & FLAGS["REACQUIRED"]
+    assert not np.any(e.flags[: n - 1] & FLAGS["FALSE_LOCK"])
+    assert np.max(np.abs(pe[n:])) < 1e-12
+
+
+@pytest.mark.parametrize("kind", [Type2Config, Type3Config])
 def test_179_degree_step_is_reacquired(kind):
     s = clean_samples(tr.PositionStep(math.radians(179.0), t_step_s=0.1), seconds=0.6)
-    e = demodulate(kind(), s.y_s, s.y_c, FS_HZ)
+    e = demodulate(kind(), s.y_s, s.y_c, FS_HZ, Detection(enabled=False))  # the loop alone
     pe, ve = errors(s.theta_rad, s.omega_rad_s, e.theta_rad, e.omega_rad_s)
     assert abs(pe[1001]) > 3.0  # just after the step the error is the step
     assert np.max(np.abs(pe[5000:])) < 1e-4 and np.max(np.abs(ve[5000:])) < 1e-2

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import scipy.signal
 
-from hil.core import kernels
+from hil.core import faults, kernels
 from hil.core.loops import DiscreteLoop, TrackingLoop, discretize, type2_loop, type3_loop
 from hil.errors import expect
 
@@ -27,10 +27,12 @@ INITS = ("atan2", "zero")
 
 @dataclass(frozen=True)
 class Estimates:
-    """Per-sample estimates: ``theta_rad`` wrapped to (-pi, pi], ``omega_rad_s``."""
+    """Per-sample estimates: ``theta_rad`` wrapped to (-pi, pi], ``omega_rad_s``, and the fault
+    ``flags`` of each sample (bits of :data:`hil.core.faults.FLAGS`)."""
 
     theta_rad: np.ndarray
     omega_rad_s: np.ndarray
+    flags: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.theta_rad.size
@@ -130,10 +132,13 @@ DemodulatorConfig = Type2Config | Type3Config | AtanConfig
 class LoopDemodulator:
     """A tracking loop (type II or type III) run at ``sample_rate_hz``."""
 
-    def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None):
+    def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None,
+                 detection: faults.Detection = faults.Detection()):
         self.config = config
         self.name = name or config.kind
         self.sample_rate_hz = float(sample_rate_hz)
+        self.detection = detection
+        self.fault_params = detection.params(sample_rate_hz)
         # Stability is checked at the nominal detector gain (unity after normalisation).
         gain = config.loop.detector_gain(config.loop.nominal_amplitude_v)
         self.discrete: DiscreteLoop = discretize(config.tracking_loop(), sample_rate_hz, gain)
@@ -141,11 +146,26 @@ class LoopDemodulator:
 
     def reset(self) -> None:
         self.x = np.zeros(self.discrete.loop.order)
+        self.fault_state = faults.new_state()
         self.started = False
 
     @property
     def state(self) -> dict:
-        return {"theta_hat_rad": float(self.x[0]), "omega_hat_rad_s": float(self.x[1]), "x": self.x.tolist(), "started": self.started}
+        return {"theta_hat_rad": float(self.x[0]), "omega_hat_rad_s": float(self.x[1]), "x": self.x.tolist(),
+                "started": self.started, "fault_state": self.fault_state.tolist()}
+
+    def coast(self, n: int) -> Estimates:
+        """Estimates for ``n`` missing samples: the loop model propagated with no detector input,
+        flagged COAST. Beyond ``detection.coast_max_samples`` the estimates are held instead and the
+        next real sample re-acquires from atan2."""
+        n = int(n)
+        theta, omega = np.empty(n), np.empty(n)
+        m = min(n, self.detection.coast_max_samples) if self.started else 0
+        kernels.coast(self.discrete.phi, self.x, m, theta, omega)
+        theta[m:], omega[m:] = self.x[0], self.x[1]
+        if n > m and self.started:
+            self.fault_state[faults.S_REACQUIRE] = 1.0
+        return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16))
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
@@ -157,53 +177,90 @@ class LoopDemodulator:
                 self.x[0] = math.atan2(y_s[0], y_c[0])
             self.started = True
         opts = self.config.loop
-        kernels.track(y_s, y_c, self.discrete.phi, self.discrete.gamma, opts.mode, opts.scale, self.x, theta, omega)
-        return Estimates(theta, omega)
+        flags = np.empty(y_s.size, dtype=np.int64)
+        kernels.track(y_s, y_c, self.discrete.phi, self.discrete.gamma, opts.mode, opts.scale, self.x,
+                      self.fault_params, self.fault_state, theta, omega, flags)
+        return Estimates(theta, omega, flags.astype(np.uint16))
 
 
 class AtanDemodulator:
     """atan2 of each sample (unfiltered position) and a low-passed first difference (velocity)."""
 
-    def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None):
+    def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None,
+                 detection: faults.Detection = faults.Detection()):
         self.config = config
         self.name = name or config.kind
         self.sample_rate_hz = float(sample_rate_hz)
+        self.detection = detection
+        p = detection.params(sample_rate_hz)
+        # no loop, so no tracking error: loss of tracking and false lock cannot happen
+        p[faults.P_COS_LOT_SET] = p[faults.P_COS_LOT_CLEAR] = p[faults.P_COS_FALSE_LOCK] = -2.0
+        self.fault_params = p
         nyquist = sample_rate_hz / 2.0
         expect(config.cutoff_hz < nyquist, "cutoff_hz", config.cutoff_hz, f"a cut-off below Nyquist ({nyquist} Hz)")
         self.sos = scipy.signal.butter(config.lowpass_order, config.cutoff_hz, fs=sample_rate_hz, output="sos")
         self.reset()
 
     def reset(self) -> None:
-        self.unwrap_state = np.zeros(2)
+        self.unwrap_state = np.zeros(3)
+        self.fault_state = faults.new_state()
         self.zi = np.zeros((self.sos.shape[0], 2))
+        self.last_omega = 0.0
 
     @property
     def state(self) -> dict:
-        return {"previous_theta_rad": float(self.unwrap_state[0]), "filter_zi": self.zi.tolist()}
+        return {"previous_theta_rad": float(self.unwrap_state[0]), "filter_zi": self.zi.tolist(),
+                "fault_state": self.fault_state.tolist()}
+
+    def _filter(self, raw: np.ndarray) -> np.ndarray:
+        """Low-pass the raw velocity; NaN marks samples whose velocity is held (not filtered)."""
+        held = np.isnan(raw)
+        if not held.any():
+            omega, self.zi = scipy.signal.sosfilt(self.sos, raw, zi=self.zi)
+            if omega.size:
+                self.last_omega = float(omega[-1])
+            return omega
+        omega = np.empty(raw.size)
+        edges = np.flatnonzero(np.diff(held.astype(np.int8))) + 1
+        for seg in np.split(np.arange(raw.size), edges):
+            if held[seg[0]]:
+                omega[seg] = self.last_omega
+            else:
+                omega[seg], self.zi = scipy.signal.sosfilt(self.sos, raw[seg], zi=self.zi)
+                self.last_omega = float(omega[seg[-1]])
+        return omega
+
+    def coast(self, n: int) -> Estimates:
+        """Estimates for ``n`` missing samples: position extrapolated at the held velocity."""
+        k = np.arange(1, int(n) + 1)
+        theta = np.asarray(math.pi - np.mod(math.pi - (self.unwrap_state[0] + self.last_omega * k / self.sample_rate_hz), 2 * math.pi))
+        return Estimates(theta, np.full(int(n), self.last_omega), np.full(int(n), faults.FLAGS["COAST"], dtype=np.uint16))
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
         y_c = np.ascontiguousarray(y_c, dtype=np.float64)
         theta = np.empty(y_s.size)
         raw = np.empty(y_s.size)
-        kernels.atan_track(y_s, y_c, self.sample_rate_hz, self.unwrap_state, theta, raw)
-        omega, self.zi = scipy.signal.sosfilt(self.sos, raw, zi=self.zi)
-        return Estimates(theta, omega)
+        flags = np.empty(y_s.size, dtype=np.int64)
+        kernels.atan_track(y_s, y_c, self.sample_rate_hz, self.unwrap_state, self.fault_params, self.fault_state, theta, raw, flags)
+        return Estimates(theta, self._filter(raw), flags.astype(np.uint16))
 
 
 Demodulator = LoopDemodulator | AtanDemodulator
 
 
-def build_demodulator(config: DemodulatorConfig, sample_rate_hz: float, name: str | None = None) -> Demodulator:
-    """Make a fresh streaming demodulator for ``config``."""
+def build_demodulator(config: DemodulatorConfig, sample_rate_hz: float, name: str | None = None,
+                      detection: faults.Detection = faults.Detection()) -> Demodulator:
+    """Make a fresh streaming demodulator for ``config`` with the shared fault ``detection``."""
     if isinstance(config, AtanConfig):
-        return AtanDemodulator(config, sample_rate_hz, name)
-    return LoopDemodulator(config, sample_rate_hz, name)
+        return AtanDemodulator(config, sample_rate_hz, name, detection)
+    return LoopDemodulator(config, sample_rate_hz, name, detection)
 
 
-def demodulate(config: DemodulatorConfig, y_s: np.ndarray, y_c: np.ndarray, sample_rate_hz: float) -> Estimates:
+def demodulate(config: DemodulatorConfig, y_s: np.ndarray, y_c: np.ndarray, sample_rate_hz: float,
+               detection: faults.Detection = faults.Detection()) -> Estimates:
     """Batch form: run a fresh demodulator over whole arrays."""
-    return build_demodulator(config, sample_rate_hz).process(y_s, y_c)
+    return build_demodulator(config, sample_rate_hz, detection=detection).process(y_s, y_c)
 
 
 def config_dict(config: DemodulatorConfig) -> dict:

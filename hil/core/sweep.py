@@ -17,6 +17,7 @@ import numpy as np
 
 from hil.core import kernels
 from hil.core.demodulators import LoopDemodulator, Type2Config, Type3Config
+from hil.core.faults import Detection
 from hil.core.metrics import Window
 from hil.errors import expect
 
@@ -30,7 +31,8 @@ def grid(base: Type2Config | Type3Config, **axes) -> list:
     return [replace(base, **dict(zip(names, combo))) for combo in itertools.product(*(list(axes[n]) for n in names))]
 
 
-def sweep(configs, y_s, y_c, theta_true, omega_true, sample_rate_hz: float, window: Window = Window()) -> list[dict]:
+def sweep(configs, y_s, y_c, theta_true, omega_true, sample_rate_hz: float, window: Window = Window(),
+          detection: Detection = Detection()) -> list[dict]:
     """Run every loop configuration over the signal; return one dict of metrics per configuration:
     pos_avg, pos_std, vel_avg, vel_std, pos_peak, vel_peak (rad, rad/s) over ``window``."""
     y_s = np.ascontiguousarray(y_s, dtype=float)
@@ -38,7 +40,7 @@ def sweep(configs, y_s, y_c, theta_true, omega_true, sample_rate_hz: float, wind
     th = np.ascontiguousarray(theta_true, dtype=float)
     om = np.ascontiguousarray(omega_true, dtype=float)
     k0, k1 = window.indices(y_s.size, sample_rate_hz)
-    demods = [LoopDemodulator(c, sample_rate_hz) for c in configs]
+    demods = [LoopDemodulator(c, sample_rate_hz, detection=detection) for c in configs]
     expect(len(demods) > 0, "configs", configs, "at least one loop configuration")
     results: list[dict | None] = [None] * len(demods)
     by_order: dict[int, list[int]] = {}
@@ -54,7 +56,7 @@ def sweep(configs, y_s, y_c, theta_true, omega_true, sample_rate_hz: float, wind
             if demods[i].config.loop.init == "atan2":
                 x[row, 0] = math.atan2(y_s[0], y_c[0])
         stats = np.zeros((len(idx), 9))
-        kernels.sweep_track(y_s[:k1], y_c[:k1], th[:k1], om[:k1], phi, gamma, mode, scale, x, k0, stats)
+        kernels.sweep_track(y_s[:k1], y_c[:k1], th[:k1], om[:k1], phi, gamma, mode, scale, x, detection.params(sample_rate_hz), k0, stats)
         for row, i in enumerate(idx):
             n, s1, s2, v1, v2, pp, vp, ps, vs = stats[row]
             pm, vm = s1 / n, v1 / n
