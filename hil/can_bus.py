@@ -170,8 +170,14 @@ class Bus:
                 kwargs["data_bitrate"] = config.data_bitrate
         if receive_own_messages and config.interface in ("virtual", "socketcan"):
             kwargs["receive_own_messages"] = True
-        if filters:
+        # Kernel filters where the backend has them (SocketCAN); elsewhere python-can would filter
+        # in Python after unpacking anyway, and its recv(0) gives up at the first non-matching
+        # frame, so the ids are checked here instead.
+        self._accept = None
+        if filters and config.interface == "socketcan":
             kwargs["can_filters"] = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in filters]
+        elif filters:
+            self._accept = frozenset(filters)
         try:
             self._bus = can.Bus(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as e:
@@ -197,8 +203,17 @@ class Bus:
             return False
 
     def recv(self, timeout_s: float | None) -> Frame | None:
-        """The next frame, or None after ``timeout_s`` seconds (0: do not wait)."""
+        """The next (accepted) frame, or None after ``timeout_s`` seconds (0: do not wait)."""
         msg = self._bus.recv(timeout_s)
+        if self._accept is not None:
+            end = None
+            while msg is not None and msg.arbitration_id not in self._accept:
+                if timeout_s is None:
+                    left = None
+                else:
+                    end = end or time.monotonic() + timeout_s
+                    left = max(end - time.monotonic(), 0.0)
+                msg = self._bus.recv(left)
         if msg is None:
             return None
         t_ns = int(msg.timestamp * 1e9) if msg.timestamp else time.time_ns()

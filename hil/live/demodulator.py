@@ -104,6 +104,7 @@ class DemodulatorNode(Node):
         self.expected: int | None = None  # next expected sample index
         self.received = self.lost = self.duplicated = self.out_of_order = self.processed = 0
         self.estimates_sent = 0
+        self.batches = 0
         self._seen: dict[int, None] = {}
         self._flags = wire.EST_FLAGS["REINIT"]
         self.latency = Samples()
@@ -127,60 +128,79 @@ class DemodulatorNode(Node):
 
     def update(self, now_ns: int, frames: list) -> list:
         out = []
+        batch = []  # accepted ENVELOPE frames, processed together (bit-identical to one at a time)
         for f in frames:
             if f.frame_id != self._env_id:
-                self.handle_control(f, now_ns)
+                if f.frame_id == self._control_id:
+                    self._process(batch, out)
+                    batch = []
+                    self.handle_control(f, now_ns)
                 continue
-            counter, cs, cc = wire.envelope_codes(f.data)
-            self.received += 1
-            idx = self._unwrap(counter)
-            flags = self._flags
-            if self.expected is not None and idx != self.expected:
-                if idx > self.expected:
-                    self.lost += (idx - self.expected) // wire.SAMPLES_PER_ENVELOPE
-                    flags |= wire.EST_FLAGS["GAP"]
-                    self.faults |= wire.FAULTS["RX_LOSS"]
-                elif idx in self._seen:
-                    self.duplicated += 1
-                    continue
-                else:
-                    self.out_of_order += 1
-                    self.lost -= 1
-                    self._flags |= wire.EST_FLAGS["OUT_OF_ORDER"]
-                    continue
-            if self.state == "READY":
-                self.state = "RUNNING"
-            if self.first_index is None:
-                self.first_index = idx
-            self.expected = idx + wire.SAMPLES_PER_ENVELOPE
-            self._seen[idx] = None
-            if len(self._seen) > SEEN_WINDOW:
-                del self._seen[next(iter(self._seen))]
-            ys = self.adc.to_volts(np.array(cs))
-            yc = self.adc.to_volts(np.array(cc))
-            if cs[0] in (0, 4095) or cs[1] in (0, 4095) or cc[0] in (0, 4095) or cc[1] in (0, 4095):
-                flags |= wire.EST_FLAGS["ADC_CLIP"]
-            flags |= wire.EST_FLAGS["VALID"]
-            send = self.processed % self.estimate_every == 0
-            sl = self.store.reserve(2) if self.store is not None else None
-            if sl is not None:
-                self.store.index[sl] = (idx, idx + 1)
-                self.store.code_s[sl] = cs
-                self.store.code_c[sl] = cc
-            for k, d in enumerate(self.demods):
-                e = d.process(ys, yc)
-                if sl is not None:
-                    self.store.theta[d.name][sl] = e.theta_rad
-                    self.store.omega[d.name][sl] = e.omega_rad_s
-                if send and self.fd:
-                    out.append((self._est_ids[k], wire.estimate_payload(counter, flags, e.theta_rad, e.omega_rad_s), True))
-            if send and self.fd:
-                self.estimates_sent += len(self.demods)
-            self._flags = 0
-            self.processed += 1
-            self._pending.append(f.t_ns)
+            accepted = self._classify(f)
+            if accepted is not None:
+                batch.append(accepted)
+        self._process(batch, out)
         out += self.housekeeping(now_ns)
         return out
+
+    def _classify(self, f):
+        """Sequence check of one ENVELOPE frame; (index, counter, codes, flags, t_ns) if it is to be processed."""
+        counter, cs, cc = wire.envelope_codes(f.data)
+        self.received += 1
+        idx = self._unwrap(counter)
+        flags = self._flags
+        if self.expected is not None and idx != self.expected:
+            if idx > self.expected:
+                self.lost += (idx - self.expected) // wire.SAMPLES_PER_ENVELOPE
+                flags |= wire.EST_FLAGS["GAP"]
+                self.faults |= wire.FAULTS["RX_LOSS"]
+            elif idx in self._seen:
+                self.duplicated += 1
+                return None
+            else:
+                self.out_of_order += 1
+                self.lost -= 1
+                self._flags |= wire.EST_FLAGS["OUT_OF_ORDER"]
+                return None
+        if self.state == "READY":
+            self.state = "RUNNING"
+        if self.first_index is None:
+            self.first_index = idx
+        self.expected = idx + wire.SAMPLES_PER_ENVELOPE
+        self._seen[idx] = None
+        if len(self._seen) > SEEN_WINDOW:
+            del self._seen[next(iter(self._seen))]
+        if 0 in cs or 0 in cc or 4095 in cs or 4095 in cc:
+            flags |= wire.EST_FLAGS["ADC_CLIP"]
+        self._flags = 0
+        return idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns
+
+    def _process(self, batch: list, out: list) -> None:
+        if not batch:
+            return
+        m = len(batch)
+        codes_s = np.array([c for b in batch for c in b[2]], dtype=np.int64)
+        codes_c = np.array([c for b in batch for c in b[3]], dtype=np.int64)
+        ys, yc = self.adc.to_volts(codes_s), self.adc.to_volts(codes_c)
+        sl = self.store.reserve(2 * m) if self.store is not None else None
+        if sl is not None:
+            self.store.index[sl] = [i for b in batch for i in (b[0], b[0] + 1)]
+            self.store.code_s[sl] = codes_s
+            self.store.code_c[sl] = codes_c
+        send = [(self.processed + i) % self.estimate_every == 0 for i in range(m)] if self.fd else [False] * m
+        for k, d in enumerate(self.demods):
+            e = d.process(ys, yc)
+            if sl is not None:
+                self.store.theta[d.name][sl] = e.theta_rad
+                self.store.omega[d.name][sl] = e.omega_rad_s
+            th, om, fid = e.theta_rad, e.omega_rad_s, self._est_ids[k]
+            for i, b in enumerate(batch):
+                if send[i]:
+                    out.append((fid, wire.estimate_payload(b[1], b[4], th[2 * i:2 * i + 2], om[2 * i:2 * i + 2]), True))
+        self.estimates_sent += sum(send) * len(self.demods)
+        self.processed += m
+        self.batches += 1
+        self._pending.extend(b[5] for b in batch)
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
         for t in self._pending:
@@ -197,7 +217,7 @@ class DemodulatorNode(Node):
 
     def report(self) -> dict:
         return {"node": self.node, "state": self.state, "slots": self.slots, "frames_received": self.received,
-                "frames_processed": self.processed, "frames_lost": max(self.lost, 0), "frames_duplicated": self.duplicated,
+                "frames_processed": self.processed, "batches": self.batches, "frames_lost": max(self.lost, 0), "frames_duplicated": self.duplicated,
                 "frames_out_of_order": self.out_of_order, "estimates_sent": self.estimates_sent,
                 "first_sample_index": self.first_index, "estimate_every": self.estimate_every,
                 "latency": self.latency.summary()}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import shlex
 import shutil
+import socket
 
 from hil.errors import UsageError
 
@@ -17,8 +18,9 @@ SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.
 
 
 def interfaces() -> list[str]:
+    """Network interfaces of this process's namespace (not /sys, which shows the mounter's)."""
     try:
-        return sorted(os.listdir("/sys/class/net"))
+        return sorted(name for _, name in socket.if_nameindex())
     except OSError:
         return []
 
