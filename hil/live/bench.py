@@ -37,7 +37,8 @@ from hil.errors import HilError, UsageError
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # imports and numba compilation of three processes on a slow machine
-DRAIN_TIMEOUT_S = 5.0
+DRAIN_TIMEOUT_S = 3.0  # no progress for this long: the demodulator has seen all it will see
+DRAIN_MAX_S = 120.0
 STOP_TIMEOUT_S = 20.0
 
 
@@ -185,7 +186,7 @@ class _Children:
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
         self.logs[name] = log_path
         with open(log_path, "wb") as out:
-            p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.procs[name] = p
         log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
         return p
@@ -283,8 +284,17 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
             sim_report = json.loads(r["sim"].read_text())
             n_sent = sim_report["frames_sent"]
-            seen_all = lambda s: (s.get("DEMOD", {}).get("StFramesReceived", 0) + s.get("DEMOD", {}).get("StFramesLost", 0)) >= n_sent
-            _watch(bus, seen_all, DRAIN_TIMEOUT_S, children, status)
+            seen = lambda s: s.get("DEMOD", {}).get("StFramesReceived", 0) + s.get("DEMOD", {}).get("StFramesLost", 0)
+            # wait while the demodulator is still catching up (it reports at 10 Hz), at most DRAIN_MAX_S
+            t_drain, last, last_change = time.monotonic(), -1, time.monotonic()
+            while time.monotonic() - t_drain < DRAIN_MAX_S:
+                if _watch(bus, lambda s: seen(s) >= n_sent, 0.5, children, status):
+                    break
+                if seen(status) != last:
+                    last, last_change = seen(status), time.monotonic()
+                elif time.monotonic() - last_change > DRAIN_TIMEOUT_S:
+                    break
+            timing["drain_s"] = time.monotonic() - t_drain
             timing["run_s"] = t_sim_end - t_start
         # stop the demodulator first (its last STATUS is recorded), then the logger
         rc_demod = children.stop("demod")

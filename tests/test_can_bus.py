@@ -1,0 +1,67 @@
+"""Bus selection (arguments > environment > python-can config file > socketcan vcan0) and the
+frame wrapper on python-can's virtual bus."""
+
+import argparse
+
+import pytest
+
+from hil import can_bus
+from hil.errors import UsageError
+
+
+def _args(argv):
+    p = argparse.ArgumentParser()
+    can_bus.add_bus_arguments(p)
+    return p.parse_args(argv)
+
+
+@pytest.fixture
+def clean_env(monkeypatch, tmp_path):
+    for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))  # python-can's ~/can.conf
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_default_is_socketcan_vcan0(clean_env):
+    cfg = can_bus.config_from_args(_args([]))
+    assert (cfg.interface, cfg.channel, cfg.fd, cfg.source) == ("socketcan", "vcan0", False, "default")
+
+
+def test_environment_then_arguments(clean_env, monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    cfg = can_bus.config_from_args(_args([]))
+    assert (cfg.interface, cfg.channel, cfg.source) == ("virtual", "from-env", "environment/config file")
+    cfg = can_bus.config_from_args(_args(["-i", "udp_multicast", "-c", "239.1.2.3", "--fd"]))
+    assert (cfg.interface, cfg.channel, cfg.fd, cfg.source) == ("udp_multicast", "239.1.2.3", True, "arguments")
+
+
+def test_python_can_config_file(clean_env):
+    (clean_env / "can.conf").write_text("[default]\ninterface = virtual\nchannel = from-file\nbitrate = 500000\n")
+    cfg = can_bus.config_from_args(_args([]))
+    assert (cfg.interface, cfg.channel, cfg.bitrate) == ("virtual", "from-file", 500000)
+
+
+def test_unknown_interface_is_a_usage_error(clean_env):
+    with pytest.raises(UsageError, match="--interface: expected one of"):
+        can_bus.config_from_args(_args(["-i", "nonesuch"]))
+
+
+def test_frames_round_trip_on_the_virtual_bus_and_filters_skip_other_ids():
+    cfg = can_bus.BusConfig("virtual", "test-can-bus", fd=True)
+    with can_bus.open_bus(cfg) as tx, can_bus.open_bus(cfg, filters=[0x100]) as rx:
+        assert tx.send(0x200, bytes(range(20)), fd=True)
+        assert tx.send(0x100, b"\x01\x02", fd=False)
+        assert tx.send(0x300, b"\x03", fd=False)
+        assert tx.send(0x100, b"\x04", fd=False)
+        got = rx.drain(1.0)
+        assert [(f.frame_id, f.data) for f in got] == [(0x100, b"\x01\x02"), (0x100, b"\x04")]
+        assert all(f.t_ns > 0 and not f.fd for f in got)
+        assert rx.recv(0.0) is None
+
+
+def test_socketcan_unavailable_is_explained():
+    ok, why = can_bus.socketcan_available("no-such-can-interface")
+    assert not ok and why

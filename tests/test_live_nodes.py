@@ -1,0 +1,164 @@
+"""The live nodes driven with made-up time (no clock, no bus): pacing schedule, CONTROL,
+sequence checks (loss, duplicates, reordering, counter wrap), STATUS contents, and the
+demodulator's estimates equal to the offline path on the same samples, bit for bit."""
+
+import numpy as np
+import pytest
+
+from hil import offline, scenario, wire
+from hil.can_bus import Frame
+from hil.errors import UsageError
+from hil.live.demodulator import DemodulatorNode
+from hil.live.simulator import SimulatorNode
+
+MS = 1_000_000
+T0 = 10 * 1_000_000_000  # an arbitrary monotonic start
+
+
+def _scn(duration_s=0.6, extra=()):
+    return scenario.load("bench-default", [f"scenario.duration_s={duration_s}", *extra])
+
+
+def _env(out):
+    return [(i, d) for i, d, _fd in out if i == wire.frame_id("ENVELOPE")]
+
+
+def _control(command, **kw):
+    return Frame(wire.frame_id("CONTROL"), wire.control_payload(command, **kw), False, 0)
+
+
+def test_simulator_sends_each_frame_when_its_second_sample_is_taken():
+    scn = _scn()
+    sim = SimulatorNode(scn, truth_every=0)
+    assert _env(sim.update(T0, [])) == []  # started at T0; frame 0 is due at T0 + 1 period (100 us)
+    out = _env(sim.update(T0 + 1 * MS, []))  # frames due at 0.1, 0.3, 0.5, 0.7, 0.9 ms
+    assert [wire.envelope_codes(d)[0] for _, d in out] == [0, 2, 4, 6, 8]
+    ref = offline.simulate(scn, 0, 10)
+    codes = [wire.envelope_codes(d) for _, d in out]
+    assert [c for _, s, _ in codes for c in s] == ref.code_s.tolist()
+    assert [c for _, _, cc in codes for c in cc] == ref.code_c.tolist()
+    sim.after_send(T0 + 1 * MS, 0)
+    # pacing error = send time - due time, exactly, from the times handed in
+    assert sorted(sim.pacing.values.tolist()) == [100_000, 300_000, 500_000, 700_000, 900_000]
+
+
+def test_simulator_runs_the_scenario_to_its_end_then_stops():
+    scn = _scn()
+    sim = SimulatorNode(scn, truth_every=10)
+    sent, truth = 0, 0
+    t = T0
+    while not sim.finished:
+        out = sim.update(t, [])
+        sent += len(_env(out))
+        truth += sum(1 for i, _, fd in out if i == wire.frame_id("TRUTH") and fd)
+        sim.after_send(t, 0)
+        t += 5 * MS
+    assert sent == scn.n_samples // 2 == sim.frames_sent
+    assert truth == (scn.n_samples // 2 + 9) // 10
+    assert sim.state == "STOPPED"
+
+
+def test_simulator_waits_for_start_and_obeys_stop():
+    sim = SimulatorNode(_scn(), autostart=False, truth_every=0)
+    assert _env(sim.update(T0 + 5 * MS, [])) == [] and sim.state == "READY"
+    sim.update(T0 + 6 * MS, [_control("START", seq=7)])
+    assert sim.state == "RUNNING" and sim.ctl_seq == 7
+    assert len(_env(sim.update(T0 + 7 * MS, []))) == 5  # 1 ms after START
+    sim.update(T0 + 8 * MS, [_control("STOP", seq=8)])
+    assert sim.state == "STOPPED"
+    assert _env(sim.update(T0 + 20 * MS, [])) == []
+
+
+def test_simulator_ignores_control_for_another_node():
+    sim = SimulatorNode(_scn(), autostart=False)
+    sim.update(T0, [_control("START", target="DEMOD")])
+    assert sim.state == "READY"
+
+
+def test_simulator_refuses_a_scenario_without_the_adc():
+    with pytest.raises(UsageError, match="resolver.adc.enabled"):
+        SimulatorNode(_scn(extra=["resolver.adc.enabled=false"]))
+
+
+def _frames_for(scn, counters, t_ns=0):
+    """ENVELOPE frames for the given sample indices (counter = index mod 65536)."""
+    n = max(counters) + 2
+    s = offline.simulate(scn, 0, n)
+    return [Frame(wire.frame_id("ENVELOPE"), wire.envelope_payload(k, s.code_s[k:k + 2], s.code_c[k:k + 2]), False, t_ns)
+            for k in counters]
+
+
+def test_demodulator_counts_loss_duplicates_and_reordering():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    # 0, 2 in order; 6 (4 lost); 6 again (duplicate); 4 late (was counted lost: now out of order)
+    dem.update(T0, _frames_for(scn, [0, 2, 6, 6, 4]))
+    assert (dem.received, dem.processed, dem.duplicated, dem.out_of_order, dem.lost) == (5, 3, 1, 1, 0)
+    dem.update(T0 + MS, _frames_for(scn, [12]))  # 8 and 10 lost
+    assert dem.lost == 2 and dem.faults & wire.FAULTS["RX_LOSS"]
+    assert dem.store.index[:dem.store.n].tolist() == [0, 1, 2, 3, 6, 7, 12, 13]
+
+
+def test_demodulator_flags_the_gap_in_its_estimate():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    out = dem.update(T0, _frames_for(scn, [0, 2, 8]))
+    est = [wire.decode(i, d)[1] for i, d, _ in out if i == wire.frame_id("ESTIMATE_0")]
+    assert [e["EstCounter"] for e in est] == [0, 2, 8]
+    assert [int(e["EstStatus"]) & wire.EST_FLAGS["GAP"] for e in est] == [0, 0, wire.EST_FLAGS["GAP"]]
+    assert all(int(e["EstStatus"]) & wire.EST_FLAGS["VALID"] for e in est)
+    assert int(est[0]["EstStatus"]) & wire.EST_FLAGS["REINIT"] and not int(est[1]["EstStatus"]) & wire.EST_FLAGS["REINIT"]
+
+
+def test_demodulator_unwraps_the_16_bit_counter():
+    scn = _scn(duration_s=7.0)  # 70000 samples: the counter wraps at 65536
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, _frames_for(scn, [65532, 65534, 65536, 65538]))
+    assert dem.lost == 0 and dem.processed == 4
+    assert dem.store.index[:8].tolist() == list(range(65532, 65540))
+
+
+def test_start_resets_the_demodulator():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, _frames_for(scn, [0, 2, 4]))
+    dem.update(T0 + MS, [_control("START")])
+    assert dem.processed == 0 and dem.expected == 0 and dem.state == "RUNNING"
+    dem.update(T0 + 2 * MS, _frames_for(scn, [2]))  # first frame of the new run missing
+    assert dem.lost == 1
+
+
+def test_demodulator_estimates_equal_offline_bit_for_bit_whatever_the_arrival_pattern():
+    scn = _scn()
+    n_frames = scn.n_samples // 2
+    frames = _frames_for(scn, list(range(0, scn.n_samples, 2)))
+    rng = np.random.default_rng(3)
+    dem = DemodulatorNode(scn, warm_up=False)
+    i, t = 0, T0
+    while i < n_frames:  # frames arrive one at a time or in bursts of up to 40
+        k = int(rng.integers(1, 41))
+        dem.update(t, frames[i:i + k])
+        i += k
+        t += MS
+    ref = offline.run(scn)
+    got = dem.store.arrays()
+    assert np.array_equal(got["sample_index"], ref.samples.sample_index)
+    for name in scn.demodulators:
+        assert np.array_equal(got[f"theta_rad.{name}"], ref.estimates[name].theta_rad), name
+        assert np.array_equal(got[f"omega_rad_s.{name}"], ref.estimates[name].omega_rad_s), name
+
+
+def test_demodulator_status_frames_carry_counts_and_latency():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, _frames_for(scn, [0, 2, 6], t_ns=1_000_000_000))
+    dem.after_send(T0, 1_000_000_000 + 250_000)  # 250 us after arrival
+    out = dem.final_status(T0 + MS)
+    v = {}
+    for i, d, _ in out:
+        if i == wire.frame_id("STATUS_DEMOD"):
+            v.update(wire.decode(i, d)[1])
+    assert v["StFramesReceived"] == 3 and v["StFramesLost"] == 1
+    assert v["StLatencyP50"] == pytest.approx(250e-6, abs=1e-6)
+    hb = next(wire.decode(i, d)[1] for i, d, _ in out if i == wire.frame_id("HEARTBEAT_DEMOD"))
+    assert wire.STATE_NAMES[int(hb["HbState"])] == "RUNNING"

@@ -1,0 +1,86 @@
+"""The MCAP recorder: raw + decoded channels with DBC-generated schemas, metadata, attachments,
+zstd chunks, and a complete file whether the run ends normally, by KeyboardInterrupt, or by a
+SIGTERM to the `hil log` process."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hil import mcap_io, wire
+from hil.can_bus import Frame
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _frames():
+    env = wire.envelope_payload(4, (2048, 100), (4095, 0))
+    est = wire.estimate_payload(4, 1, np.array([0.5, -0.5]), np.array([6.28, 6.29]))
+    return [Frame(0x100, env, False, 1_000), Frame(0x201, est, True, 2_000), Frame(0x7FF, b"\x01", False, 3_000)]
+
+
+def test_recording_is_complete_after_keyboard_interrupt(tmp_path):
+    path = tmp_path / "r.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        with mcap_io.Recorder(path, {"hil": {"hil": "test"}}, {"hil.dbc": ("text/plain", wire.dbc_text())}) as rec:
+            for f in _frames():
+                rec.write(f)
+            raise KeyboardInterrupt
+    s = mcap_io.read_summary(path)  # reading the summary needs the footer: the file is complete
+    assert s["topics"] == {"/can/raw": 3, "/can/ENVELOPE": 1, "/can/ESTIMATE_1": 1}
+    assert s["metadata"]["hil"] == {"hil": "test"}
+    assert s["attachments"]["hil.dbc"].decode() == wire.dbc_text()
+    assert s["compression"] == {"zstd"}
+
+
+def test_raw_and_decoded_messages(tmp_path):
+    path = tmp_path / "r.mcap"
+    with mcap_io.Recorder(path) as rec:
+        for f in _frames():
+            rec.write(f)
+    raw = [f for _, f in mcap_io.iter_raw_frames(path)]
+    assert [(r["id"], r["fd"], r["dlc"], bytes.fromhex(r["data"])) for r in raw] == [(f.frame_id, f.fd, len(f.data), f.data) for f in _frames()]
+    assert [r["t_ns"] for r in raw] == [1_000, 2_000, 3_000]
+    (_, env), = mcap_io.iter_decoded(path, "/can/ENVELOPE")
+    assert env["EnvCounter"] == 4 and env["Sin0"] == 0.0 and env["Cos1"] == -3.0
+    (_, est), = mcap_io.iter_decoded(path, "/can/ESTIMATE_1")
+    assert est["EstPosition0"] == pytest.approx(0.5, abs=wire.angle_lsb_rad())
+
+
+def test_decoded_channel_schema_lists_the_dbc_signals(tmp_path):
+    from mcap.reader import make_reader  # reading the schema records directly, as Foxglove does
+
+    path = tmp_path / "r.mcap"
+    with mcap_io.Recorder(path) as rec:
+        rec.write(_frames()[0])
+    with open(path, "rb") as f:
+        schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
+    assert set(schemas["hil.dbc.ENVELOPE"]["properties"]) == {"EnvCounter", "Sin0", "Cos0", "Sin1", "Cos1"}
+    assert schemas["hil.CanFrame"]["required"] == ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"]
+
+
+def test_hil_log_process_leaves_a_complete_file_on_sigterm(tmp_path):
+    path = tmp_path / "log.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "log", "-i", "virtual", "-c", "test-log-sigterm", "-o", str(path),
+                          "--report", str(tmp_path / "log.json")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # ~10 of its own heartbeats
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, err.decode()
+    s = mcap_io.read_summary(path)
+    assert s["topics"]["/can/HEARTBEAT_LOGGER"] >= 5  # its own heartbeats, 10 Hz
+    report = json.loads((tmp_path / "log.json").read_text())
+    assert report["interrupted"] and report["frames_recorded"] == s["topics"]["/can/raw"]
