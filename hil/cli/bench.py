@@ -64,7 +64,6 @@ def run(args) -> int:
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:
-        out.pop("reports", None)
         print(json.dumps(out, indent=2, default=str))
         return 0
     print(render(out))
