@@ -26,8 +26,13 @@ def _host_has_vcan() -> bool:
 @pytest.mark.skipif(not VM.exists(), reason=f"no {VM} to run SocketCAN tests in")
 @pytest.mark.skipif(os.geteuid() != 0, reason="vcan-vm.sh needs root")
 def test_socketcan_tests_pass_inside_the_vcan_vm():
+    # Only the files that hold vcan tests: Python in the emulated VM is 15-20x slower, so
+    # collecting (importing) the whole suite there would cost minutes.
+    here = Path(__file__).name
+    files = sorted(str(p) for p in (ROOT / "tests").glob("test_*.py") if p.name != here and "mark.vcan" in p.read_text())
+    assert files, "no vcan-marked tests found"
     cmd = [str(VM), "--timeout", "900", "--", sys.executable, "-m", "pytest", "-m", "vcan", "-q", "-p", "no:cacheprovider",
-           "-o", "addopts=", str(ROOT / "tests")]
+           "-o", "addopts=", *files]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1000)
     out = r.stdout + r.stderr
     assert r.returncode == 0, out[-4000:]
