@@ -58,7 +58,9 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # CRCs off: computing them in Python costs ~3 us per message at 20k messages/s; the spec allows 0
+        # ("not computed"). The price: a reader cannot detect a corrupted chunk.
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=False)
         self._writer.start(profile="", library="hil")
         sid = self._writer.register_schema(RAW_SCHEMA_NAME, "jsonschema", json.dumps(RAW_SCHEMA).encode())
         self._raw = self._writer.register_channel(RAW_TOPIC, "json", sid)

@@ -1,0 +1,115 @@
+"""Live bench benchmark: how fast can the multi-process bench run with zero loss?
+
+    .venv/bin/python benchmarks/bench_live.py                  # 60 s at 10 kHz, then the rate search
+    .venv/bin/python benchmarks/bench_live.py --long-s 0       # rate search only
+    .venv/bin/python benchmarks/bench_live.py --json
+
+Each run is ``hil bench --netns`` (root): logger, demodulator and simulator as separate processes on
+python-can's udp_multicast inside a private network namespace, the closest this machine has to a
+real multi-process bus. A rate is *sustained* when every ENVELOPE frame is received (zero lost,
+duplicated, reordered), the simulator kept real time (its run took at most 5% longer than the
+scenario) and the demodulator kept up (latency p99 below ``--max-p99-ms``). The search doubles the
+rate until a run fails, then bisects. Printed per run: CPU per process (utime+stime from /proc
+over the run), latency p50/p99/p99.9, pacing error, frames.
+
+This is a benchmark, not a test: the figures depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_bench(rate_hz: float, duration_s: float, out_dir: str, extra: list[str]) -> dict:
+    cmd = [sys.executable, "-m", "hil", "bench", "--netns", "--json", "--no-verify-wire", "--out-dir", out_dir,
+           "--set", f"scenario.sample_rate_hz={float(rate_hz)}", "--set", f"scenario.duration_s={float(duration_s)}", *extra]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=duration_s * 10 + 300)
+    if r.returncode != 0:
+        return {"rate_hz": rate_hz, "error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+    out = json.loads(r.stdout)
+    f = out["frames"]
+    return {"rate_hz": rate_hz, "duration_s": duration_s, "sent": f["sent"], "expected": f["expected"], "received": f["received"],
+            "lost": f["lost"], "duplicated": f["duplicated"], "out_of_order": f["out_of_order"],
+            "run_s": out["timing"]["run_s"], "cpu": out["cpu_fraction"], "latency": out["latency"],
+            "pacing": out["pacing_error"], "bit_identical": all(out["comparison"]["bit_identical"].values()),
+            "metrics_equal": out["comparison"]["metrics_equal"], "recording": out["recording"]}
+
+
+def sustained(r: dict, max_p99_s: float) -> bool:
+    return ("error" not in r and r["lost"] == 0 and r["duplicated"] == 0 and r["out_of_order"] == 0
+            and r["received"] == r["expected"] == r["sent"] and r["run_s"] <= 1.05 * r["duration_s"]
+            and r["latency"]["p99_s"] <= max_p99_s)
+
+
+def line(r: dict) -> str:
+    if "error" in r:
+        return f"{r['rate_hz']:>9.0f} Hz  error: {r['error']}"
+    cpu = " ".join(f"{k} {100 * v:5.1f}%" for k, v in r["cpu"].items())
+    lat = r["latency"]
+    return (f"{r['rate_hz']:>9.0f} Hz  {r['received']:>7}/{r['expected']:<7} lost {r['lost']:<4} run {r['run_s']:6.2f} s  "
+            f"cpu {cpu}  latency p50 {lat['p50_s'] * 1e3:6.3f} p99 {lat['p99_s'] * 1e3:7.3f} p99.9 {lat['p999_s'] * 1e3:7.3f} ms  "
+            f"pacing p99 {r['pacing']['p99_s'] * 1e3:6.3f} ms  identical {r['bit_identical']}")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--long-s", type=float, default=60.0, help="duration of the 10 kHz run (0: skip; default 60)")
+    p.add_argument("--search-s", type=float, default=5.0, help="duration of each rate-search run (default 5)")
+    p.add_argument("--start-hz", type=float, default=10e3, help="first rate of the search (default 10000)")
+    p.add_argument("--max-hz", type=float, default=320e3, help="stop doubling here (default 320000)")
+    p.add_argument("--max-p99-ms", type=float, default=2.0, help="latency p99 limit for 'sustained' (default 2 ms, the issue's)")
+    p.add_argument("--bisect", type=int, default=3, help="bisection steps after the first failure (default 3)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("extra", nargs="*", help="extra `hil bench` arguments after --, e.g. -- --estimate-every 2")
+    a = p.parse_args()
+    if os.geteuid() != 0:
+        print("error: needs root (hil bench --netns creates a private network namespace)", file=sys.stderr)
+        return 2
+    out_dir = tempfile.mkdtemp(prefix="bench-live-")
+    res = {"long": None, "search": [], "highest_sustained_hz": None}
+    if a.long_s > 0:
+        r = run_bench(10e3, a.long_s, out_dir, a.extra)
+        res["long"] = r
+        if not a.json:
+            print(f"{a.long_s:g} s at 10 kHz:")
+            print(line(r), flush=True)
+    good, bad, rate = None, None, a.start_hz
+    if not a.json:
+        print(f"rate search ({a.search_s:g} s runs):")
+    while rate <= a.max_hz:
+        r = run_bench(rate, a.search_s, out_dir, a.extra)
+        r["sustained"] = sustained(r, a.max_p99_ms * 1e-3)
+        res["search"].append(r)
+        if not a.json:
+            print(line(r) + ("" if r["sustained"] else "  <- not sustained"), flush=True)
+        if not r["sustained"]:
+            bad = rate
+            break
+        good = rate
+        rate *= 2
+    for _ in range(a.bisect if bad and good else 0):
+        rate = round((good + bad) / 2 / 100) * 100
+        r = run_bench(rate, a.search_s, out_dir, a.extra)
+        r["sustained"] = sustained(r, a.max_p99_ms * 1e-3)
+        res["search"].append(r)
+        if not a.json:
+            print(line(r) + ("" if r["sustained"] else "  <- not sustained"), flush=True)
+        good, bad = (rate, bad) if r["sustained"] else (good, rate)
+    res["highest_sustained_hz"] = good
+    if a.json:
+        print(json.dumps(res, indent=2, default=str))
+    else:
+        print(f"highest sustained sample rate: {good:g} Hz" if good else "no rate sustained")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
