@@ -123,8 +123,10 @@ def _build(cls, table: dict, prefix: str, skip: tuple = ("kind",), extra: dict |
 
 
 def _trajectory(table: dict, base_dir: Path | None):
+    if not isinstance(table, dict):
+        raise UsageError(f"trajectory: expected a table, but got {table!r}")
     kind = table.get("kind")
-    if kind not in trajectories.TRAJECTORIES:
+    if not isinstance(kind, str) or kind not in trajectories.TRAJECTORIES:
         raise UsageError(f"trajectory.kind: expected one of {', '.join(trajectories.TRAJECTORIES)}, but got {kind!r}")
     table = dict(table)
     if kind == "table" and "file" in table:
@@ -153,7 +155,7 @@ def _demodulator(name: str, table: dict):
     if not isinstance(table, dict):
         raise UsageError(f"{prefix}: expected a table, but got {table!r}")
     kind = table.get("kind", name if name in DEMODULATOR_KINDS else None)
-    if kind not in DEMODULATOR_KINDS:
+    if not isinstance(kind, str) or kind not in DEMODULATOR_KINDS:
         raise UsageError(f"{prefix}.kind: expected one of {', '.join(DEMODULATOR_KINDS)}, but got {kind!r}")
     cls = DEMODULATOR_KINDS[kind]
     if cls is AtanConfig:
