@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import select
 import socket
 import time
 from dataclasses import dataclass, field
@@ -46,16 +47,23 @@ class BusConfig:
     fd: bool = False
     data_bitrate: int | None = None
     source: str = "default"  # where the interface came from: arguments, environment/config file, default
+    internal_channel: str | None = None  # bus for the bench-internal CAN FD streams; None: this bus
+
+    def internal(self) -> "BusConfig | None":
+        """The config of the bench-internal bus (same interface, other channel), or None."""
+        if not self.internal_channel or self.internal_channel == self.channel:
+            return None
+        return BusConfig(self.interface, self.internal_channel, self.bitrate, self.fd, self.data_bitrate, self.source)
 
     def describe(self) -> str:
-        s = f"{self.interface}:{self.channel}"
+        s = f"{self.interface}:{self.channel}" + (f"+{self.internal_channel}" if self.internal() else "")
         if self.bitrate:
             s += f" @ {self.bitrate / 1e6:g} Mbit/s"
         return s + (" (CAN FD)" if self.fd else "")
 
     def as_dict(self) -> dict:
         return {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd,
-                "data_bitrate": self.data_bitrate, "source": self.source}
+                "data_bitrate": self.data_bitrate, "source": self.source, "internal_channel": self.internal_channel}
 
 
 @dataclass(slots=True)
@@ -81,6 +89,9 @@ def add_bus_arguments(parser, fd_default: bool = False) -> None:
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s (hardware interfaces)")
     g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=fd_default,
                    help=f"CAN FD (needed for TRUTH/ESTIMATE at full rate; default {'on' if fd_default else 'off'})")
+    g.add_argument("--internal-channel", metavar="CH",
+                   help="second channel of the same interface for the bench-internal CAN FD streams (TRUTH, ESTIMATE), "
+                        "keeping them off the board's classic bus (default: the same bus)")
 
 
 def config_from_args(args) -> BusConfig:
@@ -104,7 +115,8 @@ def config_from_args(args) -> BusConfig:
         raise UsageError(f"--interface: expected one of {', '.join(sorted(can.VALID_INTERFACES))}, but got {interface!r}")
     channel = str(given.get("channel") or DEFAULT_CHANNELS.get(interface, "0"))
     bitrate = getattr(args, "bitrate", None) or _int_or_none(layered.get("bitrate"))
-    return BusConfig(interface, channel, bitrate, bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None), source)
+    return BusConfig(interface, channel, bitrate, bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None), source,
+                     getattr(args, "internal_channel", None))
 
 
 def _int_or_none(v):
@@ -157,7 +169,8 @@ def enlarge_receive_buffer(sock: socket.socket, n_bytes: int = RCVBUF_BYTES) -> 
 class Bus:
     """A python-can bus that speaks frames. Use as a context manager; ``close()`` is idempotent."""
 
-    def __init__(self, config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None):
+    def __init__(self, config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
+                 receive: bool = True):
         self.config = config
         kwargs = {"interface": config.interface, "channel": config.channel}
         if config.interface in ("socketcan", "virtual", "udp_multicast"):
@@ -185,7 +198,8 @@ class Bus:
         self.rcvbuf_bytes = 0
         sock = _raw_socket(self._bus)
         if sock is not None:
-            self.rcvbuf_bytes = enlarge_receive_buffer(sock)
+            # a send-only bus keeps a small buffer: what nobody reads is dropped by the kernel
+            self.rcvbuf_bytes = enlarge_receive_buffer(sock, RCVBUF_BYTES if receive else 4096)
             log.info("%s: receive buffer %d bytes", config.describe(), self.rcvbuf_bytes)
         self.send_errors = 0
         self._closed = False
@@ -233,6 +247,12 @@ class Bus:
             frames.append(f)
         return frames
 
+    def fileno(self) -> int:
+        try:
+            return self._bus.fileno()
+        except (NotImplementedError, AttributeError):
+            return -1
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
@@ -245,8 +265,65 @@ class Bus:
         self.close()
 
 
-def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None) -> Bus:
-    return Bus(config, receive_own_messages, filters)
+class BusPair:
+    """The board's bus plus the bench-internal bus, used like one :class:`Bus`: frames whose id is
+    in ``internal_ids`` are sent on the internal bus; ``drain`` reads the internal bus too only
+    when ``receive_internal`` (the logger)."""
+
+    def __init__(self, main: Bus, internal: Bus, internal_ids, receive_internal: bool):
+        self.main, self.internal = main, internal
+        self.internal_ids = frozenset(internal_ids)
+        self.receive_internal = receive_internal
+        self.config = main.config
+        self.rcvbuf_bytes = main.rcvbuf_bytes
+
+    @property
+    def send_errors(self) -> int:
+        return self.main.send_errors + self.internal.send_errors
+
+    def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
+        return (self.internal if frame_id in self.internal_ids else self.main).send(frame_id, data, fd)
+
+    def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
+        if not self.receive_internal:
+            return self.main.drain(timeout_s, max_frames)
+        frames = self.main.drain(0.0, max_frames) + self.internal.drain(0.0, max_frames)
+        if frames or timeout_s <= 0:
+            return frames
+        fds = [b.fileno() for b in (self.main, self.internal)]
+        if min(fds) >= 0:
+            ready, _, _ = select.select(fds, [], [], timeout_s)
+            if not ready:
+                return []
+        else:  # no file descriptors (virtual bus): wait on the main bus, then look at the other
+            frames = self.main.drain(timeout_s / 2, max_frames)
+        return frames + self.main.drain(0.0, max_frames) + self.internal.drain(0.0, max_frames)
+
+    def close(self) -> None:
+        self.main.close()
+        self.internal.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
+             internal_ids=(), receive_internal: bool = False):
+    """The bus of ``config``; with an internal channel, a :class:`BusPair` that sends the frames
+    with ids in ``internal_ids`` there (and reads it when ``receive_internal``)."""
+    internal = config.internal()
+    main = Bus(config, receive_own_messages, filters)
+    if internal is None:
+        return main
+    try:
+        other = Bus(internal, receive_own_messages, None, receive=receive_internal)
+    except BusError:
+        main.close()
+        raise
+    return BusPair(main, other, internal_ids, receive_internal)
 
 
 def versions() -> dict:

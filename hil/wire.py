@@ -104,6 +104,12 @@ def decode(frame_id_: int, data: bytes, scaling: bool = True) -> tuple[str, dict
     return m.name, m.decode(bytes(data), decode_choices=False, scaling=scaling, allow_truncated=True)
 
 
+def bench_internal_ids() -> frozenset:
+    """Ids of the bench-internal CAN FD streams (TRUTH, ESTIMATE_k): never on the board's bus
+    when a separate internal bus is configured."""
+    return frozenset([frame_id(TRUTH)] + [frame_id(estimate_name(k)) for k in range(MAX_ESTIMATE_SLOTS)])
+
+
 # --- quantisation the DBC implies -------------------------------------------------------------
 
 def _scale(name: str, signal: str) -> float:

@@ -65,3 +65,18 @@ def test_frames_round_trip_on_the_virtual_bus_and_filters_skip_other_ids():
 def test_socketcan_unavailable_is_explained():
     ok, why = can_bus.socketcan_available("no-such-can-interface")
     assert not ok and why
+
+
+def test_internal_channel_carries_the_bench_internal_streams():
+    from hil import wire
+
+    cfg = can_bus.BusConfig("virtual", "test-board-bus", fd=True, internal_channel="test-internal-bus")
+    est, env = wire.frame_id("ESTIMATE_0"), wire.frame_id("ENVELOPE")
+    with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids()) as node, \
+            can_bus.open_bus(can_bus.BusConfig("virtual", "test-board-bus", fd=True)) as board, \
+            can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as logger:
+        node.send(est, bytes(20), fd=True)
+        node.send(env, bytes(8))
+        assert [f.frame_id for f in board.drain(0.5)] == [env]  # the board's bus never sees the FD stream
+        got = logger.drain(0.5) + logger.drain(0.1)
+        assert sorted(f.frame_id for f in got) == sorted([est, env])

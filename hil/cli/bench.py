@@ -7,6 +7,7 @@ network namespace; ``--netns`` creates one (root) and runs the bench inside it."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -18,6 +19,10 @@ from hil.cli.live_common import add_scenario_argument, fmt_s
 from hil.live import bench, netns
 
 
+#: udp_multicast group of the bench-internal streams when --internal-channel is not given
+UDP_INTERNAL_GROUP = "239.74.163.3"
+
+
 def add_subparser(sub) -> None:
     p = sub.add_parser("bench", help="live bench run (sim + demod + log) compared with the offline result")
     add_scenario_argument(p)
@@ -27,6 +32,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
     p.add_argument("--out-dir", default="recordings", help="where the recording goes (default recordings/)")
     p.add_argument("--no-verify-wire", dest="verify_wire", action="store_false", help="skip checking the recorded ESTIMATE frames")
+    p.add_argument("--ready-timeout", type=float, default=bench.READY_TIMEOUT_S,
+                   help=f"seconds to wait for the nodes' first HEARTBEATs (default {bench.READY_TIMEOUT_S:g})")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -45,6 +52,8 @@ def choose_bus(args):
         return None, ""
     if cfg.interface == "udp_multicast":
         netns.check_udp_multicast_allowed()
+        if not cfg.internal_channel:  # TRUTH/ESTIMATE on a second group, like a second bus
+            cfg = dataclasses.replace(cfg, internal_channel=UDP_INTERNAL_GROUP)
         return cfg, ""
     if cfg.interface == "socketcan":
         ok, why = can_bus.socketcan_available(cfg.channel)
@@ -60,7 +69,8 @@ def run(args) -> int:
     if note:
         print(note, file=sys.stderr, flush=True)
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
-                              truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire)
+                              truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
+                              ready_timeout_s=args.ready_timeout)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:

@@ -38,7 +38,7 @@ def run(args) -> int:
     if not cfg.fd:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
     node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd)
-    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)]) as bus:
+    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         report = run_node(node, bus, stop_after_s=args.duration)
     held = hold_signals()
     try:

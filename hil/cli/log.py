@@ -47,7 +47,7 @@ def run(args) -> int:
     cfg = can_bus.config_from_args(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
-    with can_bus.open_bus(cfg) as bus:
+    with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
         with recorder_for(path, cfg, scn) as rec:
             node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd)  # udp_multicast echoes own frames
             report = run_node(node, bus, stop_after_s=args.duration)

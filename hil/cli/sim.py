@@ -25,7 +25,7 @@ def run(args) -> int:
     cfg = can_bus.config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
                          exit_when_done=not args.keep_running)
-    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)]) as bus:
+    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         report = run_node(node, bus)
     held = hold_signals()
     try:

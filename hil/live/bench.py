@@ -56,6 +56,7 @@ class BenchOptions:
     estimate_every: int = 1
     verify_wire: bool = True
     python: str = sys.executable
+    ready_timeout_s: float = READY_TIMEOUT_S
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -173,6 +174,8 @@ def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
         a += ["-b", str(cfg.bitrate)]
     if cfg.data_bitrate:
         a += ["--data-bitrate", str(cfg.data_bitrate)]
+    if cfg.internal_channel:
+        a += ["--internal-channel", cfg.internal_channel]
     return a
 
 
@@ -265,8 +268,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                                          "--report", str(r["sim"])], work / "sim.out")
             ready = lambda s: all(s.get(n, {}).get("state") in ("READY", "RUNNING") for n in ("SIM", "DEMOD", "LOGGER"))
             t = time.monotonic()
-            if not _watch(bus, ready, READY_TIMEOUT_S, children, status):
-                raise BenchError(f"nodes: expected HEARTBEATs from SIM, DEMOD and LOGGER within {READY_TIMEOUT_S:g} s, "
+            if not _watch(bus, ready, opts.ready_timeout_s, children, status):
+                raise BenchError(f"nodes: expected HEARTBEATs from SIM, DEMOD and LOGGER within {opts.ready_timeout_s:g} s, "
                                  f"but got {sorted(status)} on {cfg.describe()}")
             timing["ready_s"] = time.monotonic() - t
             for name, p in children.procs.items():
