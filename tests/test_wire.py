@@ -114,3 +114,22 @@ def test_dbc_generates_c_source(tmp_path):
 def test_json_schema_has_every_signal():
     s = wire.json_schema("STATUS_SIM")
     assert set(s["properties"]) == {sig.name for sig in wire.message("STATUS_SIM").signals}
+
+
+def test_hil_protocol_json_cli():
+    r = subprocess.run([sys.executable, "-m", "hil", "protocol", "--json"], capture_output=True, text=True, timeout=60,
+                       cwd=str(wire.DBC_PATH.parent.parent))
+    assert r.returncode == 0, r.stderr
+    import json
+
+    t = json.loads(r.stdout)
+    assert t["board_within_budget"] and t["bitrate"] == 1e6
+    names = [m["message"] for m in t["messages"]]
+    assert names[:4] == ["CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD"]
+    assert all(m["fd"] for m in t["messages"] if m["message"].startswith(("ESTIMATE", "TRUTH")))
+
+
+def test_hil_protocol_rejects_a_bad_bitrate():
+    r = subprocess.run([sys.executable, "-m", "hil", "protocol", "--bitrate", "0"], capture_output=True, text=True, timeout=60,
+                       cwd=str(wire.DBC_PATH.parent.parent))
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error: --bitrate: expected")
