@@ -93,6 +93,10 @@ def render(out: dict) -> str:
     lines.append(f"latency (ENVELOPE arrival -> ESTIMATE sent): p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
                  f"p99.9 {fmt_s(lat['p999_s'])}, max {fmt_s(lat['max_s'])}")
     lines.append(f"pacing error (sim): p50 {fmt_s(pac['p50_s'])}, p99 {fmt_s(pac['p99_s'])}, max {fmt_s(pac['max_s'])}")
+    if pac["p99_s"] > 2.0 / out["sample_rate_hz"]:
+        lines.append("note: the simulator did not keep real time (p99 pacing error above one frame period): frames left late "
+                     f"({'one process runs every node' if out['mode'] == 'in-process' else 'the machine is short of CPU'}); "
+                     "the comparison below is unaffected (sample time is counter x period)")
     lines.append("cpu: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in out["cpu_fraction"].items()) + f" of a core ({out['cpu_basis']})")
     lines.append("")
     head = f"{'demodulator':14}{'run':9}" + "".join(f"{label:>16}" for _, label in TABLE2_COLUMNS) + "  identical"
