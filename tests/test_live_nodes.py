@@ -162,3 +162,18 @@ def test_demodulator_status_frames_carry_counts_and_latency():
     assert v["StLatencyP50"] == pytest.approx(250e-6, abs=1e-6)
     hb = next(wire.decode(i, d)[1] for i, d, _ in out if i == wire.frame_id("HEARTBEAT_DEMOD"))
     assert wire.STATE_NAMES[int(hb["HbState"])] == "RUNNING"
+
+
+def test_configure_changes_the_sample_rate_of_simulator_and_demodulator():
+    scn = _scn()
+    sim = SimulatorNode(scn, autostart=False, truth_every=0)
+    dem = DemodulatorNode(scn, warm_up=False)
+    cfg = _control("CONFIGURE", sample_rate_hz=20000.0, duration_s=0.7)
+    sim.update(T0, [cfg])
+    dem.update(T0, [cfg])
+    assert sim.rate_hz == 20000.0 and sim.n_frames == 7000
+    assert dem.scn.sample_rate_hz == 20000.0 and dem.demods[0].sample_rate_hz == 20000.0
+    sim.update(T0, [_control("START")])
+    assert len(_env(sim.update(T0 + MS, []))) == 10  # 20 kHz: a frame every 100 us
+    sim.update(T0 + 2 * MS, [cfg])  # not while running
+    assert sim.faults & wire.FAULTS["CONFIG_ERROR"]

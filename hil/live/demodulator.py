@@ -17,6 +17,7 @@ so the bench can show they equal an offline run of the same samples, bit for bit
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -119,6 +120,20 @@ class DemodulatorNode(Node):
             self.state = "RUNNING" if command == "START" else "READY"
         elif command == "STOP":
             self.state = "STOPPED"
+        elif command == "CONFIGURE":
+            rate = float(v["CtlSampleRateHz"])
+            if self.state == "RUNNING" and self.processed:
+                self.faults |= wire.FAULTS["CONFIG_ERROR"]
+            elif rate and rate != self.scn.sample_rate_hz:
+                try:
+                    demods = [build_demodulator(self.scn.demodulators[n], rate, n) for n in self.slots]
+                except UsageError as e:
+                    log.warning("DEMOD: CONFIGURE %g Hz refused: %s", rate, e)
+                    self.faults |= wire.FAULTS["CONFIG_ERROR"]
+                    return
+                self.scn = dataclasses.replace(self.scn, sample_rate_hz=rate)
+                self.demods = demods
+                self._reset_run()
 
     def _unwrap(self, counter: int) -> int:
         if self.expected is None:
