@@ -370,6 +370,7 @@ def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
         pages = [wire.decode(f.frame_id, f.data)[1] for f in lis.frames if f.frame_id == lis.st_id and f.t_ns >= t_measure2
                  and len(f.data) == 8]
         rates = [p["StSampleRateHz"] for p in pages if p.get("StPage") == 0 and "StSampleRateHz" in p]
+        cf.details["reported_sample_rate_hz"] = rates[-1] if rates else None
         if not rates:
             cf.fail(f"control_configure: expected {wire.status_name(o.node)} page 0 (StSampleRateHz), but got none")
         elif rates[-1] != round(r2):

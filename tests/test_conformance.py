@@ -49,6 +49,7 @@ def test_stand_in_board_passes_every_check():
     sr = report.checks["sample_rate"].details["first_run_measured_hz"]
     cf = report.checks["control_configure"].details["second_run_measured_hz"]
     assert abs(sr / 10_000 - 1) < 0.02 and abs(cf / 5_000 - 1) < 0.02
+    assert report.checks["control_configure"].details["reported_sample_rate_hz"] == 5000
 
 
 @pytest.mark.parametrize("faults, check, needles, untouched", [
@@ -80,3 +81,31 @@ def test_silent_bus_fails_with_reasons_and_does_not_hang():
     assert "READY after RESET" in report.checks["control_start"].reason
     assert "expected a stream of ENVELOPE frames, but got 0" in report.checks["counter"].reason
     assert "but got none" in report.checks["dbc_decode"].reason
+
+
+@pytest.mark.vcan
+def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
+    """The same suite over SocketCAN (vcan0), run inside the emulated VM at 1 kHz (~500 frames/s).
+
+    The VM runs Python 15-20x slower than this machine, and the board and the suite share one
+    interpreter there, so real-time behaviour (heartbeat period, sample rate, sampling through the
+    interruption) is not measurable in it: those checks are asserted on the host buses above. Here
+    the protocol checks must pass: frames decode, the counter has no gaps, START, STOP and
+    CONFIGURE are obeyed over a real SocketCAN socket."""
+    config = BusConfig("socketcan", "vcan0", fd=False, source="test")
+    options = conformance.ConformanceOptions(sample_rate_hz=1000.0, rate_tolerance=0.05, measure_s=1.0, interruption_s=0.3,
+                                             response_s=1.0, stop_grace_s=0.3)
+    stop = threading.Event()
+    with StandInBoard(scenario.load("paper-case1")) as board, Bus(config, filters=[0x010]) as board_bus:
+        t = threading.Thread(target=board.run, args=(board_bus, stop), kwargs={"poll_s": 0.002}, daemon=True)
+        t.start()
+        try:
+            report = conformance.run(lambda: Bus(config), options)
+        finally:
+            stop.set()
+            t.join(timeout=30)
+    protocol = ("dbc_decode", "control_start", "counter", "control_stop")
+    failed = {n: report.checks[n].reason for n in protocol if not report.checks[n].passed}
+    assert failed == {}
+    # CONFIGURE took effect: the board reports the new rate (its measured rate is the VM's business)
+    assert report.checks["control_configure"].details["reported_sample_rate_hz"] == 500
