@@ -52,7 +52,7 @@ def test_agreement_reports_the_same_figures_in_both_forms():
         assert f"{r['max_omega_dev_rad_s']:.3g}" in human.stdout
 
 
-def test_board_runs_for_a_duration_and_reports(tmp_path):
+def test_board_runs_for_a_duration_and_reports():
     r = hil("board", "-i", "virtual", "-c", "cli-board", "--autostart", "--duration", "0.5", "--json")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
