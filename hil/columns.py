@@ -50,3 +50,21 @@ def columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
     """Physical values (raw * scale + offset, float64) of every signal, as cantools computes them."""
     layout = {sig: (scale, offset) for sig, _s, _l, _sg, scale, offset in _layout(name)}
     return {sig: v * layout[sig][0] + layout[sig][1] for sig, v in raw_columns(name, payloads).items()}
+
+
+def pack_raw(name: str, raw: dict[str, np.ndarray]) -> np.ndarray:
+    """Payloads (N, L) uint8 of message ``name`` from raw integer values per signal (every signal
+    of the message must be given; values are masked to the signal's width, as on the wire)."""
+    msg = wire.message(name)
+    layout = _layout(name)
+    n = len(next(iter(raw.values())))
+    acc = np.zeros((n, msg.length), dtype=np.uint8)
+    for sig, start, length, _signed, _scale, _offset in layout:
+        if sig not in raw:
+            raise ValueError(f"{name}: no values for signal {sig}")
+        v = np.asarray(raw[sig], dtype=np.int64).astype(np.uint64) & np.uint64((1 << length) - 1)
+        v = v << np.uint64(start % 8)
+        b0, b1 = start // 8, (start + length - 1) // 8
+        for b in range(b0, b1 + 1):
+            acc[:, b] |= ((v >> np.uint64(8 * (b - b0))) & np.uint64(0xFF)).astype(np.uint8)
+    return acc

@@ -30,3 +30,22 @@ def test_columns_equal_cantools_on_random_payloads(name, seed):
 def test_multiplexed_messages_are_refused():
     with pytest.raises(ValueError):
         columns.columns(wire.status_name("SIM"), np.zeros((1, 8), np.uint8))
+
+
+@pytest.mark.parametrize("name", HOT)
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_pack_raw_equals_cantools_encode(name, seed):
+    msg = wire.message(name)
+    rng = np.random.default_rng(seed)
+    raw = {}
+    for s in msg.signals:
+        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+        raw[s.name] = rng.integers(lo, hi, size=20, endpoint=True)
+    packed = columns.pack_raw(name, raw)
+    for i in range(20):
+        expected = wire.encode(name, {k: int(v[i]) for k, v in raw.items()}, scaling=False, strict=False)
+        assert packed[i].tobytes() == expected
+    back = columns.raw_columns(name, packed)
+    for k in raw:
+        assert np.array_equal(back[k], raw[k])
