@@ -1,0 +1,104 @@
+"""Frame batches: many CAN frames in one compact little-endian record, for the recording's
+``/can/frames`` channel (message encoding ``hil.frames.v1``, see protocols/README.md).
+
+Layout of one batch (all little-endian):
+
+    magic  b"HILF"   u8 version (1)   u8 reserved[3]   u32 n
+    i64 t_ns[n]      receive time, ns since the Unix epoch
+    u32 id[n]        arbitration id
+    u8  flags[n]     bit0 extended id, bit1 CAN FD, bit2 bit-rate switch, bit3 error frame
+    u8  length[n]    payload bytes (0..64)
+    u8  data[sum(length)]   payloads, concatenated in frame order
+
+A frame batch is what a logger buffers for ~100 ms; reading an hour back is a handful of numpy
+views per batch instead of one message per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MAGIC = b"HILF"
+VERSION = 1
+HEADER = 12
+FLAG_EXTENDED, FLAG_FD, FLAG_BRS, FLAG_ERROR = 1, 2, 4, 8
+
+
+class BatchError(ValueError):
+    """A batch that is not a valid hil.frames.v1 record."""
+
+
+@dataclass
+class Frames:
+    """Columns of many frames; ``data`` is (n, max_len) zero-padded, ``length`` the real lengths."""
+
+    t_ns: np.ndarray
+    id: np.ndarray
+    flags: np.ndarray
+    length: np.ndarray
+    data: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def select(self, mask) -> "Frames":
+        return Frames(self.t_ns[mask], self.id[mask], self.flags[mask], self.length[mask], self.data[mask])
+
+    def payloads(self, mask, width: int) -> np.ndarray:
+        """The first ``width`` payload bytes of the selected frames, (k, width) uint8."""
+        return self.data[mask][:, :width]
+
+    @staticmethod
+    def concat(parts: list["Frames"]) -> "Frames":
+        if not parts:
+            return Frames(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.uint8), np.zeros((0, 64), np.uint8))
+        width = max(p.data.shape[1] for p in parts)
+        data = np.concatenate([np.pad(p.data, ((0, 0), (0, width - p.data.shape[1]))) for p in parts])
+        return Frames(np.concatenate([p.t_ns for p in parts]), np.concatenate([p.id for p in parts]),
+                      np.concatenate([p.flags for p in parts]), np.concatenate([p.length for p in parts]), data)
+
+
+def pack(t_ns, ids, flags, payloads: list[bytes]) -> bytes:
+    """One batch from per-frame columns and payloads."""
+    n = len(payloads)
+    lengths = np.fromiter((len(p) for p in payloads), dtype=np.uint8, count=n)
+    head = MAGIC + bytes([VERSION, 0, 0, 0]) + np.uint32(n).tobytes()
+    return b"".join([head, np.asarray(t_ns, dtype="<i8").tobytes(), np.asarray(ids, dtype="<u4").tobytes(),
+                     np.asarray(flags, dtype=np.uint8).tobytes(), lengths.tobytes(), b"".join(payloads)])
+
+
+def unpack(buf: bytes) -> Frames:
+    """Columns of one batch; raises :class:`BatchError` on anything malformed."""
+    if len(buf) < HEADER or buf[:4] != MAGIC:
+        raise BatchError("not a hil.frames.v1 batch (bad magic)")
+    if buf[4] != VERSION:
+        raise BatchError(f"hil.frames version {buf[4]} is not supported (expected {VERSION})")
+    n = int(np.frombuffer(buf, "<u4", 1, 8)[0])
+    fixed = HEADER + n * 14
+    if len(buf) < fixed:
+        raise BatchError(f"batch of {n} frames truncated at {len(buf)} bytes")
+    o = HEADER
+    t = np.frombuffer(buf, "<i8", n, o).astype(np.int64)
+    o += 8 * n
+    ids = np.frombuffer(buf, "<u4", n, o).astype(np.uint32)
+    o += 4 * n
+    flags = np.frombuffer(buf, np.uint8, n, o).copy()
+    o += n
+    length = np.frombuffer(buf, np.uint8, n, o).copy()
+    o += n
+    total = int(length.sum(dtype=np.int64))
+    if len(buf) != o + total or (length > 64).any():
+        raise BatchError(f"batch of {n} frames: payload bytes {len(buf) - o} do not match the lengths ({total})")
+    flat = np.frombuffer(buf, np.uint8, total, o)
+    width = int(length.max()) if n else 0
+    data = np.zeros((n, max(width, 1)), dtype=np.uint8)
+    if n:
+        starts = np.concatenate([[0], np.cumsum(length[:-1], dtype=np.int64)])
+        for w in np.unique(length):  # frames of one length at a time: a gather per length
+            if w == 0:
+                continue
+            rows = np.flatnonzero(length == w)
+            data[rows, :w] = flat[starts[rows, None] + np.arange(w)]
+    return Frames(t, ids, flags, length, data)

@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil import framebatch as fb
+
+frames = st.lists(st.tuples(st.integers(0, 2**62), st.integers(0, 2**29 - 1), st.integers(0, 15), st.binary(max_size=64)), max_size=60)
+
+
+@settings(max_examples=100, deadline=None)
+@given(frames)
+def test_pack_unpack_round_trip(items):
+    t = [i[0] for i in items]
+    ids = [i[1] for i in items]
+    flags = [i[2] for i in items]
+    payloads = [i[3] for i in items]
+    got = fb.unpack(fb.pack(t, ids, flags, payloads))
+    assert len(got) == len(items)
+    assert got.t_ns.tolist() == t and got.id.tolist() == ids and got.flags.tolist() == flags
+    for k, p in enumerate(payloads):
+        assert bytes(got.data[k, : got.length[k]]) == p
+        assert not got.data[k, got.length[k]:].any()  # zero padded
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=200))
+def test_garbage_is_a_batch_error(buf):
+    try:
+        fb.unpack(buf)
+    except fb.BatchError:
+        pass
+
+
+def test_truncated_and_wrong_version():
+    good = fb.pack([1, 2], [0x100, 0x101], [0, 0], [b"\x01" * 8, b"\x02" * 8])
+    with pytest.raises(fb.BatchError, match="truncated|do not match"):
+        fb.unpack(good[:-3])
+    with pytest.raises(fb.BatchError, match="version"):
+        fb.unpack(good[:4] + b"\x09" + good[5:])
+    assert len(fb.unpack(good)) == 2
