@@ -33,6 +33,7 @@ DEFAULT_CHANNELS = {"socketcan": "vcan0", "virtual": "hil", "udp_multicast": "23
 #: requested receive buffer; SO_RCVBUFFORCE (root) bypasses net.core.rmem_max
 RCVBUF_BYTES = 64 << 20
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
 
 
 class BusError(HilError):
@@ -197,6 +198,13 @@ class Bus:
             raise BusError(f"bus: expected to open {config.describe()}, but got {type(e).__name__}: {e}") from None
         self.rcvbuf_bytes = 0
         sock = _raw_socket(self._bus)
+        if sock is not None and config.interface == "udp_multicast":
+            # Linux delivers a group's datagrams to every socket bound to the port unless
+            # IP_MULTICAST_ALL is off: without this, a channel (group) would hear the others.
+            try:
+                sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+            except OSError as e:
+                log.warning("IP_MULTICAST_ALL not cleared (%s): this bus hears every group on its port", e)
         if sock is not None:
             # a send-only bus keeps a small buffer: what nobody reads is dropped by the kernel
             self.rcvbuf_bytes = enlarge_receive_buffer(sock, RCVBUF_BYTES if receive else 4096)

@@ -247,6 +247,19 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     return until(status)
 
 
+def _settle(bus, node: str, signal_name: str, children, status: dict, quiet_s: float = 1.0, max_s: float = DRAIN_MAX_S) -> None:
+    """Wait until ``node``'s STATUS counter ``signal_name`` has not moved for ``quiet_s``."""
+    t0 = time.monotonic()
+    last, last_change = None, time.monotonic()
+    while time.monotonic() - t0 < max_s:
+        _watch(bus, lambda s: False, 0.3, children, status)
+        v = status.get(node, {}).get(signal_name)
+        if v != last:
+            last, last_change = v, time.monotonic()
+        elif time.monotonic() - last_change >= quiet_s:
+            return
+
+
 def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> dict:
     cfg = opts.bus
     scn_path = str(scenario.resolve_path(opts.scenario).resolve())
@@ -298,6 +311,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 elif time.monotonic() - last_change > DRAIN_TIMEOUT_S:
                     break
             timing["drain_s"] = time.monotonic() - t_drain
+            _settle(bus, "LOGGER", "StFramesReceived", children, status)
             timing["run_s"] = t_sim_end - t_start
         # stop the demodulator first (its last STATUS is recorded), then the logger
         rc_demod = children.stop("demod")

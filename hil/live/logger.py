@@ -9,6 +9,7 @@ from hil.live.node import Node
 
 class LoggerNode(Node):
     node = "LOGGER"
+    drain_on_stop = True  # on Ctrl-C / SIGTERM, record what is already queued before closing
 
     def __init__(self, recorder, records_own: bool = True, fd: bool = True):
         super().__init__(fd)
@@ -26,6 +27,12 @@ class LoggerNode(Node):
             self.counts[f.frame_id] = self.counts.get(f.frame_id, 0) + 1
         self.received += len(frames)
         out = self.housekeeping(now_ns)
+        if self.records_own:
+            self._own = out
+        return out
+
+    def final_status(self, now_ns: int) -> list:
+        out = super().final_status(now_ns)
         if self.records_own:
             self._own = out
         return out

@@ -32,6 +32,7 @@ class Node:
         self.unknown_frames = 0
         self.control_frames = 0
         self.finished = False
+        self.quiet = False  # True: no HEARTBEAT/STATUS (while draining at stop)
         self._control_id = wire.frame_id(wire.CONTROL)
         self._hb_id = wire.frame_id(wire.heartbeat_name(self.node))
         self._st_id = wire.frame_id(wire.status_name(self.node))
@@ -71,7 +72,7 @@ class Node:
         if self.boot_ns is None:
             self.boot_ns = now_ns
             self.next_status_ns = now_ns
-        if now_ns < self.next_status_ns:
+        if self.quiet or now_ns < self.next_status_ns:
             return []
         self.next_status_ns += STATUS_PERIOD_NS
         if self.next_status_ns <= now_ns:  # we were away for more than a period: do not burst

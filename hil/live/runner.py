@@ -21,6 +21,26 @@ def _send_all(bus, out) -> None:
         bus.send(fid, data, fd)
 
 
+DRAIN_ON_STOP_S = 30.0
+
+
+def _drain_queued(node, bus) -> None:
+    """Hand the node what is already queued on the bus (a stopped logger records what arrived
+    before the stop), for at most DRAIN_ON_STOP_S; a second Ctrl-C ends it."""
+    end = time.monotonic() + DRAIN_ON_STOP_S
+    node.quiet = True  # nothing is sent while stopping
+    try:
+        while time.monotonic() < end:
+            frames = bus.drain(0.0, 4096)
+            if not frames:
+                break
+            node.update(time.monotonic_ns(), frames)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.quiet = False
+
+
 def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time) -> dict:
     """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
     Returns the node's report plus CPU time and wall time of the loop."""
@@ -40,12 +60,13 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
             node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:
         interrupted = True
-    finally:
-        try:
-            _send_all(bus, node.final_status(time.monotonic_ns()))
-            node.after_send(time.monotonic_ns(), time.time_ns())
-        except Exception as e:  # the bus may already be gone; the report still matters
-            log.warning("%s: final status not sent: %s", node.node, e)
+    if interrupted and getattr(node, "drain_on_stop", False):
+        _drain_queued(node, bus)
+    try:
+        _send_all(bus, node.final_status(time.monotonic_ns()))
+        node.after_send(time.monotonic_ns(), time.time_ns())
+    except Exception as e:  # the bus may already be gone; the report still matters
+        log.warning("%s: final status not sent: %s", node.node, e)
     wall = (time.monotonic_ns() - t0) * 1e-9
     cpu = cpu_clock() - c0
     r = node.report()
