@@ -282,47 +282,62 @@ def _check_decode(check: Check, frames) -> None:
         check.ok(f"dbc_decode: all {n} frames are in the DBC, with its lengths, and decode", frames=n)
 
 
-def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
-    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.can_bus.Bus` (called again to come
-    back after the interruption)."""
-    o = options
-    checks = {name: Check(name) for name in CHECKS}
-    lis = _Listener(open_bus, o.node)
-    hb_period_s = (wire.message(wire.heartbeat_name(o.node)).cycle_time or 100) / 1e3
-    seq = [100]
+class _Suite:
+    """One conformance run: the phases in order, each recording into the checks."""
 
-    def nseq() -> int:
-        seq[0] = (seq[0] + 1) & 0xFF
-        return seq[0]
+    def __init__(self, open_bus, options: ConformanceOptions):
+        self.o = options
+        self.checks = {name: Check(name) for name in CHECKS}
+        self.lis = _Listener(open_bus, options.node)
+        self.hb_period_s = (wire.message(wire.heartbeat_name(options.node)).cycle_time or 100) / 1e3
+        self.control_wait_s = options.response_s + 2 * self.hb_period_s  # act, then say so in a heartbeat
+        self._seq = 100
 
-    def state_is(name: str, s: int | None = None):
+    # --- helpers ------------------------------------------------------------------------------
+    def send(self, command: str, **kw) -> tuple[int, int]:
+        """Send a CONTROL with the next sequence number: (send time ns, seq)."""
+        self._seq = (self._seq + 1) & 0xFF
+        return self.lis.send_control(command, self._seq, **kw), self._seq
+
+    def wait_state(self, name: str, seq: int | None = None):
+        """The first heartbeat saying ``name`` (and echoing ``seq``), or None."""
         def pred(f):
-            hb = lis.heartbeat(f)
-            return hb is not None and hb["HbState"] == wire.STATES[name] and (s is None or hb["HbCtlSeq"] == s)
-        return pred
+            hb = self.lis.heartbeat(f)
+            return hb is not None and hb["HbState"] == wire.STATES[name] and (seq is None or hb["HbCtlSeq"] == seq)
+        return self.lis.wait_for(pred, self.control_wait_s)
 
-    def envelopes_since(t_ns: int):
-        return _envelopes([f for f in lis.frames if f.t_ns >= t_ns], lis.env_id)
+    def envelopes_since(self, t_ns: int):
+        return _envelopes([f for f in self.lis.frames if f.t_ns >= t_ns], self.lis.env_id)
 
-    try:
-        # --- reset to a known state -----------------------------------------------------------
-        if lis.wait_for(lambda f: lis.heartbeat(f) is not None, 3 * hb_period_s + o.response_s) is None:
-            checks["heartbeat"].fail(f"heartbeat: expected {wire.heartbeat_name(o.node)} within {3 * hb_period_s + o.response_s:g} s, but got none")
-        s = nseq()
-        lis.send_control("RESET", s)
-        ready = lis.wait_for(state_is("READY", s), o.response_s + hb_period_s)
-        s = nseq()
-        lis.send_control("CONFIGURE", s, sample_rate_hz=o.sample_rate_hz)
-        lis.wait_for(lambda f: False, 2 * hb_period_s)  # let the configuration land
+    def stop_obeyed(self) -> tuple[bool, int]:
+        """STOP, then (the node said STOPPED, ENVELOPE frames later than the grace time)."""
+        t_stop, seq = self.send("STOP")
+        stopped = self.wait_state("STOPPED", seq)
+        self.lis.pump(max(0.0, self.o.response_s - (time.time_ns() - t_stop) / 1e9))
+        late = self.envelopes_since(t_stop + int(self.o.stop_grace_s * 1e9))
+        return stopped is not None, len(late)
 
-        # --- START: a run at sample 0, counter and rate ----------------------------------------
-        st = checks["control_start"]
-        s = nseq()
-        t_start = lis.send_control("START", s)
+    # --- phases -------------------------------------------------------------------------------
+    def reset(self):
+        """Find the node's heartbeat, RESET it and configure the first rate; the READY heartbeat."""
+        o, lis = self.o, self.lis
+        if lis.wait_for(lambda f: lis.heartbeat(f) is not None, 3 * self.hb_period_s + o.response_s) is None:
+            self.checks["heartbeat"].fail(f"heartbeat: expected {wire.heartbeat_name(o.node)} within "
+                                          f"{3 * self.hb_period_s + o.response_s:g} s, but got none")
+        _, seq = self.send("RESET")
+        ready = self.wait_state("READY", seq)
+        self.send("CONFIGURE", sample_rate_hz=o.sample_rate_hz)
+        lis.wait_for(lambda f: False, 2 * self.hb_period_s)  # let the configuration land
+        return ready
+
+    def first_run(self, ready) -> None:
+        """START: a run from sample 0; then the counter and the rate over measure_s."""
+        o, lis, st = self.o, self.lis, self.checks["control_start"]
+        t_start, seq = self.send("START")
         first = lis.wait_for(lambda f: f.frame_id == lis.env_id and not f.fd, o.response_s)
-        running = lis.wait_for(state_is("RUNNING", s), o.response_s + 2 * hb_period_s)
+        running = self.wait_state("RUNNING", seq)
         if ready is None:
-            st.fail(f"control_start: expected the node READY after RESET (HbCtlSeq echoing it), but it never said so")
+            st.fail("control_start: expected the node READY after RESET (HbCtlSeq echoing it), but it never said so")
         if first is None:
             st.fail(f"control_start: expected ENVELOPE frames within {o.response_s:g} s of START, but got none")
         else:
@@ -331,64 +346,62 @@ def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
                 st.fail(f"control_start: expected the first ENVELOPE of a run to carry EnvCounter 0, but got {c0}")
         if running is None:
             st.fail("control_start: expected HbState RUNNING with HbCtlSeq echoing the START, but the heartbeat never said so")
-        st.ok(f"control_start: streaming {((first.t_ns if first else t_start) - t_start) / 1e6:.1f} ms after START, from sample 0, state RUNNING")
+        st.ok(f"control_start: streaming {((first.t_ns if first else t_start) - t_start) / 1e6:.1f} ms after START, "
+              "from sample 0, state RUNNING")
         t_measure = time.time_ns()
         lis.pump(o.measure_s)
-        env = _envelopes([f for f in lis.frames if f.t_ns >= t_start], lis.env_id)
-        _check_counter(checks["counter"], env, "first run")
-        _check_rate(checks["sample_rate"], [e for e in env if e[0] >= t_measure], o.sample_rate_hz, o.rate_tolerance, "first_run")
+        env = self.envelopes_since(t_start)
+        _check_counter(self.checks["counter"], env, "first run")
+        _check_rate(self.checks["sample_rate"], [e for e in env if e[0] >= t_measure], o.sample_rate_hz, o.rate_tolerance, "first_run")
 
-        # --- STOP -----------------------------------------------------------------------------
-        sp = checks["control_stop"]
-        s = nseq()
-        t_stop = lis.send_control("STOP", s)
-        stopped = lis.wait_for(state_is("STOPPED", s), o.response_s + 2 * hb_period_s)
-        lis.pump(max(0.0, o.response_s - (time.time_ns() - t_stop) / 1e9))
-        late = [e for e in envelopes_since(t_stop + int(o.stop_grace_s * 1e9))]
+    def stop(self) -> None:
+        stopped, late = self.stop_obeyed()
+        sp = self.checks["control_stop"]
         if late:
-            sp.fail(f"control_stop: {len(late)} ENVELOPE frames arrived more than {o.stop_grace_s:g} s after STOP")
-        if stopped is None:
+            sp.fail(f"control_stop: {late} ENVELOPE frames arrived more than {self.o.stop_grace_s:g} s after STOP")
+        if not stopped:
             sp.fail("control_stop: expected HbState STOPPED with HbCtlSeq echoing the STOP, but the heartbeat never said so")
-        sp.ok(f"control_stop: no ENVELOPE later than {o.stop_grace_s:g} s after STOP, state STOPPED")
+        sp.ok(f"control_stop: no ENVELOPE later than {self.o.stop_grace_s:g} s after STOP, state STOPPED")
 
-        # --- CONFIGURE another rate, START ------------------------------------------------------
-        cf = checks["control_configure"]
+    def configure(self) -> tuple[int, float | None]:
+        """CONFIGURE the second rate and START: the rate measured and reported. (start ns, measured rate)."""
+        o, lis, cf = self.o, self.lis, self.checks["control_configure"]
         r2 = o.second_rate_hz
-        s = nseq()
-        lis.send_control("CONFIGURE", s, sample_rate_hz=r2)
-        configured = lis.wait_for(lambda f: (lis.heartbeat(f) or {}).get("HbCtlSeq") == s, o.response_s + 2 * hb_period_s)
-        if configured is None:
-            cf.fail(f"control_configure: expected HbCtlSeq to echo the CONFIGURE ({s}), but it never did")
-        s = nseq()
-        t_start2 = lis.send_control("START", s)
-        lis.wait_for(state_is("RUNNING", s), o.response_s + 2 * hb_period_s)
-        t_measure2 = time.time_ns()
+        _, seq = self.send("CONFIGURE", sample_rate_hz=r2)
+        if lis.wait_for(lambda f: (lis.heartbeat(f) or {}).get("HbCtlSeq") == seq, self.control_wait_s) is None:
+            cf.fail(f"control_configure: expected HbCtlSeq to echo the CONFIGURE ({seq}), but it never did")
+        t_start, seq = self.send("START")
+        self.wait_state("RUNNING", seq)
+        t_measure = time.time_ns()
         lis.pump(o.measure_s)
-        env2 = envelopes_since(t_start2)
-        _check_counter(checks["counter"], env2, "second run")
-        got2 = _check_rate(cf, [e for e in env2 if e[0] >= t_measure2], r2, o.rate_tolerance, "second_run")
-        pages = [wire.decode(f.frame_id, f.data)[1] for f in lis.frames if f.frame_id == lis.st_id and f.t_ns >= t_measure2
-                 and len(f.data) == 8]
+        env = self.envelopes_since(t_start)
+        _check_counter(self.checks["counter"], env, "second run")
+        got = _check_rate(cf, [e for e in env if e[0] >= t_measure], r2, o.rate_tolerance, "second_run")
+        pages = [wire.decode(f.frame_id, f.data)[1] for f in lis.frames
+                 if f.frame_id == lis.st_id and f.t_ns >= t_measure and len(f.data) == 8]
         rates = [p["StSampleRateHz"] for p in pages if p.get("StPage") == 0 and "StSampleRateHz" in p]
         cf.details["reported_sample_rate_hz"] = rates[-1] if rates else None
         if not rates:
             cf.fail(f"control_configure: expected {wire.status_name(o.node)} page 0 (StSampleRateHz), but got none")
         elif rates[-1] != round(r2):
             cf.fail(f"control_configure: {wire.status_name(o.node)} reports StSampleRateHz {rates[-1]:g}, expected {r2:g}")
-        if got2 is not None:
-            cf.ok(f"control_configure: the rate changed to {got2:.1f} samples/s (configured {r2:g} Hz), StSampleRateHz {rates[-1] if rates else '?'}")
+        if got is not None:
+            cf.ok(f"control_configure: the rate changed to {got:.1f} samples/s (configured {r2:g} Hz), "
+                  f"StSampleRateHz {rates[-1] if rates else '?'}")
+        return t_start, got
 
-        # --- recovery after a bus interruption -------------------------------------------------
-        rc = checks["recovery"]
-        before = envelopes_since(t_start2)
-        uptime_before = [(f.t_ns, lis.heartbeat(f)["HbUptime"]) for f in lis.frames if lis.heartbeat(f) is not None][-1:]
+    def recovery(self, t_start: int, measured_hz: float | None) -> None:
+        """Drop off the bus while the node runs, come back: is it still there, still counting?"""
+        o, lis, rc = self.o, self.lis, self.checks["recovery"]
+        before = self.envelopes_since(t_start)
+        beats = [(f.t_ns, lis.heartbeat(f)["HbUptime"]) for f in lis.frames if lis.heartbeat(f) is not None]
         lis.reopen(o.interruption_s)
         t_back = time.time_ns()
-        hb_back = lis.wait_for(lambda f: lis.heartbeat(f) is not None, o.response_s + 2 * hb_period_s)
+        hb_back = lis.wait_for(lambda f: lis.heartbeat(f) is not None, self.control_wait_s)
         lis.pump(0.5)
-        after = [e for e in envelopes_since(t_back)]
+        after = self.envelopes_since(t_back)
         if hb_back is None:
-            rc.fail(f"recovery: expected {wire.heartbeat_name(o.node)} again within {o.response_s + 2 * hb_period_s:g} s of coming back, but got none")
+            rc.fail(f"recovery: expected {wire.heartbeat_name(o.node)} again within {self.control_wait_s:g} s of coming back, but got none")
         elif not after:
             rc.fail("recovery: expected ENVELOPE frames again after the interruption, but got none")
         elif not before:
@@ -400,36 +413,47 @@ def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
             dt_s = (after[0][0] - before[-1][0]) / 1e9
             # against the rate measured just before (whether that rate is right is sample_rate's and
             # control_configure's question): did the node keep sampling while the suite was away?
-            rate = got2 if got2 else r2
+            rate = measured_hz if measured_hz else o.second_rate_hz
             expected = dt_s * rate
             slack = max(o.rate_tolerance * expected, 0.05 * rate)  # plus 50 ms of arrival jitter
             d = {"off_s": dt_s, "samples_across": int(k_after - k_before), "samples_expected": expected}
-            up_ok = not uptime_before or hb["HbUptime"] >= uptime_before[0][1] + 0.8 * (hb_back.t_ns - uptime_before[0][0]) / 1e9 - 0.2
+            # uptime must have gone on (at least 80 % of the wall time, less 0.2 s of heartbeat phase)
+            up_ok = not beats or hb["HbUptime"] >= beats[-1][1] + 0.8 * (hb_back.t_ns - beats[-1][0]) / 1e9 - 0.2
             if hb["HbState"] != wire.STATES["RUNNING"]:
                 rc.fail(f"recovery: after the interruption the node says {wire.STATE_NAMES.get(hb['HbState'], hb['HbState'])}, expected RUNNING", **d)
             elif not up_ok:
-                rc.fail(f"recovery: HbUptime went from {uptime_before[0][1]:g} s to {hb['HbUptime']:g} s across the interruption: the node restarted", **d)
+                rc.fail(f"recovery: HbUptime went from {beats[-1][1]:g} s to {hb['HbUptime']:g} s across the interruption: the node restarted", **d)
             elif abs((k_after - k_before) - expected) > slack:
                 rc.fail(f"recovery: the counter advanced {k_after - k_before} samples over {dt_s:.3f} s off the bus, expected "
                         f"{expected:.0f} +- {slack:.0f} at the {rate:.0f} samples/s measured before (the node stalled or restarted its count)", **d)
             else:
                 rc.ok(f"recovery: back after {dt_s:.2f} s, counter advanced {k_after - k_before} samples (expected {expected:.0f})", **d)
-        _check_counter(checks["counter"], after, "after the interruption")
-        s = nseq()
-        t_stop2 = lis.send_control("STOP", s)
-        stopped2 = lis.wait_for(state_is("STOPPED", s), o.response_s + 2 * hb_period_s)
-        lis.pump(max(0.0, o.response_s - (time.time_ns() - t_stop2) / 1e9))
-        late2 = envelopes_since(t_stop2 + int(o.stop_grace_s * 1e9))
-        if stopped2 is None or late2:
-            rc.fail(f"recovery: STOP after the interruption not obeyed ({len(late2)} ENVELOPE frames later than {o.stop_grace_s:g} s)")
-            checks["control_stop"].fail(f"control_stop: STOP after the interruption not obeyed ({len(late2)} late ENVELOPE frames)")
+        _check_counter(self.checks["counter"], after, "after the interruption")
+        stopped, late = self.stop_obeyed()
+        if not stopped or late:
+            rc.fail(f"recovery: STOP after the interruption not obeyed ({late} ENVELOPE frames later than {o.stop_grace_s:g} s)")
+            self.checks["control_stop"].fail(f"control_stop: STOP after the interruption not obeyed ({late} late ENVELOPE frames)")
 
-        # --- leave the node as found: READY at the first rate ----------------------------------
-        lis.send_control("RESET", nseq())
-        lis.send_control("CONFIGURE", nseq(), sample_rate_hz=o.sample_rate_hz)
-        lis.pump(2 * hb_period_s)
+    def restore(self) -> None:
+        """Leave the node as found: READY at the first rate."""
+        self.send("RESET")
+        self.send("CONFIGURE", sample_rate_hz=self.o.sample_rate_hz)
+        self.lis.pump(2 * self.hb_period_s)
+
+
+def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
+    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.can_bus.Bus` (called again to come
+    back after the interruption)."""
+    suite = _Suite(open_bus, options)
+    try:
+        ready = suite.reset()
+        suite.first_run(ready)
+        suite.stop()
+        t_start, measured_hz = suite.configure()
+        suite.recovery(t_start, measured_hz)
+        suite.restore()
     finally:
-        lis.close()
-    _check_heartbeat(checks["heartbeat"], lis, hb_period_s, o.heartbeat_tolerance)
-    _check_decode(checks["dbc_decode"], lis.frames)
-    return Report(o, checks, len(lis.frames))
+        suite.lis.close()
+    _check_heartbeat(suite.checks["heartbeat"], suite.lis, suite.hb_period_s, options.heartbeat_tolerance)
+    _check_decode(suite.checks["dbc_decode"], suite.lis.frames)
+    return Report(options, suite.checks, len(suite.lis.frames))

@@ -11,7 +11,7 @@ import threading
 
 import pytest
 
-from hil import conformance, scenario
+from hil import can_bus, conformance, scenario
 from hil.board import BoardFaults, StandInBoard
 from hil.can_bus import Bus, BusConfig
 
@@ -84,6 +84,7 @@ def test_silent_bus_fails_with_reasons_and_does_not_hang():
 
 
 @pytest.mark.vcan
+@pytest.mark.skipif(not can_bus.socketcan_available("vcan0")[0], reason="no SocketCAN vcan0 here: tests/test_vcan_vm.py runs this inside the VM")
 def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
     """The same suite over SocketCAN (vcan0), run inside the emulated VM at 1 kHz (~500 frames/s).
 
