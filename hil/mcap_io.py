@@ -24,12 +24,11 @@ from mcap.writer import CompressionType, Writer
 from hil import wire
 
 RAW_TOPIC = "/can/raw"
-RAW_SCHEMA_NAME = "hil.CanFrame"
-RAW_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": RAW_SCHEMA_NAME,
-    "description": "One CAN frame as received (see protocols/README.md)",
+RAW_SCHEMA_NAME = "hil.CanFrames"
+RAW_BATCH_MAX = 256  # frames per /can/raw message at most
+FRAME_SCHEMA = {
     "type": "object",
+    "description": "One CAN frame as received (see protocols/README.md)",
     "properties": {
         "t_ns": {"type": "integer", "description": "receive time, wall clock, ns since the Unix epoch"},
         "id": {"type": "integer", "description": "arbitration id"},
@@ -40,6 +39,14 @@ RAW_SCHEMA = {
         "data": {"type": "string", "description": "payload, lowercase hex"},
     },
     "required": ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"],
+}
+RAW_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": RAW_SCHEMA_NAME,
+    "description": "CAN frames received together, in receive order (see protocols/README.md)",
+    "type": "object",
+    "properties": {"frames": {"type": "array", "items": FRAME_SCHEMA}},
+    "required": ["frames"],
 }
 
 
@@ -83,25 +90,41 @@ class Recorder:
         return ch
 
     def write(self, frame) -> None:
-        t = frame.t_ns
+        """Record one frame (a raw batch of one)."""
+        self.write_batch([frame])
+
+    def write_batch(self, frames) -> None:
+        """Record frames received together: one ``/can/raw`` message holding them all (log time =
+        the first frame's receive time), then one decoded message per frame."""
+        if not frames:
+            return
+        for i in range(0, len(frames), RAW_BATCH_MAX):
+            self._write_raw(frames[i:i + RAW_BATCH_MAX])
+        add = self._writer.add_message
+        for frame in frames:
+            self.frames += 1
+            if frame.extended:
+                self.unknown += 1
+                continue
+            try:
+                decoded = wire.decode(frame.frame_id, frame.data)
+            except Exception:  # a malformed payload is still recorded raw
+                decoded = None
+            if decoded is None:
+                self.unknown += 1
+                continue
+            name, values = decoded
+            self._seq += 1
+            add(self._channel(name), frame.t_ns, json.dumps(values).encode(), frame.t_ns, self._seq)
+
+    def _write_raw(self, frames) -> None:
+        items = ",".join(
+            f'{{"t_ns":{f.t_ns},"id":{f.frame_id},"extended":{"true" if f.extended else "false"},'
+            f'"fd":{"true" if f.fd else "false"},"brs":{"true" if f.brs else "false"},'
+            f'"dlc":{len(f.data)},"data":"{f.data.hex()}"}}' for f in frames)
+        t = frames[0].t_ns
         self._seq += 1
-        raw = (f'{{"t_ns":{t},"id":{frame.frame_id},"extended":{"true" if frame.extended else "false"},'
-               f'"fd":{"true" if frame.fd else "false"},"brs":{"true" if frame.brs else "false"},'
-               f'"dlc":{len(frame.data)},"data":"{frame.data.hex()}"}}')
-        self._writer.add_message(self._raw, t, raw.encode(), t, self._seq)
-        self.frames += 1
-        if frame.extended:
-            self.unknown += 1
-            return
-        try:
-            decoded = wire.decode(frame.frame_id, frame.data)
-        except Exception:  # a malformed payload is still recorded raw
-            decoded = None
-        if decoded is None:
-            self.unknown += 1
-            return
-        name, values = decoded
-        self._writer.add_message(self._channel(name), t, json.dumps(values).encode(), t, self._seq)
+        self._writer.add_message(self._raw, t, f'{{"frames":[{items}]}}'.encode(), t, self._seq)
 
     def close(self) -> None:
         if self._closed:
@@ -148,13 +171,14 @@ def read_summary(path: str | Path) -> dict:
 
 
 def iter_raw_frames(path: str | Path):
-    """(log_time_ns, frame dict) of every raw frame, in log order."""
+    """(receive time ns, frame dict) of every raw frame, in recording order."""
     with open(path, "rb") as f:
-        for _schema, _channel, message in make_reader(f).iter_messages(topics=[RAW_TOPIC]):
-            yield message.log_time, json.loads(message.data)
+        for _schema, _channel, message in make_reader(f).iter_messages(topics=[RAW_TOPIC], log_time_order=False):
+            for fr in json.loads(message.data)["frames"]:
+                yield fr["t_ns"], fr
 
 
 def iter_decoded(path: str | Path, topic: str):
     with open(path, "rb") as f:
-        for _schema, _channel, message in make_reader(f).iter_messages(topics=[topic]):
+        for _schema, _channel, message in make_reader(f).iter_messages(topics=[topic], log_time_order=False):
             yield message.log_time, json.loads(message.data)

@@ -38,6 +38,16 @@ def test_recording_is_complete_after_keyboard_interrupt(tmp_path):
     assert s["compression"] == {"zstd"}
 
 
+def test_frames_received_together_share_one_raw_message(tmp_path):
+    path = tmp_path / "r.mcap"
+    with mcap_io.Recorder(path) as rec:
+        rec.write_batch(_frames())
+        rec.write_batch(_frames()[:1])
+    s = mcap_io.read_summary(path)
+    assert s["topics"]["/can/raw"] == 2 and s["topics"]["/can/ENVELOPE"] == 2
+    assert [f["t_ns"] for _, f in mcap_io.iter_raw_frames(path)] == [1_000, 2_000, 3_000, 1_000]
+
+
 def test_raw_and_decoded_messages(tmp_path):
     path = tmp_path / "r.mcap"
     with mcap_io.Recorder(path) as rec:
@@ -61,7 +71,8 @@ def test_decoded_channel_schema_lists_the_dbc_signals(tmp_path):
     with open(path, "rb") as f:
         schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
     assert set(schemas["hil.dbc.ENVELOPE"]["properties"]) == {"EnvCounter", "Sin0", "Cos0", "Sin1", "Cos1"}
-    assert schemas["hil.CanFrame"]["required"] == ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"]
+    frame = schemas["hil.CanFrames"]["properties"]["frames"]["items"]
+    assert frame["required"] == ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"]
 
 
 def test_hil_log_process_leaves_a_complete_file_on_sigterm(tmp_path):
@@ -83,4 +94,4 @@ def test_hil_log_process_leaves_a_complete_file_on_sigterm(tmp_path):
     s = mcap_io.read_summary(path)
     assert s["topics"]["/can/HEARTBEAT_LOGGER"] >= 5  # its own heartbeats, 10 Hz
     report = json.loads((tmp_path / "log.json").read_text())
-    assert report["interrupted"] and report["frames_recorded"] == s["topics"]["/can/raw"]
+    assert report["interrupted"] and report["frames_recorded"] == len(list(mcap_io.iter_raw_frames(path)))

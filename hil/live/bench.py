@@ -247,17 +247,18 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     return until(status)
 
 
-def _settle(bus, node: str, signal_name: str, children, status: dict, quiet_s: float = 1.0, max_s: float = DRAIN_MAX_S) -> None:
-    """Wait until ``node``'s STATUS counter ``signal_name`` has not moved for ``quiet_s``."""
+def _settle(bus, node: str, signal_name: str, children, status: dict, idle_per_s: float = 1000.0,
+            max_s: float = DRAIN_MAX_S) -> None:
+    """Wait until ``node``'s STATUS counter ``signal_name`` grows by less than ``idle_per_s`` in a
+    second (only the heartbeats are left: it has caught up)."""
     t0 = time.monotonic()
-    last, last_change = None, time.monotonic()
+    last = None
     while time.monotonic() - t0 < max_s:
-        _watch(bus, lambda s: False, 0.3, children, status)
+        _watch(bus, lambda s: False, 1.0, children, status)
         v = status.get(node, {}).get(signal_name)
-        if v != last:
-            last, last_change = v, time.monotonic()
-        elif time.monotonic() - last_change >= quiet_s:
+        if v is not None and last is not None and v - last < idle_per_s:
             return
+        last = v
 
 
 def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> dict:

@@ -21,9 +21,8 @@ class LoggerNode(Node):
         self._own: list = []
 
     def update(self, now_ns: int, frames: list) -> list:
-        rec = self.recorder
+        self.recorder.write_batch(frames)
         for f in frames:
-            rec.write(f)
             self.counts[f.frame_id] = self.counts.get(f.frame_id, 0) + 1
         self.received += len(frames)
         out = self.housekeeping(now_ns)
@@ -38,8 +37,7 @@ class LoggerNode(Node):
         return out
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
-        for fid, data, fd in self._own:
-            self.recorder.write(Frame(fid, data, fd, wall_ns))
+        self.recorder.write_batch([Frame(fid, data, fd, wall_ns) for fid, data, fd in self._own])
         self._own = []
 
     def status_values(self) -> dict:
