@@ -63,22 +63,22 @@ def test_board_runs_for_a_duration_and_reports():
 NETNS_SCRIPT = """
 set -e
 ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo
-{py} -m hil board -i udp_multicast -c 239.74.163.9 {board_args} --json > {out}/board.json 2> {out}/board.err &
+{py} -m hil {node_cmd} -i udp_multicast -c 239.74.163.9 {board_args} --json > {out}/board.json 2> {out}/board.err &
 BOARD=$!
 trap 'kill -TERM $BOARD 2>/dev/null || true' EXIT
 sleep 1.5
 set +e
-{py} -m hil conformance -i udp_multicast -c 239.74.163.9 --measure-s 0.8 --interruption-s 0.3 --json > {out}/conformance.json
+{py} -m hil conformance --node {node} -i udp_multicast -c 239.74.163.9 --measure-s 0.8 --interruption-s 0.3 --json > {out}/conformance.json
 RC=$?
 kill -TERM $BOARD; wait $BOARD; echo $? > {out}/board.rc
 exit $RC
 """
 
 
-def _in_netns(tmp_path, board_args=""):
+def _in_netns(tmp_path, board_args="", node_cmd="board", node="BOARD"):
     if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
         pytest.skip("needs root, unshare and ip to create a private network namespace")
-    script = NETNS_SCRIPT.format(py=sys.executable, out=tmp_path, board_args=board_args)
+    script = NETNS_SCRIPT.format(py=sys.executable, out=tmp_path, board_args=board_args, node_cmd=node_cmd, node=node)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen(["unshare", "-n", "sh", "-c", script], cwd=ROOT, env=env, start_new_session=True)
     try:
@@ -106,3 +106,12 @@ def test_conformance_fails_against_a_skipping_board_process(tmp_path):
     assert checks["counter"]["passed"] is False and "EnvCounter jumped by 4" in checks["counter"]["reason"]
     assert checks["sample_rate"]["passed"] and checks["heartbeat"]["passed"]
     assert board["dropped_by_fault"] > 0
+
+
+@pytest.mark.netns
+def test_the_simulator_passes_the_same_suite(tmp_path):
+    """`hil sim`, written independently against the same DBC, honours the same contract as the
+    board (run as node SIM: waiting for START and staying on the bus between runs)."""
+    args = "--wait-start --keep-running --truth-every 0 --set scenario.duration_s=600"
+    rc, report, _ = _in_netns(tmp_path, args, node_cmd="sim", node="SIM")
+    assert rc == 0 and report["passed"], [c for c in report["checks"] if not c["passed"]]
