@@ -18,6 +18,7 @@ import argparse
 import logging
 import select
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -167,6 +168,18 @@ def enlarge_receive_buffer(sock: socket.socket, n_bytes: int = RCVBUF_BYTES) -> 
     return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
+def _leave_group(sock: socket.socket, group: str) -> None:
+    try:
+        if ":" in group:
+            req = socket.inet_pton(socket.AF_INET6, group) + struct.pack("@I", 0)
+            sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_LEAVE_GROUP, req)
+        else:
+            req = socket.inet_pton(socket.AF_INET, group) + struct.pack("@I", socket.INADDR_ANY)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, req)
+    except OSError as e:
+        log.warning("could not leave multicast group %s (%s): this send-only bus will queue what it hears", group, e)
+
+
 class Bus:
     """A python-can bus that speaks frames. Use as a context manager; ``close()`` is idempotent."""
 
@@ -205,9 +218,12 @@ class Bus:
                 sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
             except OSError as e:
                 log.warning("IP_MULTICAST_ALL not cleared (%s): this bus hears every group on its port", e)
+        if sock is not None and not receive and config.interface == "udp_multicast":
+            # a send-only bus leaves its group: a socket nobody reads would fill with every frame
+            # sent to the group (its own included) and push the host into UDP memory pressure
+            _leave_group(sock, config.channel)
         if sock is not None:
-            # a send-only bus keeps a small buffer: what nobody reads is dropped by the kernel
-            self.rcvbuf_bytes = enlarge_receive_buffer(sock, RCVBUF_BYTES if receive else 4096)
+            self.rcvbuf_bytes = enlarge_receive_buffer(sock, RCVBUF_BYTES) if receive else 0
             log.info("%s: receive buffer %d bytes", config.describe(), self.rcvbuf_bytes)
         self.send_errors = 0
         self._closed = False

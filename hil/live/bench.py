@@ -291,10 +291,12 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
             t_start = time.monotonic()
             bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
             sim = children.procs["sim"]
-            try:
-                sim.wait(scn.duration_s * 3 + 30)
-            except subprocess.TimeoutExpired:
-                raise BenchError(f"sim: expected the run to end within {scn.duration_s * 3 + 30:g} s, but it is still running") from None
+            limit = scn.duration_s * 3 + 30
+            # keep reading the bus while the run lasts: a socket nobody reads only fills up
+            while sim.poll() is None:
+                if time.monotonic() - t_start > limit:
+                    raise BenchError(f"sim: expected the run to end within {limit:g} s, but it is still running")
+                _watch(bus, lambda s: False, 0.2, children, status)
             t_sim_end = time.monotonic()
             cpu1 = {n: proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim"}
             if sim.returncode != 0:
@@ -328,6 +330,15 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 cpu[n] = (cpu1[n] - cpu0[n]) / (t_sim_end - t_start)
         with np.load(dump) as z:
             arrays = {k: z[k] for k in z.files}
+        lat = arrays.pop("latency_ns", None)
+        if lat is not None and lat.size:
+            per_s = {}
+            t = np.arange(lat.size) * wire.SAMPLES_PER_ENVELOPE / scn.sample_rate_hz
+            for sec in range(int(t[-1]) + 1):
+                v = lat[(t >= sec) & (t < sec + 1)]
+                per_s[sec] = {"p50_s": float(np.percentile(v, 50)) * 1e-9, "p99_s": float(np.percentile(v, 99)) * 1e-9,
+                              "max_s": float(v.max()) * 1e-9}
+            timing["latency_by_second"] = per_s
         return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu,
                 "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
                 "timing": timing, "dump": arrays, "work_dir": str(work)}
