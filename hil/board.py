@@ -37,6 +37,9 @@ log = logging.getLogger(__name__)
 
 #: at most this much sampling is caught up in one step after a stall (the rest is caught up later)
 MAX_CATCH_UP_S = 0.05
+#: the resolver model is evaluated this many samples ahead at a time (it is deterministic per
+#: sample range, so blocks change nothing but the cost: one noise chunk per block, not per step)
+MODEL_BLOCK = 4096
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,7 @@ class StandInBoard:
         self._loop_rate_hz = 0
         self._envelope_index = 0  # ENVELOPE frames the firmware sent in this process (for skip_every)
         self._first_estimate = True
+        self._block = None  # (first sample index, rate, Samples) of the model block in hand
         self._envelope_id = wire.frame_id("ENVELOPE")
         self._control_id = wire.frame_id("CONTROL")
 
@@ -182,8 +186,8 @@ class StandInBoard:
         due -= due % 2  # whole frames, so each step's estimates pair up with its frames
         if due <= 0:
             return []
-        s = sample(self.resolver, self.scenario.trajectory, self._done, due, float(self._run_rate_hz))
-        n, th, om = self.fw.run_samples(s.code_s, s.code_c)
+        code_s, code_c = self._codes(self._done, due, self._run_rate_hz)
+        n, th, om = self.fw.run_samples(code_s, code_c)
         first = self._done
         self._done += n
         self.counters.samples += n
@@ -197,12 +201,20 @@ class StandInBoard:
             if self._first_estimate:
                 status |= wire.EST_FLAGS["REINIT"]
                 self._first_estimate = False
-            codes = np.concatenate([s.code_s[j:j + 2], s.code_c[j:j + 2]])
+            codes = np.concatenate([code_s[j:j + 2], code_c[j:j + 2]])
             if np.any(codes == 0) or np.any(codes == 4095):
                 status |= wire.EST_FLAGS["ADC_CLIP"]
             out.append((fid, wire.estimate_payload(first + j, status, th[j:j + 2].astype(float), om[j:j + 2].astype(float)), True))
         self.counters.estimates_out += len(out)
         return out
+
+    def _codes(self, start: int, n: int, rate_hz: int) -> tuple[np.ndarray, np.ndarray]:
+        """ADC codes of samples [start, start + n) of the model at ``rate_hz``."""
+        b = self._block
+        if b is None or b[1] != rate_hz or start < b[0] or start + n > b[0] + b[2].code_s.size:
+            b = self._block = (start, rate_hz, sample(self.resolver, self.scenario.trajectory, start, max(n, MODEL_BLOCK), float(rate_hz)))
+        i = start - b[0]
+        return b[2].code_s[i:i + n], b[2].code_c[i:i + n]
 
     # --- live ------------------------------------------------------------------------------------
     def run(self, bus, stop=None, duration_s: float | None = None, autostart: bool = False, poll_s: float = 0.0005) -> BoardCounters:
