@@ -83,3 +83,16 @@ def test_heartbeat_and_status_frames_are_byte_identical_to_cantools(board):
     assert hbs[-1] == wire.heartbeat_payload("BOARD", "RUNNING", 0, 41, 2, 4300.0)
     values = {"StFramesSent": 300, "StSampleRateHz": 8000, "StFramesReceived": 2, "StUnknownFrames": 1}
     assert sts[-5:] == wire.status_payloads("BOARD", values)
+
+
+def test_checked_in_loop_coefficients_match_the_paper_scenario():
+    """generated/loop_coeffs.h (the paper's loops at 10 kHz, for a board build) is what
+    `hil firmware coefficients paper-case1` writes now."""
+    from hil import scenario
+    from hil.firmware_loop import coefficients_header
+
+    scn = scenario.load("paper-case1")
+    loops = {n: c for n, c in scn.demodulators.items() if c.kind in ("type2", "type3")}
+    fresh = coefficients_header(loops, scn.sample_rate_hz, scn.name)
+    assert (firmware.GENERATED_DIR / "loop_coeffs.h").read_text() == fresh, \
+        "stale: run `hil firmware coefficients paper-case1 -o firmware_stub/generated/loop_coeffs.h`"
