@@ -329,7 +329,7 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
     for k in range(n_demodulators):
         add(estimate_name(k), env_fps / estimate_every, False,
             "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
-    for node in ("SIM", "DEMOD", "LOGGER", "BENCH"):
+    for node in ("SIM", "DEMOD", "LOGGER"):  # BENCH sends only CONTROL
         add(heartbeat_name(node), status_hz, False, "classic, bench node")
         add(status_name(node), status_hz * n_pages, False, "classic, bench node")
     return rows
