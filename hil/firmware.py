@@ -31,7 +31,8 @@ SOURCE_DIRS = ("src", "generated", "host")
 INCLUDE_DIRS = ("include", "generated", "host")
 #: C99, warnings are errors, and no floating-point contraction: the float32 loops must do exactly
 #: the multiplies and adds written in the source (as the C28x FPU does), not fused ones.
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-Werror", "-pedantic")
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-Wconversion",
+          "-Wsign-conversion", "-Werror", "-pedantic")
 LIBS = ("-lm",)
 
 
