@@ -96,3 +96,30 @@ def test_checked_in_loop_coefficients_match_the_paper_scenario():
     fresh = coefficients_header(loops, scn.sample_rate_hz, scn.name)
     assert (firmware.GENERATED_DIR / "loop_coeffs.h").read_text() == fresh, \
         "stale: run `hil firmware coefficients paper-case1 -o firmware_stub/generated/loop_coeffs.h`"
+
+
+def test_control_frames_encoded_by_cantools_are_unpacked_by_the_c_as_sent(board):
+    """CONFIGURE values the board can only know by unpacking (rate, duration, seq) come back out
+    of it exactly: the rate in STATUS_BOARD, the duration as the samples taken, the seq in the heartbeat."""
+    rng = np.random.default_rng(11)
+    t_us = 0
+    for _ in range(12):
+        rate = int(rng.integers(1, 20_001))
+        duration_raw = int(rng.integers(1, 21))  # 0.1 s LSB
+        seq = int(rng.integers(0, 256))
+        board.receive(wire.frame_id("CONTROL"), wire.control_payload("RESET", "BOARD", seq=(seq + 1) % 256))
+        board.receive(wire.frame_id("CONTROL"), wire.control_payload("CONFIGURE", "BOARD", seq=seq, sample_rate_hz=rate,
+                                                                     duration_s=duration_raw / 10))
+        t_us += 100_000
+        board.set_time_us(t_us)
+        board.poll()
+        frames = board.sent()
+        hb = wire.decode(wire.frame_id("HEARTBEAT_BOARD"), [d for i, d in frames if i == wire.frame_id("HEARTBEAT_BOARD")][-1])[1]
+        tx = [wire.decode(i, d)[1] for i, d in frames if i == wire.frame_id("STATUS_BOARD") and d[0] == 0][-1]
+        assert hb["HbCtlSeq"] == seq and tx["StSampleRateHz"] == rate
+        board.receive(wire.frame_id("CONTROL"), wire.control_payload("START", "BOARD", seq=seq))
+        board.poll()
+        want = duration_raw * rate // 10
+        taken, _, _ = board.run_samples(np.full(want + 10, 2048), np.full(want + 10, 2048))
+        assert taken == want and not board.sampling
+        board.sent()
