@@ -47,12 +47,16 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
     t0, c0 = time.monotonic_ns(), cpu_clock()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
     interrupted = False
+    sleeps = getattr(node, "paced", False)
     try:
         while not node.finished:
             now = time.monotonic_ns()
             if deadline is not None and now >= deadline:
                 break
             wait_s = min(max((node.next_wakeup_ns() - now) * 1e-9, 0.0), MAX_WAIT_S)
+            if sleeps and wait_s > 0:  # wake on the schedule, not on every frame heard
+                time.sleep(wait_s)
+                wait_s = 0.0
             frames = bus.drain(wait_s)
             out = node.update(time.monotonic_ns(), frames)
             if out:

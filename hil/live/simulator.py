@@ -36,6 +36,7 @@ def check_wire_adc(scn) -> None:
 
 class SimulatorNode(Node):
     node = "SIM"
+    paced = True  # the runner sleeps until the next frame is due instead of waking on every frame heard
 
     def __init__(self, scn, truth_every: int = 10, autostart: bool = True, fd: bool = True, node: str = "SIM",
                  exit_when_done: bool = True):
