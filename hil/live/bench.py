@@ -57,6 +57,7 @@ class BenchOptions:
     verify_wire: bool = True
     python: str = sys.executable
     ready_timeout_s: float = READY_TIMEOUT_S
+    nice: int = 0  # niceness of the node processes (negative: ahead of other work; needs root)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -182,14 +183,17 @@ def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
 class _Children:
     """Child processes started by the bench, stopped and reaped whatever happens."""
 
-    def __init__(self):
+    def __init__(self, nice: int = 0):
+        self.nice = nice
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
 
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
         self.logs[name] = log_path
         with open(log_path, "wb") as out:
-            p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            nice = self.nice
+            p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 preexec_fn=(lambda: os.nice(nice)) if nice else None)
         self.procs[name] = p
         log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
         return p
@@ -269,7 +273,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     r = {n: work / f"{n}.json" for n in ("sim", "demod", "log")}
     dump = work / "demod.npz"
     hil = [opts.python, "-m", "hil"]
-    children = _Children()
+    children = _Children(opts.nice)
     status: dict = {}
     cpu0: dict = {}
     timing = {}
