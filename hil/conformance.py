@@ -115,6 +115,16 @@ def fit_rate_hz(t_ns, index) -> float:
     return float(np.polyfit(t, k, 1)[0])
 
 
+def _decode(frame_id: int, data: bytes, scaling: bool = True) -> dict | None:
+    """Signal values of a frame, or None when it does not decode (dbc_decode reports that; the
+    other checks just do not use the frame: a broken board must not break the suite)."""
+    try:
+        out = wire.decode(frame_id, data, scaling=scaling)
+    except Exception:  # cantools raises several error types for a payload it cannot decode
+        return None
+    return None if out is None else out[1]
+
+
 class _Listener:
     """Receives everything, remembers it, and answers the suite's questions about it."""
 
@@ -154,7 +164,7 @@ class _Listener:
     def heartbeat(self, f):
         if f.frame_id != self.hb_id or len(f.data) != wire.message(wire.heartbeat_name(self.node)).length:
             return None
-        return wire.decode(f.frame_id, f.data)[1]
+        return _decode(f.frame_id, f.data)
 
     def send_control(self, command: str, seq: int, **kw) -> int:
         t = time.time_ns()
@@ -176,7 +186,9 @@ def _envelopes(frames, env_id):
     out = []
     for f in frames:
         if f.frame_id == env_id and not f.fd and len(f.data) >= 2:
-            out.append((f.t_ns, wire.decode(env_id, f.data, scaling=False)[1]["EnvCounter"]))
+            v = _decode(env_id, f.data, scaling=False)
+            if v is not None and "EnvCounter" in v:
+                out.append((f.t_ns, v["EnvCounter"]))
     return out
 
 
@@ -341,7 +353,7 @@ class _Suite:
         if first is None:
             st.fail(f"control_start: expected ENVELOPE frames within {o.response_s:g} s of START, but got none")
         else:
-            c0 = wire.decode(lis.env_id, first.data, scaling=False)[1]["EnvCounter"] if len(first.data) >= 2 else None
+            c0 = (_decode(lis.env_id, first.data, scaling=False) or {}).get("EnvCounter")
             if c0 != 0:
                 st.fail(f"control_start: expected the first ENVELOPE of a run to carry EnvCounter 0, but got {c0}")
         if running is None:
@@ -377,7 +389,7 @@ class _Suite:
         env = self.envelopes_since(t_start)
         _check_counter(self.checks["counter"], env, "second run")
         got = _check_rate(cf, [e for e in env if e[0] >= t_measure], r2, o.rate_tolerance, "second_run")
-        pages = [wire.decode(f.frame_id, f.data)[1] for f in lis.frames
+        pages = [_decode(f.frame_id, f.data) or {} for f in lis.frames
                  if f.frame_id == lis.st_id and f.t_ns >= t_measure and len(f.data) == 8]
         rates = [p["StSampleRateHz"] for p in pages if p.get("StPage") == 0 and "StSampleRateHz" in p]
         cf.details["reported_sample_rate_hz"] = rates[-1] if rates else None

@@ -110,3 +110,16 @@ def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
     assert failed == {}
     # CONFIGURE took effect: the board reports the new rate (its measured rate is the VM's business)
     assert report.checks["control_configure"].details["reported_sample_rate_hz"] == 500
+
+
+def test_decode_check_names_an_undecodable_frame_and_other_checks_survive_it():
+    """A STATUS page with a multiplexer value the DBC does not define does not decode: dbc_decode
+    says so, and nothing else trips over it."""
+    from hil.can_bus import Frame
+
+    good = Frame(0x702, bytes(8), t_ns=1)
+    bad = Frame(0x722, bytes([7]) + bytes(7), t_ns=2)  # StPage 7: no such page
+    check = conformance.Check("dbc_decode")
+    conformance._check_decode(check, [good, bad])
+    assert check.passed is False and "STATUS_BOARD frame does not decode" in check.reason
+    assert conformance._decode(bad.frame_id, bad.data) is None
