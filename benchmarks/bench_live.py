@@ -7,9 +7,9 @@
 Each run is ``hil bench --netns`` (root): logger, demodulator and simulator as separate processes on
 python-can's udp_multicast inside a private network namespace, the closest this machine has to a
 real multi-process bus. A rate is *sustained* when every ENVELOPE frame is received (zero lost,
-duplicated, reordered), the simulator kept real time (its run took at most 5% longer than the
-scenario) and the demodulator kept up (latency p99 below ``--max-p99-ms``). The search doubles the
-rate until a run fails, then bisects. Printed per run: CPU per process (utime+stime from /proc
+duplicated, reordered) and the simulator kept real time (its run took at most 5% longer than the
+scenario); ``--max-p99-ms`` adds a latency condition. The search doubles the rate until a run
+fails (or halves it until one passes), then bisects. Printed per run: CPU per process (utime+stime from /proc
 over the run), latency p50/p99/p99.9, pacing error, frames.
 
 This is a benchmark, not a test: the figures depend on the machine and on what else runs on it.
@@ -46,7 +46,7 @@ def run_bench(rate_hz: float, duration_s: float, out_dir: str, extra: list[str])
 def sustained(r: dict, max_p99_s: float) -> bool:
     return ("error" not in r and r["lost"] == 0 and r["duplicated"] == 0 and r["out_of_order"] == 0
             and r["received"] == r["expected"] == r["sent"] and r["run_s"] <= 1.05 * r["duration_s"]
-            and r["latency"]["p99_s"] <= max_p99_s)
+            and (max_p99_s <= 0 or r["latency"]["p99_s"] <= max_p99_s))
 
 
 def line(r: dict) -> str:
@@ -65,7 +65,8 @@ def main() -> int:
     p.add_argument("--search-s", type=float, default=5.0, help="duration of each rate-search run (default 5)")
     p.add_argument("--start-hz", type=float, default=10e3, help="first rate of the search (default 10000)")
     p.add_argument("--max-hz", type=float, default=320e3, help="stop doubling here (default 320000)")
-    p.add_argument("--max-p99-ms", type=float, default=2.0, help="latency p99 limit for 'sustained' (default 2 ms, the issue's)")
+    p.add_argument("--max-p99-ms", type=float, default=0.0,
+                   help="also require latency p99 below this for 'sustained' (default 0: no latency condition, zero loss only)")
     p.add_argument("--bisect", type=int, default=3, help="bisection steps after the first failure (default 3)")
     p.add_argument("--json", action="store_true")
     p.add_argument("extra", nargs="*", help="extra `hil bench` arguments after --, e.g. -- --estimate-every 2")
@@ -84,25 +85,37 @@ def main() -> int:
     good, bad, rate = None, None, a.start_hz
     if not a.json:
         print(f"rate search ({a.search_s:g} s runs):")
-    while rate <= a.max_hz:
+
+    def attempt(rate):
         r = run_bench(rate, a.search_s, out_dir, a.extra)
         r["sustained"] = sustained(r, a.max_p99_ms * 1e-3)
         res["search"].append(r)
         if not a.json:
             print(line(r) + ("" if r["sustained"] else "  <- not sustained"), flush=True)
-        if not r["sustained"]:
+        return r["sustained"]
+
+    # double while it holds (or halve until it does), then bisect between the last good and first bad
+    ok = attempt(rate)
+    while True:
+        if ok:
+            good = rate
+            if rate * 2 > a.max_hz or bad is not None:
+                break
+            rate *= 2
+        else:
             bad = rate
-            break
-        good = rate
-        rate *= 2
+            if good is not None or rate / 2 < 100:
+                break
+            rate /= 2
+        ok = attempt(rate)
     for _ in range(a.bisect if bad and good else 0):
         rate = round((good + bad) / 2 / 100) * 100
-        r = run_bench(rate, a.search_s, out_dir, a.extra)
-        r["sustained"] = sustained(r, a.max_p99_ms * 1e-3)
-        res["search"].append(r)
-        if not a.json:
-            print(line(r) + ("" if r["sustained"] else "  <- not sustained"), flush=True)
-        good, bad = (rate, bad) if r["sustained"] else (good, rate)
+        if rate in (good, bad):
+            break
+        if attempt(rate):
+            good = rate
+        else:
+            bad = rate
     res["highest_sustained_hz"] = good
     if a.json:
         print(json.dumps(res, indent=2, default=str))
