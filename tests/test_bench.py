@@ -91,8 +91,17 @@ def _no_children_left(pgid: int) -> bool:
         return True
 
 
+def _has_msgpack() -> bool:
+    try:
+        import msgpack  # noqa: F401  python-can's udp_multicast needs it
+    except ImportError:
+        return False
+    return True
+
+
 @pytest.mark.netns
 @pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("unshare"), reason="needs root and unshare for a private network namespace")
+@pytest.mark.skipif(not _has_msgpack(), reason="python-can's udp_multicast needs msgpack (not installed)")
 def test_bench_across_processes_on_udp_multicast_in_a_private_namespace(tmp_path):
     cmd = [sys.executable, "-m", "hil", "bench", "--netns", "--set", "scenario.duration_s=2", "--out-dir", str(tmp_path), "--json"]
     rc, out, err = _run_bench_process(cmd, 300)
