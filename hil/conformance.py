@@ -108,11 +108,27 @@ def unwrap_counters(counters) -> np.ndarray:
     return np.concatenate([[c[0]], c[0] + np.cumsum(d)])
 
 
-def fit_rate_hz(t_ns, index) -> float:
-    """Samples per second: least-squares slope of sample index against receive time."""
+def fit_rate_hz(t_ns, index, bins: int = 10) -> float:
+    """Samples per second of a paced source from (receive time, sample index) pairs.
+
+    A frame can leave late (a stalled sender catching up, a busy bus) but never before its sample
+    was taken, so the schedule is the lower edge of the points, not their middle: a plain
+    least-squares line is pulled by a catch-up burst at either end of the window. Here: a first
+    least-squares rate, then in each of ``bins`` time bins the frame least late against it, then
+    the Theil-Sen slope (median of pairwise slopes) through those, which tolerates a few bins that
+    were late throughout.
+    """
     t = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) / 1e9
     k = np.asarray(index, dtype=float)
-    return float(np.polyfit(t, k, 1)[0])
+    rate0 = float(np.polyfit(t, k, 1)[0])
+    if t[-1] <= 0 or rate0 <= 0 or k.size < 2 * bins:
+        return rate0
+    lateness = t - k / rate0
+    which = np.minimum((t / t[-1] * bins).astype(int), bins - 1)
+    pick = [int(np.flatnonzero(which == b)[np.argmin(lateness[which == b])]) for b in range(bins) if np.any(which == b)]
+    tp, kp = t[pick], k[pick]
+    slopes = [(kp[j] - kp[i]) / (tp[j] - tp[i]) for i in range(len(pick)) for j in range(i + 1, len(pick)) if tp[j] > tp[i]]
+    return float(np.median(slopes)) if slopes else rate0
 
 
 def _decode(frame_id: int, data: bytes, scaling: bool = True) -> dict | None:

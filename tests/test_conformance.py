@@ -9,6 +9,8 @@ it does not touch still pass.
 import itertools
 import threading
 
+import numpy as np
+
 import pytest
 
 from hil import can_bus, conformance, scenario
@@ -123,3 +125,22 @@ def test_decode_check_names_an_undecodable_frame_and_other_checks_survive_it():
     conformance._check_decode(check, [good, bad])
     assert check.passed is False and "STATUS_BOARD frame does not decode" in check.reason
     assert conformance._decode(bad.frame_id, bad.data) is None
+
+
+def test_rate_fit_follows_the_schedule_not_a_catch_up_burst():
+    """A 10 kHz source (2 samples per frame, 1 s of window) that was stalled when the window opened
+    (everything due in the first 100 ms leaves at once at 0.1 s) and stalls again for 50 ms near
+    the end, plus up to 0.5 ms of random lateness: measured at the schedule's rate to 0.1 %, where
+    a least-squares line through the same points is ~2 % off (which made the live test flaky on a
+    loaded machine)."""
+    rng = np.random.default_rng(3)
+    k = np.arange(0, 10_000, 2)
+    t_s = k / 10_000 + rng.uniform(0, 5e-4, k.size)
+    t_s[t_s < 0.1] = 0.1
+    t_s[(t_s >= 0.85) & (t_s < 0.9)] = 0.9
+    t_ns = (t_s * 1e9).astype(np.int64)
+    assert abs(conformance.fit_rate_hz(t_ns, k) / 10_000 - 1) < 1e-3
+    lsq = float(np.polyfit((t_ns - t_ns[0]) / 1e9, k, 1)[0])
+    assert abs(lsq / 10_000 - 1) > 0.01  # the plain fit is the one that would be fooled
+    # a source at the wrong rate is measured at its rate
+    assert abs(conformance.fit_rate_hz((k / 9_000 * 1e9).astype(np.int64), k) / 9_000 - 1) < 1e-6
