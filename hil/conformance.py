@@ -436,26 +436,32 @@ class _Suite:
             rc.fail("recovery: no ENVELOPE frames before the interruption to compare with")
         else:
             hb = lis.heartbeat(hb_back)
-            k_before = unwrap_counters([c for _, c in before])[-1]
-            k_after = unwrap_counters([c for _, c in before] + [c for _, c in after])[len(before)]
-            dt_s = (after[0][0] - before[-1][0]) / 1e9
-            # against the rate measured just before (whether that rate is right is sample_rate's and
-            # control_configure's question): did the node keep sampling while the suite was away?
+            # Did the node keep sampling on schedule while the suite was away? Against the rate
+            # measured just before (whether that rate is right is sample_rate's question), the
+            # schedule is the lower edge of (time - index / rate): frames leave late, never early.
+            # The least-late frame after coming back must sit on the schedule kept before.
             rate = measured_hz if measured_hz else o.second_rate_hz
-            expected = dt_s * rate
-            slack = max(o.rate_tolerance * expected, 0.05 * rate)  # plus 50 ms of arrival jitter
-            d = {"off_s": dt_s, "samples_across": int(k_after - k_before), "samples_expected": expected}
+            k = unwrap_counters([c for _, c in before] + [c for _, c in after])
+            t = np.array([t for t, _ in before] + [t for t, _ in after], dtype=np.int64)
+            offset_s = (t - t[0]) / 1e9 - (k - k[0]) / rate
+            drift_s = float(np.min(offset_s[len(before):]) - np.min(offset_s[:len(before)]))
+            dt_s = (after[0][0] - before[-1][0]) / 1e9
+            slack_s = 0.05 + o.rate_tolerance * dt_s  # 50 ms of arrival jitter, plus the rate tolerance
+            d = {"off_s": dt_s, "samples_across": int(k[len(before)] - k[len(before) - 1]), "schedule_drift_s": drift_s}
             # uptime must have gone on (at least 80 % of the wall time, less 0.2 s of heartbeat phase)
             up_ok = not beats or hb["HbUptime"] >= beats[-1][1] + 0.8 * (hb_back.t_ns - beats[-1][0]) / 1e9 - 0.2
             if hb["HbState"] != wire.STATES["RUNNING"]:
                 rc.fail(f"recovery: after the interruption the node says {wire.STATE_NAMES.get(hb['HbState'], hb['HbState'])}, expected RUNNING", **d)
             elif not up_ok:
                 rc.fail(f"recovery: HbUptime went from {beats[-1][1]:g} s to {hb['HbUptime']:g} s across the interruption: the node restarted", **d)
-            elif abs((k_after - k_before) - expected) > slack:
-                rc.fail(f"recovery: the counter advanced {k_after - k_before} samples over {dt_s:.3f} s off the bus, expected "
-                        f"{expected:.0f} +- {slack:.0f} at the {rate:.0f} samples/s measured before (the node stalled or restarted its count)", **d)
+            elif abs(drift_s) > slack_s:
+                what = "behind" if drift_s > 0 else "ahead of"
+                rc.fail(f"recovery: after {dt_s:.2f} s off the bus the counter is {1e3 * abs(drift_s):.0f} ms {what} the schedule "
+                        f"it kept before at {rate:.0f} samples/s (tolerance {1e3 * slack_s:.0f} ms): the node stalled or "
+                        "restarted its count", **d)
             else:
-                rc.ok(f"recovery: back after {dt_s:.2f} s, counter advanced {k_after - k_before} samples (expected {expected:.0f})", **d)
+                rc.ok(f"recovery: back after {dt_s:.2f} s, the counter on the schedule it kept before "
+                      f"({1e3 * drift_s:+.1f} ms, {d['samples_across']} samples across the gap)", **d)
         _check_counter(self.checks["counter"], after, "after the interruption")
         stopped, late = self.stop_obeyed()
         if not stopped or late:
