@@ -7,8 +7,8 @@
 Each run is ``hil bench --netns`` (root): logger, demodulator and simulator as separate processes on
 python-can's udp_multicast inside a private network namespace, the closest this machine has to a
 real multi-process bus. A rate is *sustained* when every ENVELOPE frame is received (zero lost,
-duplicated, reordered) and the simulator kept real time (its run took at most 5% longer than the
-scenario); ``--max-p99-ms`` adds a latency condition. The search doubles the rate until a run
+duplicated, reordered) and the simulator kept real time (it never fell behind its schedule by more
+than 5% of the run); ``--max-p99-ms`` adds a latency condition. The search doubles the rate until a run
 fails (or halves it until one passes), then bisects. Printed per run: CPU per process (utime+stime from /proc
 over the run), latency p50/p99/p99.9, pacing error, frames.
 
@@ -45,7 +45,7 @@ def run_bench(rate_hz: float, duration_s: float, out_dir: str, extra: list[str])
 
 def sustained(r: dict, max_p99_s: float) -> bool:
     return ("error" not in r and r["lost"] == 0 and r["duplicated"] == 0 and r["out_of_order"] == 0
-            and r["received"] == r["expected"] == r["sent"] and r["run_s"] <= 1.05 * r["duration_s"]
+            and r["received"] == r["expected"] == r["sent"] and r["pacing"]["max_s"] <= 0.05 * r["duration_s"]
             and (max_p99_s <= 0 or r["latency"]["p99_s"] <= max_p99_s))
 
 
@@ -62,7 +62,7 @@ def line(r: dict) -> str:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--long-s", type=float, default=60.0, help="duration of the 10 kHz run (0: skip; default 60)")
-    p.add_argument("--search-s", type=float, default=5.0, help="duration of each rate-search run (default 5)")
+    p.add_argument("--search-s", type=float, default=4.0, help="duration of each rate-search run (default 4)")
     p.add_argument("--start-hz", type=float, default=10e3, help="first rate of the search (default 10000)")
     p.add_argument("--max-hz", type=float, default=320e3, help="stop doubling here (default 320000)")
     p.add_argument("--max-p99-ms", type=float, default=0.0,
@@ -104,7 +104,7 @@ def main() -> int:
             rate *= 2
         else:
             bad = rate
-            if good is not None or rate / 2 < 100:
+            if good is not None or rate / 2 < 1000:  # the type III loop is unstable below ~600 Hz
                 break
             rate /= 2
         ok = attempt(rate)

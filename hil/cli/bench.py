@@ -35,6 +35,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--ready-timeout", type=float, default=bench.READY_TIMEOUT_S,
                    help=f"seconds to wait for the nodes' first HEARTBEATs (default {bench.READY_TIMEOUT_S:g})")
     p.add_argument("--nice", type=int, default=0, help="niceness of the node processes, e.g. -10 to run ahead of other work (root)")
+    p.add_argument("--pin", action="store_true", help="pin the demodulator to the last CPU and the other nodes to the rest")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -71,7 +72,7 @@ def run(args) -> int:
         print(note, file=sys.stderr, flush=True)
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
-                              ready_timeout_s=args.ready_timeout, nice=args.nice)
+                              ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:

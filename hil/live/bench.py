@@ -58,6 +58,7 @@ class BenchOptions:
     python: str = sys.executable
     ready_timeout_s: float = READY_TIMEOUT_S
     nice: int = 0  # niceness of the node processes (negative: ahead of other work; needs root)
+    pin: bool = False  # demodulator alone on the last CPU, the other nodes on the rest
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -183,8 +184,10 @@ def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
 class _Children:
     """Child processes started by the bench, stopped and reaped whatever happens."""
 
-    def __init__(self, nice: int = 0):
+    def __init__(self, nice: int = 0, pin: bool = False):
         self.nice = nice
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.cpus = {"demod": {cpus[-1]}, "other": set(cpus[:-1])} if pin and len(cpus) >= 2 else None
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
 
@@ -192,8 +195,16 @@ class _Children:
         self.logs[name] = log_path
         with open(log_path, "wb") as out:
             nice = self.nice
+            cpus = (self.cpus["demod"] if name == "demod" else self.cpus["other"]) if self.cpus else None
+
+            def setup():
+                if nice:
+                    os.nice(nice)
+                if cpus:
+                    os.sched_setaffinity(0, cpus)
+
             p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 preexec_fn=(lambda: os.nice(nice)) if nice else None)
+                                 preexec_fn=setup if (nice or cpus) else None)
         self.procs[name] = p
         log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
         return p
@@ -273,7 +284,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     r = {n: work / f"{n}.json" for n in ("sim", "demod", "log")}
     dump = work / "demod.npz"
     hil = [opts.python, "-m", "hil"]
-    children = _Children(opts.nice)
+    children = _Children(opts.nice, opts.pin)
     status: dict = {}
     cpu0: dict = {}
     timing = {}
