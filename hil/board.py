@@ -21,7 +21,7 @@ import dataclasses
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -79,7 +79,6 @@ class BoardCounters:
     runs: int = 0
     send_errors: int = 0
     dropped_by_fault: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class StandInBoard:
@@ -113,6 +112,7 @@ class StandInBoard:
         self._sampling = False
         self._run_start_ns = 0
         self._run_rate_hz = 0
+        self._done = 0  # samples taken in the current run
         self._loop_rate_hz = 0
         self._envelope_index = 0  # ENVELOPE frames the firmware sent in this process (for skip_every)
         self._first_estimate = True

@@ -94,11 +94,10 @@ class BoardFirmware:
     def receive(self, frame_id: int, data: bytes) -> bool:
         """Queue a frame for the board (it reads it at the next poll); False if its queue is full
         or the frame is longer than classic CAN allows."""
-        buf = np.zeros(MAX_DLC, dtype=np.uint8)
-        n = min(len(data), MAX_DLC)
-        buf[:n] = np.frombuffer(bytes(data[:n]), dtype=np.uint8)
         if len(data) > MAX_DLC:
             return False
+        buf = np.zeros(MAX_DLC, dtype=np.uint8)
+        buf[:len(data)] = np.frombuffer(bytes(data), dtype=np.uint8)
         return self._lib.host_can_rx_push(frame_id, buf, len(data)) == 0
 
     def set_connected(self, connected: bool) -> None:
