@@ -29,7 +29,7 @@ def add_subparser(sub) -> None:
 
 def save_dump(path: str, node: DemodulatorNode) -> None:
     arrays = node.store.arrays()
-    np.savez(path, slots=np.array(node.slots), **arrays)
+    np.savez(path, slots=np.array(node.slots), latency_ns=node.latency.values, **arrays)
 
 
 def run(args) -> int:
