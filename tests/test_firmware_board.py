@@ -185,3 +185,24 @@ def test_stand_in_publishes_on_board_estimates():
     assert est[-1]["EstStatus"] == wire.EST_FLAGS["VALID"]
     # in lock at 2 pi rad/s after 0.3 s (the loop settles within 0.1 s)
     assert est[-1]["EstVelocity1"] == pytest.approx(2 * np.pi, abs=0.2)
+
+
+def test_stand_in_sends_estimates_only_on_the_internal_bus():
+    import threading
+
+    from hil import can_bus
+
+    cfg = can_bus.BusConfig("virtual", "board-main", fd=True, internal_channel="board-internal", source="test")
+    stop = threading.Event()
+    with StandInBoard(scenario.load("paper-case1"), demodulator="type2", estimate_slot=0) as board, \
+            can_bus.open_bus(cfg, filters=[CTL], internal_ids=wire.bench_internal_ids()) as bus, \
+            can_bus.Bus(can_bus.BusConfig("virtual", "board-main", fd=True)) as main, \
+            can_bus.Bus(can_bus.BusConfig("virtual", "board-internal", fd=True)) as internal:
+        t = threading.Thread(target=board.run, args=(bus, stop), kwargs={"autostart": True, "duration_s": 0.3})
+        t.start()
+        t.join(timeout=10)
+        on_main = main.drain(0.2, max_frames=100_000)
+        on_internal = internal.drain(0.2, max_frames=100_000)
+    est = wire.frame_id("ESTIMATE_0")
+    assert any(f.frame_id == ENV for f in on_main) and not any(f.fd or f.frame_id == est for f in on_main)
+    assert on_internal and all(f.frame_id == est and f.fd for f in on_internal)

@@ -115,3 +115,13 @@ def test_the_simulator_passes_the_same_suite(tmp_path):
     args = "--wait-start --keep-running --truth-every 0 --set scenario.duration_s=600"
     rc, report, _ = _in_netns(tmp_path, args, node_cmd="sim", node="SIM")
     assert rc == 0 and report["passed"], [c for c in report["checks"] if not c["passed"]]
+
+
+def test_board_publishes_on_board_estimates_on_the_internal_channel():
+    """With --internal-channel the CAN FD estimates leave the board's bus for the bench-internal one."""
+    r = hil("board", "-i", "virtual", "-c", "cli-board-est", "--internal-channel", "cli-board-est-internal", "--fd",
+            "--demodulator", "type3", "--estimate-slot", "2", "--autostart", "--duration", "0.4", "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["estimates_out"] == s["envelopes_out"] > 500 and s["send_errors"] == 0
+    assert s["bus"]["internal_channel"] == "cli-board-est-internal"

@@ -3,7 +3,8 @@
 The board firmware (firmware_stub/, compiled for this machine) with a simulated resolver: it waits
 READY, obeys CONTROL, sends its heartbeat and status, and streams ENVELOPE while running. With
 ``--demodulator NAME --estimate-slot K --fd`` it also runs that loop on board in float32 and
-publishes ESTIMATE_K. ``--fault-*`` options make it a deliberately broken board (for the
+publishes ESTIMATE_K (on ``--internal-channel`` when given, so the board's classic bus carries no
+CAN FD frame). ``--fault-*`` options make it a deliberately broken board (for the
 conformance suite). Runs until Ctrl-C / SIGTERM or ``--duration``.
 """
 
@@ -43,9 +44,10 @@ def run(args) -> int:
         raise UsageError(f"--estimate-slot: expected --fd as well (ESTIMATE_{args.estimate_slot} is a CAN FD frame), but got a classic bus")
     faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
     config = can_bus.config_from_args(args)
-    # like the eCAN's acceptance filter: only CONTROL reaches the board
+    # like the eCAN's acceptance filter: only CONTROL reaches the board; the on-board estimates
+    # (CAN FD, bench-internal) go to --internal-channel when one is given, as the simulator's TRUTH does
     with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, \
-            can_bus.open_bus(config, filters=[wire.frame_id(wire.CONTROL)]) as bus:
+            can_bus.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         if not args.json:
             print(f"board on {config.describe()}: scenario {scn.name}"
                   + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")
