@@ -96,12 +96,17 @@ def lookup(frame_id_: int):
 
 
 def decode(frame_id_: int, data: bytes, scaling: bool = True) -> tuple[str, dict] | None:
-    """(message name, signal values) of a frame, or None when the id is not in the DBC.
-    Values are physical floats (raw integers when ``scaling`` is False); choices are not decoded."""
+    """(message name, signal values) of a frame, or None when the id is not in the DBC or the
+    payload does not decode (e.g. a STATUS page number the DBC does not define). Values are
+    physical floats (raw integers when ``scaling`` is False); choices are not decoded; a short
+    payload gives the signals it holds."""
     m = _by_id().get(frame_id_)
     if m is None:
         return None
-    return m.name, m.decode(bytes(data), decode_choices=False, scaling=scaling, allow_truncated=True)
+    try:
+        return m.name, m.decode(bytes(data), decode_choices=False, scaling=scaling, allow_truncated=True)
+    except (cantools.database.DecodeError, ValueError, KeyError, IndexError):
+        return None
 
 
 def bench_internal_ids() -> frozenset:
@@ -161,7 +166,8 @@ def envelope_payload(counter: int, code_s, code_c) -> bytes:
 
 
 def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
-    """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw ADC codes of an ENVELOPE payload."""
+    """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw ADC codes of an ENVELOPE payload; raises
+    cantools' DecodeError when the payload is shorter than 8 bytes."""
     v = message(ENVELOPE).decode(bytes(data), decode_choices=False, scaling=False)
     return v["EnvCounter"], (v["Sin0"], v["Sin1"]), (v["Cos0"], v["Cos1"])
 
@@ -333,6 +339,9 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
         add(heartbeat_name(node), status_hz, False, "classic, bench node")
         add(status_name(node), status_hz * n_pages, False, "classic, bench node")
     return rows
+
+
+DecodeError = cantools.database.DecodeError
 
 
 def cantools_version() -> str:

@@ -177,3 +177,11 @@ def test_configure_changes_the_sample_rate_of_simulator_and_demodulator():
     assert len(_env(sim.update(T0 + MS, []))) == 10  # 20 kHz: a frame every 100 us
     sim.update(T0 + 2 * MS, [cfg])  # not while running
     assert sim.faults & wire.FAULTS["CONFIG_ERROR"]
+
+
+def test_a_short_envelope_frame_is_counted_not_fatal():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    good = _frames_for(scn, [0, 2])
+    dem.update(T0, [good[0], Frame(wire.frame_id("ENVELOPE"), b"\x02\x00\x01", False, 0), good[1]])
+    assert (dem.received, dem.processed, dem.unknown_frames, dem.lost) == (3, 2, 1, 0)

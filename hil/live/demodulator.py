@@ -160,8 +160,12 @@ class DemodulatorNode(Node):
 
     def _classify(self, f):
         """Sequence check of one ENVELOPE frame; (index, counter, codes, flags, t_ns) if it is to be processed."""
-        counter, cs, cc = wire.envelope_codes(f.data)
         self.received += 1
+        try:
+            counter, cs, cc = wire.envelope_codes(f.data)
+        except wire.DecodeError:  # a short ENVELOPE: counted, not processed
+            self.unknown_frames += 1
+            return None
         idx = self._unwrap(counter)
         flags = self._flags
         if self.expected is not None and idx != self.expected:
