@@ -7,8 +7,10 @@
 Each run is ``hil bench --netns`` (root): logger, demodulator and simulator as separate processes on
 python-can's udp_multicast inside a private network namespace, the closest this machine has to a
 real multi-process bus. A rate is *sustained* when every ENVELOPE frame is received (zero lost,
-duplicated, reordered) and the simulator kept real time (it never fell behind its schedule by more
-than 5% of the run); ``--max-p99-ms`` adds a latency condition. The search doubles the rate until a run
+duplicated, reordered), the simulator kept real time (it never fell behind its schedule by more
+than 5% of the run) and the demodulator kept up (latency p99 below ``--max-p99-ms``, 20 ms by
+default: with 64 MiB socket buffers nothing is ever dropped in a short run, a node that cannot keep
+up just falls further behind, so zero loss alone would say little). The search doubles the rate until a run
 fails (or halves it until one passes), then bisects. Printed per run: CPU per process (utime+stime from /proc
 over the run), latency p50/p99/p99.9, pacing error, frames.
 
@@ -65,8 +67,8 @@ def main() -> int:
     p.add_argument("--search-s", type=float, default=4.0, help="duration of each rate-search run (default 4)")
     p.add_argument("--start-hz", type=float, default=10e3, help="first rate of the search (default 10000)")
     p.add_argument("--max-hz", type=float, default=320e3, help="stop doubling here (default 320000)")
-    p.add_argument("--max-p99-ms", type=float, default=0.0,
-                   help="also require latency p99 below this for 'sustained' (default 0: no latency condition, zero loss only)")
+    p.add_argument("--max-p99-ms", type=float, default=20.0,
+                   help="the demodulator kept up: latency p99 below this (default 20 ms; 0: zero loss only)")
     p.add_argument("--bisect", type=int, default=3, help="bisection steps after the first failure (default 3)")
     p.add_argument("--json", action="store_true")
     p.add_argument("extra", nargs="*", help="extra `hil bench` arguments after --, e.g. -- --estimate-every 2")
