@@ -62,9 +62,16 @@ def test_bench_cli_falls_back_to_the_virtual_bus_without_socketcan(tmp_path):
     assert out["mode"] == "in-process" and out["frames"]["lost"] == 0
 
 
-def _run_bench_process(cmd, timeout_s):
-    """Run the bench in its own process group; on timeout, SIGTERM then SIGKILL the whole group."""
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+def _ignore_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_bench_process(cmd, timeout_s, sigint_ignored=False):
+    """Run the bench in its own process group; on timeout, SIGTERM then SIGKILL the whole group.
+    ``sigint_ignored``: start it as a shell's background job would be (SIGINT ignored, inherited
+    by its children), which the bench must survive: it stops its nodes with SIGTERM."""
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=_ignore_sigint if sigint_ignored else None)
     try:
         out, err = p.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -104,12 +111,12 @@ def _has_msgpack() -> bool:
 @pytest.mark.skipif(not _has_msgpack(), reason="python-can's udp_multicast needs msgpack (not installed)")
 def test_bench_across_processes_on_udp_multicast_in_a_private_namespace(tmp_path):
     cmd = [sys.executable, "-m", "hil", "bench", "--netns", "--set", "scenario.duration_s=2", "--out-dir", str(tmp_path), "--json"]
-    rc, out, err = _run_bench_process(cmd, 300)
+    rc, out, err = _run_bench_process(cmd, 300, sigint_ignored=True)
     assert rc == 0, err[-3000:]
     res = json.loads(out)
     assert res["mode"] == "processes" and res["bus"]["interface"] == "udp_multicast"
     _check(res)
-    rep = res["reports"]  # the simulator ends with the scenario; demod and log are stopped by SIGINT
+    rep = res["reports"]  # the simulator ends with the scenario; demod and log are stopped by SIGTERM
     assert not rep["sim"]["interrupted"] and rep["demod"]["interrupted"] and rep["log"]["interrupted"]
     assert set(res["cpu_fraction"]) == {"sim", "demod", "log"}
 

@@ -4,7 +4,7 @@ scenario, then the comparison with the offline path.
 
 Process mode: start ``hil log``, ``hil demod``, ``hil sim --wait-start`` in any order; wait for the
 three HEARTBEATs; send CONTROL START; wait for the simulator to finish and the demodulator to have
-seen every frame; stop the demodulator, then the logger, with SIGINT (each by its pid); read their
+seen every frame; stop the demodulator, then the logger, with SIGTERM (each by its pid); read their
 reports. Every child is killed in the ``finally`` if it is still there.
 
 The comparison: the demodulator keeps the samples it received (indices, ADC codes) and its
@@ -220,11 +220,13 @@ class _Children:
         if p is None:
             return None
         if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+            # SIGTERM, not SIGINT: a process started from a non-interactive shell's background job
+            # inherits SIGINT ignored, SIGTERM is always handled (hil.cli.main)
+            p.send_signal(signal.SIGTERM)
             try:
                 p.wait(timeout_s)
             except subprocess.TimeoutExpired:
-                log.warning("%s (pid %d) did not stop on SIGINT; SIGKILL", name, p.pid)
+                log.warning("%s (pid %d) did not stop on SIGTERM; SIGKILL", name, p.pid)
                 p.kill()
                 p.wait()
         return p.returncode
@@ -335,7 +337,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         rc_demod = children.stop("demod")
         rc_log = children.stop("log")
         if rc_demod != 0 or rc_log != 0:
-            raise BenchError(f"demod/log: expected a clean exit on SIGINT, but got {rc_demod}/{rc_log}: "
+            raise BenchError(f"demod/log: expected a clean exit on SIGTERM, but got {rc_demod}/{rc_log}: "
                              f"{children.tail('demod')} {children.tail('log')}")
         reports = {n: json.loads(r[n].read_text()) for n in r}
         sim_cpu = sim_report["cpu_s"]
