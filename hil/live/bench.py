@@ -20,6 +20,7 @@ import dataclasses
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -347,6 +348,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 cpu[n] = (cpu1[n] - cpu0[n]) / (t_sim_end - t_start)
         with np.load(dump) as z:
             arrays = {k: z[k] for k in z.files}
+        shutil.rmtree(work, ignore_errors=True)  # everything needed is in memory now; kept on failure
         lat = arrays.pop("latency_ns", None)
         if lat is not None and lat.size:
             per_s = {}
@@ -358,7 +360,10 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
             timing["latency_by_second"] = per_s
         return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu,
                 "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
-                "timing": timing, "dump": arrays, "work_dir": str(work)}
+                "timing": timing, "dump": arrays}
+    except BaseException:
+        log.warning("bench: node logs and reports kept in %s", work)
+        raise
     finally:
         children.kill_all()
 
