@@ -1,11 +1,23 @@
 """MCAP recordings (the only module that imports mcap).
 
-:class:`Recorder` writes one file: raw frames on ``/can/raw`` (schema ``hil.CanFrame``, documented
-in protocols/README.md), decoded messages on ``/can/NAME`` with JSON schemas generated from the DBC
-(so Foxglove can plot each signal), metadata (tool versions, scenario) and attachments (the DBC,
-the scenario file), zstd-compressed chunks. It is a context manager: leaving the ``with`` block by
-any exit, KeyboardInterrupt included, writes the summary, so the file is complete. While finishing,
-SIGINT/SIGTERM are held off so a second Ctrl-C cannot truncate it.
+:class:`Recorder` writes one file:
+
+- ``/can/frames``: every frame, as received, in compact binary batches (message encoding
+  ``hil.frames.v1``, :mod:`hil.framebatch`, documented in protocols/README.md). This is the
+  recording; replay, report, export and tune read it.
+- ``/can/NAME`` for each DBC message NAME: the decoded physical values as JSON, with a JSON schema
+  generated from the DBC, so Foxglove plots each signal. High-rate streams (ENVELOPE, TRUTH,
+  ESTIMATE_k) are decimated to at most ``decoded_max_hz`` messages per second per topic by
+  default (``decoded="all"`` keeps every frame, ``"none"`` writes none): decoding and JSON-encoding
+  every frame would cost the logger more CPU than the whole demodulator.
+- metadata (tool versions, scenario, overrides) and attachments (the DBC, the scenario file),
+  written first so a truncated file still explains itself; zstd-compressed chunks, flushed at
+  least every ``flush_interval_s`` so a logger killed with SIGKILL loses at most that much.
+
+It is a context manager: leaving the ``with`` block by any exit, KeyboardInterrupt included,
+writes the summary, so the file is complete. While finishing, SIGINT/SIGTERM are held off so a
+second Ctrl-C cannot truncate it. Reading (:func:`read_recording`) accepts truncated files: it
+returns what was complete with a warning, never a traceback.
 
 All times are integer nanoseconds (wall clock, Unix epoch).
 """
@@ -16,38 +28,22 @@ import json
 import signal
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata, Footer
 from mcap.writer import CompressionType, Writer
 
-from hil import wire
+from hil import framebatch, wire
+from hil.errors import UsageError
 
-RAW_TOPIC = "/can/raw"
-RAW_SCHEMA_NAME = "hil.CanFrames"
-RAW_BATCH_MAX = 256  # frames per /can/raw message at most
-FRAME_SCHEMA = {
-    "type": "object",
-    "description": "One CAN frame as received (see protocols/README.md)",
-    "properties": {
-        "t_ns": {"type": "integer", "description": "receive time, wall clock, ns since the Unix epoch"},
-        "id": {"type": "integer", "description": "arbitration id"},
-        "extended": {"type": "boolean", "description": "29-bit id"},
-        "fd": {"type": "boolean", "description": "CAN FD frame"},
-        "brs": {"type": "boolean", "description": "CAN FD bit-rate switch"},
-        "dlc": {"type": "integer", "description": "payload length in bytes"},
-        "data": {"type": "string", "description": "payload, lowercase hex"},
-    },
-    "required": ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"],
-}
-RAW_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": RAW_SCHEMA_NAME,
-    "description": "CAN frames received together, in receive order (see protocols/README.md)",
-    "type": "object",
-    "properties": {"frames": {"type": "array", "items": FRAME_SCHEMA}},
-    "required": ["frames"],
-}
+FRAMES_TOPIC = "/can/frames"
+FRAMES_ENCODING = "hil.frames.v1"
+RAW_TOPIC = FRAMES_TOPIC  # the channel every frame is on
+HIGH_RATE = ("ENVELOPE", "TRUTH") + tuple(wire.estimate_name(k) for k in range(wire.MAX_ESTIMATE_SLOTS))
+DECODED_MODES = ("decimated", "all", "none")
 
 
 def versions() -> dict:
@@ -57,21 +53,28 @@ def versions() -> dict:
 
 
 class Recorder:
-    """Write a bus recording. ``write(frame)`` takes a :class:`hil.can_bus.Frame`-like object
-    (``frame_id``, ``data``, ``fd``, ``t_ns``, ``extended``, ``brs``)."""
+    """Write a bus recording. ``write(frame)``/``write_batch(frames)`` take
+    :class:`hil.can_bus.Frame`-like objects (``frame_id``, ``data``, ``fd``, ``t_ns``, ``extended``, ``brs``)."""
 
     def __init__(self, path: str | Path, metadata: dict | None = None, attachments: dict | None = None,
-                 chunk_size: int = 1 << 20):
+                 chunk_size: int = 1 << 20, decoded: str = "decimated", decoded_max_hz: float = 200.0,
+                 flush_interval_s: float = 0.5):
+        if decoded not in DECODED_MODES:
+            raise UsageError(f"decoded: expected one of {', '.join(DECODED_MODES)}, but got {decoded!r}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")
-        # CRCs off: computing them in Python costs ~3 us per message at 20k messages/s; the spec allows 0
-        # ("not computed"). The price: a reader cannot detect a corrupted chunk.
+        # CRCs off: computing them in Python costs ~3 us per message; the spec allows 0 ("not
+        # computed"). The price: a reader cannot detect a corrupted chunk by its CRC.
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=False)
         self._writer.start(profile="", library="hil")
-        sid = self._writer.register_schema(RAW_SCHEMA_NAME, "jsonschema", json.dumps(RAW_SCHEMA).encode())
-        self._raw = self._writer.register_channel(RAW_TOPIC, "json", sid)
+        self._frames_ch = self._writer.register_channel(FRAMES_TOPIC, FRAMES_ENCODING, 0, {"doc": "protocols/README.md"})
         self._channels: dict[str, int] = {}
+        self._decoded = decoded
+        self._period_ns = int(1e9 / decoded_max_hz) if decoded_max_hz > 0 else 0
+        self._last_decoded: dict[str, int] = {}
+        self._flush_ns = int(flush_interval_s * 1e9)
+        self._last_flush = time.monotonic_ns()
         self._seq = 0
         self.frames = 0
         self.unknown = 0
@@ -81,6 +84,7 @@ class Recorder:
             self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
         for name, (media_type, data) in (attachments or {}).items():
             self._writer.add_attachment(now, now, name, media_type, data if isinstance(data, bytes) else data.encode())
+        self._writer.flush()  # metadata and attachments are on disk before the first frame
 
     def _channel(self, name: str) -> int:
         ch = self._channels.get(name)
@@ -90,41 +94,47 @@ class Recorder:
         return ch
 
     def write(self, frame) -> None:
-        """Record one frame (a raw batch of one)."""
+        """Record one frame (a batch of one)."""
         self.write_batch([frame])
 
     def write_batch(self, frames) -> None:
-        """Record frames received together: one ``/can/raw`` message holding them all (log time =
-        the first frame's receive time), then one decoded message per frame."""
+        """Record frames received together: one ``/can/frames`` message holding them all (log time =
+        the first frame's receive time), then the decoded messages for Foxglove."""
         if not frames:
             return
-        for i in range(0, len(frames), RAW_BATCH_MAX):
-            self._write_raw(frames[i:i + RAW_BATCH_MAX])
+        flags = [(framebatch.FLAG_EXTENDED if f.extended else 0) | (framebatch.FLAG_FD if f.fd else 0)
+                 | (framebatch.FLAG_BRS if getattr(f, "brs", False) else 0) for f in frames]
+        t0 = frames[0].t_ns
+        self._seq += 1
+        self._writer.add_message(self._frames_ch, t0, framebatch.pack([f.t_ns for f in frames], [f.frame_id for f in frames],
+                                                                       flags, [bytes(f.data) for f in frames]), t0, self._seq)
+        self.frames += len(frames)
         add = self._writer.add_message
         for frame in frames:
-            self.frames += 1
             if frame.extended:
                 self.unknown += 1
                 continue
-            try:
-                decoded = wire.decode(frame.frame_id, frame.data)
-            except Exception:  # a malformed payload is still recorded raw
-                decoded = None
-            if decoded is None:
+            m = wire.lookup(frame.frame_id)
+            if m is None:
                 self.unknown += 1
                 continue
-            name, values = decoded
+            if self._decoded == "none":
+                continue
+            name = m.name
+            if self._decoded == "decimated" and name in HIGH_RATE:
+                last = self._last_decoded.get(name)
+                if last is not None and frame.t_ns - last < self._period_ns:
+                    continue
+                self._last_decoded[name] = frame.t_ns
+            decoded = wire.decode(frame.frame_id, frame.data)
+            if decoded is None:  # does not decode (bad length): it is in /can/frames all the same
+                continue
             self._seq += 1
-            add(self._channel(name), frame.t_ns, json.dumps(values).encode(), frame.t_ns, self._seq)
-
-    def _write_raw(self, frames) -> None:
-        items = ",".join(
-            f'{{"t_ns":{f.t_ns},"id":{f.frame_id},"extended":{"true" if f.extended else "false"},'
-            f'"fd":{"true" if f.fd else "false"},"brs":{"true" if f.brs else "false"},'
-            f'"dlc":{len(f.data)},"data":"{f.data.hex()}"}}' for f in frames)
-        t = frames[0].t_ns
-        self._seq += 1
-        self._writer.add_message(self._raw, t, f'{{"frames":[{items}]}}'.encode(), t, self._seq)
+            add(self._channel(name), frame.t_ns, json.dumps(decoded[1]).encode(), frame.t_ns, self._seq)
+        now = time.monotonic_ns()
+        if now - self._last_flush >= self._flush_ns:
+            self._writer.flush()  # bounds what a SIGKILL can lose
+            self._last_flush = now
 
     def close(self) -> None:
         if self._closed:
@@ -155,27 +165,112 @@ def _release_signals(held) -> None:
         signal.signal(s, h)
 
 
-# --- reading (tests, bench comparison; replay tools build on this) -----------------------------
+# --- reading ---------------------------------------------------------------------------------
+
+@dataclass
+class RecordingFile:
+    """What :func:`read_recording` found in a file."""
+
+    path: str
+    frames: framebatch.Frames
+    metadata: dict = field(default_factory=dict)
+    attachments: dict = field(default_factory=dict)  # name -> bytes
+    topics: dict = field(default_factory=dict)  # topic -> message count
+    warnings: list = field(default_factory=list)
+    complete: bool = False  # a footer was read: the logger finished the file
+    legacy_json_frames: int = 0
+
+
+def _legacy_frames(data: bytes) -> tuple[list, list, list, list]:
+    """Frames of an older recording's JSON ``/can/raw`` message (``hil.CanFrame(s)``)."""
+    obj = json.loads(data)
+    items = obj["frames"] if "frames" in obj else [obj]
+    t, i, fl, pl = [], [], [], []
+    for fr in items:
+        t.append(int(fr["t_ns"]))
+        i.append(int(fr["id"]))
+        fl.append((1 if fr.get("extended") else 0) | (2 if fr.get("fd") else 0) | (4 if fr.get("brs") else 0))
+        pl.append(bytes.fromhex(fr["data"]))
+    return t, i, fl, pl
+
+
+def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile:
+    """Every frame of a recording, its metadata and attachments, reading records in order.
+
+    A truncated or partly corrupt file is read up to the last complete record; what follows is
+    reported in ``warnings``. A file that is not MCAP at all is a :class:`UsageError`.
+    """
+    p = Path(path)
+    try:
+        f = open(p, "rb")
+    except OSError as e:
+        raise UsageError(f"recording: expected a readable MCAP file, but got {str(p)!r} ({e.strerror})") from None
+    out = RecordingFile(str(p), framebatch.Frames.concat([]))
+    parts = []
+    legacy = []
+    channels: dict[int, Channel] = {}
+    with f:
+        head = f.read(8)
+        f.seek(0)
+        if head != b"\x89MCAP0\r\n":
+            raise UsageError(f"recording: expected an MCAP file, but got {str(p)!r} (no MCAP magic)")
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    topic = ch.topic if ch else f"channel {rec.channel_id}"
+                    out.topics[topic] = out.topics.get(topic, 0) + 1
+                    if topics_only or ch is None:
+                        continue
+                    if ch.message_encoding == FRAMES_ENCODING:
+                        try:
+                            parts.append(framebatch.unpack(rec.data))
+                        except framebatch.BatchError as e:
+                            out.warnings.append(f"{topic} message at {rec.log_time} ns skipped: {e}")
+                    elif ch.topic == "/can/raw" and ch.message_encoding == "json":
+                        legacy.append(_legacy_frames(rec.data))
+                elif isinstance(rec, Metadata):
+                    out.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    out.attachments[rec.name] = bytes(rec.data)
+                elif isinstance(rec, Footer):
+                    out.complete = True
+        except Exception as e:  # noqa: BLE001 - any damage (truncation, bad record, bad chunk) ends the read
+            out.warnings.append(f"{p.name}: read stopped at damaged or truncated data ({type(e).__name__}: {e}); what came before is kept")
+    if legacy:
+        t, i, fl, pl = (sum((x[k] for x in legacy), []) for k in range(4))
+        parts.append(framebatch.unpack(framebatch.pack(t, i, fl, pl)))
+        out.legacy_json_frames = len(t)
+    out.frames = framebatch.Frames.concat(parts)
+    if not out.complete:
+        out.warnings.append(f"{p.name}: no summary (the logger did not finish the file): read as a truncated recording")
+    return out
+
 
 def read_summary(path: str | Path) -> dict:
-    """Counts per topic, metadata and attachment names of a recording."""
+    """Counts per topic, metadata and attachments of a recording (complete or truncated)."""
+    r = read_recording(path, topics_only=True)
     with open(path, "rb") as f:
-        r = make_reader(f)
-        s = r.get_summary()
-        topics = {ch.topic: s.statistics.channel_message_counts.get(cid, 0) for cid, ch in s.channels.items()}
-        meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
-        att = {a.name: a.data for a in r.iter_attachments()}
-        comp = {c.compression for c in s.chunk_indexes}
-    return {"topics": topics, "metadata": meta, "attachments": att, "compression": comp,
-            "message_count": s.statistics.message_count}
+        comp = set()
+        if r.complete:
+            try:
+                comp = {c.compression for c in make_reader(f).get_summary().chunk_indexes}
+            except Exception:  # noqa: BLE001 - a summary we cannot read just leaves this empty
+                comp = set()
+    frames = read_recording(path).frames
+    return {"topics": r.topics, "metadata": r.metadata, "attachments": r.attachments, "compression": comp,
+            "message_count": sum(r.topics.values()), "frames": len(frames), "complete": r.complete, "warnings": r.warnings}
 
 
 def iter_raw_frames(path: str | Path):
-    """(receive time ns, frame dict) of every raw frame, in recording order."""
-    with open(path, "rb") as f:
-        for _schema, _channel, message in make_reader(f).iter_messages(topics=[RAW_TOPIC], log_time_order=False):
-            for fr in json.loads(message.data)["frames"]:
-                yield fr["t_ns"], fr
+    """(receive time ns, frame dict) of every frame, in recording order (for small files and tests)."""
+    fr = read_recording(path).frames
+    for k in range(len(fr)):
+        n = int(fr.length[k])
+        yield int(fr.t_ns[k]), {"t_ns": int(fr.t_ns[k]), "id": int(fr.id[k]), "extended": bool(fr.flags[k] & 1),
+                                "fd": bool(fr.flags[k] & 2), "brs": bool(fr.flags[k] & 4), "dlc": n, "data": bytes(fr.data[k, :n]).hex()}
 
 
 def iter_decoded(path: str | Path, topic: str):

@@ -15,9 +15,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from hil import mcap_io
+from hil import mcap_io, wire
 from hil.live import bench
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,8 +36,11 @@ def _check(out: dict, n_demods: int = 3) -> None:
     w = c["wire"]
     assert w["identical"] and sum(w["frames"].values()) == f["estimates_sent"] and w["unmatched"] == 0
     s = mcap_io.read_summary(out["recording"])
-    assert s["topics"]["/can/ENVELOPE"] == f["sent"]
-    assert all(s["topics"][f"/can/ESTIMATE_{k}"] == f["sent"] for k in range(n_demods))
+    frames = mcap_io.read_recording(out["recording"]).frames
+    by_id = {int(i): int(n) for i, n in zip(*np.unique(frames.id, return_counts=True))}
+    assert by_id[wire.frame_id("ENVELOPE")] == f["sent"]  # every frame is in /can/frames
+    assert all(by_id[wire.frame_id(f"ESTIMATE_{k}")] == f["sent"] for k in range(n_demods))
+    assert 0 < s["topics"]["/can/ENVELOPE"] <= f["sent"]  # decoded for Foxglove, decimated
     assert "hil.dbc" in s["attachments"] and any(a.endswith(".toml") for a in s["attachments"])
     assert s["metadata"]["scenario"]["demodulator_slots"] == "0=type2,1=type3,2=atan"
 

@@ -32,20 +32,32 @@ def test_recording_is_complete_after_keyboard_interrupt(tmp_path):
                 rec.write(f)
             raise KeyboardInterrupt
     s = mcap_io.read_summary(path)  # reading the summary needs the footer: the file is complete
-    assert s["topics"] == {"/can/raw": 3, "/can/ENVELOPE": 1, "/can/ESTIMATE_1": 1}
+    assert s["topics"] == {"/can/frames": 3, "/can/ENVELOPE": 1, "/can/ESTIMATE_1": 1}
     assert s["metadata"]["hil"] == {"hil": "test"}
     assert s["attachments"]["hil.dbc"].decode() == wire.dbc_text()
     assert s["compression"] == {"zstd"}
 
 
-def test_frames_received_together_share_one_raw_message(tmp_path):
+def test_frames_received_together_share_one_frames_message(tmp_path):
     path = tmp_path / "r.mcap"
-    with mcap_io.Recorder(path) as rec:
+    with mcap_io.Recorder(path, decoded="all") as rec:
         rec.write_batch(_frames())
         rec.write_batch(_frames()[:1])
     s = mcap_io.read_summary(path)
-    assert s["topics"]["/can/raw"] == 2 and s["topics"]["/can/ENVELOPE"] == 2
+    assert s["topics"]["/can/frames"] == 2 and s["topics"]["/can/ENVELOPE"] == 2
     assert [f["t_ns"] for _, f in mcap_io.iter_raw_frames(path)] == [1_000, 2_000, 3_000, 1_000]
+
+
+def test_decoded_high_rate_topics_are_decimated_but_every_frame_is_kept(tmp_path):
+    from hil.can_bus import Frame
+
+    path = tmp_path / "r.mcap"
+    env = _frames()[0]
+    with mcap_io.Recorder(path, decoded_max_hz=100.0) as rec:  # at most one decoded ENVELOPE per 10 ms
+        for k in range(1000):  # 1000 frames, 1 ms apart
+            rec.write(Frame(env.frame_id, env.data, False, 1_000_000 * k))
+    s = mcap_io.read_summary(path)
+    assert s["frames"] == 1000 and s["topics"]["/can/ENVELOPE"] == 100
 
 
 def test_raw_and_decoded_messages(tmp_path):
@@ -71,8 +83,9 @@ def test_decoded_channel_schema_lists_the_dbc_signals(tmp_path):
     with open(path, "rb") as f:
         schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
     assert set(schemas["hil.dbc.ENVELOPE"]["properties"]) == {"EnvCounter", "Sin0", "Cos0", "Sin1", "Cos1"}
-    frame = schemas["hil.CanFrames"]["properties"]["frames"]["items"]
-    assert frame["required"] == ["t_ns", "id", "extended", "fd", "brs", "dlc", "data"]
+    with open(path, "rb") as f:
+        channels = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    assert channels["/can/frames"].message_encoding == "hil.frames.v1" and channels["/can/frames"].schema_id == 0
 
 
 def test_hil_log_process_leaves_a_complete_file_on_sigterm(tmp_path):

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import platform
 import time
 from pathlib import Path
@@ -22,6 +23,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides (as for --scenario)")
     can_bus.add_bus_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--decoded", choices=mcap_io.DECODED_MODES, default="decimated",
+                   help="decoded JSON channels for Foxglove: high-rate topics at <= 200 Hz (default), all frames, or none")
     add_report_arguments(p)
     p.set_defaults(func=run)
 
@@ -31,16 +34,19 @@ def recording_name(scenario_name: str, t_ns: int | None = None) -> str:
     return time.strftime("%Y%m%dT%H%M%SZ", t) + f"_{scenario_name}.mcap"
 
 
-def recorder_for(path: Path, cfg, scn=None, slots=None) -> mcap_io.Recorder:
+def recorder_for(path: Path, cfg, scn=None, slots=None, overrides=(), decoded: str = "decimated") -> mcap_io.Recorder:
     meta = {"hil": {"hil": __version__, "python": platform.python_version(), **can_bus.versions(), **mcap_io.versions(),
                     "cantools": wire.cantools_version(), "bus": cfg.describe(), "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
     att = {"hil.dbc": ("text/plain", wire.dbc_text())}
     if scn is not None:
         slots = slots or list(scn.demodulators)
         meta["scenario"] = {"name": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s,
-                            "demodulator_slots": ",".join(f"{k}={n}" for k, n in enumerate(slots))}
+                            "demodulator_slots": ",".join(f"{k}={n}" for k, n in enumerate(slots)),
+                            "overrides": json.dumps(list(overrides)),
+                            # the effective scenario (file + overrides) as JSON: what replay re-runs
+                            "data_json": json.dumps(scn.data)}
         att[f"{scn.name}.toml"] = ("application/toml", scn.source_text)
-    return mcap_io.Recorder(path, meta, att)
+    return mcap_io.Recorder(path, meta, att, decoded=decoded)
 
 
 def run(args) -> int:
@@ -48,7 +54,7 @@ def run(args) -> int:
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
     with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
-        with recorder_for(path, cfg, scn) as rec:
+        with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
             node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd)  # udp_multicast echoes own frames
             report = run_node(node, bus, stop_after_s=args.duration)
     held = hold_signals()
