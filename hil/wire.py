@@ -29,7 +29,11 @@ STATES = {"BOOT": 0, "READY": 1, "RUNNING": 2, "STOPPED": 3, "FAULT": 4}
 STATE_NAMES = {v: k for k, v in STATES.items()}
 COMMANDS = {"NOP": 0, "START": 1, "STOP": 2, "CONFIGURE": 3, "RESET": 4}
 FAULTS = {"PACING_OVERRUN": 1, "RX_LOSS": 2, "BUS_ERROR": 4, "CONFIG_ERROR": 8, "TX_OVERFLOW": 16}
-EST_FLAGS = {"VALID": 1, "GAP": 2, "OUT_OF_ORDER": 4, "ADC_CLIP": 8, "REINIT": 16}
+EST_FLAGS = {"VALID": 1, "GAP": 2, "OUT_OF_ORDER": 4, "ADC_CLIP": 8, "REINIT": 16, "COAST": 32}
+#: EstFaults bits: the fault detector's per-sample flags (hil.core.faults.FLAGS) carried on the wire,
+#: OR of the frame's two samples. COAST is not here: it is EstStatus bit COAST.
+EST_FAULTS = {"LOS": 1, "DOS_OVERRANGE": 2, "DOS_MISMATCH": 4, "LOT": 8, "CLIP": 16, "OVERSPEED": 32,
+              "FALSE_LOCK": 64, "REACQUIRED": 128}
 STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}
 CTL_FLAG_TRUTH = 1
 
@@ -183,9 +187,41 @@ def _vel1(omega: float) -> int:
     return min(max(r, -(1 << 31)), (1 << 31) - 1)
 
 
-def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s) -> bytes:
-    """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout)."""
+@functools.cache
+def _fault_bit_map() -> tuple:
+    from hil.core.faults import FLAGS
+    return tuple((FLAGS[n], bit) for n, bit in EST_FAULTS.items())
+
+
+def est_faults(flags) -> int:
+    """The EstFaults byte for the detector flags of a frame's samples (OR over them)."""
+    f = 0
+    for v in flags:
+        f |= int(v)
+    return sum(bit for core, bit in _fault_bit_map() if f & core)
+
+
+@functools.cache
+def _fault_table() -> np.ndarray:
+    from hil.core.faults import FLAGS
+    width = max(FLAGS.values()).bit_length()
+    table = np.zeros(1 << width, dtype=np.int64)
+    for core in range(table.size):
+        table[core] = est_faults([core])
+    return table
+
+
+def est_faults_per_frame(flags) -> np.ndarray:
+    """EstFaults of each frame for per-sample detector flags (two samples per frame)."""
+    f = np.asarray(flags, dtype=np.int64).reshape(-1, SAMPLES_PER_ENVELOPE)
+    return _fault_table()[np.bitwise_or.reduce(f, axis=1)]
+
+
+def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s, faults: int = 0) -> bytes:
+    """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout); ``faults``
+    is the EstFaults byte (:func:`est_faults`)."""
     return encode(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status) & 0xFF,
+                                     "EstFaults": int(faults) & 0xFF,
                                      "EstPosition0": _angle1(theta_rad[0]), "EstVelocity0": _vel1(omega_rad_s[0]),
                                      "EstPosition1": _angle1(theta_rad[1]), "EstVelocity1": _vel1(omega_rad_s[1])},
                   scaling=False, strict=False)

@@ -4,10 +4,17 @@ publishes one ESTIMATE_k frame per demodulator per envelope frame (every ``estim
 
 Sequence checks, by the 16-bit sample counter unwrapped against the next expected sample index:
   - counter == expected: in order, processed;
-  - counter ahead: the frames in between are lost (counted), this one is processed (GAP flag);
+  - counter ahead: the frames in between are lost (counted); every demodulator coasts through the
+    missing samples (``demod.coast(n)``: the loop model propagated with no input, at most
+    ``detection.coast_max_samples``, beyond which it holds and re-acquires from atan2), then this
+    frame is processed (GAP flag, and COAST when the loop model was propagated);
   - counter behind and already processed: duplicated (counted, dropped);
   - counter behind and never seen: out of order (counted, dropped: the loops have moved on; it
     had been counted as lost, so it is taken off the lost count).
+Faults: each demodulator runs the scenario's ``[detection]`` table; the detector's per-sample
+flags go out in EstFaults (OR of the frame's two samples, bits ``wire.EST_FAULTS``) and are
+counted per demodulator (samples flagged, and onsets: samples where a flag rises) in the report.
+
 Latency: from the frame's receive timestamp (wall clock, the backend's) to the end of the
 sends that follow its processing (its ESTIMATE frames), in ns.
 
@@ -23,6 +30,7 @@ import logging
 import numpy as np
 
 from hil import wire
+from hil.core import faults as core_faults
 from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
 from hil.live.node import Node
@@ -45,6 +53,7 @@ class _Store:
         self.code_c = np.empty(capacity, np.int64)
         self.theta = {n: np.empty(capacity) for n in self.names}
         self.omega = {n: np.empty(capacity) for n in self.names}
+        self.flags = {n: np.empty(capacity, np.uint16) for n in self.names}
 
     def _grow(self, need: int) -> None:
         cap = max(need, 2 * self.index.size)
@@ -53,9 +62,9 @@ class _Store:
             b = np.empty(cap, a.dtype)
             b[:self.n] = a[:self.n]
             setattr(self, attr, b)
-        for d in (self.theta, self.omega):
+        for d in (self.theta, self.omega, self.flags):
             for k, a in d.items():
-                b = np.empty(cap)
+                b = np.empty(cap, a.dtype)
                 b[:self.n] = a[:self.n]
                 d[k] = b
 
@@ -71,6 +80,7 @@ class _Store:
         for k in self.names:
             out[f"theta_rad.{k}"] = self.theta[k][:self.n]
             out[f"omega_rad_s.{k}"] = self.omega[k][:self.n]
+            out[f"flags.{k}"] = self.flags[k][:self.n]
         return out
 
 
@@ -88,7 +98,7 @@ class DemodulatorNode(Node):
         self.adc = scn.resolver.adc
         self.estimate_every = estimate_every
         self.slots = list(scn.demodulators)  # slot k = k-th demodulator in file order
-        self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n) for n in self.slots]
+        self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection) for n in self.slots]
         if warm_up:  # compile the kernels now (numba), not on the first live frame
             z = np.zeros(2)
             for d in self.demods:
@@ -112,6 +122,11 @@ class DemodulatorNode(Node):
         self._pending: list[int] = []
         self.store = _Store(self.slots, self._capacity) if self.keep else None
         self.first_index: int | None = None
+        self.coasted_samples = 0  # missing samples the loops were propagated through
+        self.held_samples = 0  # missing samples beyond coast_max_samples (held, then re-acquired)
+        self.fault_samples = {n: dict.fromkeys(core_faults.FLAGS, 0) for n in self.slots}
+        self.fault_onsets = {n: dict.fromkeys(core_faults.FLAGS, 0) for n in self.slots}
+        self._last_flags = dict.fromkeys(self.slots, 0)
 
     def on_control(self, command: str, v: dict, now_ns: int) -> None:
         if command in ("START", "RESET"):  # a new run: sample indices start again at 0
@@ -126,7 +141,7 @@ class DemodulatorNode(Node):
                 self.faults |= wire.FAULTS["CONFIG_ERROR"]
             elif rate and rate != self.scn.sample_rate_hz:
                 try:
-                    demods = [build_demodulator(self.scn.demodulators[n], rate, n) for n in self.slots]
+                    demods = [build_demodulator(self.scn.demodulators[n], rate, n, self.scn.detection) for n in self.slots]
                 except UsageError as e:
                     log.warning("DEMOD: CONFIGURE %g Hz refused: %s", rate, e)
                     self.faults |= wire.FAULTS["CONFIG_ERROR"]
@@ -150,6 +165,8 @@ class DemodulatorNode(Node):
                     self._process(batch, out)
                     batch = []
                     self.handle_control(f, now_ns)
+                elif wire.lookup(f.frame_id) is None:  # foreign traffic: counted (StUnknownFrames)
+                    self.unknown_frames += 1
                 continue
             accepted = self._classify(f)
             if accepted is not None:
@@ -159,7 +176,8 @@ class DemodulatorNode(Node):
         return out
 
     def _classify(self, f):
-        """Sequence check of one ENVELOPE frame; (index, counter, codes, flags, t_ns) if it is to be processed."""
+        """Sequence check of one ENVELOPE frame; (index, counter, codes, flags, t_ns, missing samples
+        before it) if it is to be processed."""
         self.received += 1
         try:
             counter, cs, cc = wire.envelope_codes(f.data)
@@ -168,8 +186,10 @@ class DemodulatorNode(Node):
             return None
         idx = self._unwrap(counter)
         flags = self._flags
+        missing = 0
         if self.expected is not None and idx != self.expected:
             if idx > self.expected:
+                missing = idx - self.expected
                 self.lost += (idx - self.expected) // wire.SAMPLES_PER_ENVELOPE
                 flags |= wire.EST_FLAGS["GAP"]
                 self.faults |= wire.FAULTS["RX_LOSS"]
@@ -192,9 +212,44 @@ class DemodulatorNode(Node):
         if 0 in cs or 0 in cc or 4095 in cs or 4095 in cc:
             flags |= wire.EST_FLAGS["ADC_CLIP"]
         self._flags = 0
-        return idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns
+        return idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns, missing
 
     def _process(self, batch: list, out: list) -> None:
+        """Demodulate the accepted frames, in runs without gaps; coast through each gap first."""
+        start = 0
+        for i in range(1, len(batch) + 1):
+            if i == len(batch) or batch[i][6]:
+                if batch[start][6]:
+                    batch[start] = self._coast(batch[start])
+                self._process_run(batch[start:i], out)
+                start = i
+
+    def _coast(self, b: tuple) -> tuple:
+        """Propagate every demodulator through the ``b[6]`` samples missing before frame ``b``."""
+        n = b[6]
+        coasted = 0
+        for d in self.demods:
+            started = getattr(d, "started", True)
+            e = d.coast(n)
+            coasted = min(n, d.detection.coast_max_samples) if started else 0
+            self._count_flags(d.name, e.flags)
+        self.coasted_samples += coasted
+        self.held_samples += n - coasted
+        flags = b[4] | (wire.EST_FLAGS["COAST"] if coasted else 0)
+        return b[:4] + (flags,) + b[5:]
+
+    def _count_flags(self, name: str, flags: np.ndarray) -> None:
+        if not flags.size:
+            return
+        f = flags.astype(np.int64)
+        prev = np.concatenate(([self._last_flags[name]], f[:-1]))
+        rising = f & ~prev
+        for flag, bit in core_faults.FLAGS.items():
+            self.fault_samples[name][flag] += int(np.count_nonzero(f & bit))
+            self.fault_onsets[name][flag] += int(np.count_nonzero(rising & bit))
+        self._last_flags[name] = int(f[-1])
+
+    def _process_run(self, batch: list, out: list) -> None:
         if not batch:
             return
         m = len(batch)
@@ -212,10 +267,13 @@ class DemodulatorNode(Node):
             if sl is not None:
                 self.store.theta[d.name][sl] = e.theta_rad
                 self.store.omega[d.name][sl] = e.omega_rad_s
+                self.store.flags[d.name][sl] = e.flags
+            self._count_flags(d.name, e.flags)
             th, om, fid = e.theta_rad, e.omega_rad_s, self._est_ids[k]
+            ef = wire.est_faults_per_frame(e.flags)
             for i, b in enumerate(batch):
                 if send[i]:
-                    out.append((fid, wire.estimate_payload(b[1], b[4], th[2 * i:2 * i + 2], om[2 * i:2 * i + 2]), True))
+                    out.append((fid, wire.estimate_payload(b[1], b[4], th[2 * i:2 * i + 2], om[2 * i:2 * i + 2], int(ef[i])), True))
         self.estimates_sent += sum(send) * len(self.demods)
         self.processed += m
         self.batches += 1
@@ -237,6 +295,9 @@ class DemodulatorNode(Node):
     def report(self) -> dict:
         return {"node": self.node, "state": self.state, "slots": self.slots, "frames_received": self.received,
                 "frames_processed": self.processed, "batches": self.batches, "frames_lost": max(self.lost, 0), "frames_duplicated": self.duplicated,
-                "frames_out_of_order": self.out_of_order, "estimates_sent": self.estimates_sent,
+                "frames_out_of_order": self.out_of_order, "unknown_frames": self.unknown_frames, "estimates_sent": self.estimates_sent,
                 "first_sample_index": self.first_index, "estimate_every": self.estimate_every,
+                "coasted_samples": self.coasted_samples, "held_samples": self.held_samples,
+                "fault_samples": {n: {f: c for f, c in d.items() if c} for n, d in self.fault_samples.items()},
+                "fault_onsets": {n: {f: c for f, c in d.items() if c} for n, d in self.fault_onsets.items()},
                 "latency": self.latency.summary()}
