@@ -6,6 +6,10 @@ Frame j carries samples 2j and 2j+1 and is due when its second sample has been t
 t_start + (2j + 1) / sample_rate. The pacing error of a frame is how late it left against that
 schedule (measured after the send returns). Samples come from :func:`hil.core.resolver.sample` in
 blocks, as ADC codes: the ENVELOPE frame carries 12-bit codes, so the scenario's ADC must be on.
+
+Faults (the scenario's ``[faults]`` section, :mod:`hil.faultinject`): signal-level faults are
+applied to each block of samples, bus-level faults to the outgoing ENVELOPE frames (frames held
+back by a delay or a reordering are sent when due, and at the end of the run at the latest).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-from hil import wire
+from hil import faultinject, wire
 from hil.core.resolver import sample
 from hil.errors import UsageError
 from hil.live.node import Node
@@ -58,6 +62,8 @@ class SimulatorNode(Node):
         self._pending: list[int] = []
         self.t_start_ns: int | None = None
         self.runs = 0
+        self._faults = faultinject.of(scn)
+        self.injector: faultinject.BusInjector | None = None
 
     def _configure(self, rate_hz: float, duration_s: float) -> None:
         if rate_hz != self.scn.sample_rate_hz or duration_s != self.scn.duration_s:
@@ -75,6 +81,8 @@ class SimulatorNode(Node):
         self.pacing = Samples()
         self._block = None
         self.runs += 1
+        self._faults = faultinject.of(self.scn)
+        self.injector = faultinject.BusInjector(self._faults, self.rate_hz) if self._faults.bus_events else None
         log.info("SIM: start, %s frames at %g Hz", self.n_frames, self.rate_hz)
 
     def due_ns(self, j: int) -> int:
@@ -105,7 +113,8 @@ class SimulatorNode(Node):
         first = wire.SAMPLES_PER_ENVELOPE * j
         b = self._block
         if b is None or not (b.sample_index[0] <= first and first + 1 <= b.sample_index[-1]):
-            self._block = b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
+            b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
+            self._block = b = faultinject.apply_signal(self._faults, b, self.rate_hz, self.scn.resolver.adc)
         return b, first - int(b.sample_index[0])
 
     def update(self, now_ns: int, frames: list) -> list:
@@ -115,6 +124,7 @@ class SimulatorNode(Node):
         if self.autostart and self.state == "READY" and self.runs == 0:
             self._start(now_ns)
         out = []
+        env = [] if self.injector is not None else None  # (j, frame) for the bus-fault injector
         if self.state == "RUNNING":
             sent = 0
             while sent < MAX_BURST_FRAMES and (self.n_frames is None or self.next_frame < self.n_frames):
@@ -123,13 +133,21 @@ class SimulatorNode(Node):
                     break
                 j = self.next_frame
                 b, i = self._samples(j)
-                out.append((self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False))
+                frame = (self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False)
+                if env is None:
+                    out.append(frame)
+                else:
+                    env.append((j, frame))
                 if self.truth_every and j % self.truth_every == 0:
                     out.append((self._truth_id, wire.truth_payload(2 * j, b.theta_rad[i:i + 2], b.omega_rad_s[i:i + 2]), True))
                     self.truth_sent += 1
                 self._pending.append(due)
                 self.next_frame += 1
                 sent += 1
+            if env is not None:
+                out = self.injector.apply(env) + out
+                if self.n_frames is not None and self.next_frame >= self.n_frames:
+                    out = self.injector.flush() + out
             if self.n_frames is not None and self.next_frame >= self.n_frames and sent == 0:
                 self.state = "STOPPED"
         out += self.housekeeping(now_ns)
@@ -164,4 +182,6 @@ class SimulatorNode(Node):
     def report(self) -> dict:
         return {"node": self.node, "state": self.state, "sample_rate_hz": self.rate_hz, "frames_sent": self.frames_sent,
                 "frames_expected": self.n_frames, "truth_sent": self.truth_sent, "faults": self.faults,
+                "injected": {"events": self._faults.as_dict()["events"] if self.runs else [],
+                             "bus": self.injector.counts.as_dict() if self.injector is not None else None},
                 "pacing_error": self.pacing.summary()}
