@@ -21,6 +21,7 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import can.util
@@ -370,3 +371,45 @@ class VirtualBusFactory:
     def close_all(self) -> None:
         for b in self.opened:
             b.close()
+
+
+# --- python-can log files (candump .log, Vector .asc, .blf, ...) ---------------------------------
+
+#: file suffixes python-can's Logger and LogReader handle that we test and document
+LOG_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc")
+
+
+def check_log_suffix(path) -> None:
+    suffix = Path(path).suffix.lower()
+    if suffix not in LOG_SUFFIXES:
+        raise UsageError(f"log file: expected a name ending in one of {', '.join(LOG_SUFFIXES)}, but got {str(path)!r}")
+
+
+def write_log(path, frames, channel: str = "can0") -> int:
+    """Write frames (objects with frame_id, data, fd, brs, extended, t_ns) to a python-can log
+    file whose format follows the suffix. Returns the number written."""
+    check_log_suffix(path)
+    n = 0
+    with can.Logger(str(path)) as w:
+        for f in frames:
+            w.on_message_received(can.Message(timestamp=f.t_ns / 1e9, arbitration_id=f.frame_id, is_extended_id=f.extended,
+                                              is_fd=f.fd, bitrate_switch=f.brs, data=bytes(f.data), channel=channel))
+            n += 1
+    return n
+
+
+def read_log(path):
+    """Frames of a python-can log file, in file order (receive time rounded to integer ns)."""
+    check_log_suffix(path)
+    if not Path(path).is_file():
+        raise UsageError(f"log file: expected an existing file, but got {str(path)!r}")
+    # ASC files hold times relative to a start written in the header (to the millisecond):
+    # read them as absolute times, like the other formats
+    extra = {"relative_timestamp": False} if Path(path).suffix.lower() == ".asc" else {}
+    try:
+        for m in can.LogReader(str(path), **extra):
+            if m.is_error_frame or m.is_remote_frame:
+                continue
+            yield Frame(m.arbitration_id, bytes(m.data), bool(m.is_fd), int(round(m.timestamp * 1e9)), bool(m.is_extended_id), bool(m.bitrate_switch))
+    except (ValueError, OSError, struct.error, can.CanError) as e:
+        raise UsageError(f"log file: expected a readable {Path(path).suffix} file, but got an error in {str(path)!r}: {e}") from None

@@ -64,9 +64,9 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")
-        # CRCs off: computing them in Python costs ~3 us per message; the spec allows 0 ("not
-        # computed"). The price: a reader cannot detect a corrupted chunk by its CRC.
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=False)
+        # CRCs on: zstd chunks carry no checksum of their own, so without them a damaged file would
+        # decode into wrong frames silently. With frames batched per receive, they cost little.
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True)
         self._writer.start(profile="", library="hil")
         self._frames_ch = self._writer.register_channel(FRAMES_TOPIC, FRAMES_ENCODING, 0, {"doc": "protocols/README.md"})
         self._channels: dict[str, int] = {}
@@ -215,7 +215,7 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
         if head != b"\x89MCAP0\r\n":
             raise UsageError(f"recording: expected an MCAP file, but got {str(p)!r} (no MCAP magic)")
         try:
-            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=False).records:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
                 if isinstance(rec, Channel):
                     channels[rec.id] = rec
                 elif isinstance(rec, Message):

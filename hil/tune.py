@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.core.demodulators import AtanConfig
+from hil.core.faults import Detection
 from hil.core.metrics import Window
 from hil.core.sweep import grid, sweep
 from hil.errors import UsageError
@@ -48,7 +49,7 @@ def signal_arrays(run: Run):
     return run.y_s, run.y_c, run.truth.theta_rad[pos], run.truth.omega_rad_s[pos]
 
 
-def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=()) -> dict:
+def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=(), detection: Detection = Detection()) -> dict:
     """Sweep ``axes`` over ``base`` (a loop config); rank feasible configurations by |by|."""
     if isinstance(base, AtanConfig):
         raise UsageError("--demod: expected a tracking loop (type2 or type3), but got an atan demodulator")
@@ -61,7 +62,7 @@ def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constr
     axes = {n: [int(v) if n == "order" else float(v) for v in vals] for n, vals in axes.items()}
     configs = grid(base, **axes)
     y_s, y_c, th, om = signal_arrays(run)
-    results = sweep(configs, y_s, y_c, th, om, run.sample_rate_hz, window)
+    results = sweep(configs, y_s, y_c, th, om, run.sample_rate_hz, window, detection)
     rows = []
     for c, r in zip(configs, results):
         ok = all(_OPS[op](abs(r[m]), v) for m, op, v in constraints)

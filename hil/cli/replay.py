@@ -1,0 +1,79 @@
+"""``hil replay REC.mcap --offline [--set k=v]``: re-run the demodulators on a recording and compare
+them with what was recorded live (and the truth); ``hil replay REC.mcap -c vcan0``: put the
+recorded frames back on a bus with their original timing, like canplayer."""
+
+from __future__ import annotations
+
+import json
+
+from hil import can_bus, mcap_io, recording, replay
+from hil.cli.common import add_set_argument
+from hil.core.metrics import Window
+from hil.errors import UsageError
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("replay", help="re-run demodulators on a recording (--offline) or replay its frames onto a bus")
+    p.add_argument("recording", help="MCAP file")
+    p.add_argument("--offline", action="store_true", help="re-run the demodulators offline and compare (no bus)")
+    p.add_argument("--process", action="store_true", help="offline: always feed the frames through the live demodulator node")
+    add_set_argument(p)
+    g = p.add_argument_group("onto a bus")
+    g.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast; 0: as fast as possible)")
+    g.add_argument("--loop", type=int, default=1, help="play the selection this many times")
+    g.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the first frame")
+    g.add_argument("--duration", type=float, help="play this many seconds")
+    g.add_argument("--ids", help="only these frame ids, e.g. 0x100,0x010")
+    g.add_argument("--messages", help="only these DBC messages, e.g. ENVELOPE,CONTROL")
+    can_bus.add_bus_arguments(p, fd_default=True)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _offline(args) -> int:
+    rec, r = recording.load(args.recording)
+    res = replay.offline(rec, r, args.overrides, force_process=args.process)
+    scn = rec.scenario(args.overrides)
+    w = scn.window if scn is not None else Window()
+    rows = replay.ab_table(r, res, w)
+    out = {"recording": args.recording, "overrides": args.overrides, "path": res.path, "identical": res.identical,
+           "compared_samples": res.compared_frames, "metrics": rows, "warnings": r.warnings}
+    if args.json:
+        print(json.dumps(out, indent=2, default=float))
+        return 0
+    print(f"{args.recording}: replayed offline ({res.path} path){' with ' + ' '.join(args.overrides) if args.overrides else ''}")
+    for w_ in r.warnings:
+        print(f"warning: {w_}")
+    print(f"{'demodulator':14}{'':10}{'pos AVG':>12}{'pos STD':>12}{'vel AVG':>12}{'vel STD':>12}   same as recorded")
+    for name, row in rows.items():
+        for which in ("recorded", "replayed"):
+            m = row[which]
+            if m is None:
+                continue
+            same = "" if which == "recorded" else ("yes" if row["identical"] else ("new" if row["identical"] is None else "no"))
+            print(f"{name:14}{which:10}{m['pos_avg']:12.4g}{m['pos_std']:12.4g}{m['vel_avg']:12.4g}{m['vel_std']:12.4g}   {same}")
+    return 0
+
+
+def _bus(args) -> int:
+    f = mcap_io.read_recording(args.recording)
+    for w in f.warnings:
+        print(f"warning: {w}")
+    ids = replay.parse_ids(args.ids, args.messages)
+    sel = replay.select(f.frames, args.start, args.duration, ids)
+    if len(sel) == 0:
+        raise UsageError(f"replay: expected frames to play, but the selection from {args.recording!r} is empty")
+    cfg = can_bus.config_from_args(args)
+    with can_bus.open_bus(cfg) as bus:
+        r = replay.to_bus(bus, sel, args.rate, args.loop)
+    r["bus"] = cfg.as_dict()
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(f"replayed {r['sent']} frames onto {cfg.describe()} ({r['send_errors']} send errors), "
+              f"{args.loop} loop(s) at x{args.rate:g}; late p99 {r.get('late_p99_us', 0):.0f} us")
+    return 0
+
+
+def run(args) -> int:
+    return _offline(args) if args.offline else _bus(args)

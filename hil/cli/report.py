@@ -1,0 +1,53 @@
+"""``hil report REC.mcap [--out DIR] [--json]``: the Table-2-style comparison of the demodulators
+in a recording, frame statistics, latency, figures and a Markdown summary that links them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from hil import recording, report
+from hil.cli.common import add_set_argument, metrics_table
+from hil.core.metrics import Window
+
+
+def add_subparser(sub) -> None:
+    p = sub.add_parser("report", help="Table 2 comparison, frame statistics, latency and figures of a recording")
+    p.add_argument("recording", help="MCAP file")
+    p.add_argument("--out", type=Path, help="directory for summary.md, summary.json and figures (default: next to the recording)")
+    p.add_argument("--start-s", type=float, help="metric window start in sample time (default: the scenario's)")
+    p.add_argument("--no-figures", action="store_true", help="numbers only")
+    add_set_argument(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    rec, r = recording.load(args.recording, args.overrides)
+    scn = rec.scenario(args.overrides)
+    w = scn.window if scn is not None else Window()
+    if args.start_s is not None:
+        w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
+    out = args.out or Path(args.recording).with_suffix("")
+    if args.no_figures:
+        s = report.summary(r, w)
+    else:
+        s = report.write(r, out, w, title=f"Report: {Path(args.recording).name}")
+    if args.json:
+        print(json.dumps(s, indent=2, default=float))
+        return 0
+    print(f"{args.recording}: {s['samples']} samples, {s['duration_s']:.3f} s at {s['sample_rate_hz']:g} Hz; metrics from {w.start_s:g} s")
+    for warning in s["warnings"]:
+        print(f"warning: {warning}")
+    if s["metrics"]:
+        print(metrics_table(s["metrics"]))
+    f = s["frame_stats"]
+    print(f"frames: {f.get('received')} envelope received, lost {f.get('lost')}, duplicated {f.get('duplicated')}, "
+          f"out of order {f.get('out_of_order')}; {f.get('frames_total')} frames in all, {f.get('unknown_frames')} not in the DBC")
+    lat = s["latency"]
+    if lat.get("count"):
+        print(f"latency (envelope on the bus to estimate on the bus): p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "
+              f"p99.9 {lat['p999_us']:.0f} us, max {lat['max_us']:.0f} us")
+    if "files" in s:
+        print(f"report: {s['files']['summary']}")
+    return 0

@@ -1,0 +1,249 @@
+"""Recordings as first-class data: replay offline (batch and process paths), bus replay into a live
+demodulator, sequence statistics, truncated and corrupt files, export/import round trips, and a
+logger killed with SIGKILL."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import can_bus, mcap_io, recording, replay, report, wire
+from hil.can_bus import Frame
+from hil.cli.log import recorder_for
+from hil.live import bench
+from hil.live.demodulator import DemodulatorNode
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    """A fresh in-process bench recording (1 s, three demodulators, one override)."""
+    out = bench.run(bench.BenchOptions(overrides=["scenario.duration_s=1.0", "demodulators.type3.ripple_db=0.5"], bus=None,
+                                       out_dir=tmp_path_factory.mktemp("bench")))
+    return Path(out["recording"]), out
+
+
+def _frames_of(fr):
+    return [Frame(int(fr.id[k]), bytes(fr.data[k, :fr.length[k]]), bool(fr.flags[k] & 2), int(fr.t_ns[k]), bool(fr.flags[k] & 1),
+                  bool(fr.flags[k] & 4)) for k in range(len(fr))]
+
+
+def test_recording_decodes_to_what_the_bench_sent(fresh):
+    path, out = fresh
+    rec, run = recording.load(path)
+    assert rec.complete and run.n_samples == out["comparison"]["samples_scenario"] and run.contiguous()
+    assert (run.frame_stats["lost"], run.frame_stats["duplicated"], run.frame_stats["out_of_order"]) == (0, 0, 0)
+    assert list(run.estimates) == ["type2", "type3", "atan"]
+    assert rec.scenario().demodulators["type3"].ripple_db == 0.5  # the run's override is in the recording
+    # metrics from the recorded (wire-quantised) estimates equal the live in-process metrics to the
+    # quantisation: 1.5e-9 rad and 1e-6 rad/s LSBs move AVG/STD by far less than 1e-5 relative
+    live = out["comparison"]["live_metrics"]
+    got = report.compare(run, rec.scenario().window)
+    for name in live:
+        for k in ("pos_std", "vel_std"):
+            assert got[name][k] == pytest.approx(live[name][k], rel=1e-5)
+
+
+@pytest.mark.parametrize("force_process", [False, True], ids=["batch", "process"])
+def test_offline_replay_equals_the_live_estimates_exactly(fresh, force_process):
+    path, _ = fresh
+    rec, run = recording.load(path)
+    res = replay.offline(rec, run, force_process=force_process)
+    assert res.path == ("process" if force_process else "batch")
+    assert res.identical == {"type2": True, "type3": True, "atan": True}
+    assert all(n == run.n_samples for n in res.compared_frames.values())
+
+
+def test_overrides_change_only_what_they_name(fresh):
+    path, _ = fresh
+    rec, run = recording.load(path)
+    res = replay.offline(rec, run, ["demodulators.type3.ripple_db=2.0", "demodulators.extra.kind=\"type3\""])
+    assert res.identical == {"type2": True, "type3": False, "atan": True}
+    rows = replay.ab_table(run, res, rec.scenario().window)
+    assert rows["extra"]["recorded"] is None and rows["extra"]["replayed"] is not None
+    assert rows["type3"]["replayed"]["vel_std"] < rows["type3"]["recorded"]["vel_std"]  # 2 dB ripple filters harder
+
+
+def _anomalous_recording(src: Path, dst: Path):
+    """The envelope frames of ``src`` with drops, a duplicate and a late frame, demodulated by a
+    live DemodulatorNode as they arrive and recorded with its ESTIMATE frames."""
+    rec, _ = recording.load(src)
+    scn = rec.scenario()
+    env = [f for f in _frames_of(rec.frames) if f.frame_id == wire.frame_id(wire.ENVELOPE)]
+    order = list(range(len(env)))
+    del order[100:103]  # three frames lost
+    order.insert(200, order[199])  # one duplicate
+    order[300], order[301] = order[301], order[300]  # one pair swapped: one late frame
+    node = DemodulatorNode(scn, warm_up=False)
+    with recorder_for(dst, can_bus.BusConfig("virtual", "x"), scn) as out:
+        for k in order:
+            f = env[k]
+            out.write(f)
+            for fid, data, fd in node.update(f.t_ns, [f]):
+                if fid >= 0x200 and fid < 0x208:
+                    out.write(Frame(fid, data, fd, f.t_ns + 1000))
+    return node
+
+
+def test_process_replay_reproduces_a_run_with_loss_duplicates_and_reordering(fresh, tmp_path):
+    path, _ = fresh
+    node = _anomalous_recording(path, tmp_path / "bad.mcap")
+    rec, run = recording.load(tmp_path / "bad.mcap")
+    f = run.frame_stats
+    assert (f["lost"], f["duplicated"], f["out_of_order"]) == (node.lost, node.duplicated, node.out_of_order)
+    assert node.duplicated == 1 and node.out_of_order == 1 and node.lost == 3
+    res = replay.offline(rec, run)
+    assert res.path == "process" and all(res.identical.values())
+
+
+def test_bus_replay_into_a_live_demodulator_reproduces_the_recorded_estimates(fresh):
+    path, _ = fresh
+    rec, run = recording.load(path)
+    sel = replay.select(rec.frames, ids={wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)})
+    factory = can_bus.VirtualBusFactory(f"replay-test-{os.getpid()}", fd=True)
+    try:
+        player, listener = factory(), factory()
+        node = DemodulatorNode(rec.scenario(), warm_up=False)
+        stats = replay.to_bus(player, sel, rate=0.0)  # as fast as possible: the virtual bus queues everything
+        assert stats["sent"] == len(sel) and stats["send_errors"] == 0
+        out = []
+        while True:
+            got = listener.drain(0.2, 4096)
+            if not got:
+                break
+            out += node.update(got[-1].t_ns, got)
+    finally:
+        factory.close_all()
+    est = {fid: [] for fid in (0x200, 0x201, 0x202)}
+    for fid, data, _fd in out:
+        if fid in est:
+            est[fid].append(data)
+    for k, name in enumerate(["type2", "type3", "atan"]):
+        recorded = rec.frames.select(rec.frames.id == 0x200 + k)
+        assert [bytes(recorded.data[i, :20]) for i in range(len(recorded))] == est[0x200 + k], name
+
+
+def test_bus_replay_keeps_the_recorded_timing():
+    t = np.array([0, 1_000_000, 3_000_000], dtype=np.int64)  # 0, 1 and 3 ms
+    from hil import framebatch
+
+    fr = framebatch.unpack(framebatch.pack(t, [1, 2, 3], [0, 0, 0], [b"a", b"b", b"c"]))
+    clock = [0]
+    sent = []
+
+    class Bus:
+        def send(self, fid, data, fd):
+            sent.append((clock[0], fid))
+            return True
+
+    def sleep(s):
+        clock[0] += int(s * 1e9)
+
+    r = replay.to_bus(Bus(), fr, rate=2.0, loops=2, clock=lambda: clock[0], sleep=sleep)
+    assert r["sent"] == 6
+    # twice as fast: 0, 0.5, 1.5 ms; the second loop starts one period later, the period being the
+    # span plus the median step (3 + 1.5 ms, halved: 2.25 ms)
+    assert sent == [(0, 1), (500_000, 2), (1_500_000, 3), (2_250_000, 1), (2_750_000, 2), (3_750_000, 3)]
+
+
+@pytest.mark.parametrize("suffix, abs_tol_ns", [(".log", 1_000), (".blf", 1_000), (".asc", 2_000_000)])
+def test_round_trip_through_python_can_log_formats(fresh, tmp_path, suffix, abs_tol_ns):
+    # .log: microseconds; .blf: sub-microsecond; .asc: microseconds after a start time written
+    # to the millisecond (truncated), so absolute times hold to 1-2 ms and spacings to the microsecond
+    path, _ = fresh
+    orig = mcap_io.read_recording(path).frames
+    log = tmp_path / f"x{suffix}"
+    back_mcap = tmp_path / "back.mcap"
+    assert subprocess.run([sys.executable, "-m", "hil", "export", str(path), "-o", str(log)], capture_output=True).returncode == 0
+    r = subprocess.run([sys.executable, "-m", "hil", "import", str(log), "-o", str(back_mcap)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    back = mcap_io.read_recording(back_mcap).frames
+    assert len(back) == len(orig)
+    assert np.array_equal(back.id, orig.id) and np.array_equal(back.length, orig.length)
+    assert np.array_equal(back.flags & 3, orig.flags & 3)  # extended and FD bits
+    assert all(bytes(back.data[k, :back.length[k]]) == bytes(orig.data[k, :orig.length[k]]) for k in range(len(orig)))
+    assert np.max(np.abs(back.t_ns - orig.t_ns)) <= abs_tol_ns
+    # spacings: two roundings to the format's 1 us, plus float64 seconds' 0.24 us granularity today
+    rel = (back.t_ns - back.t_ns[0]) - (orig.t_ns - orig.t_ns[0])
+    assert np.max(np.abs(rel)) <= 2_000
+
+
+def test_truncated_files_are_read_with_a_warning(fresh, tmp_path):
+    path, _ = fresh
+    data = path.read_bytes()
+    full = len(mcap_io.read_recording(path).frames)
+    seen = []
+    for frac in (0.3, 0.6, 0.9, 0.999):
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        f = mcap_io.read_recording(cut)
+        assert not f.complete and any("truncated" in w for w in f.warnings)
+        seen.append(len(f.frames))
+        assert "hil.dbc" in f.attachments  # written first: a cut file still explains itself
+        r = subprocess.run([sys.executable, "-m", "hil", "info", str(cut)], capture_output=True, text=True)
+        assert r.returncode == 0 and "Traceback" not in r.stderr and "TRUNCATED" in r.stdout
+    assert seen == sorted(seen) and seen[-1] <= full and seen[-1] > 0.5 * full
+
+
+def test_corrupt_and_foreign_files_give_one_line_errors(fresh, tmp_path):
+    path, _ = fresh
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all" * 10)
+    for cmd in (["info"], ["report", "--no-figures"], ["replay", "--offline"]):
+        r = subprocess.run([sys.executable, "-m", "hil", cmd[0], str(junk), *cmd[1:]], capture_output=True, text=True)
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "expected an MCAP file" in lines[0]
+    data = bytearray(path.read_bytes())
+    chunks = []  # (offset, length) of every Chunk record (opcode 0x06), walking the record headers
+    off = 8
+    while off + 9 <= len(data):
+        op, n = data[off], int.from_bytes(data[off + 1:off + 9], "little")
+        if op == 0x06:
+            chunks.append((off, n))
+        off += 9 + n
+    c_off, c_len = chunks[len(chunks) // 2]
+    mid = c_off + 9 + c_len // 2
+    data[mid:mid + 64] = bytes(64)  # a zeroed stretch inside a chunk in the middle of the file
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    f = mcap_io.read_recording(bad)  # partial read with a warning, never an exception
+    assert f.warnings and 0 < len(f.frames) < len(mcap_io.read_recording(path).frames)
+
+
+@pytest.mark.netns
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("unshare"), reason="needs root and unshare for a private network namespace")
+def test_logger_killed_with_sigkill_loses_at_most_one_second(tmp_path):
+    """Real processes (hil sim, hil log) on udp_multicast in a private namespace; the logger gets
+    SIGKILL; everything it received up to one second before the kill is in the file."""
+    out = tmp_path / "killed.mcap"
+    script = f"""
+{sys.executable} -m hil sim paper-case1 -i udp_multicast --set scenario.duration_s=20 --set resolver.adc.enabled=true >/dev/null 2>&1 &
+SIM=$!
+{sys.executable} -m hil log -i udp_multicast -o {out} >/dev/null 2>&1 &
+LOG=$!
+sleep 4
+date +%s%N > {tmp_path}/kill_ns
+kill -9 $LOG
+kill -TERM $SIM; wait $SIM
+"""
+    from hil.live.netns import netns_command
+
+    r = subprocess.run(netns_command(["sh", "-c", script]), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    kill_ns = int((tmp_path / "kill_ns").read_text())
+    f = mcap_io.read_recording(out)
+    assert not f.complete and len(f.frames) > 1000
+    env = f.frames.select(f.frames.id == wire.frame_id(wire.ENVELOPE))
+    last = int(env.t_ns.max())
+    assert kill_ns - last <= 1_000_000_000, f"lost {(kill_ns - last) / 1e9:.3f} s before the kill"
+    rec = recording.Recording(f.path, f.frames, f.metadata, f.attachments, f.warnings, f.complete)
+    run = recording.decode(rec)  # every command reads it
+    assert run.n_samples > 0
