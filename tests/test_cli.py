@@ -18,8 +18,10 @@ def hil(*args):
     (["offline", "paper-case1", "--set", "scenario.sample_rate_hz=100"], "but got 100"),
     (["offline", "paper-case1", "--set", "resolver.colour=1"], "resolver.colour: unknown key"),
     (["offline", "no-such-scenario"], "no-such-scenario"),
-    (["sweep", "paper-case1", "--grid", "omega0_rad_s=a:b:c"], "omega0_rad_s"),
-    (["sweep", "paper-case1", "--demod", "atan"], "atan"),
+    (["tune", "paper-case1", "--grid", "omega0_rad_s=a:b:c"], "omega0_rad_s"),
+    (["tune", "paper-case1", "--demod", "atan", "--grid", "cutoff_hz=1,2"], "atan"),
+    (["tune", "paper-case1", "--grid", "omega0_rad_s=300,400", "--subject-to", "pos_peak=1"], "--subject-to"),
+    (["tune", "paper-case1"], "--grid"),
     (["offline"], "scenario"),
 ])
 def test_usage_errors(args, needle):
@@ -40,9 +42,15 @@ def test_offline_json_twin():
     assert f"{data['metrics']['type2']['vel_std']:.4g}" in human.stdout
 
 
-def test_sweep_ranks_and_json():
-    r = hil("sweep", "paper-case2", "--grid", "ripple_db=0.5,1,2", "--grid", "omega0_rad_s=300:450:3", "--json")
+def test_tune_ranks_feasible_settings_and_json(tmp_path):
+    r = hil("tune", "paper-case2", "--grid", "ripple_db=0.5,1,2", "--grid", "omega0_rad_s=300:450:3",
+            "--subject-to", "pos_peak<=4.2e-4", "--out", str(tmp_path), "--json")
     assert r.returncode == 0, r.stderr
-    rows = json.loads(r.stdout)["rows"]
-    assert len(rows) == 9
-    assert [abs(x["vel_std"]) for x in rows] == sorted(abs(x["vel_std"]) for x in rows)
+    res = json.loads(r.stdout)
+    rows = res["rows"]
+    assert len(rows) == 9 and res["configurations"] == 9
+    feasible = [x for x in rows if x["feasible"]]
+    assert all(abs(x["pos_peak"]) <= 4.2e-4 for x in feasible) and all(abs(x["pos_peak"]) > 4.2e-4 for x in rows if not x["feasible"])
+    assert 0 < len(feasible) < 9  # the bound really cuts
+    assert res["best"] == min(feasible, key=lambda x: abs(x["vel_std"]))
+    assert (tmp_path / "tradeoff.png").stat().st_size > 10_000
