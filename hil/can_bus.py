@@ -413,3 +413,164 @@ def read_log(path):
             yield Frame(m.arbitration_id, bytes(m.data), bool(m.is_fd), int(round(m.timestamp * 1e9)), bool(m.is_extended_id), bool(m.bitrate_switch))
     except (ValueError, OSError, struct.error, can.CanError) as e:
         raise UsageError(f"log file: expected a readable {Path(path).suffix} file, but got an error in {str(path)!r}: {e}") from None
+
+
+# --- surviving the interface going down and up ---------------------------------------------------
+
+#: what a backend raises when its interface goes away (SocketCAN: ENETDOWN / ENODEV as CanOperationError)
+_DOWN_ERRORS = (can.CanError, OSError, ValueError)
+
+
+class ReconnectingBus:
+    """A :class:`Bus` (or :class:`BusPair`) that survives its interface going down and coming back.
+
+    ``opener()`` opens the bus (e.g. ``lambda: open_bus(config)``); the first open must succeed
+    (a bus that never opened is the user's error, :class:`BusError`). When a receive raises
+    (the interface went down), the bus is closed and reopened with exponential backoff:
+    ``backoff_s``, doubling up to ``backoff_max_s``, reset after a success. While it is down,
+    ``recv``/``drain`` sleep until the next attempt or their timeout, whichever comes first
+    (never a busy loop), and ``send`` returns False and counts the frame in ``dropped_sends``.
+    ``clock`` and ``sleep`` are passed in so tests run on made-up time.
+    """
+
+    def __init__(self, opener, backoff_s: float = 0.05, backoff_max_s: float = 2.0, clock=time.monotonic, sleep=time.sleep):
+        if not 0 < backoff_s <= backoff_max_s:
+            raise UsageError(f"backoff_s: expected 0 < backoff_s <= backoff_max_s = {backoff_max_s}, but got {backoff_s!r}")
+        self._opener, self._clock, self._sleep = opener, clock, sleep
+        self.backoff_s, self.backoff_max_s = float(backoff_s), float(backoff_max_s)
+        self._delay = self.backoff_s
+        self.bus = opener()
+        self.outages = 0  # times the bus went down
+        self.reconnects = 0
+        self.failed_attempts = 0
+        self.dropped_sends = 0
+        self.down_s = 0.0  # total time spent down (closed outages)
+        self._down_since: float | None = None
+        self._next_try = 0.0
+
+    @property
+    def up(self) -> bool:
+        return self.bus is not None
+
+    def _went_down(self, e: Exception) -> None:
+        log.warning("bus down (%s: %s); reconnecting with backoff from %g s", type(e).__name__, e, self.backoff_s)
+        try:
+            self.bus.close()
+        except _DOWN_ERRORS:
+            pass
+        self.bus = None
+        self.outages += 1
+        now = self._clock()
+        self._down_since = now
+        self._delay = self.backoff_s
+        self._next_try = now + self._delay
+
+    def _try_reopen(self) -> bool:
+        now = self._clock()
+        if now < self._next_try:
+            return False
+        try:
+            self.bus = self._opener()
+        except (BusError, *_DOWN_ERRORS) as e:
+            self.failed_attempts += 1
+            self._delay = min(2 * self._delay, self.backoff_max_s)
+            self._next_try = now + self._delay
+            log.debug("reopen failed (%s); next attempt in %g s", e, self._delay)
+            return False
+        self.reconnects += 1
+        self.down_s += now - self._down_since
+        self._down_since = None
+        self._delay = self.backoff_s
+        log.warning("bus back after %.3g s", self.down_s)
+        return True
+
+    def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
+        if self.bus is None and not self._try_reopen():
+            self.dropped_sends += 1
+            return False
+        try:
+            return self.bus.send(frame_id, data, fd)
+        except _DOWN_ERRORS as e:
+            self._went_down(e)
+            self.dropped_sends += 1
+            return False
+
+    def recv(self, timeout_s: float | None):
+        if self.bus is None and not self._try_reopen():
+            wait = self._next_try - self._clock()
+            if timeout_s is not None:
+                wait = min(wait, timeout_s)
+            if wait > 0:
+                self._sleep(wait)
+            return None
+        try:
+            return self.bus.recv(timeout_s)
+        except _DOWN_ERRORS as e:
+            self._went_down(e)
+            return None
+
+    def drain(self, timeout_s: float, max_frames: int = 512) -> list:
+        first = self.recv(timeout_s)
+        if first is None:
+            return []
+        frames = [first]
+        while len(frames) < max_frames and self.bus is not None:
+            f = self.recv(0.0)
+            if f is None:
+                break
+            frames.append(f)
+        return frames
+
+    @property
+    def send_errors(self) -> int:
+        return (getattr(self.bus, "send_errors", 0) if self.bus is not None else 0) + self.dropped_sends
+
+    def fileno(self) -> int:
+        return self.bus.fileno() if self.bus is not None else -1
+
+    def status(self) -> dict:
+        return {"up": self.up, "outages": self.outages, "reconnects": self.reconnects, "failed_attempts": self.failed_attempts,
+                "dropped_sends": self.dropped_sends, "down_s": self.down_s}
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# --- receive-buffer overflow -----------------------------------------------------------------------
+
+def udp_socket_drops(sock: socket.socket, proc_net: str = "/proc/net") -> int | None:
+    """Datagrams the kernel dropped for this UDP socket (receive buffer full), from the ``drops``
+    column of /proc/net/udp and udp6 (matched by the socket's inode); None when not found."""
+    import os
+
+    inode = str(os.fstat(sock.fileno()).st_ino)
+    for name in ("udp", "udp6"):
+        try:
+            with open(os.path.join(proc_net, name)) as fh:
+                lines = fh.read().splitlines()
+        except OSError:
+            continue
+        for line in lines[1:]:
+            f = line.split()
+            if len(f) >= 13 and f[9] == inode:
+                return int(f[-1])
+    return None
+
+
+def rx_dropped(bus) -> int | None:
+    """Frames the receive buffer of ``bus`` overflowed by, where the backend exposes it: the
+    udp_multicast socket's kernel drop count. None where it is not exposed (python-can's SocketCAN
+    backend does not read SO_RXQ_OVFL; the virtual bus has an unbounded queue)."""
+    inner = getattr(bus, "main", bus)
+    if getattr(inner, "config", None) is None or inner.config.interface != "udp_multicast":
+        return None
+    sock = _raw_socket(inner._bus)
+    return udp_socket_drops(sock) if sock is not None else None

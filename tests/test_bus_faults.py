@@ -1,0 +1,116 @@
+"""Bus faults: the interface going down and up (ReconnectingBus: reconnect with exponential
+backoff, never a busy loop, on made-up time), and receive-buffer overflow counted from the kernel's
+per-socket drop counter (a real UDP socket flooded inside a private network namespace)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from hil.can_bus import Frame, ReconnectingBus
+from hil.live.netns import netns_available, netns_command
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+        self.sleeps = []
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, s):
+        self.sleeps.append(s)
+        self.t += s
+
+
+class FakeBus:
+    """Delivers one frame per recv while ``world.up``; raises OSError (ENETDOWN) when it is down."""
+
+    def __init__(self, world):
+        self.world = world
+        self.send_errors = 0
+        self.closed = False
+
+    def recv(self, timeout_s):
+        if not self.world["up"]:
+            raise OSError(100, "Network is down")
+        return Frame(0x100, bytes(8))
+
+    def send(self, fid, data, fd=False):
+        if not self.world["up"]:
+            raise OSError(100, "Network is down")
+        return True
+
+    def close(self):
+        self.closed = True
+
+
+def _opener(world):
+    def open_():
+        world["opens"] += 1
+        if not world["up"]:
+            raise OSError(19, "No such device")
+        return FakeBus(world)
+    return open_
+
+
+def test_the_bus_comes_back_with_exponential_backoff_and_no_busy_loop():
+    world = {"up": True, "opens": 0}
+    clk = Clock()
+    bus = ReconnectingBus(_opener(world), backoff_s=0.05, backoff_max_s=1.0, clock=clk, sleep=clk.sleep)
+    assert bus.drain(0.1, 4)  # frames flow
+    world["up"] = False
+    assert bus.drain(0.1, 4) == [] and not bus.up and bus.outages == 1
+    assert bus.send(0x100, bytes(8)) is False and bus.dropped_sends == 1
+    calls = 0
+    while clk.t < 10.0:  # a receive loop polling every 10 ms for 10 s of outage
+        bus.drain(0.01, 4)
+        calls += 1
+    # every call slept (no busy loop): the loop advanced the clock only by sleeping
+    assert len(clk.sleeps) == calls and all(s > 0 for s in clk.sleeps)
+    # attempts at 0.05, +0.1, +0.2, +0.4, +0.8, then every 1 s: about 14 in 10 s, not 1000
+    assert 10 <= world["opens"] - 1 <= 16 and bus.failed_attempts == world["opens"] - 1
+    world["up"] = True
+    t_up = clk.t
+    frames = []
+    while not frames:
+        frames = bus.drain(0.01, 4)
+    assert bus.up and bus.reconnects == 1 and clk.t - t_up <= 1.0 + 0.011  # back within one max backoff
+    assert bus.status()["down_s"] == pytest.approx(clk.t)  # down at t = 0 (no sleep before), back now
+    assert bus.send(0x100, bytes(8)) is True
+
+
+def test_the_first_open_failing_is_an_error_not_a_retry_loop():
+    world = {"up": False, "opens": 0}
+    with pytest.raises(OSError):
+        ReconnectingBus(_opener(world))
+    assert world["opens"] == 1
+
+
+_FLOOD = r"""
+import socket, sys
+sys.path.insert(0, sys.argv[1])
+from hil.can_bus import udp_socket_drops
+rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer nobody reads
+rx.bind(("127.0.0.1", 0))
+tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+assert udp_socket_drops(rx) == 0
+for _ in range(2000):
+    tx.sendto(bytes(72), rx.getsockname())
+print(udp_socket_drops(rx))
+"""
+
+
+@pytest.mark.netns
+def test_receive_buffer_overflow_is_counted_not_silent():
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(why)
+    from pathlib import Path
+    root = str(Path(__file__).resolve().parent.parent)
+    done = subprocess.run(netns_command([sys.executable, "-c", _FLOOD, root]), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    drops = int(done.stdout.strip())
+    assert 0 < drops < 2000  # the kernel kept a few datagrams, dropped the rest, and we read the count
