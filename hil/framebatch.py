@@ -102,3 +102,13 @@ def unpack(buf: bytes) -> Frames:
             rows = np.flatnonzero(length == w)
             data[rows, :w] = flat[starts[rows, None] + np.arange(w)]
     return Frames(t, ids, flags, length, data)
+
+
+def pack_arrays(t_ns: np.ndarray, ids: np.ndarray, flags: np.ndarray, length: np.ndarray, data: np.ndarray) -> bytes:
+    """One batch from column arrays; ``data`` is (n, w) with each row's first ``length`` bytes used."""
+    n = int(np.asarray(t_ns).size)
+    length = np.asarray(length, dtype=np.uint8)
+    used = np.arange(data.shape[1])[None, :] < length[:, None]
+    head = MAGIC + bytes([VERSION, 0, 0, 0]) + np.uint32(n).tobytes()
+    return b"".join([head, np.asarray(t_ns, dtype="<i8").tobytes(), np.asarray(ids, dtype="<u4").tobytes(),
+                     np.asarray(flags, dtype=np.uint8).tobytes(), length.tobytes(), np.asarray(data, dtype=np.uint8)[used].tobytes()])

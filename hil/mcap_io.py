@@ -44,6 +44,7 @@ FRAMES_ENCODING = "hil.frames.v1"
 RAW_TOPIC = FRAMES_TOPIC  # the channel every frame is on
 HIGH_RATE = ("ENVELOPE", "TRUTH") + tuple(wire.estimate_name(k) for k in range(wire.MAX_ESTIMATE_SLOTS))
 DECODED_MODES = ("decimated", "all", "none")
+RECORD_MAX_FRAMES = 8192
 
 
 def versions() -> dict:
@@ -58,7 +59,7 @@ class Recorder:
 
     def __init__(self, path: str | Path, metadata: dict | None = None, attachments: dict | None = None,
                  chunk_size: int = 1 << 20, decoded: str = "decimated", decoded_max_hz: float = 200.0,
-                 flush_interval_s: float = 0.5):
+                 flush_interval_s: float = 0.5, record_span_s: float = 0.05):
         if decoded not in DECODED_MODES:
             raise UsageError(f"decoded: expected one of {', '.join(DECODED_MODES)}, but got {decoded!r}")
         self.path = Path(path)
@@ -74,6 +75,11 @@ class Recorder:
         self._period_ns = int(1e9 / decoded_max_hz) if decoded_max_hz > 0 else 0
         self._last_decoded: dict[str, int] = {}
         self._flush_ns = int(flush_interval_s * 1e9)
+        self._span_ns = int(record_span_s * 1e9)
+        self._pend_t: list = []
+        self._pend_id: list = []
+        self._pend_fl: list = []
+        self._pend_pl: list = []
         self._last_flush = time.monotonic_ns()
         self._seq = 0
         self.frames = 0
@@ -98,17 +104,44 @@ class Recorder:
         self.write_batch([frame])
 
     def write_batch(self, frames) -> None:
-        """Record frames received together: one ``/can/frames`` message holding them all (log time =
-        the first frame's receive time), then the decoded messages for Foxglove."""
-        if not frames:
-            return
-        flags = [(framebatch.FLAG_EXTENDED if f.extended else 0) | (framebatch.FLAG_FD if f.fd else 0)
-                 | (framebatch.FLAG_BRS if getattr(f, "brs", False) else 0) for f in frames]
-        t0 = frames[0].t_ns
+        """Record frames received together (an empty list just lets the flush timer run).
+
+        Frames are gathered into one ``/can/frames`` record per ``record_span_s`` of receive time
+        (or ``RECORD_MAX_FRAMES`` frames), log time = its first frame's: an hour then reads back
+        as tens of thousands of records, not millions. The decoded Foxglove messages go out at once.
+        """
+        if frames:
+            self._pend_t.extend(f.t_ns for f in frames)
+            self._pend_id.extend(f.frame_id for f in frames)
+            self._pend_fl.extend((framebatch.FLAG_EXTENDED if f.extended else 0) | (framebatch.FLAG_FD if f.fd else 0)
+                                 | (framebatch.FLAG_BRS if getattr(f, "brs", False) else 0) for f in frames)
+            self._pend_pl.extend(bytes(f.data) for f in frames)
+            self.frames += len(frames)
+            if self._pend_t[-1] - self._pend_t[0] >= self._span_ns or len(self._pend_t) >= RECORD_MAX_FRAMES:
+                self._emit()
+            self._decode(frames)
+        now = time.monotonic_ns()
+        if now - self._last_flush >= self._flush_ns:
+            self._emit()
+            self._writer.flush()  # bounds what a SIGKILL can lose
+            self._last_flush = now
+
+    def write_record(self, record: bytes, t_first_ns: int, n_frames: int) -> None:
+        """Add an already packed :mod:`hil.framebatch` record (importers and benchmarks)."""
+        self._emit()
         self._seq += 1
-        self._writer.add_message(self._frames_ch, t0, framebatch.pack([f.t_ns for f in frames], [f.frame_id for f in frames],
-                                                                       flags, [bytes(f.data) for f in frames]), t0, self._seq)
-        self.frames += len(frames)
+        self._writer.add_message(self._frames_ch, t_first_ns, record, t_first_ns, self._seq)
+        self.frames += n_frames
+
+    def _emit(self) -> None:
+        if not self._pend_t:
+            return
+        t0 = self._pend_t[0]
+        self._seq += 1
+        self._writer.add_message(self._frames_ch, t0, framebatch.pack(self._pend_t, self._pend_id, self._pend_fl, self._pend_pl), t0, self._seq)
+        self._pend_t, self._pend_id, self._pend_fl, self._pend_pl = [], [], [], []
+
+    def _decode(self, frames) -> None:
         add = self._writer.add_message
         for frame in frames:
             if frame.extended:
@@ -131,10 +164,6 @@ class Recorder:
                 continue
             self._seq += 1
             add(self._channel(name), frame.t_ns, json.dumps(decoded[1]).encode(), frame.t_ns, self._seq)
-        now = time.monotonic_ns()
-        if now - self._last_flush >= self._flush_ns:
-            self._writer.flush()  # bounds what a SIGKILL can lose
-            self._last_flush = now
 
     def close(self) -> None:
         if self._closed:
@@ -142,6 +171,7 @@ class Recorder:
         self._closed = True
         held = _hold_signals()
         try:
+            self._emit()
             self._writer.finish()
             self._stream.close()
         finally:

@@ -97,7 +97,6 @@ def sequence_stats(index: np.ndarray, step: int) -> dict:
     newest = np.maximum.accumulate(index)
     prev_newest = np.concatenate([[index[0] - step], newest[:-1]])
     accepted = index > prev_newest
-    uniq = np.unique(index)
     behind = ~accepted
     seen_before = np.zeros(index.size, bool)
     if behind.any():

@@ -24,6 +24,8 @@ def aligned(run: Run, stream: Stream) -> tuple[np.ndarray, np.ndarray, np.ndarra
     truth = run.truth
     if truth is None:
         raise ValueError("the run has no truth")
+    if truth.sample_index.size == stream.sample_index.size and np.array_equal(truth.sample_index, stream.sample_index):
+        return stream.sample_index, truth.theta_rad, truth.omega_rad_s, stream.theta_rad, stream.omega_rad_s
     pos = np.searchsorted(truth.sample_index, stream.sample_index)
     pos = np.clip(pos, 0, truth.sample_index.size - 1)
     ok = truth.sample_index[pos] == stream.sample_index

@@ -39,3 +39,15 @@ def test_truncated_and_wrong_version():
     with pytest.raises(fb.BatchError, match="version"):
         fb.unpack(good[:4] + b"\x09" + good[5:])
     assert len(fb.unpack(good)) == 2
+
+
+def test_pack_arrays_equals_pack():
+    rng = np.random.default_rng(3)
+    n = 200
+    length = rng.integers(0, 21, n).astype(np.uint8)
+    data = rng.integers(0, 256, (n, 20)).astype(np.uint8)
+    t = rng.integers(0, 2**40, n)
+    ids = rng.integers(0, 0x7FF, n)
+    flags = rng.integers(0, 4, n)
+    payloads = [bytes(data[k, :length[k]]) for k in range(n)]
+    assert fb.pack_arrays(t, ids, flags, length, data) == fb.pack(t, ids, flags, payloads)

@@ -32,19 +32,20 @@ def test_recording_is_complete_after_keyboard_interrupt(tmp_path):
                 rec.write(f)
             raise KeyboardInterrupt
     s = mcap_io.read_summary(path)  # reading the summary needs the footer: the file is complete
-    assert s["topics"] == {"/can/frames": 3, "/can/ENVELOPE": 1, "/can/ESTIMATE_1": 1}
+    # the three frames (3 us apart) are one /can/frames record, written on the way out
+    assert s["topics"] == {"/can/frames": 1, "/can/ENVELOPE": 1, "/can/ESTIMATE_1": 1} and s["frames"] == 3 and s["complete"]
     assert s["metadata"]["hil"] == {"hil": "test"}
     assert s["attachments"]["hil.dbc"].decode() == wire.dbc_text()
     assert s["compression"] == {"zstd"}
 
 
-def test_frames_received_together_share_one_frames_message(tmp_path):
+def test_frames_within_a_record_span_share_one_frames_message(tmp_path):
     path = tmp_path / "r.mcap"
-    with mcap_io.Recorder(path, decoded="all") as rec:
+    with mcap_io.Recorder(path, decoded="all") as rec:  # frames 1-3 us apart: one 50 ms record
         rec.write_batch(_frames())
         rec.write_batch(_frames()[:1])
     s = mcap_io.read_summary(path)
-    assert s["topics"]["/can/frames"] == 2 and s["topics"]["/can/ENVELOPE"] == 2
+    assert s["topics"]["/can/frames"] == 1 and s["topics"]["/can/ENVELOPE"] == 2
     assert [f["t_ns"] for _, f in mcap_io.iter_raw_frames(path)] == [1_000, 2_000, 3_000, 1_000]
 
 
