@@ -51,6 +51,7 @@ class BusConfig:
     data_bitrate: int | None = None
     source: str = "default"  # where the interface came from: arguments, environment/config file, default
     internal_channel: str | None = None  # bus for the bench-internal CAN FD streams; None: this bus
+    reconnect: bool = False  # survive the interface going down: reopen with backoff (ReconnectingBus)
 
     def internal(self) -> "BusConfig | None":
         """The config of the bench-internal bus (same interface, other channel), or None."""
@@ -65,8 +66,11 @@ class BusConfig:
         return s + (" (CAN FD)" if self.fd else "")
 
     def as_dict(self) -> dict:
-        return {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd,
-                "data_bitrate": self.data_bitrate, "source": self.source, "internal_channel": self.internal_channel}
+        d = {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd,
+             "data_bitrate": self.data_bitrate, "source": self.source, "internal_channel": self.internal_channel}
+        if self.reconnect:
+            d["reconnect"] = True
+        return d
 
 
 @dataclass(slots=True)
@@ -95,6 +99,9 @@ def add_bus_arguments(parser, fd_default: bool = False) -> None:
     g.add_argument("--internal-channel", metavar="CH",
                    help="second channel of the same interface for the bench-internal CAN FD streams (TRUTH, ESTIMATE), "
                         "keeping them off the board's classic bus (default: the same bus)")
+    g.add_argument("--reconnect", action="store_true",
+                   help="survive the interface going down: reopen it with exponential backoff (0.05 s doubling to 2 s) "
+                        "instead of failing; the report says how often and for how long it was down")
 
 
 def config_from_args(args) -> BusConfig:
@@ -119,7 +126,7 @@ def config_from_args(args) -> BusConfig:
     channel = str(given.get("channel") or DEFAULT_CHANNELS.get(interface, "0"))
     bitrate = getattr(args, "bitrate", None) or _int_or_none(layered.get("bitrate"))
     return BusConfig(interface, channel, bitrate, bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None), source,
-                     getattr(args, "internal_channel", None))
+                     getattr(args, "internal_channel", None), bool(getattr(args, "reconnect", False)))
 
 
 def _int_or_none(v):
@@ -338,7 +345,14 @@ class BusPair:
 def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
              internal_ids=(), receive_internal: bool = False):
     """The bus of ``config``; with an internal channel, a :class:`BusPair` that sends the frames
-    with ids in ``internal_ids`` there (and reads it when ``receive_internal``)."""
+    with ids in ``internal_ids`` there (and reads it when ``receive_internal``); with
+    ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open must succeed)."""
+    if config.reconnect:
+        return ReconnectingBus(lambda: _open(config, receive_own_messages, filters, internal_ids, receive_internal))
+    return _open(config, receive_own_messages, filters, internal_ids, receive_internal)
+
+
+def _open(config: BusConfig, receive_own_messages: bool, filters, internal_ids, receive_internal: bool):
     internal = config.internal()
     main = Bus(config, receive_own_messages, filters)
     if internal is None:
@@ -447,6 +461,7 @@ class ReconnectingBus:
         self.down_s = 0.0  # total time spent down (closed outages)
         self._down_since: float | None = None
         self._next_try = 0.0
+        self._proven = True  # the bus carried a frame since it was (re)opened
 
     @property
     def up(self) -> bool:
@@ -462,7 +477,9 @@ class ReconnectingBus:
         self.outages += 1
         now = self._clock()
         self._down_since = now
-        self._delay = self.backoff_s
+        # back to the shortest delay only if the bus worked since it was reopened: an interface
+        # that opens but fails at once (link down) keeps backing off
+        self._delay = self.backoff_s if self._proven else min(2 * self._delay, self.backoff_max_s)
         self._next_try = now + self._delay
 
     def _try_reopen(self) -> bool:
@@ -480,7 +497,7 @@ class ReconnectingBus:
         self.reconnects += 1
         self.down_s += now - self._down_since
         self._down_since = None
-        self._delay = self.backoff_s
+        self._proven = False
         log.warning("bus back after %.3g s", self.down_s)
         return True
 
@@ -489,7 +506,9 @@ class ReconnectingBus:
             self.dropped_sends += 1
             return False
         try:
-            return self.bus.send(frame_id, data, fd)
+            ok = self.bus.send(frame_id, data, fd)
+            self._proven = self._proven or ok
+            return ok
         except _DOWN_ERRORS as e:
             self._went_down(e)
             self.dropped_sends += 1
@@ -504,10 +523,13 @@ class ReconnectingBus:
                 self._sleep(wait)
             return None
         try:
-            return self.bus.recv(timeout_s)
+            f = self.bus.recv(timeout_s)
         except _DOWN_ERRORS as e:
             self._went_down(e)
             return None
+        if f is not None:
+            self._proven = True
+        return f
 
     def drain(self, timeout_s: float, max_frames: int = 512) -> list:
         first = self.recv(timeout_s)
@@ -569,7 +591,8 @@ def rx_dropped(bus) -> int | None:
     """Frames the receive buffer of ``bus`` overflowed by, where the backend exposes it: the
     udp_multicast socket's kernel drop count. None where it is not exposed (python-can's SocketCAN
     backend does not read SO_RXQ_OVFL; the virtual bus has an unbounded queue)."""
-    inner = getattr(bus, "main", bus)
+    inner = bus.bus if isinstance(bus, ReconnectingBus) else bus
+    inner = getattr(inner, "main", inner)
     if getattr(inner, "config", None) is None or inner.config.interface != "udp_multicast":
         return None
     sock = _raw_socket(inner._bus)

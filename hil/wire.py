@@ -34,7 +34,8 @@ EST_FLAGS = {"VALID": 1, "GAP": 2, "OUT_OF_ORDER": 4, "ADC_CLIP": 8, "REINIT": 1
 #: OR of the frame's two samples. COAST is not here: it is EstStatus bit COAST.
 EST_FAULTS = {"LOS": 1, "DOS_OVERRANGE": 2, "DOS_MISMATCH": 4, "LOT": 8, "CLIP": 16, "OVERSPEED": 32,
               "FALSE_LOCK": 64, "REACQUIRED": 128}
-STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}
+STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}  # every node's STATUS
+STATUS_PAGE_FAULTS = 5  # STATUS_DEMOD only: fault detector counts
 CTL_FLAG_TRUTH = 1
 
 SAMPLES_PER_ENVELOPE = 2
@@ -255,12 +256,17 @@ def heartbeat_payload(node: str, state: str, faults: int, ctl_seq: int, counter:
                            "HbUptime": round(_sat(uptime_s, m.get_signal_by_name("HbUptime")), 3)})
 
 
+def status_pages(node: str) -> list[int]:
+    """The StPage values the DBC defines for ``node``'s STATUS message."""
+    return sorted({i for s in message(status_name(node)).signals for i in (s.multiplexer_ids or ())})
+
+
 def status_payloads(node: str, values: dict) -> list[bytes]:
     """One payload per STATUS page; ``values`` maps signal names to physical values (missing = 0);
     every value saturates at its signal's range."""
     m = message(status_name(node))
     out = []
-    for page in STATUS_PAGES.values():
+    for page in status_pages(node):
         sigs = [s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids]
         d = {"StPage": page}
         for s in sigs:
@@ -352,7 +358,6 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
     """The messages of a bench run and their rates (see protocols/README.md)."""
     db = database()
     env_fps = sample_rate_hz / SAMPLES_PER_ENVELOPE
-    n_pages = len(STATUS_PAGES)
     rows = []
 
     def add(name, fps, board, why):
@@ -366,14 +371,14 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
     add(CONTROL, control_per_s, True, "classic: the board receives it (eCAN has no FD); event-driven, budgeted at 1/s")
     add(ENVELOPE, env_fps, True, f"classic: board-facing; {SAMPLES_PER_ENVELOPE} samples per 8-byte frame")
     add(heartbeat_name("BOARD"), status_hz, True, "classic: sent by the board")
-    add(status_name("BOARD"), status_hz * n_pages, True, f"classic: sent by the board, {n_pages} pages")
+    add(status_name("BOARD"), status_hz * len(status_pages("BOARD")), True, f"classic: sent by the board, {len(status_pages('BOARD'))} pages")
     add(TRUTH, env_fps / truth_every, False, "CAN FD, bench-internal: 32-bit angle+speed x2 do not fit 8 bytes; " + _every(truth_every))
     for k in range(n_demodulators):
         add(estimate_name(k), env_fps / estimate_every, False,
             "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
     for node in ("SIM", "DEMOD", "LOGGER"):  # BENCH sends only CONTROL
         add(heartbeat_name(node), status_hz, False, "classic, bench node")
-        add(status_name(node), status_hz * n_pages, False, "classic, bench node")
+        add(status_name(node), status_hz * len(status_pages(node)), False, f"classic, bench node, {len(status_pages(node))} pages")
     return rows
 
 

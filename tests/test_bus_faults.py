@@ -114,3 +114,64 @@ def test_receive_buffer_overflow_is_counted_not_silent():
     assert done.returncode == 0, done.stderr
     drops = int(done.stdout.strip())
     assert 0 < drops < 2000  # the kernel kept a few datagrams, dropped the rest, and we read the count
+
+
+def test_an_interface_that_opens_but_fails_at_once_keeps_backing_off():
+    world = {"up": True, "opens": 0}
+    clk = Clock()
+    bus = ReconnectingBus(_opener(world), backoff_s=0.05, backoff_max_s=1.0, clock=clk, sleep=clk.sleep)
+    bus.drain(0.01, 1)
+    world["up"] = False
+
+    def opener_ok_but_dead():  # the link is down: open succeeds, every receive fails
+        world["opens"] += 1
+        return FakeBus(world)
+
+    bus._opener = opener_ok_but_dead
+    while clk.t < 10.0:
+        bus.drain(0.01, 4)
+    # delays 0.05, 0.1, 0.2, ... 1.0 s: ~14 reopen attempts in 10 s, not one every 50 ms (200)
+    assert 8 <= world["opens"] <= 16 and bus.outages in (world["opens"], world["opens"] + 1)  # each reopen failed again
+
+
+def test_reconnect_is_a_bus_option():
+    import argparse
+
+    from hil import can_bus
+    p = argparse.ArgumentParser()
+    can_bus.add_bus_arguments(p)
+    cfg = can_bus.config_from_args(p.parse_args(["-i", "virtual", "-c", "hil-test-reconnect", "--reconnect"]))
+    assert cfg.reconnect and cfg.as_dict()["reconnect"] is True
+    with can_bus.open_bus(cfg) as bus:
+        assert isinstance(bus, ReconnectingBus) and bus.up
+        assert bus.send(0x100, bytes(8)) is True
+    assert not can_bus.config_from_args(p.parse_args(["-i", "virtual"])).reconnect
+
+
+_NODE = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from hil import can_bus, scenario
+from hil.live.demodulator import DemodulatorNode
+from hil.live.runner import run_node
+cfg = can_bus.BusConfig("udp_multicast", "239.74.163.9", reconnect=True)
+scn = scenario.load("bench-default", ["scenario.duration_s=0.2", "metrics.start_s=0.1"])
+with can_bus.open_bus(cfg) as bus:
+    r = run_node(DemodulatorNode(scn, warm_up=False), bus, stop_after_s=0.2)
+print(json.dumps({"rx_dropped": r.get("rx_dropped"), "bus_outages": r.get("bus_outages")}))
+"""
+
+
+@pytest.mark.netns
+def test_a_node_report_carries_receive_drops_and_outages():
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(why)
+    import json
+    from pathlib import Path
+    root = str(Path(__file__).resolve().parent.parent)
+    done = subprocess.run(netns_command([sys.executable, "-c", _NODE, root]), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    r = json.loads(done.stdout.strip().splitlines()[-1])
+    assert r["rx_dropped"] == 0  # counted (a number, not None) and nothing overflowed in a quiet run
+    assert r["bus_outages"]["up"] and r["bus_outages"]["outages"] == 0

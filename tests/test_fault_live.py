@@ -116,3 +116,18 @@ def test_est_faults_maps_every_detector_flag_but_coast():
     assert wire.est_faults([faults.FLAGS["COAST"]]) == 0
     per_frame = wire.est_faults_per_frame(np.array([faults.FLAGS["LOS"], faults.FLAGS["LOT"], 0, 0]))
     assert per_frame.tolist() == [wire.EST_FAULTS["LOS"] | wire.EST_FAULTS["LOT"], 0]
+
+
+def test_status_page_faults_counts_what_the_detector_flagged():
+    scn = _scn()
+    s = offline.simulate(scn)
+    cs, cc = s.code_s.copy(), s.code_c.copy()
+    cs[1000:1200] = cc[1000:1200] = 2048
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, _frames(cs, cc, range(0, 2000, 2)))
+    pages = [wire.decode(i, d)[1] for i, d, _ in dem.final_status(T0 + MS) if i == wire.frame_id("STATUS_DEMOD")]
+    v = next(p for p in pages if p["StPage"] == wire.STATUS_PAGE_FAULTS)
+    n = len(scn.demodulators)
+    assert v["StFaultFlags"] == faults.FLAGS["LOS"] | faults.FLAGS["REACQUIRED"]
+    assert v["StFaultSamples"] == n * 201  # 200 LOS samples + the re-acquiring one, per demodulator
+    assert v["StFaultOnsets"] == n * 2  # LOS rises once, REACQUIRED once

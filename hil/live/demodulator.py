@@ -127,6 +127,8 @@ class DemodulatorNode(Node):
         self.fault_samples = {n: dict.fromkeys(core_faults.FLAGS, 0) for n in self.slots}
         self.fault_onsets = {n: dict.fromkeys(core_faults.FLAGS, 0) for n in self.slots}
         self._last_flags = dict.fromkeys(self.slots, 0)
+        self.fault_samples_any = 0  # samples with any detector flag, summed over the demodulators
+        self.fault_flags_seen = 0  # OR of every flag seen
 
     def on_control(self, command: str, v: dict, now_ns: int) -> None:
         if command in ("START", "RESET"):  # a new run: sample indices start again at 0
@@ -248,6 +250,8 @@ class DemodulatorNode(Node):
             self.fault_samples[name][flag] += int(np.count_nonzero(f & bit))
             self.fault_onsets[name][flag] += int(np.count_nonzero(rising & bit))
         self._last_flags[name] = int(f[-1])
+        self.fault_samples_any += int(np.count_nonzero(f))
+        self.fault_flags_seen |= int(np.bitwise_or.reduce(f))
 
     def _process_run(self, batch: list, out: list) -> None:
         if not batch:
@@ -290,7 +294,9 @@ class DemodulatorNode(Node):
                 "StFramesReceived": self.received, "StUnknownFrames": self.unknown_frames,
                 "StFramesLost": max(self.lost, 0), "StFramesDuplicated": self.duplicated,
                 "StFramesOutOfOrder": self.out_of_order,
-                "StLatencyP50": p50, "StLatencyP99": p99, "StLatencyP999": p999}
+                "StLatencyP50": p50, "StLatencyP99": p99, "StLatencyP999": p999,
+                "StFaultSamples": self.fault_samples_any, "StFaultFlags": self.fault_flags_seen,
+                "StFaultOnsets": sum(sum(d.values()) for d in self.fault_onsets.values())}
 
     def report(self) -> dict:
         return {"node": self.node, "state": self.state, "slots": self.slots, "frames_received": self.received,

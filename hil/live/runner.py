@@ -4,12 +4,16 @@ nodes in one process on a shared python-can virtual bus (tests, and where there 
 The loop: wait for frames until the node's next deadline, hand them to ``update(now_ns, frames)``
 with the monotonic clock, send what it returns, then ``after_send(monotonic_ns, wall_ns)``.
 Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
+A node's report also says how many frames its receive buffer dropped (``rx_dropped``, udp_multicast:
+the kernel's count) and, with ``--reconnect``, how often and how long the bus was down.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+
+from hil import can_bus
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +80,19 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
     r = node.report()
     r.update({"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else 0.0, "interrupted": interrupted,
               "send_errors": bus.send_errors})
+    _bus_faults(r, bus)
     return r
+
+
+def _bus_faults(report: dict, bus) -> None:
+    """Receive-buffer overflow (where the backend exposes it) and outages survived, in the report."""
+    dropped = can_bus.rx_dropped(bus)
+    if dropped is not None:
+        report["rx_dropped"] = dropped
+        if dropped:
+            log.warning("receive buffer overflowed: %d frames dropped by the kernel", dropped)
+    if isinstance(bus, can_bus.ReconnectingBus):
+        report["bus_outages"] = bus.status()
 
 
 def run_together(pairs, stop_after_s: float | None = None, until=None) -> list[dict]:
