@@ -131,3 +131,27 @@ def test_status_page_faults_counts_what_the_detector_flagged():
     assert v["StFaultFlags"] == faults.FLAGS["LOS"] | faults.FLAGS["REACQUIRED"]
     assert v["StFaultSamples"] == n * 201  # 200 LOS samples + the re-acquiring one, per demodulator
     assert v["StFaultOnsets"] == n * 2  # LOS rises once, REACQUIRED once
+
+
+def test_live_with_lost_frames_equals_the_offline_path_that_coasts_the_same_gaps():
+    from hil import coasting
+
+    scn = _scn()
+    s = offline.simulate(scn)
+    rng = np.random.default_rng(11)
+    counters = [k for k in range(0, scn.n_samples, 2) if rng.random() > 0.05]  # 5 % of frames lost, some in runs
+    counters = [k for k in counters if not 1500 <= k < 1700]  # and one gap longer than coast_max_samples
+    dem = DemodulatorNode(scn, warm_up=False)
+    frames = _frames(s.code_s, s.code_c, counters)
+    for i in range(0, len(frames), 23):
+        dem.update(T0 + i * MS, frames[i:i + 23])
+    got = dem.store.arrays()
+    idx = got["sample_index"]
+    import dataclasses
+    rec = dataclasses.replace(s, sample_index=s.sample_index[idx], y_s=s.y_s[idx], y_c=s.y_c[idx])
+    ref = coasting.demodulate_all(scn, rec)
+    assert dem.report()["held_samples"] > 0 and dem.report()["coasted_samples"] > 0
+    for n in scn.demodulators:
+        assert np.array_equal(got[f"theta_rad.{n}"], ref[n].theta_rad), n
+        assert np.array_equal(got[f"omega_rad_s.{n}"], ref[n].omega_rad_s), n
+        assert np.array_equal(got[f"flags.{n}"], ref[n].flags), n

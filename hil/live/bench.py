@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import can_bus, mcap_io, offline, scenario, wire
+from hil import can_bus, coasting, mcap_io, offline, scenario, wire
 from hil.core.resolver import Samples
 from hil.errors import HilError, UsageError
 
@@ -150,7 +150,7 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
 
 def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool) -> dict:
     samples, live = received_samples(scn, dump)
-    same = offline.demodulate_all(scn, samples)  # the offline path on exactly the received samples
+    same = coasting.demodulate_all(scn, samples)  # the offline path on exactly the received samples (coasting gaps)
     identical = {n: bool(np.array_equal(live["estimates"][n].theta_rad, same[n].theta_rad)
                          and np.array_equal(live["estimates"][n].omega_rad_s, same[n].omega_rad_s)) for n in scn.demodulators}
     full = offline.run(scn)
@@ -159,7 +159,7 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
         "samples_scenario": scn.n_samples,
         "codes_match_scenario": live["codes_match_scenario"],
         "bit_identical": identical,
-        "bit_identical_basis": "in-process float64 estimates of the live demodulator vs hil.offline on the received samples",
+        "bit_identical_basis": "in-process float64 estimates of the live demodulator vs the offline demodulators on the received samples, coasting the same gaps (hil.coasting)",
         "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()},
         "offline_metrics": full.metrics_dict(),
     }
