@@ -69,8 +69,9 @@ def pack(t_ns, ids, flags, payloads: list[bytes]) -> bytes:
                      np.asarray(flags, dtype=np.uint8).tobytes(), lengths.tobytes(), b"".join(payloads)])
 
 
-def unpack(buf: bytes) -> Frames:
-    """Columns of one batch; raises :class:`BatchError` on anything malformed."""
+def unpack_columns(buf: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t_ns, id, flags, length, concatenated payload bytes) of one batch, as views of ``buf``;
+    raises :class:`BatchError` on anything malformed."""
     if len(buf) < HEADER or buf[:4] != MAGIC:
         raise BatchError("not a hil.frames.v1 batch (bad magic)")
     if buf[4] != VERSION:
@@ -80,28 +81,41 @@ def unpack(buf: bytes) -> Frames:
     if len(buf) < fixed:
         raise BatchError(f"batch of {n} frames truncated at {len(buf)} bytes")
     o = HEADER
-    t = np.frombuffer(buf, "<i8", n, o).astype(np.int64)
+    t = np.frombuffer(buf, "<i8", n, o)
     o += 8 * n
-    ids = np.frombuffer(buf, "<u4", n, o).astype(np.uint32)
+    ids = np.frombuffer(buf, "<u4", n, o)
     o += 4 * n
-    flags = np.frombuffer(buf, np.uint8, n, o).copy()
+    flags = np.frombuffer(buf, np.uint8, n, o)
     o += n
-    length = np.frombuffer(buf, np.uint8, n, o).copy()
+    length = np.frombuffer(buf, np.uint8, n, o)
     o += n
     total = int(length.sum(dtype=np.int64))
     if len(buf) != o + total or (length > 64).any():
         raise BatchError(f"batch of {n} frames: payload bytes {len(buf) - o} do not match the lengths ({total})")
-    flat = np.frombuffer(buf, np.uint8, total, o)
+    return t, ids, flags, length, np.frombuffer(buf, np.uint8, total, o)
+
+
+def from_columns(parts: list) -> Frames:
+    """One :class:`Frames` from many batches' columns (one masked assignment for all payloads)."""
+    if not parts:
+        return Frames.concat([])
+    t = np.concatenate([p[0] for p in parts]).astype(np.int64)
+    ids = np.concatenate([p[1] for p in parts]).astype(np.uint32)
+    flags = np.concatenate([p[2] for p in parts])
+    length = np.concatenate([p[3] for p in parts])
+    flat = np.concatenate([p[4] for p in parts])
+    n = t.size
     width = int(length.max()) if n else 0
     data = np.zeros((n, max(width, 1)), dtype=np.uint8)
     if n:
-        starts = np.concatenate([[0], np.cumsum(length[:-1], dtype=np.int64)])
-        for w in np.unique(length):  # frames of one length at a time: a gather per length
-            if w == 0:
-                continue
-            rows = np.flatnonzero(length == w)
-            data[rows, :w] = flat[starts[rows, None] + np.arange(w)]
+        # row-major order of the used cells is the order of the concatenated payloads
+        data[np.arange(data.shape[1])[None, :] < length[:, None]] = flat
     return Frames(t, ids, flags, length, data)
+
+
+def unpack(buf: bytes) -> Frames:
+    """Columns of one batch; raises :class:`BatchError` on anything malformed."""
+    return from_columns([unpack_columns(buf)])
 
 
 def pack_arrays(t_ns: np.ndarray, ids: np.ndarray, flags: np.ndarray, length: np.ndarray, data: np.ndarray) -> bytes:

@@ -256,7 +256,7 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
                         continue
                     if ch.message_encoding == FRAMES_ENCODING:
                         try:
-                            parts.append(framebatch.unpack(rec.data))
+                            parts.append(framebatch.unpack_columns(rec.data))
                         except framebatch.BatchError as e:
                             out.warnings.append(f"{topic} message at {rec.log_time} ns skipped: {e}")
                     elif ch.topic == "/can/raw" and ch.message_encoding == "json":
@@ -270,10 +270,10 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
         except Exception as e:  # noqa: BLE001 - any damage (truncation, bad record, bad chunk) ends the read
             out.warnings.append(f"{p.name}: read stopped at damaged or truncated data ({type(e).__name__}: {e}); what came before is kept")
     if legacy:
-        t, i, fl, pl = (sum((x[k] for x in legacy), []) for k in range(4))
-        parts.append(framebatch.unpack(framebatch.pack(t, i, fl, pl)))
+        t, i, fl, pl = ([v for x in legacy for v in x[k]] for k in range(4))
+        parts.append(framebatch.unpack_columns(framebatch.pack(t, i, fl, pl)))
         out.legacy_json_frames = len(t)
-    out.frames = framebatch.Frames.concat(parts)
+    out.frames = framebatch.from_columns(parts)
     if not out.complete:
         out.warnings.append(f"{p.name}: no summary (the logger did not finish the file): read as a truncated recording")
     return out
