@@ -336,6 +336,8 @@ class BusInjector:
     def _corrupt(self, e: Event, j: int, item: tuple) -> tuple:
         fid, data, fd = item
         b = bytearray(data)
+        if not b:  # truncated to nothing by an earlier wrong_dlc: no bit to flip
+            return item
         for s in range(e.params["bits"]):
             bit = int(_hash(self.faults.seed, e.index, j, 100 + s) % np.uint64(8 * len(b)))
             b[bit // 8] ^= 1 << (bit % 8)

@@ -118,3 +118,20 @@ def test_no_faults_section_changes_nothing():
     assert sim.injector is None
     s = offline.simulate(scn)
     assert [wire.envelope_codes(d)[1][0] for d in env] == s.code_s[0::2].tolist()
+
+
+def test_every_fault_kind_and_parameter_is_documented():
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "faults.md").read_text()
+    for kind, params in faultinject.PARAMS.items():
+        row = next((line for line in doc.splitlines() if line.startswith(f"| {kind} |")), None)
+        assert row is not None, kind
+        for p in params:
+            assert p in row, (kind, p)
+
+
+def test_corrupting_a_frame_truncated_to_nothing_is_harmless():
+    scn = _scn({"seed": 1, "events": [{"kind": "wrong_dlc", "start_s": 0.1, "duration_s": 0.01, "dlc": 0},
+                                      {"kind": "corrupt", "start_s": 0.1, "duration_s": 0.01}]})
+    sim, dem, env = _run(scn)
+    assert sim.injector.counts.truncated == 50 and dem.unknown_frames == 50
