@@ -25,11 +25,21 @@ def _layout(name: str):
     return out
 
 
+ROWS_PER_PASS = 1 << 16  # rows decoded per pass: the temporaries stay in the CPU caches
+
+
 def raw_columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
     """Raw integer values (int64) of every signal of ``name`` from an (N, L) uint8 payload array."""
     p = np.asarray(payloads, dtype=np.uint8)
     if p.ndim != 2:
         raise ValueError("payloads must be an (N, L) array")
+    if p.shape[0] > ROWS_PER_PASS:
+        parts = [_raw_columns(name, p[i:i + ROWS_PER_PASS]) for i in range(0, p.shape[0], ROWS_PER_PASS)]
+        return {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    return _raw_columns(name, p)
+
+
+def _raw_columns(name: str, p: np.ndarray) -> dict[str, np.ndarray]:
     out = {}
     for sig, start, length, signed, _scale, _offset in _layout(name):
         b0, b1 = start // 8, (start + length - 1) // 8
@@ -50,6 +60,13 @@ def columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
     """Physical values (raw * scale + offset, float64) of every signal, as cantools computes them."""
     layout = {sig: (scale, offset) for sig, _s, _l, _sg, scale, offset in _layout(name)}
     return {sig: v * layout[sig][0] + layout[sig][1] for sig, v in raw_columns(name, payloads).items()}
+
+
+def raw_and_physical(name: str, payloads: np.ndarray) -> tuple[dict, dict]:
+    """Both :func:`raw_columns` and :func:`columns` from one decoding pass."""
+    layout = {sig: (scale, offset) for sig, _s, _l, _sg, scale, offset in _layout(name)}
+    raw = raw_columns(name, payloads)
+    return raw, {sig: v * layout[sig][0] + layout[sig][1] for sig, v in raw.items()}
 
 
 def pack_raw(name: str, raw: dict[str, np.ndarray]) -> np.ndarray:

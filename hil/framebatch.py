@@ -108,8 +108,15 @@ def from_columns(parts: list) -> Frames:
     width = int(length.max()) if n else 0
     data = np.zeros((n, max(width, 1)), dtype=np.uint8)
     if n:
-        # row-major order of the used cells is the order of the concatenated payloads
-        data[np.arange(data.shape[1])[None, :] < length[:, None]] = flat
+        # row-major order of the used cells is the order of the concatenated payloads; in passes
+        # of 64 k rows, so the mask stays in the CPU caches
+        cols = np.arange(data.shape[1])[None, :]
+        o = 0
+        for i in range(0, n, 1 << 16):
+            ln = length[i:i + (1 << 16)]
+            m = int(ln.sum(dtype=np.int64))
+            data[i:i + ln.size][cols < ln[:, None]] = flat[o:o + m]
+            o += m
     return Frames(t, ids, flags, length, data)
 
 

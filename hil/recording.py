@@ -150,8 +150,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
     tr_mask, tr_payload = _messages(frames, wire.TRUTH)
     truth_rec = None
     if tr_mask.any():
-        tr = columns.raw_columns(wire.TRUTH, tr_payload)
-        phys = columns.columns(wire.TRUTH, tr_payload)
+        tr, phys = columns.raw_and_physical(wire.TRUTH, tr_payload)
         tk = tr["TruthCounter"].astype(np.int64)
         tk_full = unwrap_counter(tk, 32)
         truth_rec = (np.concatenate([tk_full, tk_full + 1]), np.concatenate([phys["TruthTheta0"], phys["TruthTheta1"]]),
@@ -195,8 +194,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
         m, pl = _messages(frames, wire.estimate_name(k))
         if not m.any():
             continue
-        r = columns.raw_columns(wire.estimate_name(k), pl)
-        ph = columns.columns(wire.estimate_name(k), pl)
+        r, ph = columns.raw_and_physical(wire.estimate_name(k), pl)
         ek = unwrap_counter(r["EstCounter"], 16, int(k0[0]) if k0.size else None)
         si = np.stack([ek, ek + 1], axis=1).ravel()
         estimates[name] = Stream(si, np.stack([ph["EstPosition0"], ph["EstPosition1"]], axis=1).ravel(),
