@@ -229,7 +229,9 @@ def test_logger_killed_with_sigkill_loses_at_most_one_second(tmp_path):
 SIM=$!
 {sys.executable} -m hil log -i udp_multicast -o {out} >/dev/null 2>&1 &
 LOG=$!
-sleep 4
+# wait (up to 60 s: start-up is slow on a loaded machine) until frames are reaching the file
+i=0; while [ "$(stat -c %s {out} 2>/dev/null || echo 0)" -lt 300000 ] && [ $i -lt 300 ]; do sleep 0.2; i=$((i+1)); done
+sleep 1.3
 date +%s%N > {tmp_path}/kill_ns
 kill -9 $LOG
 kill -TERM $SIM; wait $SIM
