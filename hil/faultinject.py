@@ -17,8 +17,9 @@ Bus-level faults change the simulator's outgoing ENVELOPE frames (:class:`BusInj
 frame from its sample index and the seed, so a run is reproducible. Delays and reordering hold
 frames back, so the injector has a queue; it is flushed at the end of the run.
 
-A frame's time is its first sample's time, 2 j / sample rate for frame j. An event is active for
-sample times in [start_s, start_s + duration_s).
+An event is active for the sample indices [round(start_s fs), round((start_s + duration_s) fs)),
+fs the sample rate (whole samples: no floating-point edge effects); a frame j is in it when its
+first sample, 2 j, is.
 """
 
 from __future__ import annotations
@@ -74,8 +75,13 @@ class Event:
     params: dict = field(default_factory=dict)
     index: int = 0  # position in the list (part of the random key)
 
-    def active(self, t_s: np.ndarray) -> np.ndarray:
-        return (t_s >= self.start_s) & (t_s < self.start_s + self.duration_s)
+    def window(self, sample_rate_hz: float) -> tuple[int, int]:
+        """[first, last + 1) sample index of the event (rounded to samples: no float edge effects)."""
+        return int(round(self.start_s * sample_rate_hz)), int(round((self.start_s + self.duration_s) * sample_rate_hz))
+
+    def active(self, sample_index: np.ndarray, sample_rate_hz: float) -> np.ndarray:
+        a, b = self.window(sample_rate_hz)
+        return (sample_index >= a) & (sample_index < b)
 
     def as_dict(self) -> dict:
         return {"kind": self.kind, "start_s": self.start_s, "duration_s": self.duration_s, **self.params}
@@ -203,7 +209,7 @@ def apply_signal(faults: Faults, samples: Samples, sample_rate_hz: float, adc) -
     t = samples.sample_index / sample_rate_hz
     ys, yc = samples.y_s.astype(np.float64).copy(), samples.y_c.astype(np.float64).copy()
     for e in events:
-        m = e.active(t)
+        m = e.active(samples.sample_index, sample_rate_hz)
         if not m.any():
             continue
         p = e.params
@@ -217,7 +223,7 @@ def apply_signal(faults: Faults, samples: Samples, sample_rate_hz: float, adc) -
             ys[m] += p["offset_s_v"]
             yc[m] += p["offset_c_v"]
         elif e.kind == "phase_drift":
-            phi = np.clip(p["rate_rad_s"] * (t[m] - e.start_s), -p["max_rad"], p["max_rad"])
+            phi = np.clip(p["rate_rad_s"] * (t[m] - e.window(sample_rate_hz)[0] / sample_rate_hz), -p["max_rad"], p["max_rad"])
             yc[m] = yc[m] * np.cos(phi) - ys[m] * np.sin(phi)  # A cos(theta + phi)
         elif e.kind == "noise_burst":
             idx = samples.sample_index[m]
@@ -282,6 +288,10 @@ class BusInjector:
     def _t(self, j: int) -> float:
         return wire.SAMPLES_PER_ENVELOPE * j / self.rate
 
+    def _active(self, e: Event, j: int) -> bool:
+        a, b = e.window(self.rate)
+        return a <= wire.SAMPLES_PER_ENVELOPE * j < b
+
     def _u(self, e: Event, j: int, stream: int = 0) -> float:
         return float(uniform(self.faults.seed, e.index, j, stream))
 
@@ -298,7 +308,7 @@ class BusInjector:
             send = [item]
             extra = []
             for e in self.events:
-                if not (e.start_s <= t < e.start_s + e.duration_s) or not send:
+                if not self._active(e, j) or not send:
                     continue
                 p = e.params
                 k = e.kind
@@ -351,3 +361,49 @@ class BusInjector:
     @property
     def holding(self) -> bool:
         return bool(self._delayed or self._reorder)
+
+
+# --- what was detected, per injected event (for the bench's report) ------------------------------
+
+DETECTION_HORIZON_S = 0.1  # flags up to this long after an event's end are credited to it
+
+
+#: the demodulator's counters that show each bus fault (whole run: counters are not per window)
+COUNTED_BY = {"drop": ("frames_lost",), "duplicate": ("frames_duplicated",), "reorder": ("frames_out_of_order",),
+              "delay": ("frames_out_of_order",), "corrupt": ("frames_lost", "frames_duplicated", "frames_out_of_order"),
+              "wrong_dlc": ("unknown_frames", "frames_lost"), "unknown_id": ("unknown_frames",), "flood": ("unknown_frames",)}
+
+
+def detections(scn, dump: dict, demod_report: dict | None = None) -> list[dict]:
+    """Each injected event beside what the live demodulator made of it, from the demodulator's
+    dump (``sample_index``, ``flags.NAME``): the detector flags seen from the event's start to
+    DETECTION_HORIZON_S after its end, the first of them (latency in samples and ms from the
+    start), the first gap in the received sample indices (bus faults show as missing samples), and
+    for bus faults the demodulator's counters that count them (from ``demod_report``, whole run).
+    Overlapping events share what is seen in their windows."""
+    from hil.core import faults as core_faults
+
+    fs = scn.sample_rate_hz
+    idx = np.asarray(dump["sample_index"], dtype=np.int64)
+    gap_at = np.flatnonzero(np.diff(idx) != 1) + 1 if idx.size else np.empty(0, np.int64)
+    out = []
+    for e in of(scn).events:
+        i0, i1 = e.window(fs)
+        i_end = i1 + int(round(DETECTION_HORIZON_S * fs))
+        win = (idx >= i0) & (idx < i_end)
+        seen, first, first_names = set(), None, []
+        for n in scn.demodulators:
+            f = np.asarray(dump.get(f"flags.{n}", np.zeros(idx.size)), dtype=np.int64)
+            hit = np.flatnonzero(win & (f != 0))
+            for v in np.unique(f[win]):
+                seen.update(core_faults.names(int(v)))
+            if hit.size and (first is None or idx[hit[0]] - i0 < first):
+                first, first_names = int(idx[hit[0]] - i0), core_faults.names(int(f[hit[0]]))
+        gaps = [int(idx[g] - i0) for g in gap_at if i0 <= idx[g] < i_end]
+        lat = min([x for x in (first, gaps[0] if gaps else None) if x is not None], default=None)
+        counted = {k: demod_report[k] for k in COUNTED_BY.get(e.kind, ()) if demod_report and demod_report.get(k)}
+        out.append({**e.as_dict(), "detected": bool(seen or gaps or counted), "flags": sorted(seen), "counted_by": counted,
+                    "first_flags": first_names,
+                    "first_flag_samples": first, "first_gap_samples": gaps[0] if gaps else None,
+                    "latency_samples": lat, "latency_ms": None if lat is None else lat / fs * 1e3})
+    return out

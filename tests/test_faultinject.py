@@ -135,3 +135,16 @@ def test_corrupting_a_frame_truncated_to_nothing_is_harmless():
                                       {"kind": "corrupt", "start_s": 0.1, "duration_s": 0.01}]})
     sim, dem, env = _run(scn)
     assert sim.injector.counts.truncated == 50 and dem.unknown_frames == 50
+
+
+def test_each_injected_event_is_listed_beside_what_was_detected_and_when():
+    scn = _scn({"seed": 2, "events": [{"kind": "signal_loss", "start_s": 0.1, "duration_s": 0.02},
+                                      {"kind": "drop", "start_s": 0.2, "duration_s": 0.005},
+                                      {"kind": "flood", "start_s": 0.3, "duration_s": 0.01, "per_frame": 3}]})
+    _, dem, _ = _run(scn)
+    los, drop, flood = faultinject.detections(scn, dem.store.arrays(), dem.report())
+    assert los["detected"] and los["first_flags"] == ["LOS"] and los["latency_samples"] == 0
+    assert "REACQUIRED" in los["flags"]
+    # 25 frames (50 samples) dropped: seen at the first sample after the gap
+    assert drop["first_gap_samples"] == 50 and drop["counted_by"] == {"frames_lost": 25}
+    assert flood["detected"] and flood["counted_by"] == {"unknown_frames": 150} and flood["latency_samples"] is None

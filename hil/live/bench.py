@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import can_bus, coasting, mcap_io, offline, scenario, wire
+from hil import can_bus, coasting, faultinject, mcap_io, offline, scenario, wire
 from hil.core.resolver import Samples
 from hil.errors import HilError, UsageError
 
@@ -103,7 +103,7 @@ def received_samples(scn, dump: dict) -> tuple[Samples, dict]:
     """The samples the demodulator received, rebuilt from the scenario (truth and volts), checked
     against the ADC codes that came over the wire; and the live estimates."""
     idx = np.asarray(dump["sample_index"], dtype=np.int64)
-    full = offline.simulate(scn, 0, int(idx.max()) + 1 if idx.size else 0)
+    full = faultinject.simulate(scn, 0, int(idx.max()) + 1 if idx.size else 0)  # with the [faults] signal faults
     sel = idx
     s = Samples(full.sample_index[sel], full.t_s[sel], full.theta_rad[sel], full.omega_rad_s[sel], full.y_s[sel], full.y_c[sel],
                 full.code_s[sel], full.code_c[sel])
@@ -148,12 +148,12 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
             "identical": all(m == 0 for m in mismatches.values()) and unmatched == 0}
 
 
-def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool) -> dict:
+def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool, demod_report: dict | None = None) -> dict:
     samples, live = received_samples(scn, dump)
     same = coasting.demodulate_all(scn, samples)  # the offline path on exactly the received samples (coasting gaps)
     identical = {n: bool(np.array_equal(live["estimates"][n].theta_rad, same[n].theta_rad)
                          and np.array_equal(live["estimates"][n].omega_rad_s, same[n].omega_rad_s)) for n in scn.demodulators}
-    full = offline.run(scn)
+    full = faultinject.run_offline(scn)  # offline.run, on the samples with the [faults] signal faults
     out = {
         "samples_received": int(samples.sample_index.size),
         "samples_scenario": scn.n_samples,
@@ -166,6 +166,8 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
     out["metrics_equal"] = out["live_metrics"] == out["offline_metrics"]
     if verify_wire and recording is not None and recording.exists():
         out["wire"] = wire_check(recording, slots, same, samples.sample_index)
+    if faultinject.of(scn).events:
+        out["faults"] = faultinject.detections(scn, dump, demod_report)
     return out
 
 
@@ -408,7 +410,7 @@ def run(opts: BenchOptions) -> dict:
     else:
         res = run_processes(opts, scn, overrides, rec_path)
     slots = list(scn.demodulators)
-    cmp_ = compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire)
+    cmp_ = compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, res["reports"].get("demod"))
     rep = res["reports"]
     d = rep["demod"]
     out = {
