@@ -85,6 +85,28 @@ def _plot_series(ax, t, y, label):
         ax.plot(tt, lo, lw=0.6, color=line.get_color())
 
 
+def _time_figure(plt, path: Path, top: dict, bottom: dict, ylabels: tuple, title: str, zoom_from_s: float | None) -> Path:
+    """Two stacked time series panels of {label: (t_s, y)}; with ``zoom_from_s`` the y range is
+    fitted to the values from that time on (the start-up transient would dwarf the noise)."""
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    for ax, panel, ylabel in zip(axes, (top, bottom), ylabels):
+        for label, (t, y) in panel.items():
+            _plot_series(ax, t, y, label)
+        if zoom_from_s is not None:
+            tail = [np.abs(y[t >= zoom_from_s]) for t, y in panel.values()]
+            lim = 1.2 * max((float(x.max()) for x in tail if x.size), default=1.0)
+            ax.set_ylim(-lim, lim)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+    axes[1].set_xlabel("sample time (s)")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def figures(run: Run, out: Path, window: metrics_mod.Window) -> dict:
     """Write errors.png, estimates.png and histograms.png; return their paths."""
     import matplotlib
@@ -99,49 +121,19 @@ def figures(run: Run, out: Path, window: metrics_mod.Window) -> dict:
         k, th, om, th_hat, om_hat = aligned(run, stream)
         pe, ve = metrics_mod.errors(th, om, th_hat, om_hat)
         series[name] = (k / run.sample_rate_hz, pe, ve, th, om, th_hat, om_hat)
-    # errors over time (paper Figures 9 and 10)
-    fig, (ap, av) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    for name, (t, pe, ve, *_rest) in series.items():
-        _plot_series(ap, t, pe, name)
-        _plot_series(av, t, ve, name)
-    steady = [np.abs(s[1][s[0] >= window.start_s]) for s in series.values()]
-    lim = 1.2 * max((float(x.max()) for x in steady if x.size), default=1.0)
-    ap.set_ylim(-lim, lim)
-    steady_v = [np.abs(s[2][s[0] >= window.start_s]) for s in series.values()]
-    lim_v = 1.2 * max((float(x.max()) for x in steady_v if x.size), default=1.0)
-    av.set_ylim(-lim_v, lim_v)
-    ap.set_ylabel("position error (rad)")
-    av.set_ylabel("velocity error (rad/s)")
-    av.set_xlabel("sample time (s)")
-    for ax in (ap, av):
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right")
-    ap.set_title("Estimation errors (truth - estimate), as the paper's Figures 9 and 10")
-    fig.tight_layout()
-    paths["errors"] = out / "errors.png"
-    fig.savefig(paths["errors"], dpi=100)
-    plt.close(fig)
-    # estimates (paper Figure 12)
-    fig, (ap, av) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    # errors over time (paper Figures 9 and 10), zoomed on the steady state
+    pos = {n: (v[0], v[1]) for n, v in series.items()}
+    vel = {n: (v[0], v[2]) for n, v in series.items()}
+    paths["errors"] = _time_figure(plt, out / "errors.png", pos, vel, ("position error (rad)", "velocity error (rad/s)"),
+                                   "Estimation errors (truth - estimate), as the paper's Figures 9 and 10", window.start_s)
+    # estimates (paper Figure 12), with the truth
     first = next(iter(series.values()), None)
-    if first is not None:
-        t, _, _, th, om, _, _ = first
-        _plot_series(ap, t, metrics_mod.wrap_pi(th), "truth")
-        _plot_series(av, t, om, "truth")
-    for name, (t, _, _, _, _, th_hat, om_hat) in series.items():
-        _plot_series(ap, t, th_hat, name)
-        _plot_series(av, t, om_hat, name)
-    ap.set_ylabel("position (rad)")
-    av.set_ylabel("velocity (rad/s)")
-    av.set_xlabel("sample time (s)")
-    for ax in (ap, av):
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right")
-    ap.set_title("Estimated rotor position and velocity, as the paper's Figure 12")
-    fig.tight_layout()
-    paths["estimates"] = out / "estimates.png"
-    fig.savefig(paths["estimates"], dpi=100)
-    plt.close(fig)
+    pos = {"truth": (first[0], metrics_mod.wrap_pi(first[3]))} if first is not None else {}
+    vel = {"truth": (first[0], first[4])} if first is not None else {}
+    pos |= {n: (v[0], v[5]) for n, v in series.items()}
+    vel |= {n: (v[0], v[6]) for n, v in series.items()}
+    paths["estimates"] = _time_figure(plt, out / "estimates.png", pos, vel, ("position (rad)", "velocity (rad/s)"),
+                                      "Estimated rotor position and velocity, as the paper's Figure 12", None)
     # error histograms over the steady-state window
     fig, (hp, hv) = plt.subplots(1, 2, figsize=(11, 4.2))
     for name, (t, pe, ve, *_rest) in series.items():
