@@ -128,6 +128,18 @@ def test_coasting_through_a_short_gap_predicts_the_missing_samples(config):
     assert np.max(np.abs(pe)) < 1e-3 and not np.any(after.flags & FLAGS["REACQUIRED"])
 
 
+def test_atan_coasting_keeps_the_velocity_smooth_after_the_gap():
+    s = signal(seconds=0.5)
+    d = build_demodulator(AtanConfig(), FS)
+    before = d.process(s.y_s[:3000], s.y_c[:3000])
+    d.coast(50)  # samples 3000..3049 missing
+    after = d.process(s.y_s[3050:], s.y_c[3050:])
+    # the first difference after the gap spans one sample, as it should: no spike (without moving
+    # the unwrap state on it would span 51 samples and read 51 times the speed)
+    assert np.max(np.abs(after.omega_rad_s - 2 * math.pi)) < 1e-6
+    assert abs(before.omega_rad_s[-1] - 2 * math.pi) < 1e-6
+
+
 def test_a_gap_longer_than_the_coasting_limit_holds_and_reacquires():
     s = signal(seconds=0.5)
     det = Detection(coast_max_samples=50)

@@ -231,10 +231,15 @@ class AtanDemodulator:
         return omega
 
     def coast(self, n: int) -> Estimates:
-        """Estimates for ``n`` missing samples: position extrapolated at the held velocity."""
-        k = np.arange(1, int(n) + 1)
+        """Estimates for ``n`` missing samples: position extrapolated at the held velocity. The
+        unwrap state moves on with it, so the first real sample after the gap differences against
+        where the rotor should be, not against the last sample before the gap."""
+        n = int(n)
+        k = np.arange(1, n + 1)
         theta = np.asarray(math.pi - np.mod(math.pi - (self.unwrap_state[0] + self.last_omega * k / self.sample_rate_hz), 2 * math.pi))
-        return Estimates(theta, np.full(int(n), self.last_omega), np.full(int(n), faults.FLAGS["COAST"], dtype=np.uint16))
+        if n and self.unwrap_state[1] > 0.0:
+            self.unwrap_state[0] = float(theta[-1])
+        return Estimates(theta, np.full(n, self.last_omega), np.full(n, faults.FLAGS["COAST"], dtype=np.uint16))
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
