@@ -25,6 +25,7 @@ All times are integer nanoseconds (wall clock, Unix epoch).
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import threading
 import time
@@ -38,6 +39,8 @@ from mcap.writer import CompressionType, Writer
 
 from hil import framebatch, wire
 from hil.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 FRAMES_TOPIC = "/can/frames"
 FRAMES_ENCODING = "hil.frames.v1"
@@ -53,6 +56,17 @@ def versions() -> dict:
     return {"mcap": getattr(mcap, "__version__", "unknown")}
 
 
+def free_path(path: Path) -> Path:
+    """``path``, or ``NAME-1.mcap``, ``NAME-2.mcap``, ... when it exists: a logger restarted with
+    the same output name starts a new file beside the old one instead of truncating it."""
+    if not path.exists():
+        return path
+    k = 1
+    while (candidate := path.with_name(f"{path.stem}-{k}{path.suffix}")).exists():
+        k += 1
+    return candidate
+
+
 class Recorder:
     """Write a bus recording. ``write(frame)``/``write_batch(frames)`` take
     :class:`hil.can_bus.Frame`-like objects (``frame_id``, ``data``, ``fd``, ``t_ns``, ``extended``, ``brs``)."""
@@ -62,9 +76,11 @@ class Recorder:
                  flush_interval_s: float = 0.5, record_span_s: float = 0.05):
         if decoded not in DECODED_MODES:
             raise UsageError(f"decoded: expected one of {', '.join(DECODED_MODES)}, but got {decoded!r}")
-        self.path = Path(path)
+        self.path = free_path(Path(path))
+        if self.path != Path(path):
+            log.warning("%s exists (an earlier run's recording is never overwritten): writing %s", path, self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, "wb")
+        self._stream = open(self.path, "xb")
         # CRCs on: zstd chunks carry no checksum of their own, so without them a damaged file would
         # decode into wrong frames silently. With frames batched per receive, they cost little.
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True)

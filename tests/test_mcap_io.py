@@ -109,3 +109,16 @@ def test_hil_log_process_leaves_a_complete_file_on_sigterm(tmp_path):
     assert s["topics"]["/can/HEARTBEAT_LOGGER"] >= 5  # its own heartbeats, 10 Hz
     report = json.loads((tmp_path / "log.json").read_text())
     assert report["interrupted"] and report["frames_recorded"] == len(list(mcap_io.iter_raw_frames(path)))
+
+
+def test_a_restarted_logger_never_overwrites_an_earlier_recording(tmp_path):
+    path = tmp_path / "run.mcap"
+    with mcap_io.Recorder(path) as rec:
+        rec.write_batch(_frames())
+    before = path.read_bytes()
+    with mcap_io.Recorder(path) as again, mcap_io.Recorder(path) as third:
+        again.write_batch(_frames()[:1])
+        third.write_batch(_frames()[:2])
+    assert path.read_bytes() == before
+    assert again.path.name == "run-1.mcap" and third.path.name == "run-2.mcap"
+    assert mcap_io.read_summary(again.path)["frames"] == 1 and mcap_io.read_summary(third.path)["frames"] == 2

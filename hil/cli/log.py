@@ -60,7 +60,7 @@ def run(args) -> int:
     held = hold_signals()
     try:
         report.update({"bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
-        human = (f"log on {cfg.describe()}: {report['frames_recorded']} frames to {path} "
+        human = (f"log on {cfg.describe()}: {report['frames_recorded']} frames to {report['path']} "
                  f"({report['unknown_frames']} not in the DBC); cpu {100 * report['cpu_fraction']:.1f}% of a core")
         emit_report(args, report, human)
     finally:
