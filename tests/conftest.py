@@ -26,3 +26,16 @@ def mean_pos_error(samples, est, k0):
 
 
 PI = math.pi
+
+
+def pytest_collection_modifyitems(config, items):
+    """vcan-marked tests need SocketCAN's vcan0: where the kernel has none they are skipped here,
+    and tests/test_vcan_vm.py runs them inside the vcan VM instead."""
+    from pathlib import Path
+
+    if Path("/sys/class/net/vcan0").exists():
+        return
+    skip = pytest.mark.skip(reason="no SocketCAN vcan0 here: tests/test_vcan_vm.py runs the vcan tests inside the VM")
+    for item in items:
+        if "vcan" in item.keywords:
+            item.add_marker(skip)
