@@ -212,11 +212,21 @@ class AtanDemodulator:
         return {"previous_theta_rad": float(self.unwrap_state[0]), "filter_zi": self.zi.tolist(),
                 "fault_state": self.fault_state.tolist()}
 
+    def _lowpass(self, x: np.ndarray, zi: np.ndarray):
+        """The Butterworth low-pass, state carried. One second-order section (the default order 2)
+        goes through lfilter: the same recursion, at a fifth of sosfilt's per-call cost, which
+        matters live, where each call filters the two samples of one frame. Longer cascades stay
+        in second-order sections (sosfilt), which keeps them well conditioned."""
+        if self.sos.shape[0] == 1:
+            y, z = scipy.signal.lfilter(self.sos[0, :3], self.sos[0, 3:], x, zi=zi[0])
+            return y, z[None, :]
+        return scipy.signal.sosfilt(self.sos, x, zi=zi)
+
     def _filter(self, raw: np.ndarray) -> np.ndarray:
         """Low-pass the raw velocity; NaN marks samples whose velocity is held (not filtered)."""
         held = np.isnan(raw)
         if not held.any():
-            omega, self.zi = scipy.signal.sosfilt(self.sos, raw, zi=self.zi)
+            omega, self.zi = self._lowpass(raw, self.zi)
             if omega.size:
                 self.last_omega = float(omega[-1])
             return omega
@@ -226,7 +236,7 @@ class AtanDemodulator:
             if held[seg[0]]:
                 omega[seg] = self.last_omega
             else:
-                omega[seg], self.zi = scipy.signal.sosfilt(self.sos, raw[seg], zi=self.zi)
+                omega[seg], self.zi = self._lowpass(raw[seg], self.zi)
                 self.last_omega = float(omega[seg[-1]])
         return omega
 

@@ -243,6 +243,8 @@ class DemodulatorNode(Node):
     def _count_flags(self, name: str, flags: np.ndarray) -> None:
         if not flags.size:
             return
+        if self._last_flags[name] == 0 and not flags.any():  # the usual case: nothing to count
+            return
         f = flags.astype(np.int64)
         prev = np.concatenate(([self._last_flags[name]], f[:-1]))
         rising = f & ~prev
