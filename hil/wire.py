@@ -157,6 +157,43 @@ def velocity_raw(omega_rad_s) -> np.ndarray:
     return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
 
 
+@functools.cache
+def _layout(name: str) -> tuple:
+    """((signal, start bit, mask), ...) of a plain little-endian message, read from the DBC."""
+    msg = message(name)
+    out = []
+    for sig in msg.signals:
+        if sig.byte_order != "little_endian" or sig.multiplexer_ids or sig.is_multiplexer:
+            raise ValueError(f"{name}.{sig.name}: the fast codec takes plain little-endian signals only")
+        out.append((sig.name, sig.start, (1 << sig.length) - 1, sig.length, sig.is_signed))
+    return tuple(out), msg.length
+
+
+def pack_fast(name: str, raw: dict) -> bytes:
+    """Raw signal values into a payload, by the DBC's layout: integer shifts instead of cantools'
+    general encoder (~1 us against ~14 us a frame; the hot paths send 20 000 frames/s). The layout
+    comes from the DBC, never from this code, and a test holds it byte-identical to cantools."""
+    layout, length = _layout(name)
+    v = 0
+    for sig, start, mask, _n, _signed in layout:
+        v |= (int(raw[sig]) & mask) << start
+    return v.to_bytes(length, "little")
+
+
+def unpack_fast(name: str, data: bytes) -> dict:
+    """Raw signal values of a payload by the DBC's layout (the inverse of :func:`pack_fast`);
+    ValueError when the payload is shorter than the message."""
+    layout, length = _layout(name)
+    if len(data) < length:
+        raise ValueError(f"{name}: expected {length} bytes, but got {len(data)}")
+    v = int.from_bytes(data[:length], "little")
+    out = {}
+    for sig, start, mask, n, signed in layout:
+        x = (v >> start) & mask
+        out[sig] = x - (1 << n) if signed and x >> (n - 1) else x
+    return out
+
+
 def _code(c) -> int:
     c = int(c)
     if not 0 <= c <= 4095:
@@ -166,14 +203,17 @@ def _code(c) -> int:
 
 def envelope_payload(counter: int, code_s, code_c) -> bytes:
     """ENVELOPE payload for the two samples starting at sample index ``counter`` (ADC codes)."""
-    return encode(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]),
-                             "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])}, scaling=False, strict=False)
+    return pack_fast(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]),
+                                "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])})
 
 
 def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
     """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw ADC codes of an ENVELOPE payload; raises
     cantools' DecodeError when the payload is shorter than 8 bytes."""
-    v = message(ENVELOPE).decode(bytes(data), decode_choices=False, scaling=False)
+    try:
+        v = unpack_fast(ENVELOPE, bytes(data))
+    except ValueError as e:
+        raise cantools.database.DecodeError(str(e)) from None
     return v["EnvCounter"], (v["Sin0"], v["Sin1"]), (v["Cos0"], v["Cos1"])
 
 
@@ -221,17 +261,16 @@ def est_faults_per_frame(flags) -> np.ndarray:
 def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s, faults: int = 0) -> bytes:
     """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout); ``faults``
     is the EstFaults byte (:func:`est_faults`)."""
-    return encode(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status) & 0xFF,
-                                     "EstFaults": int(faults) & 0xFF,
-                                     "EstPosition0": _angle1(theta_rad[0]), "EstVelocity0": _vel1(omega_rad_s[0]),
-                                     "EstPosition1": _angle1(theta_rad[1]), "EstVelocity1": _vel1(omega_rad_s[1])},
-                  scaling=False, strict=False)
+    return pack_fast(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status) & 0xFF,
+                                        "EstFaults": int(faults) & 0xFF,
+                                        "EstPosition0": _angle1(theta_rad[0]), "EstVelocity0": _vel1(omega_rad_s[0]),
+                                        "EstPosition1": _angle1(theta_rad[1]), "EstVelocity1": _vel1(omega_rad_s[1])})
 
 
 def truth_payload(index: int, theta_rad, omega_rad_s) -> bytes:
-    return encode(TRUTH, {"TruthCounter": int(index) & 0xFFFFFFFF, "TruthTheta0": _angle1(theta_rad[0]),
-                          "TruthOmega0": _vel1(omega_rad_s[0]), "TruthTheta1": _angle1(theta_rad[1]),
-                          "TruthOmega1": _vel1(omega_rad_s[1])}, scaling=False, strict=False)
+    return pack_fast(TRUTH, {"TruthCounter": int(index) & 0xFFFFFFFF, "TruthTheta0": _angle1(theta_rad[0]),
+                             "TruthOmega0": _vel1(omega_rad_s[0]), "TruthTheta1": _angle1(theta_rad[1]),
+                             "TruthOmega1": _vel1(omega_rad_s[1])})
 
 
 def control_payload(command: str, target: str = "ALL", seq: int = 0, sample_rate_hz: float = 0.0,

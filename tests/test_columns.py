@@ -49,3 +49,19 @@ def test_pack_raw_equals_cantools_encode(name, seed):
     back = columns.raw_columns(name, packed)
     for k in raw:
         assert np.array_equal(back[k], raw[k])
+
+
+@pytest.mark.parametrize("name", HOT)
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_scalar_fast_codec_equals_cantools(name, seed):
+    msg = wire.message(name)
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        raw = {}
+        for s in msg.signals:
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+            raw[s.name] = int(rng.integers(lo, hi, endpoint=True))
+        data = wire.pack_fast(name, raw)
+        assert data == wire.encode(name, raw, scaling=False, strict=False)
+        assert wire.unpack_fast(name, data) == wire.decode(msg.frame_id, data, scaling=False)[1]
