@@ -15,7 +15,6 @@ import argparse
 import json
 import time
 
-import numpy as np
 
 from hil import scenario, wire
 from hil.board import StandInBoard

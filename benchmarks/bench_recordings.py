@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import columns, framebatch, mcap_io, offline, recording, replay, report, scenario, wire
+from hil import columns, framebatch, offline, recording, replay, report, scenario, wire
 from hil.cli.log import recorder_for
 from hil.can_bus import BusConfig
 from hil.core.demodulators import build_demodulator

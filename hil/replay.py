@@ -23,7 +23,7 @@ from hil import columns, wire
 from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
 from hil.framebatch import Frames
-from hil.recording import Recording, unwrap_counter
+from hil.recording import Recording
 from hil.report import compare
 from hil.run import Run, Stream
 
@@ -187,7 +187,3 @@ def parse_ids(text: str | None, messages: str | None) -> set | None:
                 names = ", ".join(m.name for m in wire.database().messages)
                 raise UsageError(f"--messages: expected DBC message names ({names}), but got {name!r}") from None
     return ids or None
-
-
-def unwrap_estimates(counter: np.ndarray, anchor: int) -> np.ndarray:
-    return unwrap_counter(counter, 16, anchor)

@@ -3,7 +3,6 @@ zstd chunks, and a complete file whether the run ends normally, by KeyboardInter
 SIGTERM to the `hil log` process."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -4,10 +4,8 @@ logger killed with SIGKILL."""
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

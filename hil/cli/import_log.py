@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import can_bus, mcap_io, scenario
+from hil import can_bus, scenario
 from hil.cli.common import add_set_argument
 from hil.cli.log import recorder_for
 
