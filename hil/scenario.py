@@ -212,6 +212,8 @@ TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "d
 
 
 def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
+    import hil.faultinject  # noqa: F401 - registers the [faults] section wherever a scenario is read
+
     allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
     for key in data:
         if key not in allowed:
