@@ -151,10 +151,11 @@ def test_bus_replay_keeps_the_recorded_timing():
     assert sent == [(0, 1), (500_000, 2), (1_500_000, 3), (2_250_000, 1), (2_750_000, 2), (3_750_000, 3)]
 
 
-@pytest.mark.parametrize("suffix, abs_tol_ns", [(".log", 1_000), (".blf", 1_000), (".asc", 2_000_000)])
+@pytest.mark.parametrize("suffix, abs_tol_ns", [(".log", 1_000), (".blf", 1_000), (".asc", None)])
 def test_round_trip_through_python_can_log_formats(fresh, tmp_path, suffix, abs_tol_ns):
-    # .log: microseconds; .blf: sub-microsecond; .asc: microseconds after a start time written
-    # to the millisecond (truncated), so absolute times hold to 1-2 ms and spacings to the microsecond
+    # .log: microseconds; .blf: sub-microsecond; .asc: microseconds relative to a start time that
+    # python-can's reader takes from the header's "date" line, which its writer fills with the time
+    # the file was written, not the first frame's: ASC keeps spacings, not absolute times
     path, _ = fresh
     orig = mcap_io.read_recording(path).frames
     log = tmp_path / f"x{suffix}"
@@ -167,7 +168,8 @@ def test_round_trip_through_python_can_log_formats(fresh, tmp_path, suffix, abs_
     assert np.array_equal(back.id, orig.id) and np.array_equal(back.length, orig.length)
     assert np.array_equal(back.flags & 3, orig.flags & 3)  # extended and FD bits
     assert all(bytes(back.data[k, :back.length[k]]) == bytes(orig.data[k, :orig.length[k]]) for k in range(len(orig)))
-    assert np.max(np.abs(back.t_ns - orig.t_ns)) <= abs_tol_ns
+    if abs_tol_ns is not None:
+        assert np.max(np.abs(back.t_ns - orig.t_ns)) <= abs_tol_ns
     # spacings: two roundings to the format's 1 us, plus float64 seconds' 0.24 us granularity today
     rel = (back.t_ns - back.t_ns[0]) - (orig.t_ns - orig.t_ns[0])
     assert np.max(np.abs(rel)) <= 2_000
