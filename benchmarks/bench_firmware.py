@@ -16,6 +16,8 @@ import json
 import time
 
 
+from bench_core import best_of  # benchmarks/ is on sys.path when run as a script
+
 from hil import scenario, wire
 from hil.board import StandInBoard
 from hil.board_firmware import BoardFirmware
@@ -23,13 +25,6 @@ from hil.core.resolver import sample
 from hil.firmware_loop import Float32Loop, coefficients, reference_loop
 
 
-def best_of(fn, repeats=3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def main() -> None:
