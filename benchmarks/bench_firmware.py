@@ -15,7 +15,6 @@ import argparse
 import json
 import time
 
-
 from bench_core import best_of  # benchmarks/ is on sys.path when run as a script
 
 from hil import scenario, wire
