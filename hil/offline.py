@@ -27,8 +27,9 @@ def simulate(scn: Scenario, start: int = 0, n: int | None = None) -> Samples:
     return sample(scn.resolver, scn.trajectory, start, scn.n_samples if n is None else n, scn.sample_rate_hz)
 
 
-def demodulate_all(scn: Scenario, samples: Samples) -> dict:
-    """Every configured demodulator over the samples, in batch."""
+def demodulate_all(scn: Scenario, samples) -> dict:
+    """Every configured demodulator over the samples (anything with ``y_s`` and ``y_c``: Samples,
+    or a recording's Run), in batch."""
     return {name: build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection).process(samples.y_s, samples.y_c)
             for name, cfg in scn.demodulators.items()}
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil import columns, wire
-from hil.core.demodulators import build_demodulator
+from hil import offline as offline_mod
 from hil.errors import UsageError
 from hil.framebatch import Frames
 from hil.recording import Recording
@@ -48,11 +48,6 @@ def _starts(frames: Frames) -> int:
         return 0
     cmd = columns.raw_columns(wire.CONTROL, frames.payloads(m, 8))["CtlCommand"]
     return int(np.count_nonzero(cmd == wire.COMMANDS["START"]))
-
-
-def _batch(scn, run: Run) -> dict:
-    return {name: build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection).process(run.y_s, run.y_c)
-            for name, cfg in scn.demodulators.items()}
 
 
 def _process(scn, frames: Frames, chunk: int = 64) -> dict:
@@ -83,7 +78,7 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
         raise UsageError(f"{rec.path}: expected the scenario the recording was made with (attachment), but it has none; "
                          "import it with --scenario")
     if not force_process and _clean(run) and _starts(rec.frames) <= 1:
-        est = _batch(scn, run)
+        est = offline_mod.demodulate_all(scn, run)  # a Run carries y_s, y_c like Samples
         idx = run.sample_index
         streams = {n: Stream(idx, e.theta_rad, e.omega_rad_s, e.flags) for n, e in est.items()}
         path = "batch"
