@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,6 +181,28 @@ def pack_fast(name: str, raw: dict) -> bytes:
     return v.to_bytes(length, "little")
 
 
+_STRUCT_CODES = {8: "B", 16: "H", 32: "I", 64: "Q"}
+
+
+@functools.cache
+def packer(name: str, fields: tuple):
+    """A function packing raw values given positionally in the order of ``fields`` (signal names)
+    into a payload of message ``name``, by the DBC's layout: the same bytes as :func:`pack_fast`
+    (values masked to their width) in a third of the time when every signal is whole bytes, as
+    ESTIMATE_k's are (one ``struct.Struct`` built from the DBC). The names are checked once, here."""
+    layout, length = _layout(name)
+    by_name = {sig: (start, mask, n) for sig, start, mask, n, _signed in layout}
+    if sorted(fields) != sorted(by_name):
+        raise ValueError(f"{name}: expected the fields {sorted(by_name)}, but got {sorted(fields)}")
+    spec = sorted((by_name[f] + (i,)) for i, f in enumerate(fields))  # (start, mask, n, position), by start bit
+    aligned = all(n in _STRUCT_CODES and start == sum(s[2] for s in spec[:j]) for j, (start, _m, n, _i) in enumerate(spec))
+    if not aligned or sum(s[2] for s in spec) != 8 * length:
+        return lambda *vals: pack_fast(name, dict(zip(fields, vals)))
+    st = struct.Struct("<" + "".join(_STRUCT_CODES[n] for _s, _m, n, _i in spec))
+    order = [(i, m) for _s, m, _n, i in spec]
+    return lambda *vals: st.pack(*[int(vals[i]) & m for i, m in order])
+
+
 def unpack_fast(name: str, data: bytes) -> dict:
     """Raw signal values of a payload by the DBC's layout (the inverse of :func:`pack_fast`);
     ValueError when the payload is shorter than the message."""
@@ -252,19 +275,30 @@ def _fault_table() -> np.ndarray:
     return table
 
 
+@functools.cache
+def _fault_codes() -> tuple:
+    return tuple(int(v) for v in _fault_table())
+
+
+def est_faults_of(flags: int) -> int:
+    """The EstFaults byte for the OR of a frame's detector flags (one table lookup: hot path)."""
+    return _fault_codes()[flags]
+
+
 def est_faults_per_frame(flags) -> np.ndarray:
     """EstFaults of each frame for per-sample detector flags (two samples per frame)."""
     f = np.asarray(flags, dtype=np.int64).reshape(-1, SAMPLES_PER_ENVELOPE)
     return _fault_table()[np.bitwise_or.reduce(f, axis=1)]
 
 
+_ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")
+
+
 def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s, faults: int = 0) -> bytes:
     """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout); ``faults``
     is the EstFaults byte (:func:`est_faults`)."""
-    return pack_fast(estimate_name(0), {"EstCounter": int(counter) & 0xFFFF, "EstStatus": int(status) & 0xFF,
-                                        "EstFaults": int(faults) & 0xFF,
-                                        "EstPosition0": _angle1(theta_rad[0]), "EstVelocity0": _vel1(omega_rad_s[0]),
-                                        "EstPosition1": _angle1(theta_rad[1]), "EstVelocity1": _vel1(omega_rad_s[1])})
+    return packer(estimate_name(0), _ESTIMATE_FIELDS)(counter, status, faults, _angle1(theta_rad[0]), _vel1(omega_rad_s[0]),
+                                                      _angle1(theta_rad[1]), _vel1(omega_rad_s[1]))
 
 
 def truth_payload(index: int, theta_rad, omega_rad_s) -> bytes:

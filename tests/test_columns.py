@@ -65,3 +65,24 @@ def test_scalar_fast_codec_equals_cantools(name, seed):
         data = wire.pack_fast(name, raw)
         assert data == wire.encode(name, raw, scaling=False, strict=False)
         assert wire.unpack_fast(name, data) == wire.decode(msg.frame_id, data, scaling=False)[1]
+
+
+@pytest.mark.parametrize("name", HOT)
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_positional_packer_equals_the_dict_codec(name, seed):
+    """wire.packer (a struct where every signal is whole bytes, ESTIMATE_k; the dict codec
+    otherwise) gives the same bytes, for fields named in any order, values masked to width."""
+    msg = wire.message(name)
+    rng = np.random.default_rng(seed)
+    fields = [s.name for s in msg.signals]
+    rng.shuffle(fields)
+    pack = wire.packer(name, tuple(fields))
+    for _ in range(20):
+        raw = {s.name: int(rng.integers(-(1 << s.length), 1 << s.length)) for s in msg.signals}  # beyond width too
+        assert pack(*[raw[f] for f in fields]) == wire.pack_fast(name, raw)
+
+
+def test_packer_refuses_fields_the_dbc_does_not_have():
+    with pytest.raises(ValueError, match="EstCounter"):
+        wire.packer("ESTIMATE_0", ("EstCounter",))
