@@ -23,6 +23,8 @@ def hil(*args):
     (["tune", "paper-case1", "--grid", "omega0_rad_s=300,400", "--subject-to", "pos_peak=1"], "--subject-to"),
     (["tune", "paper-case1"], "--grid"),
     (["offline"], "scenario"),
+    (["demod", "--fd", "--poll-period-us", "-3"], "but got -3.0"),
+    (["log", "--poll-period-us", "nan", "-o", "/nonexistent/x.mcap"], "--poll-period-us"),
 ])
 def test_usage_errors(args, needle):
     r = hil(*args)

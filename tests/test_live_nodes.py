@@ -185,3 +185,62 @@ def test_a_short_envelope_frame_is_counted_not_fatal():
     good = _frames_for(scn, [0, 2])
     dem.update(T0, [good[0], Frame(wire.frame_id("ENVELOPE"), b"\x02\x00\x01", False, 0), good[1]])
     assert (dem.received, dem.processed, dem.unknown_frames, dem.lost) == (3, 2, 1, 0)
+
+
+US = 1_000
+
+
+def test_demodulator_ticks_only_while_running_and_fed():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False, poll_period_ns=500 * US)
+    dem.update(T0, [])
+    assert not dem.paced  # READY, nothing heard: the runner wakes it on the next frame
+    dem.update(T0 + 1 * US, [_control("START")])
+    assert dem.state == "RUNNING" and not dem.paced  # no ENVELOPE yet: START and the first frame are taken at once
+    dem.update(T0 + 2 * US, _frames_for(scn, [0]))
+    assert dem.paced and dem.next_wakeup_ns() == T0 + 500 * US  # the grid started at the first update
+    # the grid is fixed: a late wake-up does not shift the next tick
+    dem.update(T0 + 700 * US, _frames_for(scn, [2, 4]))
+    assert dem.next_wakeup_ns() == T0 + 1000 * US
+    # more than a period behind: the grid starts again from now (no burst of wake-ups)
+    dem.update(T0 + 5 * MS, _frames_for(scn, [6]))
+    assert dem.next_wakeup_ns() == T0 + 5 * MS + 500 * US
+    # no ENVELOPE for IDLE_NS: back to waking on each frame
+    t = T0 + 5 * MS
+    while dem.paced:
+        t += 500 * US
+        dem.update(t, [])
+    assert t - (T0 + 5 * MS) == pytest.approx(100 * MS, abs=1 * MS)
+    dem.update(t + 1, _frames_for(scn, [8]))
+    assert dem.paced
+    dem.update(t + 2, [_control("STOP")])
+    assert not dem.paced
+
+
+def test_demodulator_without_a_poll_period_wakes_on_every_frame():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, [_control("START")] + _frames_for(scn, [0, 2]))
+    assert not dem.paced and dem.next_wakeup_ns() == dem.next_status_ns
+
+
+def test_a_negative_poll_period_is_refused():
+    with pytest.raises(UsageError, match="poll period"):
+        DemodulatorNode(_scn(), warm_up=False, poll_period_ns=-1)
+
+
+def test_logger_ticks_on_its_grid_and_records_every_frame():
+    from hil.live.logger import LoggerNode
+
+    class Rec:
+        frames, unknown, path = 0, 0, "-"
+
+        def write_batch(self, fs):
+            self.frames += len(fs)
+
+    log = LoggerNode(Rec(), records_own=False, poll_period_ns=10 * MS)
+    assert not log.paced  # no tick before its first update
+    log.update(T0, _frames_for(_scn(), [0, 2, 4]))
+    assert log.paced and log.next_wakeup_ns() == min(T0 + 10 * MS, log.next_status_ns)
+    log.update(T0 + 10 * MS, _frames_for(_scn(), [6]))
+    assert log.recorder.frames == 4 and log._next_poll_ns == T0 + 20 * MS

@@ -9,11 +9,15 @@ import logging
 import numpy as np
 
 from hil import can_bus, scenario, wire
-from hil.cli.live_common import add_report_arguments, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
+from hil.cli.live_common import add_poll_argument, add_report_arguments, poll_period_ns, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 
 log = logging.getLogger(__name__)
+
+#: the live demodulator's tick: each frame waits at most this long (a quarter of the 2 ms latency
+#: budget) and a tick takes the 2-3 frames of it at 10 kHz for one wake-up
+POLL_PERIOD_US = 500.0
 
 
 def add_subparser(sub) -> None:
@@ -21,6 +25,7 @@ def add_subparser(sub) -> None:
     add_scenario_argument(p)
     can_bus.add_bus_arguments(p)
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
+    add_poll_argument(p, POLL_PERIOD_US, "while streaming")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dump", metavar="PATH.npz", help="at exit, save received sample indices, ADC codes and the in-process estimates")
     add_report_arguments(p)
@@ -37,7 +42,7 @@ def run(args) -> int:
     cfg = can_bus.config_from_args(args)
     if not cfg.fd:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
-    node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd)
+    node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd, poll_period_ns=poll_period_ns(args))
     with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         report = run_node(node, bus, stop_after_s=args.duration)
     held = hold_signals()

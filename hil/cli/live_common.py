@@ -8,6 +8,7 @@ from pathlib import Path
 
 from hil import scenario
 from hil.cli.common import add_set_argument
+from hil.errors import UsageError
 
 DEFAULT_SCENARIO = "bench-default"
 
@@ -17,6 +18,19 @@ def add_scenario_argument(p, required: bool = False) -> None:
     p.add_argument("scenario", help=f"scenario TOML file or shipped name (default {DEFAULT_SCENARIO}; "
                                     f"shipped: {', '.join(scenario.shipped())})", **kw)
     add_set_argument(p)
+
+
+def add_poll_argument(p, default_us: float, when: str) -> None:
+    p.add_argument("--poll-period-us", type=float, default=default_us, metavar="US",
+                   help=f"{when}, wake every US microseconds and take every frame queued, instead of waking on each frame "
+                        f"(a wake-up costs about as much CPU as a frame); 0: wake on each frame (default {default_us:g})")
+
+
+def poll_period_ns(args) -> int:
+    us = args.poll_period_us
+    if not us >= 0:  # also NaN
+        raise UsageError(f"--poll-period-us: expected 0 or a positive number of microseconds, but got {us!r}")
+    return round(us * 1e3)
 
 
 def add_report_arguments(p) -> None:

@@ -9,11 +9,14 @@ import time
 from pathlib import Path
 
 from hil import __version__, can_bus, mcap_io, scenario, wire
-from hil.cli.live_common import add_report_arguments, emit_report, hold_signals, release_signals
+from hil.cli.live_common import add_poll_argument, add_report_arguments, emit_report, poll_period_ns, hold_signals, release_signals
 from hil.live.logger import LoggerNode
 from hil.live.runner import run_node
 
 RECORDINGS = Path("recordings")
+#: the logger's tick: nothing waits on it, and frames carry their receive time, so it takes ~200
+#: frames a wake-up at 10 kHz (the receive buffers hold seconds)
+POLL_PERIOD_US = 10_000.0
 
 
 def add_subparser(sub) -> None:
@@ -25,6 +28,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--decoded", choices=mcap_io.DECODED_MODES, default="decimated",
                    help="decoded JSON channels for Foxglove: high-rate topics at <= 200 Hz (default), all frames, or none")
+    add_poll_argument(p, POLL_PERIOD_US, "always")
     add_report_arguments(p)
     p.set_defaults(func=run)
 
@@ -51,11 +55,12 @@ def recorder_for(path: Path, cfg, scn=None, slots=None, overrides=(), decoded: s
 
 def run(args) -> int:
     cfg = can_bus.config_from_args(args)
+    poll_ns = poll_period_ns(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
     with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
         with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
-            node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd)  # udp_multicast echoes own frames
+            node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)  # udp_multicast echoes own frames
             report = run_node(node, bus, stop_after_s=args.duration)
     held = hold_signals()
     try:

@@ -15,6 +15,12 @@ Faults: each demodulator runs the scenario's ``[detection]`` table; the detector
 flags go out in EstFaults (OR of the frame's two samples, bits ``wire.EST_FAULTS``) and are
 counted per demodulator (samples flagged, and onsets: samples where a flag rises) in the report.
 
+Waking: on every frame heard (``poll_period_ns = 0``), or, while RUNNING and fed, on a tick grid
+(``poll_period_ns > 0``, :class:`hil.live.node.Node`), like a DSP task on a timer interrupt: each
+frame waits at most one period, and the CPU a wake-up costs is shared by the frames of a tick.
+Before START, after STOP, or ``IDLE_NS`` after the last ENVELOPE frame, it wakes on the next frame,
+so a START or the first frame of a stream is taken at once.
+
 Latency: from the frame's receive timestamp (wall clock, the backend's) to the end of the
 sends that follow its processing (its ESTIMATE frames), in ns.
 
@@ -40,6 +46,7 @@ from hil.live.stats import Samples
 log = logging.getLogger(__name__)
 
 SEEN_WINDOW = 4096  # frames remembered for duplicate / out-of-order classification
+IDLE_NS = 100_000_000  # periodic waking stops this long after the last ENVELOPE frame
 
 
 class _Store:
@@ -87,8 +94,10 @@ class _Store:
 class DemodulatorNode(Node):
     node = "DEMOD"
 
-    def __init__(self, scn, estimate_every: int = 1, fd: bool = True, keep: bool = True, warm_up: bool = True):
-        super().__init__(fd)
+    def __init__(self, scn, estimate_every: int = 1, fd: bool = True, keep: bool = True, warm_up: bool = True,
+                 poll_period_ns: int = 0):
+        super().__init__(fd, poll_period_ns)
+        self._last_envelope_ns: int | None = None
         check_wire_adc(scn)
         if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
             raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS} (ESTIMATE_0..7), but got {len(scn.demodulators)}")
@@ -158,8 +167,15 @@ class DemodulatorNode(Node):
         delta = ((counter - self.expected + 32768) & 0xFFFF) - 32768
         return self.expected + delta
 
+    def polling(self) -> bool:
+        """Tick only while RUNNING and fed: before START, after STOP or IDLE_NS after the last
+        ENVELOPE frame, wake on the next frame."""
+        return (self.state == "RUNNING" and self._last_envelope_ns is not None
+                and self._next_poll_ns - self._last_envelope_ns < IDLE_NS)
+
     def update(self, now_ns: int, frames: list) -> list:
         out = []
+        had_envelope = False
         batch = []  # accepted ENVELOPE frames, processed together (bit-identical to one at a time)
         for f in frames:
             if f.frame_id != self._env_id:
@@ -170,10 +186,14 @@ class DemodulatorNode(Node):
                 elif wire.lookup(f.frame_id) is None:  # foreign traffic: counted (StUnknownFrames)
                     self.unknown_frames += 1
                 continue
+            had_envelope = True
             accepted = self._classify(f)
             if accepted is not None:
                 batch.append(accepted)
         self._process(batch, out)
+        if had_envelope:
+            self._last_envelope_ns = now_ns
+        self.advance_poll(now_ns)
         out += self.housekeeping(now_ns)
         return out
 
@@ -240,10 +260,12 @@ class DemodulatorNode(Node):
         flags = b[4] | (wire.EST_FLAGS["COAST"] if coasted else 0)
         return b[:4] + (flags,) + b[5:]
 
-    def _count_flags(self, name: str, flags: np.ndarray) -> None:
+    def _count_flags(self, name: str, flags: np.ndarray, any_flag: bool | None = None) -> None:
         if not flags.size:
             return
-        if self._last_flags[name] == 0 and not flags.any():  # the usual case: nothing to count
+        if any_flag is None:
+            any_flag = bool(flags.any())
+        if self._last_flags[name] == 0 and not any_flag:  # the usual case: nothing to count
             return
         f = flags.astype(np.int64)
         prev = np.concatenate(([self._last_flags[name]], f[:-1]))
@@ -256,31 +278,38 @@ class DemodulatorNode(Node):
         self.fault_flags_seen |= int(np.bitwise_or.reduce(f))
 
     def _process_run(self, batch: list, out: list) -> None:
+        """Demodulate a run of frames without gaps. Live, a run is usually one frame (two
+        samples), so the per-frame Python work is kept small: one ADC conversion for both
+        channels, the estimates turned into Python floats once, the EstFaults byte by table."""
         if not batch:
             return
         m = len(batch)
-        codes_s = np.array([c for b in batch for c in b[2]], dtype=np.int64)
-        codes_c = np.array([c for b in batch for c in b[3]], dtype=np.int64)
-        ys, yc = self.adc.to_volts(codes_s), self.adc.to_volts(codes_c)
-        sl = self.store.reserve(2 * m) if self.store is not None else None
-        if sl is not None:
-            self.store.index[sl] = [i for b in batch for i in (b[0], b[0] + 1)]
-            self.store.code_s[sl] = codes_s
-            self.store.code_c[sl] = codes_c
-        send = [(self.processed + i) % self.estimate_every == 0 for i in range(m)] if self.fd else [False] * m
-        for k, d in enumerate(self.demods):
+        codes = np.array([[c for b in batch for c in b[2]], [c for b in batch for c in b[3]]], dtype=np.int64)
+        ys, yc = self.adc.to_volts(codes)
+        store = self.store
+        if store is not None:
+            sl = store.reserve(2 * m)
+            store.index[sl] = [i for b in batch for i in (b[0], b[0] + 1)]
+            store.code_s[sl] = codes[0]
+            store.code_c[sl] = codes[1]
+        every = self.estimate_every
+        send = [i for i in range(m) if (self.processed + i) % every == 0] if self.fd else []
+        for d, fid in zip(self.demods, self._est_ids):
             e = d.process(ys, yc)
-            if sl is not None:
-                self.store.theta[d.name][sl] = e.theta_rad
-                self.store.omega[d.name][sl] = e.omega_rad_s
-                self.store.flags[d.name][sl] = e.flags
-            self._count_flags(d.name, e.flags)
-            th, om, fid = e.theta_rad, e.omega_rad_s, self._est_ids[k]
-            ef = wire.est_faults_per_frame(e.flags)
-            for i, b in enumerate(batch):
-                if send[i]:
-                    out.append((fid, wire.estimate_payload(b[1], b[4], th[2 * i:2 * i + 2], om[2 * i:2 * i + 2], int(ef[i])), True))
-        self.estimates_sent += sum(send) * len(self.demods)
+            if store is not None:
+                store.theta[d.name][sl] = e.theta_rad
+                store.omega[d.name][sl] = e.omega_rad_s
+                store.flags[d.name][sl] = e.flags
+            fl = e.flags.tolist()
+            self._count_flags(d.name, e.flags, any(fl))
+            if send:
+                th, om = e.theta_rad.tolist(), e.omega_rad_s.tolist()
+                for i in send:
+                    j = 2 * i
+                    b = batch[i]
+                    out.append((fid, wire.estimate_payload(b[1], b[4], th[j:j + 2], om[j:j + 2],
+                                                           wire.est_faults_of(fl[j] | fl[j + 1])), True))
+        self.estimates_sent += len(send) * len(self.demods)
         self.processed += m
         self.batches += 1
         self._pending.extend(b[5] for b in batch)

@@ -11,8 +11,8 @@ class LoggerNode(Node):
     node = "LOGGER"
     drain_on_stop = True  # on Ctrl-C / SIGTERM, record what is already queued before closing
 
-    def __init__(self, recorder, records_own: bool = True, fd: bool = True):
-        super().__init__(fd)
+    def __init__(self, recorder, records_own: bool = True, fd: bool = True, poll_period_ns: int = 0):
+        super().__init__(fd, poll_period_ns)
         self.recorder = recorder
         self.records_own = records_own
         self.state = "RUNNING"
@@ -25,6 +25,7 @@ class LoggerNode(Node):
         for f in frames:
             self.counts[f.frame_id] = self.counts.get(f.frame_id, 0) + 1
         self.received += len(frames)
+        self.advance_poll(now_ns)
         out = self.housekeeping(now_ns)
         if self.records_own:
             self._own = out

@@ -3,6 +3,11 @@
 A node is driven by ``update(now_ns, frames) -> [(frame_id, payload, fd), ...]`` with
 ``now_ns`` from the monotonic clock, then ``after_send(now_ns, wall_ns)`` once the frames are out.
 No clock is read inside a node: the same code runs live, in tests with made-up time, and on replay.
+
+Waking: a node with ``poll_period_ns > 0`` is ``paced`` while ``polling()`` says so: the runner
+sleeps to the next tick of a fixed grid and hands it every frame queued, instead of waking on each
+frame heard. On this machine a wake-up costs about as much CPU as handling a frame, so a node that
+can wait (the logger always, the demodulator within its latency budget) ticks.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import logging
 
 from hil import wire
+from hil.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +27,11 @@ Out = tuple  # (frame_id, payload bytes, fd)
 class Node:
     node = "NODE"  # DBC node name
 
-    def __init__(self, fd: bool = True):
+    def __init__(self, fd: bool = True, poll_period_ns: int = 0):
+        if poll_period_ns < 0:
+            raise UsageError(f"poll period: expected 0 (wake on every frame) or a positive period, but got {poll_period_ns!r} ns")
+        self.poll_period_ns = int(poll_period_ns)
+        self._next_poll_ns: int | None = None
         self.fd = fd
         self.state = "READY"
         self.faults = 0
@@ -44,8 +54,27 @@ class Node:
     def on_control(self, command: str, values: dict, now_ns: int) -> None:
         pass
 
+    def polling(self) -> bool:
+        """Whether a node with a poll period wakes on its tick grid now (default: always)."""
+        return True
+
+    @property
+    def paced(self) -> bool:
+        return self.poll_period_ns > 0 and self._next_poll_ns is not None and self.polling()
+
     def next_wakeup_ns(self) -> int:
-        return self.next_status_ns if self.next_status_ns is not None else 0
+        t = self.next_status_ns if self.next_status_ns is not None else 0
+        return min(t, self._next_poll_ns) if self.paced else t
+
+    def advance_poll(self, now_ns: int) -> None:
+        """Move the tick grid past ``now_ns`` (call from ``update``); a node more than a period
+        behind starts the grid again rather than waking in a burst."""
+        if self.poll_period_ns <= 0:
+            return
+        nxt = self._next_poll_ns
+        if nxt is None or nxt <= now_ns:
+            nxt = (nxt if nxt is not None else now_ns) + self.poll_period_ns
+            self._next_poll_ns = nxt if nxt > now_ns else now_ns + self.poll_period_ns
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
         pass

@@ -1,7 +1,8 @@
 """Run nodes against the clock: one node on its own bus (one OS process per node), or several
 nodes in one process on a shared python-can virtual bus (tests, and where there is no SocketCAN).
 
-The loop: wait for frames until the node's next deadline, hand them to ``update(now_ns, frames)``
+The loop: wait for frames until the node's next deadline (a ``paced`` node: sleep until it, then
+take what is queued), hand them to ``update(now_ns, frames)``
 with the monotonic clock, send what it returns, then ``after_send(monotonic_ns, wall_ns)``.
 Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
 A node's report also says how many frames its receive buffer dropped (``rx_dropped``, udp_multicast:
@@ -10,6 +11,7 @@ the kernel's count) and, with ``--reconnect``, how often and how long the bus wa
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 
@@ -48,17 +50,17 @@ def _drain_queued(node, bus) -> None:
 def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time) -> dict:
     """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
     Returns the node's report plus CPU time and wall time of the loop."""
+    gc.freeze()
     t0, c0 = time.monotonic_ns(), cpu_clock()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
     interrupted = False
-    sleeps = getattr(node, "paced", False)
     try:
         while not node.finished:
             now = time.monotonic_ns()
             if deadline is not None and now >= deadline:
                 break
             wait_s = min(max((node.next_wakeup_ns() - now) * 1e-9, 0.0), MAX_WAIT_S)
-            if sleeps and wait_s > 0:  # wake on the schedule, not on every frame heard
+            if wait_s > 0 and getattr(node, "paced", False):  # wake on the schedule, not on every frame heard
                 time.sleep(wait_s)
                 wait_s = 0.0
             frames = bus.drain(wait_s)
