@@ -36,6 +36,8 @@ def add_subparser(sub) -> None:
                    help=f"seconds to wait for the nodes' first HEARTBEATs (default {bench.READY_TIMEOUT_S:g})")
     p.add_argument("--nice", type=int, default=0, help="niceness of the node processes, e.g. -10 to run ahead of other work (root)")
     p.add_argument("--pin", action="store_true", help="pin the demodulator to the last CPU and the other nodes to the rest")
+    p.add_argument("--demod-poll-us", type=float, metavar="US",
+                   help="the demodulator's tick (hil demod --poll-period-us; default its default; 0: wake on every frame)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -72,7 +74,8 @@ def run(args) -> int:
         print(note, file=sys.stderr, flush=True)
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
-                              ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin)
+                              ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
+                              demod_poll_us=args.demod_poll_us)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:

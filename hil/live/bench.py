@@ -41,6 +41,10 @@ READY_TIMEOUT_S = 60.0  # imports and numba compilation of three processes on a 
 DRAIN_TIMEOUT_S = 3.0  # no progress for this long: the demodulator has seen all it will see
 DRAIN_MAX_S = 120.0
 STOP_TIMEOUT_S = 20.0
+#: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
+#: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
+#: must not hold up the demodulator's wake-up (measured: p99 latency 1.5-2.1 ms -> 1.5 ms)
+LOGGER_NICE_STEP = 10
 
 
 class BenchError(HilError):
@@ -60,6 +64,7 @@ class BenchOptions:
     ready_timeout_s: float = READY_TIMEOUT_S
     nice: int = 0  # niceness of the node processes (negative: ahead of other work; needs root)
     pin: bool = False  # demodulator alone on the last CPU, the other nodes on the rest
+    demod_poll_us: float | None = None  # the demodulator's tick (None: hil demod's default)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -197,7 +202,7 @@ class _Children:
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
         self.logs[name] = log_path
         with open(log_path, "wb") as out:
-            nice = self.nice
+            nice = self.nice + (LOGGER_NICE_STEP if name == "log" else 0)
             cpus = (self.cpus["demod"] if name == "demod" else self.cpus["other"]) if self.cpus else None
 
             def setup():
@@ -297,6 +302,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         with can_bus.open_bus(cfg) as bus:
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg), "--report", str(r["log"])], work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
+                                           *([] if opts.demod_poll_us is None else ["--poll-period-us", str(opts.demod_poll_us)]),
                                            "--dump", str(dump), "--report", str(r["demod"])], work / "demod.out")
             children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every", str(opts.truth_every),
                                          "--report", str(r["sim"])], work / "sim.out")
