@@ -233,6 +233,8 @@ class Bus:
         if sock is not None:
             self.rcvbuf_bytes = enlarge_receive_buffer(sock, RCVBUF_BYTES) if receive else 0
             log.info("%s: receive buffer %d bytes", config.describe(), self.rcvbuf_bytes)
+        self._rx_sock = sock if receive else None
+        self._rx_dropped_at_close: int | None = None
         self.send_errors = 0
         self._closed = False
 
@@ -285,8 +287,16 @@ class Bus:
         except (NotImplementedError, AttributeError):
             return -1
 
+    def rx_dropped(self) -> int | None:
+        """Frames the kernel dropped for this bus's receive socket (:func:`socket_drops`); None
+        without one (virtual bus, send-only)."""
+        if self._closed:
+            return self._rx_dropped_at_close
+        return socket_drops(self._rx_sock) if self._rx_sock is not None else None
+
     def close(self) -> None:
         if not self._closed:
+            self._rx_dropped_at_close = self.rx_dropped()
             self._closed = True
             self._bus.shutdown()
 
@@ -295,6 +305,11 @@ class Bus:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _sum_or_none(values) -> int | None:
+    vals = [v for v in values if v is not None]
+    return sum(vals) if vals else None
 
 
 class BusPair:
@@ -330,6 +345,9 @@ class BusPair:
         else:  # no file descriptors (virtual bus): wait on the main bus, then look at the other
             frames = self.main.drain(timeout_s / 2, max_frames)
         return frames + self.main.drain(0.0, max_frames) + self.internal.drain(0.0, max_frames)
+
+    def rx_dropped(self) -> int | None:
+        return _sum_or_none((self.main.rx_dropped(), self.internal.rx_dropped()))
 
     def close(self) -> None:
         self.main.close()
@@ -458,6 +476,7 @@ class ReconnectingBus:
         self.reconnects = 0
         self.failed_attempts = 0
         self.dropped_sends = 0
+        self._rx_dropped_before: int | None = None  # receive drops of the buses closed by outages
         self.down_s = 0.0  # total time spent down (closed outages)
         self._down_since: float | None = None
         self._next_try = 0.0
@@ -473,6 +492,7 @@ class ReconnectingBus:
             self.bus.close()
         except _DOWN_ERRORS:
             pass
+        self._rx_dropped_before = _sum_or_none((self._rx_dropped_before, rx_dropped(self.bus)))
         self.bus = None
         self.outages += 1
         now = self._clock()
@@ -550,6 +570,10 @@ class ReconnectingBus:
     def fileno(self) -> int:
         return self.bus.fileno() if self.bus is not None else -1
 
+    def rx_dropped(self) -> int | None:
+        """Receive drops over every bus this one has opened (outages included)."""
+        return _sum_or_none((self._rx_dropped_before, rx_dropped(self.bus) if self.bus is not None else None))
+
     def status(self) -> dict:
         return {"up": self.up, "outages": self.outages, "reconnects": self.reconnects, "failed_attempts": self.failed_attempts,
                 "dropped_sends": self.dropped_sends, "down_s": self.down_s}
@@ -568,32 +592,27 @@ class ReconnectingBus:
 
 # --- receive-buffer overflow -----------------------------------------------------------------------
 
-def udp_socket_drops(sock: socket.socket, proc_net: str = "/proc/net") -> int | None:
-    """Datagrams the kernel dropped for this UDP socket (receive buffer full), from the ``drops``
-    column of /proc/net/udp and udp6 (matched by the socket's inode); None when not found."""
-    import os
+SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.12
+SK_MEMINFO_DROPS = 8  # index of sk_drops in the SO_MEMINFO array (linux/sock_diag.h)
 
-    inode = str(os.fstat(sock.fileno()).st_ino)
-    for name in ("udp", "udp6"):
-        try:
-            with open(os.path.join(proc_net, name)) as fh:
-                lines = fh.read().splitlines()
-        except OSError:
-            continue
-        for line in lines[1:]:
-            f = line.split()
-            if len(f) >= 13 and f[9] == inode:
-                return int(f[-1])
-    return None
+
+def socket_drops(sock: socket.socket) -> int | None:
+    """Packets the kernel dropped for ``sock`` because its receive buffer was full: the socket's
+    own drop count (sk_drops, read with SO_MEMINFO), the same for a UDP socket and a SocketCAN raw
+    socket. python-can's SocketCAN receive path takes one control message per frame (the
+    timestamp), so the per-frame SO_RXQ_OVFL count is out of reach; this is the counter that
+    option reports. None where the kernel does not answer."""
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 64)
+    except OSError:
+        return None
+    words = struct.unpack(f"{len(raw) // 4}I", raw[:len(raw) // 4 * 4])
+    return int(words[SK_MEMINFO_DROPS]) if len(words) > SK_MEMINFO_DROPS else None
 
 
 def rx_dropped(bus) -> int | None:
-    """Frames the receive buffer of ``bus`` overflowed by, where the backend exposes it: the
-    udp_multicast socket's kernel drop count. None where it is not exposed (python-can's SocketCAN
-    backend does not read SO_RXQ_OVFL; the virtual bus has an unbounded queue)."""
-    inner = bus.bus if isinstance(bus, ReconnectingBus) else bus
-    inner = getattr(inner, "main", inner)
-    if getattr(inner, "config", None) is None or inner.config.interface != "udp_multicast":
-        return None
-    sock = _raw_socket(inner._bus)
-    return udp_socket_drops(sock) if sock is not None else None
+    """Frames the receive buffer(s) of ``bus`` (:class:`Bus`, :class:`BusPair` or
+    :class:`ReconnectingBus`) overflowed by since it opened, where the backend has a socket
+    (SocketCAN, udp_multicast); None for python-can's virtual bus (an unbounded queue)."""
+    f = getattr(bus, "rx_dropped", None)
+    return f() if callable(f) else None

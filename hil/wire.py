@@ -29,7 +29,7 @@ NODE_IDS = {"SIM": 1, "BOARD": 2, "DEMOD": 3, "LOGGER": 4, "BENCH": 5}
 STATES = {"BOOT": 0, "READY": 1, "RUNNING": 2, "STOPPED": 3, "FAULT": 4}
 STATE_NAMES = {v: k for k, v in STATES.items()}
 COMMANDS = {"NOP": 0, "START": 1, "STOP": 2, "CONFIGURE": 3, "RESET": 4}
-FAULTS = {"PACING_OVERRUN": 1, "RX_LOSS": 2, "BUS_ERROR": 4, "CONFIG_ERROR": 8, "TX_OVERFLOW": 16}
+FAULTS = {"PACING_OVERRUN": 1, "RX_LOSS": 2, "BUS_ERROR": 4, "CONFIG_ERROR": 8, "TX_OVERFLOW": 16, "RX_OVERFLOW": 32}
 EST_FLAGS = {"VALID": 1, "GAP": 2, "OUT_OF_ORDER": 4, "ADC_CLIP": 8, "REINIT": 16, "COAST": 32}
 #: EstFaults bits: the fault detector's per-sample flags (hil.core.faults.FLAGS) carried on the wire,
 #: OR of the frame's two samples. COAST is not here: it is EstStatus bit COAST.
@@ -37,6 +37,7 @@ EST_FAULTS = {"LOS": 1, "DOS_OVERRANGE": 2, "DOS_MISMATCH": 4, "LOT": 8, "CLIP":
               "FALSE_LOCK": 64, "REACQUIRED": 128}
 STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}  # every node's STATUS
 STATUS_PAGE_FAULTS = 5  # STATUS_DEMOD only: fault detector counts
+STATUS_PAGE_RXQ = 6  # bench nodes (SIM, DEMOD, LOGGER): receive-buffer drops
 CTL_FLAG_TRUTH = 1
 
 SAMPLES_PER_ENVELOPE = 2

@@ -91,15 +91,15 @@ def test_the_first_open_failing_is_an_error_not_a_retry_loop():
 _FLOOD = r"""
 import socket, sys
 sys.path.insert(0, sys.argv[1])
-from hil.can_bus import udp_socket_drops
+from hil.can_bus import socket_drops
 rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer nobody reads
 rx.bind(("127.0.0.1", 0))
 tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-assert udp_socket_drops(rx) == 0
+assert socket_drops(rx) == 0
 for _ in range(2000):
     tx.sendto(bytes(72), rx.getsockname())
-print(udp_socket_drops(rx))
+print(socket_drops(rx))
 """
 
 

@@ -263,7 +263,7 @@ struct hil_heartbeat_board_t {
     uint8_t hb_state;
 
     /**
-     * Fault flags: bit0 PACING_OVERRUN, bit1 RX_LOSS, bit2 BUS_ERROR, bit3 CONFIG_ERROR, bit4 TX_OVERFLOW.
+     * Fault flags: bit0 PACING_OVERRUN, bit1 RX_LOSS, bit2 BUS_ERROR, bit3 CONFIG_ERROR, bit4 TX_OVERFLOW, bit5 RX_OVERFLOW (the receive buffer overflowed).
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1

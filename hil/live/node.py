@@ -40,6 +40,7 @@ class Node:
         self.boot_ns: int | None = None
         self.next_status_ns: int | None = None
         self.unknown_frames = 0
+        self.rx_dropped: int | None = None  # frames the receive buffer overflowed by (set by the runner)
         self.control_frames = 0
         self.finished = False
         self.quiet = False  # True: no HEARTBEAT/STATUS (while draining at stop)
@@ -107,9 +108,12 @@ class Node:
         if self.next_status_ns <= now_ns:  # we were away for more than a period: do not burst
             self.next_status_ns = now_ns + STATUS_PERIOD_NS
         self.hb_counter += 1
+        if self.rx_dropped:
+            self.faults |= wire.FAULTS["RX_OVERFLOW"]
         out = [(self._hb_id, wire.heartbeat_payload(self.node, self.state, self.faults, self.ctl_seq, self.hb_counter,
                                                      (now_ns - self.boot_ns) * 1e-9), False)]
-        out += [(self._st_id, p, False) for p in wire.status_payloads(self.node, self.status_values())]
+        values = {"StRxDropped": self.rx_dropped or 0, **self.status_values()}
+        out += [(self._st_id, p, False) for p in wire.status_payloads(self.node, values)]
         return out
 
     def final_status(self, now_ns: int) -> list:

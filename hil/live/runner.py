@@ -5,8 +5,9 @@ The loop: wait for frames until the node's next deadline (a ``paced`` node: slee
 take what is queued), hand them to ``update(now_ns, frames)``
 with the monotonic clock, send what it returns, then ``after_send(monotonic_ns, wall_ns)``.
 Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
-A node's report also says how many frames its receive buffer dropped (``rx_dropped``, udp_multicast:
-the kernel's count) and, with ``--reconnect``, how often and how long the bus was down.
+A node's report also says how many frames its receive buffer dropped (``rx_dropped``: the kernel's
+count for its sockets, SocketCAN and udp_multicast; also live, in STATUS page RXQ and HbFaults
+RX_OVERFLOW) and, with ``--reconnect``, how often and how long the bus was down.
 """
 
 from __future__ import annotations
@@ -64,7 +65,10 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
                 time.sleep(wait_s)
                 wait_s = 0.0
             frames = bus.drain(wait_s)
-            out = node.update(time.monotonic_ns(), frames)
+            now = time.monotonic_ns()
+            if node.next_status_ns is not None and now >= node.next_status_ns:
+                node.rx_dropped = can_bus.rx_dropped(bus)  # read once per STATUS period, for its RXQ page
+            out = node.update(now, frames)
             if out:
                 _send_all(bus, out)
             node.after_send(time.monotonic_ns(), time.time_ns())
@@ -73,6 +77,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
     if interrupted and getattr(node, "drain_on_stop", False):
         _drain_queued(node, bus)
     try:
+        node.rx_dropped = can_bus.rx_dropped(bus)
         _send_all(bus, node.final_status(time.monotonic_ns()))
         node.after_send(time.monotonic_ns(), time.time_ns())
     except Exception as e:  # the bus may already be gone; the report still matters
