@@ -24,6 +24,8 @@ def hil(*args):
     (["tune", "paper-case1"], "--grid"),
     (["offline"], "scenario"),
     (["demod", "--fd", "--poll-period-us", "-3"], "but got -3.0"),
+    (["sim", "--rt-priority", "100"], "--rt-priority"),
+    (["bench", "--demod-rt-priority", "-1"], "--demod-rt-priority"),
     (["log", "--poll-period-us", "nan", "-o", "/nonexistent/x.mcap"], "--poll-period-us"),
 ])
 def test_usage_errors(args, needle):

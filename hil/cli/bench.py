@@ -16,6 +16,7 @@ from pathlib import Path
 from hil import can_bus
 from hil.cli.common import TABLE2_COLUMNS
 from hil.cli.live_common import add_scenario_argument, fmt_s
+from hil.errors import UsageError
 from hil.live import bench, netns
 
 
@@ -38,6 +39,9 @@ def add_subparser(sub) -> None:
     p.add_argument("--pin", action="store_true", help="pin the demodulator to the last CPU and the other nodes to the rest")
     p.add_argument("--demod-poll-us", type=float, metavar="US",
                    help="the demodulator's tick (hil demod --poll-period-us; default its default; 0: wake on every frame)")
+    p.add_argument("--demod-rt-priority", type=int, default=bench.DEMOD_RT_PRIORITY, metavar="N",
+                   help=f"SCHED_FIFO priority of the demodulator's loop (hil demod --rt-priority; default {bench.DEMOD_RT_PRIORITY} "
+                        "where allowed, else normal priority with a warning; 0: normal)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -69,13 +73,15 @@ def choose_bus(args):
 def run(args) -> int:
     if args.netns:
         return _reexec_in_netns(sys.argv[1:])
+    if not 0 <= args.demod_rt_priority <= 99:
+        raise UsageError(f"--demod-rt-priority: expected 0 (normal) or a SCHED_FIFO priority 1..99, but got {args.demod_rt_priority!r}")
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
-                              demod_poll_us=args.demod_poll_us)
+                              demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:
@@ -103,6 +109,12 @@ def render(out: dict) -> str:
                      f"({'one process runs every node' if out['mode'] == 'in-process' else 'the machine is short of CPU'}); "
                      "the comparison below is unaffected (sample time is counter x period)")
     lines.append("cpu: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in out["cpu_fraction"].items()) + f" of a core ({out['cpu_basis']})")
+    rt = {n: r.get("rt_priority") for n, r in out["reports"].items() if r.get("rt_priority")}
+    drops = {n: r["rx_dropped"] for n, r in out["reports"].items() if r.get("rx_dropped") is not None}
+    if rt:
+        lines.append("real-time: " + ", ".join(f"{n} SCHED_FIFO {p}" for n, p in rt.items()))
+    if drops:
+        lines.append("receive-buffer overflow (kernel drops): " + ", ".join(f"{n} {d}" for n, d in drops.items()))
     lines.append("")
     head = f"{'demodulator':14}{'run':9}" + "".join(f"{label:>16}" for _, label in TABLE2_COLUMNS) + "  identical"
     lines.append(head)

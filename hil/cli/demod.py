@@ -9,7 +9,7 @@ import logging
 import numpy as np
 
 from hil import can_bus, scenario, wire
-from hil.cli.live_common import add_poll_argument, add_report_arguments, poll_period_ns, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
+from hil.cli.live_common import (add_poll_argument, add_report_arguments, add_rt_argument, add_scenario_argument, emit_report, fmt_s, hold_signals, poll_period_ns, release_signals, rt_priority)
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 
@@ -28,6 +28,7 @@ def add_subparser(sub) -> None:
     add_poll_argument(p, POLL_PERIOD_US, "while streaming")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dump", metavar="PATH.npz", help="at exit, save received sample indices, ADC codes and the in-process estimates")
+    add_rt_argument(p)
     add_report_arguments(p)
     p.set_defaults(func=run)
 
@@ -38,13 +39,14 @@ def save_dump(path: str, node: DemodulatorNode) -> None:
 
 
 def run(args) -> int:
+    prio = rt_priority(args)
     scn = scenario.load(args.scenario, args.overrides)
     cfg = can_bus.config_from_args(args)
     if not cfg.fd:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
     node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd, poll_period_ns=poll_period_ns(args))
     with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
-        report = run_node(node, bus, stop_after_s=args.duration)
+        report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)
     held = hold_signals()
     try:
         if args.dump:

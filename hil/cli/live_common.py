@@ -26,6 +26,19 @@ def add_poll_argument(p, default_us: float, when: str) -> None:
                         f"(a wake-up costs about as much CPU as a frame); 0: wake on each frame (default {default_us:g})")
 
 
+def add_rt_argument(p) -> None:
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the node's loop under SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE; "
+                        "refused: a warning and normal priority). Default 0: normal priority")
+
+
+def rt_priority(args) -> int:
+    n = args.rt_priority
+    if not 0 <= n <= 99:
+        raise UsageError(f"--rt-priority: expected 0 (normal) or a SCHED_FIFO priority 1..99, but got {n!r}")
+    return n
+
+
 def poll_period_ns(args) -> int:
     us = args.poll_period_us
     if not us >= 0:  # also NaN

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from hil import __version__, can_bus, mcap_io, scenario, wire
-from hil.cli.live_common import add_poll_argument, add_report_arguments, emit_report, poll_period_ns, hold_signals, release_signals
+from hil.cli.live_common import (add_poll_argument, add_report_arguments, add_rt_argument, emit_report, hold_signals, poll_period_ns, release_signals, rt_priority)
 from hil.live.logger import LoggerNode
 from hil.live.runner import run_node
 
@@ -29,6 +29,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--decoded", choices=mcap_io.DECODED_MODES, default="decimated",
                    help="decoded JSON channels for Foxglove: high-rate topics at <= 200 Hz (default), all frames, or none")
     add_poll_argument(p, POLL_PERIOD_US, "always")
+    add_rt_argument(p)
     add_report_arguments(p)
     p.set_defaults(func=run)
 
@@ -54,6 +55,7 @@ def recorder_for(path: Path, cfg, scn=None, slots=None, overrides=(), decoded: s
 
 
 def run(args) -> int:
+    prio = rt_priority(args)
     cfg = can_bus.config_from_args(args)
     poll_ns = poll_period_ns(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
@@ -61,7 +63,7 @@ def run(args) -> int:
     with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
         with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
             node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)  # udp_multicast echoes own frames
-            report = run_node(node, bus, stop_after_s=args.duration)
+            report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)
     held = hold_signals()
     try:
         report.update({"bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})

@@ -4,7 +4,7 @@ rate (the resolver simulator and ADC of the paper's Fig. 8); TRUTH with --fd; ob
 from __future__ import annotations
 
 from hil import can_bus, scenario, wire
-from hil.cli.live_common import add_report_arguments, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals
+from hil.cli.live_common import (add_report_arguments, add_rt_argument, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals, rt_priority)
 from hil.live.runner import run_node
 from hil.live.simulator import SimulatorNode
 
@@ -16,17 +16,19 @@ def add_subparser(sub) -> None:
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
     p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
+    add_rt_argument(p)
     add_report_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    prio = rt_priority(args)
     scn = scenario.load(args.scenario, args.overrides)
     cfg = can_bus.config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
                          exit_when_done=not args.keep_running)
     with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
-        report = run_node(node, bus)
+        report = run_node(node, bus, rt_priority=prio)
     held = hold_signals()
     try:
         report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})

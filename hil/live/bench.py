@@ -41,6 +41,11 @@ READY_TIMEOUT_S = 60.0  # imports and numba compilation of three processes on a 
 DRAIN_TIMEOUT_S = 3.0  # no progress for this long: the demodulator has seen all it will see
 DRAIN_MAX_S = 120.0
 STOP_TIMEOUT_S = 20.0
+#: the demodulator's loop runs under SCHED_FIFO at this priority where allowed (root: --netns
+#: always is): it is the node whose latency is measured (p99 1.7 -> 1.0 ms, p99.9 2.7 -> 1.4 ms
+#: in 20 s runs here); refused, it warns and runs at normal priority
+DEMOD_RT_PRIORITY = 10
+WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
 #: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
 #: must not hold up the demodulator's wake-up (measured: p99 latency 1.5-2.1 ms -> 1.5 ms)
@@ -65,6 +70,7 @@ class BenchOptions:
     nice: int = 0  # niceness of the node processes (negative: ahead of other work; needs root)
     pin: bool = False  # demodulator alone on the last CPU, the other nodes on the rest
     demod_poll_us: float | None = None  # the demodulator's tick (None: hil demod's default)
+    demod_rt_priority: int = DEMOD_RT_PRIORITY  # SCHED_FIFO priority of the demodulator's loop (0: normal)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -257,7 +263,10 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     hb_ids = {wire.frame_id(wire.heartbeat_name(n)): n for n in wire.NODE_IDS}
     st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
     while time.monotonic() < end:
-        for f in bus.drain(0.05):
+        # a tick, not a wake-up per frame: this socket hears every ENVELOPE frame too, and each
+        # wake-up costs the CPU the nodes need (udp_multicast has no kernel filters)
+        time.sleep(WATCH_TICK_S)
+        for f in bus.drain(0.0, 4096):
             if f.frame_id in hb_ids:
                 _, v = wire.decode(f.frame_id, f.data)
                 status.setdefault(hb_ids[f.frame_id], {}).update(v, state=wire.STATE_NAMES.get(int(v["HbState"]), "?"))
@@ -303,6 +312,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg), "--report", str(r["log"])], work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
                                            *([] if opts.demod_poll_us is None else ["--poll-period-us", str(opts.demod_poll_us)]),
+                                           "--rt-priority", str(opts.demod_rt_priority),
                                            "--dump", str(dump), "--report", str(r["demod"])], work / "demod.out")
             children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every", str(opts.truth_every),
                                          "--report", str(r["sim"])], work / "sim.out")

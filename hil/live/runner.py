@@ -2,8 +2,8 @@
 nodes in one process on a shared python-can virtual bus (tests, and where there is no SocketCAN).
 
 The loop: wait for frames until the node's next deadline (a ``paced`` node: sleep until it, then
-take what is queued), hand them to ``update(now_ns, frames)``
-with the monotonic clock, send what it returns, then ``after_send(monotonic_ns, wall_ns)``.
+take what is queued), hand them to ``update(now_ns, frames)`` with the monotonic clock, send what
+it returns, then ``after_send(monotonic_ns, wall_ns)``.
 Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
 A node's report also says how many frames its receive buffer dropped (``rx_dropped``: the kernel's
 count for its sockets, SocketCAN and udp_multicast; also live, in STATUS page RXQ and HbFaults
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import time
 
 from hil import can_bus
@@ -48,10 +49,31 @@ def _drain_queued(node, bus) -> None:
         node.quiet = False
 
 
-def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time) -> dict:
+def realtime(priority: int) -> int:
+    """Run this process under SCHED_FIFO at ``priority`` (1-99; 0: leave it alone), as a real-time
+    node on a HIL rig does (openpilot's realtime processes too). Returns the priority granted: 0
+    where the kernel refuses (no CAP_SYS_NICE), with a one-line warning; the node runs on at normal
+    priority. Call it after start-up work: a FIFO task computing for seconds would hold a CPU."""
+    if priority <= 0:
+        return 0
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError, AttributeError) as e:
+        log.warning("real-time priority %d refused (%s): running at normal priority", priority, e)
+        return 0
+    return int(priority)
+
+
+def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0) -> dict:
     """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
-    Returns the node's report plus CPU time and wall time of the loop."""
+    Returns the node's report plus CPU time and wall time of the loop. ``rt_priority`` > 0: the
+    loop runs under SCHED_FIFO (:func:`realtime`)."""
+    # What was allocated up to here (imports, numba, scipy, cantools, the node) is never garbage:
+    # keep the collector from walking it. A full collection of that heap took up to 68 ms here,
+    # a stall the latency figures show (openpilot's realtime processes go further, gc.disable()).
+    gc.collect()
     gc.freeze()
+    granted = realtime(rt_priority)
     t0, c0 = time.monotonic_ns(), cpu_clock()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
     interrupted = False
@@ -86,7 +108,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
     cpu = cpu_clock() - c0
     r = node.report()
     r.update({"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else 0.0, "interrupted": interrupted,
-              "send_errors": bus.send_errors})
+              "send_errors": bus.send_errors, "rt_priority": granted})
     _bus_faults(r, bus)
     return r
 
