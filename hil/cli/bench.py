@@ -42,6 +42,9 @@ def add_subparser(sub) -> None:
     p.add_argument("--demod-rt-priority", type=int, default=bench.DEMOD_RT_PRIORITY, metavar="N",
                    help=f"SCHED_FIFO priority of the demodulator's loop (hil demod --rt-priority; default {bench.DEMOD_RT_PRIORITY} "
                         "where allowed, else normal priority with a warning; 0: normal)")
+    p.add_argument("--restart", action="store_true",
+                   help="start the demodulator or logger again when it dies mid-run (at most 3 times each) and report it, "
+                        "instead of failing the run")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -81,7 +84,8 @@ def run(args) -> int:
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
-                              demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority)
+                              demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,
+                              restart=args.restart)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:
@@ -115,6 +119,11 @@ def render(out: dict) -> str:
         lines.append("real-time: " + ", ".join(f"{n} SCHED_FIFO {p}" for n, p in rt.items()))
     if drops:
         lines.append("receive-buffer overflow (kernel drops): " + ", ".join(f"{n} {d}" for n, d in drops.items()))
+    for e in out.get("events", []):
+        detail = (f"exit code {e['exit_code']}, new pid {e['new_pid']}" if "exit_code" in e
+                  else f"uptime {e['uptime_before_s']:.1f} s -> {e['uptime_after_s']:.1f} s")
+        at = "before START" if e.get("at_s") is None else f"at {e['at_s']:.2f} s"
+        lines.append(f"event: {e['node']} {e['event']} {at} ({detail})")
     lines.append("")
     head = f"{'demodulator':14}{'run':9}" + "".join(f"{label:>16}" for _, label in TABLE2_COLUMNS) + "  identical"
     lines.append(head)
@@ -129,6 +138,8 @@ def render(out: dict) -> str:
     if "wire" in c:
         w = c["wire"]
         lines.append(f"recorded ESTIMATE frames vs offline quantised by the DBC: {sum(w['frames'].values())} frames, "
-                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched")
+                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched"
+                     + (f", {w['before_first_sample']} from before the demodulator's first kept sample (restarted)"
+                        if w.get("before_first_sample") else ""))
     lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
     return "\n".join(lines)

@@ -45,7 +45,9 @@ STOP_TIMEOUT_S = 20.0
 #: always is): it is the node whose latency is measured (p99 1.7 -> 1.0 ms, p99.9 2.7 -> 1.4 ms
 #: in 20 s runs here); refused, it warns and runs at normal priority
 DEMOD_RT_PRIORITY = 10
-WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
+WATCH_TICK_S = 0.02
+MAX_RESTARTS = 3  # per node, with --restart
+RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
 #: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
 #: must not hold up the demodulator's wake-up (measured: p99 latency 1.5-2.1 ms -> 1.5 ms)
@@ -71,6 +73,7 @@ class BenchOptions:
     pin: bool = False  # demodulator alone on the last CPU, the other nodes on the rest
     demod_poll_us: float | None = None  # the demodulator's tick (None: hil demod's default)
     demod_rt_priority: int = DEMOD_RT_PRIORITY  # SCHED_FIFO priority of the demodulator's loop (0: normal)
+    restart: bool = False  # a demodulator or logger that dies mid-run is started again (else the run fails)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -136,6 +139,7 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
     ref_raw = {n: (wire.angle_raw(e.theta_rad), wire.velocity_raw(e.omega_rad_s)) for n, e in reference.items()}
     counts = {n: 0 for n in slots}
     mismatches = {n: 0 for n in slots}
+    before = 0
     unmatched = 0
     last_full = {n: -2 for n in slots}
     for _t, f in mcap_io.iter_raw_frames(path):
@@ -148,6 +152,9 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
         full = prev + (((v["EstCounter"] - prev + 32768) & 0xFFFF) - 32768)
         last_full[name] = full
         k = pos_of.get(full)
+        if k is None and sample_index.size and full < sample_index[0]:
+            before += 1  # sent by an earlier instance of a restarted demodulator: its samples were not kept
+            continue
         if k is None or k + 1 >= sample_index.size:
             unmatched += 1
             continue
@@ -155,7 +162,7 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
         p, w = ref_raw[name]
         if (v["EstPosition0"], v["EstVelocity0"], v["EstPosition1"], v["EstVelocity1"]) != (p[k], w[k], p[k + 1], w[k + 1]):
             mismatches[name] += 1
-    return {"frames": counts, "mismatches": mismatches, "unmatched": unmatched,
+    return {"frames": counts, "mismatches": mismatches, "unmatched": unmatched, "before_first_sample": before,
             "identical": all(m == 0 for m in mismatches.values()) and unmatched == 0}
 
 
@@ -198,8 +205,13 @@ def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
 class _Children:
     """Child processes started by the bench, stopped and reaped whatever happens."""
 
-    def __init__(self, nice: int = 0, pin: bool = False):
+    def __init__(self, nice: int = 0, pin: bool = False, restart: bool = False):
         self.nice = nice
+        self.restart = restart
+        self.cmds: dict[str, list[str]] = {}
+        self.restarts: dict[str, int] = {}
+        self.events: list[dict] = []  # what happened to the nodes: restarts by the bench, restarts seen on the bus
+        self.t_start: float | None = None  # monotonic time of START
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         self.cpus = {"demod": {cpus[-1]}, "other": set(cpus[:-1])} if pin and len(cpus) >= 2 else None
         self.procs: dict[str, subprocess.Popen] = {}
@@ -207,6 +219,7 @@ class _Children:
 
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
         self.logs[name] = log_path
+        self.cmds[name] = cmd
         with open(log_path, "wb") as out:
             nice = self.nice + (LOGGER_NICE_STEP if name == "log" else 0)
             cpus = (self.cpus["demod"] if name == "demod" else self.cpus["other"]) if self.cpus else None
@@ -222,6 +235,21 @@ class _Children:
         self.procs[name] = p
         log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
         return p
+
+    def at_s(self) -> float | None:
+        return None if self.t_start is None else round(time.monotonic() - self.t_start, 3)
+
+    def try_restart(self, name: str) -> bool:
+        """Start ``name`` again after it died (``--restart``); False when it may not be."""
+        rc = self.procs[name].returncode
+        if not self.restart or name not in RESTARTABLE or self.restarts.get(name, 0) >= MAX_RESTARTS:
+            return False
+        self.restarts[name] = self.restarts.get(name, 0) + 1
+        log_path = self.logs[name].with_name(f"{self.logs[name].stem}-{self.restarts[name]}.out")
+        p = self.start(name, self.cmds[name], log_path)
+        self.events.append({"event": "restarted by the bench", "node": name, "exit_code": rc, "at_s": self.at_s(), "new_pid": p.pid})
+        log.warning("%s exited with code %s mid-run; started again (pid %d)", name, rc, p.pid)
+        return True
 
     def tail(self, name: str, n: int = 5) -> str:
         try:
@@ -269,14 +297,19 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
         for f in bus.drain(0.0, 4096):
             if f.frame_id in hb_ids:
                 _, v = wire.decode(f.frame_id, f.data)
-                status.setdefault(hb_ids[f.frame_id], {}).update(v, state=wire.STATE_NAMES.get(int(v["HbState"]), "?"))
+                node = status.setdefault(hb_ids[f.frame_id], {})
+                if "HbUptime" in node and v["HbUptime"] + 0.5 < node["HbUptime"]:  # the node started again
+                    children.events.append({"event": "restart seen on the bus (heartbeat uptime fell)", "node": hb_ids[f.frame_id],
+                                            "uptime_before_s": node["HbUptime"], "uptime_after_s": v["HbUptime"],
+                                            "at_s": children.at_s()})
+                node.update(v, state=wire.STATE_NAMES.get(int(v["HbState"]), "?"))
             elif f.frame_id in st_ids:
                 _, v = wire.decode(f.frame_id, f.data)
                 status.setdefault(st_ids[f.frame_id], {}).update(v)
         if until(status):
             return True
-        for name, p in children.procs.items():
-            if p.poll() is not None and p.returncode != 0:
+        for name, p in list(children.procs.items()):
+            if p.poll() is not None and p.returncode != 0 and not children.try_restart(name):
                 raise BenchError(f"{name}: expected it to run, but it exited with code {p.returncode}: {children.tail(name)}")
     return until(status)
 
@@ -303,7 +336,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     r = {n: work / f"{n}.json" for n in ("sim", "demod", "log")}
     dump = work / "demod.npz"
     hil = [opts.python, "-m", "hil"]
-    children = _Children(opts.nice, opts.pin)
+    children = _Children(opts.nice, opts.pin, opts.restart)
     status: dict = {}
     cpu0: dict = {}
     timing = {}
@@ -325,7 +358,9 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
             for name, p in children.procs.items():
                 cpu0[name] = proc_cpu_s(p.pid)
             t_start = time.monotonic()
+            children.t_start = t_start
             bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
+            log.info("START sent")
             sim = children.procs["sim"]
             limit = scn.duration_s * 3 + 30
             # keep reading the bus while the run lasts: a socket nobody reads only fills up
@@ -334,7 +369,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                     raise BenchError(f"sim: expected the run to end within {limit:g} s, but it is still running")
                 _watch(bus, lambda s: False, 0.2, children, status)
             t_sim_end = time.monotonic()
-            cpu1 = {n: proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim"}
+            # CPU over the run only for a process that lived through it (a restarted one did not)
+            cpu1 = {n: proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim" and n not in children.restarts}
             if sim.returncode != 0:
                 raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
             sim_report = json.loads(r["sim"].read_text())
@@ -376,7 +412,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 per_s[sec] = {"p50_s": float(np.percentile(v, 50)) * 1e-9, "p99_s": float(np.percentile(v, 99)) * 1e-9,
                               "max_s": float(v.max()) * 1e-9}
             timing["latency_by_second"] = per_s
-        return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu,
+        return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu, "events": children.events,
                 "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
                 "timing": timing, "dump": arrays}
     except BaseException:
@@ -438,7 +474,7 @@ def run(opts: BenchOptions) -> dict:
                    "estimates_sent": d["estimates_sent"], "recorded": rep["log"]["frames_recorded"]},
         "latency": d["latency"], "pacing_error": rep["sim"]["pacing_error"],
         "cpu_fraction": res["cpu_fraction"], "cpu_basis": res["cpu_basis"], "timing": res["timing"],
-        "comparison": cmp_, "reports": rep,
+        "comparison": cmp_, "reports": rep, "events": res.get("events", []),
     }
     summary = rec_path.with_suffix(".json")
     summary.write_text(json.dumps(out, indent=2, default=str))

@@ -1,0 +1,67 @@
+"""``hil bench --restart``: the demodulator process is killed (SIGKILL) mid-run by someone else;
+the bench starts it again, says so (an event from the bench, and one seen on the bus: the node's
+heartbeat uptime fell), and the run completes: the new instance re-acquires on the first frame it
+hears and its estimates equal the offline demodulators on the samples it received, bit for bit,
+on the wire too. Real processes on udp_multicast in a private network namespace."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.live.netns import netns_available
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.netns
+def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(why)
+    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
+           "--set", "scenario.duration_s=6"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines, pids, started = [], {}, threading.Event()
+
+    def read_err():
+        for line in p.stderr:
+            err_lines.append(line)
+            m = re.search(r"started (\w+) pid (\d+)", line)
+            if m:
+                pids.setdefault(m.group(1), int(m.group(2)))
+            if "START sent" in line:
+                started.set()
+
+    t = threading.Thread(target=read_err, daemon=True)
+    t.start()
+    try:
+        assert started.wait(120), "".join(err_lines[-20:])
+        time.sleep(2.0)  # mid-run: 2 s of the 6 s
+        os.kill(pids["demod"], signal.SIGKILL)  # the first demodulator this bench started
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+    t.join(10)
+    assert p.returncode == 0, "".join(err_lines[-30:])
+    r = json.loads(out)
+    by_bench = [e for e in r["events"] if e["event"] == "restarted by the bench"]
+    assert [(e["node"], e["exit_code"]) for e in by_bench] == [("demod", -signal.SIGKILL)]
+    assert 1.5 < by_bench[0]["at_s"] < 4.0
+    assert any(e["node"] == "DEMOD" and e["event"].startswith("restart seen on the bus") for e in r["events"])
+    f = r["frames"]
+    assert 0 < f["received"] < f["sent"] == f["expected"]  # the new instance heard the rest of the run
+    assert f["lost"] == 0  # it counts no loss for what it never expected
+    c = r["comparison"]
+    assert all(c["bit_identical"].values())  # live == offline on the samples the new instance received
+    w = c["wire"]
+    assert sum(w["mismatches"].values()) == 0 and w["unmatched"] == 0 and w["before_first_sample"] > 0
