@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 
 from hil import can_bus
-from hil.cli.common import TABLE2_COLUMNS
-from hil.cli.live_common import add_scenario_argument, fmt_s
+from hil.cli.common import TABLE2_COLUMNS, add_scenario_argument
+from hil.cli.live_common import DEFAULT_SCENARIO, fmt_s
 from hil.errors import UsageError
 from hil.live import bench, netns
 
@@ -26,7 +26,7 @@ UDP_INTERNAL_GROUP = "239.74.163.3"
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("bench", help="live bench run (sim + demod + log) compared with the offline result")
-    add_scenario_argument(p)
+    add_scenario_argument(p, DEFAULT_SCENARIO)
     can_bus.add_bus_arguments(p, fd_default=True)
     p.add_argument("--netns", action="store_true", help="run inside a new private network namespace on udp_multicast (root)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame (default 10)")

@@ -4,9 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from hil import scenario
 from hil.errors import UsageError
 
 TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"), ("vel_std", "vel STD (rad/s)"), ("pos_peak", "pos peak"), ("vel_peak", "vel peak"))
+
+
+def add_scenario_argument(p, default: str | None = None) -> None:
+    """The SCENARIO positional (required, or ``default`` when given) and its ``--set`` overrides."""
+    kw = {"nargs": "?", "default": default} if default else {}
+    shipped = ", ".join(scenario.shipped())
+    p.add_argument("scenario", help=f"scenario TOML file or shipped name ({f'default {default}; ' if default else ''}shipped: {shipped})", **kw)
+    add_set_argument(p)
 
 
 def add_set_argument(p) -> None:

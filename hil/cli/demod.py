@@ -9,7 +9,8 @@ import logging
 import numpy as np
 
 from hil import can_bus, scenario, wire
-from hil.cli.live_common import (add_poll_argument, add_report_arguments, add_rt_argument, add_scenario_argument, emit_report, fmt_s, hold_signals, poll_period_ns, release_signals, rt_priority)
+from hil.cli.common import add_scenario_argument
+from hil.cli.live_common import (DEFAULT_SCENARIO, add_poll_argument, add_report_arguments, add_rt_argument, emit_report, fmt_s, hold_signals, poll_period_ns, release_signals, rt_priority)
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 
@@ -22,7 +23,7 @@ POLL_PERIOD_US = 500.0
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("demod", help="demodulators on the live ENVELOPE stream; ESTIMATE frames, loss and latency")
-    add_scenario_argument(p)
+    add_scenario_argument(p, DEFAULT_SCENARIO)
     can_bus.add_bus_arguments(p)
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
     add_poll_argument(p, POLL_PERIOD_US, "while streaming")

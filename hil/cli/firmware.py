@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from hil import firmware, scenario
-from hil.cli.common import add_set_argument
+from hil.cli.common import add_scenario_argument
 
 
 def add_subparser(sub) -> None:
@@ -28,13 +28,11 @@ def add_subparser(sub) -> None:
     b.add_argument("--json", action="store_true", help="print JSON")
     b.set_defaults(func=run_build)
     c = s.add_parser("coefficients", help="C header with a scenario's type II/III loop coefficients (float32)")
-    c.add_argument("scenario", help=f"scenario TOML file or shipped name ({', '.join(scenario.shipped())})")
-    add_set_argument(c)
+    add_scenario_argument(c)
     c.add_argument("-o", "--output", help="write the header here (default: standard output)")
     c.set_defaults(func=run_coefficients)
     a = s.add_parser("agreement", help="float32 board loops against the float64 host loops over a scenario")
-    a.add_argument("scenario", help=f"scenario TOML file or shipped name ({', '.join(scenario.shipped())})")
-    add_set_argument(a)
+    add_scenario_argument(a)
     a.add_argument("--json", action="store_true", help="print JSON")
     a.set_defaults(func=run_agreement)
 

@@ -6,18 +6,9 @@ import json
 import signal
 from pathlib import Path
 
-from hil import scenario
-from hil.cli.common import add_set_argument
 from hil.errors import UsageError
 
 DEFAULT_SCENARIO = "bench-default"
-
-
-def add_scenario_argument(p, required: bool = False) -> None:
-    kw = {} if required else {"nargs": "?", "default": DEFAULT_SCENARIO}
-    p.add_argument("scenario", help=f"scenario TOML file or shipped name (default {DEFAULT_SCENARIO}; "
-                                    f"shipped: {', '.join(scenario.shipped())})", **kw)
-    add_set_argument(p)
 
 
 def add_poll_argument(p, default_us: float, when: str) -> None:

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 
 from hil import offline, scenario
-from hil.cli.common import add_set_argument, metrics_table
+from hil.cli.common import add_scenario_argument, metrics_table
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("offline", help="run a scenario offline (no bus) and print Table 2 metrics per demodulator")
-    p.add_argument("scenario", help=f"scenario TOML file or shipped name ({', '.join(scenario.shipped())})")
-    add_set_argument(p)
+    add_scenario_argument(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 

@@ -4,14 +4,15 @@ rate (the resolver simulator and ADC of the paper's Fig. 8); TRUTH with --fd; ob
 from __future__ import annotations
 
 from hil import can_bus, scenario, wire
-from hil.cli.live_common import (add_report_arguments, add_rt_argument, add_scenario_argument, emit_report, fmt_s, hold_signals, release_signals, rt_priority)
+from hil.cli.common import add_scenario_argument
+from hil.cli.live_common import (DEFAULT_SCENARIO, add_report_arguments, add_rt_argument, emit_report, fmt_s, hold_signals, release_signals, rt_priority)
 from hil.live.runner import run_node
 from hil.live.simulator import SimulatorNode
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("sim", help="resolver + ADC simulator: ENVELOPE frames paced at the scenario's sample rate")
-    add_scenario_argument(p)
+    add_scenario_argument(p, DEFAULT_SCENARIO)
     can_bus.add_bus_arguments(p)
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
