@@ -267,29 +267,15 @@ def est_faults(flags) -> int:
 
 
 @functools.cache
-def _fault_table() -> np.ndarray:
-    from hil.core.faults import FLAGS
-    width = max(FLAGS.values()).bit_length()
-    table = np.zeros(1 << width, dtype=np.int64)
-    for core in range(table.size):
-        table[core] = est_faults([core])
-    return table
-
-
-@functools.cache
 def _fault_codes() -> tuple:
-    return tuple(int(v) for v in _fault_table())
+    """EstFaults for every value of a frame's OR of detector flags."""
+    from hil.core.faults import FLAGS
+    return tuple(est_faults([core]) for core in range(1 << max(FLAGS.values()).bit_length()))
 
 
 def est_faults_of(flags: int) -> int:
     """The EstFaults byte for the OR of a frame's detector flags (one table lookup: hot path)."""
     return _fault_codes()[flags]
-
-
-def est_faults_per_frame(flags) -> np.ndarray:
-    """EstFaults of each frame for per-sample detector flags (two samples per frame)."""
-    f = np.asarray(flags, dtype=np.int64).reshape(-1, SAMPLES_PER_ENVELOPE)
-    return _fault_table()[np.bitwise_or.reduce(f, axis=1)]
 
 
 _ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")

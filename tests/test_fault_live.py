@@ -114,8 +114,10 @@ def test_est_faults_maps_every_detector_flag_but_coast():
     for name, bit in wire.EST_FAULTS.items():
         assert wire.est_faults([faults.FLAGS[name]]) == bit
     assert wire.est_faults([faults.FLAGS["COAST"]]) == 0
-    per_frame = wire.est_faults_per_frame(np.array([faults.FLAGS["LOS"], faults.FLAGS["LOT"], 0, 0]))
-    assert per_frame.tolist() == [wire.EST_FAULTS["LOS"] | wire.EST_FAULTS["LOT"], 0]
+    # the table the live path uses (one frame's OR of flags) agrees with est_faults for every value
+    width = max(faults.FLAGS.values()).bit_length()
+    assert all(wire.est_faults_of(v) == wire.est_faults([v]) for v in range(1 << width))
+    assert wire.est_faults_of(faults.FLAGS["LOS"] | faults.FLAGS["LOT"]) == wire.EST_FAULTS["LOS"] | wire.EST_FAULTS["LOT"]
 
 
 def test_status_page_faults_counts_what_the_detector_flagged():
