@@ -15,8 +15,7 @@ from pathlib import Path
 
 from hil import can_bus
 from hil.cli.common import TABLE2_COLUMNS, add_scenario_argument
-from hil.cli.live_common import DEFAULT_SCENARIO, fmt_s
-from hil.errors import UsageError
+from hil.cli.live_common import DEFAULT_SCENARIO, check_poll_us, check_rt_priority, fmt_s
 from hil.live import bench, netns
 
 
@@ -76,8 +75,9 @@ def choose_bus(args):
 def run(args) -> int:
     if args.netns:
         return _reexec_in_netns(sys.argv[1:])
-    if not 0 <= args.demod_rt_priority <= 99:
-        raise UsageError(f"--demod-rt-priority: expected 0 (normal) or a SCHED_FIFO priority 1..99, but got {args.demod_rt_priority!r}")
+    check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
+    if args.demod_poll_us is not None:
+        check_poll_us(args.demod_poll_us, "--demod-poll-us")
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)

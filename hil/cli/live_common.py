@@ -23,18 +23,24 @@ def add_rt_argument(p) -> None:
                         "refused: a warning and normal priority). Default 0: normal priority")
 
 
-def rt_priority(args) -> int:
-    n = args.rt_priority
+def check_rt_priority(n: int, flag: str = "--rt-priority") -> int:
     if not 0 <= n <= 99:
-        raise UsageError(f"--rt-priority: expected 0 (normal) or a SCHED_FIFO priority 1..99, but got {n!r}")
+        raise UsageError(f"{flag}: expected 0 (normal) or a SCHED_FIFO priority 1..99, but got {n!r}")
     return n
 
 
-def poll_period_ns(args) -> int:
-    us = args.poll_period_us
+def check_poll_us(us: float, flag: str = "--poll-period-us") -> float:
     if not us >= 0:  # also NaN
-        raise UsageError(f"--poll-period-us: expected 0 or a positive number of microseconds, but got {us!r}")
-    return round(us * 1e3)
+        raise UsageError(f"{flag}: expected 0 or a positive number of microseconds, but got {us!r}")
+    return us
+
+
+def rt_priority(args) -> int:
+    return check_rt_priority(args.rt_priority)
+
+
+def poll_period_ns(args) -> int:
+    return round(check_poll_us(args.poll_period_us) * 1e3)
 
 
 def add_report_arguments(p) -> None:
