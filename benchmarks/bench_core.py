@@ -45,7 +45,7 @@ def main() -> None:
     numba.set_num_threads(1)
     for cfg in (Type2Config(), Type3Config(), AtanConfig()):
         demodulate(cfg, s.y_s[:100], s.y_c[:100], fs)  # compile / load cache
-        dt = best_of(lambda: demodulate(cfg, s.y_s, s.y_c, fs))
+        dt = best_of(lambda cfg=cfg: demodulate(cfg, s.y_s, s.y_c, fs))
         out["demodulators_samples_per_s"][cfg.kind] = args.samples / dt
     side = int(round(np.sqrt(args.configs)))
     configs = grid(Type3Config(), ripple_db=np.linspace(0.1, 3.0, side), omega0_rad_s=np.linspace(200, 600, args.configs // side))

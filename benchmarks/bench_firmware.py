@@ -17,13 +17,12 @@ import time
 
 from bench_core import best_of  # benchmarks/ is on sys.path when run as a script
 
-from hil import scenario, wire
-from hil.board import StandInBoard
-from hil.board_firmware import BoardFirmware
+from hil import scenario
+from hil.board.ffi import BoardFirmware
+from hil.board.float32 import Float32Loop, coefficients, reference_loop
+from hil.board.standin import StandInBoard
 from hil.core.resolver import sample
-from hil.firmware_loop import Float32Loop, coefficients, reference_loop
-
-
+from hil.protocol import wire
 
 
 def main() -> None:
@@ -38,8 +37,8 @@ def main() -> None:
         cfg = scn.demodulators[name]
         ref = reference_loop(cfg, scn.sample_rate_hz)
         ref.process(s.y_s[:1000], s.y_c[:1000])  # compile
-        out[f"{name}_float64_host_samples_per_s"] = a.samples / best_of(lambda: reference_loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c))
-        out[f"{name}_float32_c_samples_per_s"] = a.samples / best_of(lambda: Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c))
+        out[f"{name}_float64_host_samples_per_s"] = a.samples / best_of(lambda cfg=cfg: reference_loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c))
+        out[f"{name}_float32_c_samples_per_s"] = a.samples / best_of(lambda cfg=cfg: Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c))
     with BoardFirmware() as fw:
         def board_run(with_loop):
             fw.set_loop(coefficients(scn.demodulators["type3"], scn.sample_rate_hz) if with_loop else None)

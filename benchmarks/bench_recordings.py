@@ -19,10 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import columns, framebatch, offline, recording, replay, report, scenario, wire
-from hil.cli.log import recorder_for
-from hil.can_bus import BusConfig
+from hil import offline, scenario
+from hil.analysis import replay, report
+from hil.bus.can_bus import BusConfig
 from hil.core.demodulators import build_demodulator
+from hil.protocol import columns, wire
+from hil.recording import framebatch
+from hil.recording import reader as recording
+from hil.recording.session import recorder_for
 
 CHUNK_S = 10.0
 
@@ -55,13 +59,16 @@ def synthesise(path: Path, hours: float) -> dict:
             for k, e in enumerate(est):
                 parts.append((t_env + 300_000 + 10_000 * k, np.full(m, wire.frame_id(wire.estimate_name(k))), framebatch.FLAG_FD,
                               _payloads(wire.estimate_name(k), {"EstCounter": k0 & 0xFFFF, "EstStatus": np.ones(m, np.int64),
-                                                                "EstPosition0": wire.angle_raw(e.theta_rad[0::2]), "EstVelocity0": wire.velocity_raw(e.omega_rad_s[0::2]),
-                                                                "EstPosition1": wire.angle_raw(e.theta_rad[1::2]), "EstVelocity1": wire.velocity_raw(e.omega_rad_s[1::2])})))
+                                                                "EstPosition0": wire.angle_raw(e.theta_rad[0::2]),
+                                                                "EstVelocity0": wire.velocity_raw(e.omega_rad_s[0::2]),
+                                                                "EstPosition1": wire.angle_raw(e.theta_rad[1::2]),
+                                                                "EstVelocity1": wire.velocity_raw(e.omega_rad_s[1::2])})))
             tr = slice(0, None, 10)
             parts.append((t_env[tr] + 1_000, np.full(k0[tr].size, wire.frame_id("TRUTH")), framebatch.FLAG_FD,
                           _payloads("TRUTH", {"TruthCounter": k0[tr], "TruthTheta0": wire.angle_raw(s.theta_rad[0::2][tr]),
                                               "TruthOmega0": wire.velocity_raw(s.omega_rad_s[0::2][tr]),
-                                              "TruthTheta1": wire.angle_raw(s.theta_rad[1::2][tr]), "TruthOmega1": wire.velocity_raw(s.omega_rad_s[1::2][tr])})))
+                                              "TruthTheta1": wire.angle_raw(s.theta_rad[1::2][tr]),
+                                              "TruthOmega1": wire.velocity_raw(s.omega_rad_s[1::2][tr])})))
             t = np.concatenate([p[0] for p in parts])
             ids = np.concatenate([p[1] for p in parts])
             fl = np.concatenate([np.full(p[1].size, p[2], np.uint8) for p in parts])

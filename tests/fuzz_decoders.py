@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 with atheris.instrument_imports(include=["hil"]):
     import numpy as np
 
-    from hil import columns, framebatch, wire
+    from hil.protocol import columns, wire
+    from hil.recording import framebatch
 
 _NAMES = sorted(m.name for m in wire.database().messages)
 _IDS = sorted(m.frame_id for m in wire.database().messages)

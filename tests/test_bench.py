@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import mcap_io, wire
 from hil.live import bench
+from hil.protocol import wire
+from hil.recording import mcap_io
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,7 +54,7 @@ def test_bench_in_one_process_on_the_virtual_bus(tmp_path):
 
 
 def test_bench_cli_falls_back_to_the_virtual_bus_without_socketcan(tmp_path):
-    from hil import can_bus
+    from hil.bus import can_bus
 
     if can_bus.socketcan_available("vcan0")[0]:
         pytest.skip("vcan0 exists here: there is nothing to fall back from")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.live.netns import netns_available
+from hil.bus.netns import netns_available
 
 ROOT = Path(__file__).resolve().parent.parent
 

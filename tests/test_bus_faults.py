@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from hil.can_bus import Frame, ReconnectingBus
-from hil.live.netns import netns_available, netns_command
+from hil.bus.can_bus import Frame, ReconnectingBus
+from hil.bus.netns import netns_available, netns_command
 
 
 class Clock:
@@ -91,7 +91,7 @@ def test_the_first_open_failing_is_an_error_not_a_retry_loop():
 _FLOOD = r"""
 import socket, sys
 sys.path.insert(0, sys.argv[1])
-from hil.can_bus import socket_drops
+from hil.bus.can_bus import socket_drops
 rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer nobody reads
 rx.bind(("127.0.0.1", 0))
@@ -137,7 +137,7 @@ def test_an_interface_that_opens_but_fails_at_once_keeps_backing_off():
 def test_reconnect_is_a_bus_option():
     import argparse
 
-    from hil import can_bus
+    from hil.bus import can_bus
     p = argparse.ArgumentParser()
     can_bus.add_bus_arguments(p)
     cfg = can_bus.config_from_args(p.parse_args(["-i", "virtual", "-c", "hil-test-reconnect", "--reconnect"]))
@@ -151,7 +151,8 @@ def test_reconnect_is_a_bus_option():
 _NODE = r"""
 import json, sys
 sys.path.insert(0, sys.argv[1])
-from hil import can_bus, scenario
+from hil import scenario
+from hil.bus import can_bus
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 cfg = can_bus.BusConfig("udp_multicast", "239.74.163.9", reconnect=True)

@@ -5,7 +5,7 @@ import argparse
 
 import pytest
 
-from hil import can_bus
+from hil.bus import can_bus
 from hil.errors import UsageError
 
 
@@ -68,7 +68,7 @@ def test_socketcan_unavailable_is_explained():
 
 
 def test_internal_channel_carries_the_bench_internal_streams():
-    from hil import wire
+    from hil.protocol import wire
 
     cfg = can_bus.BusConfig("virtual", "test-board-bus", fd=True, internal_channel="test-internal-bus")
     est, env = wire.frame_id("ESTIMATE_0"), wire.frame_id("ENVELOPE")

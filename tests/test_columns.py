@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import columns, wire
+from hil.protocol import columns, wire
 
 HOT = ["ENVELOPE", "TRUTH", "ESTIMATE_0"]
 

@@ -10,12 +10,13 @@ import itertools
 import threading
 
 import numpy as np
-
 import pytest
 
-from hil import can_bus, conformance, scenario
-from hil.board import BoardFaults, StandInBoard
-from hil.can_bus import Bus, BusConfig
+from hil import scenario
+from hil.board import conformance
+from hil.board.standin import BoardFaults, StandInBoard
+from hil.bus import can_bus
+from hil.bus.can_bus import Bus, BusConfig
 
 #: short measurements keep the suite ~4 s per run; rates are still fitted over thousands of frames
 OPTIONS = conformance.ConformanceOptions(measure_s=0.8, interruption_s=0.3)
@@ -117,7 +118,7 @@ def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
 def test_decode_check_names_an_undecodable_frame_and_other_checks_survive_it():
     """A STATUS page with a multiplexer value the DBC does not define does not decode: dbc_decode
     says so, and nothing else trips over it."""
-    from hil.can_bus import Frame
+    from hil.bus.can_bus import Frame
 
     good = Frame(0x702, bytes(8), t_ns=1)
     bad = Frame(0x722, bytes([7]) + bytes(7), t_ns=2)  # StPage 7: no such page

@@ -6,8 +6,15 @@ import pytest
 
 from hil import offline, scenario
 from hil.core import trajectories as tr
+from hil.core.demodulators import (
+    AtanConfig,
+    LoopOptions,
+    Type2Config,
+    Type3Config,
+    build_demodulator,
+    demodulate,
+)
 from hil.core.faults import FLAGS, Detection
-from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config, build_demodulator, demodulate
 from hil.core.metrics import errors
 from hil.core.resolver import Resolver, sample
 from tests.conftest import FS_HZ, clean_samples, mean_pos_error

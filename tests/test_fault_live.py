@@ -5,11 +5,12 @@ bit-identical to the offline path, flags included."""
 
 import numpy as np
 
-from hil import offline, scenario, wire
-from hil.can_bus import Frame
+from hil import offline, scenario
+from hil.bus.can_bus import Frame
 from hil.core import faults
 from hil.core.demodulators import build_demodulator
 from hil.live.demodulator import DemodulatorNode
+from hil.protocol import wire
 
 T0 = 10 * 1_000_000_000
 MS = 1_000_000
@@ -136,7 +137,7 @@ def test_status_page_faults_counts_what_the_detector_flagged():
 
 
 def test_live_with_lost_frames_equals_the_offline_path_that_coasts_the_same_gaps():
-    from hil import coasting
+    from hil import offline
 
     scn = _scn()
     s = offline.simulate(scn)
@@ -151,7 +152,7 @@ def test_live_with_lost_frames_equals_the_offline_path_that_coasts_the_same_gaps
     idx = got["sample_index"]
     import dataclasses
     rec = dataclasses.replace(s, sample_index=s.sample_index[idx], y_s=s.y_s[idx], y_c=s.y_c[idx])
-    ref = coasting.demodulate_all(scn, rec)
+    ref = offline.demodulate_all(scn, rec)
     assert dem.report()["held_samples"] > 0 and dem.report()["coasted_samples"] > 0
     for n in scn.demodulators:
         assert np.array_equal(got[f"theta_rad.{n}"], ref[n].theta_rad), n

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hil import faultmatrix
+from hil.analysis import faultmatrix
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "fault-matrix.md"
 FS = 10_000.0  # bench-default sample rate

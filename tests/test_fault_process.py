@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 
-from hil import offline, scenario, wire
-from hil.can_bus import Frame
+from hil import offline, scenario
+from hil.bus.can_bus import Frame
 from hil.live.demodulator import DemodulatorNode
 from hil.live.simulator import SimulatorNode
+from hil.protocol import wire
 
 MS = 1_000_000
 T0 = 10 * 1_000_000_000

@@ -9,7 +9,13 @@ import pytest
 
 from hil.core import faults, kernels
 from hil.core import trajectories as tr
-from hil.core.demodulators import AtanConfig, Type2Config, Type3Config, build_demodulator, demodulate
+from hil.core.demodulators import (
+    AtanConfig,
+    Type2Config,
+    Type3Config,
+    build_demodulator,
+    demodulate,
+)
 from hil.core.faults import FLAGS, Detection
 from hil.core.metrics import errors
 from hil.core.resolver import Adc, Resolver, sample

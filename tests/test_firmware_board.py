@@ -7,12 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hil import scenario, wire
-from hil.board import BoardFaults, StandInBoard
-from hil.board_firmware import BoardFirmware
+from hil import scenario
+from hil.board.ffi import BoardFirmware
+from hil.board.float32 import Float32Loop, coefficients
+from hil.board.standin import BoardFaults, StandInBoard
 from hil.core.resolver import sample
 from hil.errors import HilError
-from hil.firmware_loop import Float32Loop, coefficients
+from hil.protocol import wire
 
 CTL = wire.frame_id("CONTROL")
 ENV = wire.frame_id("ENVELOPE")
@@ -190,7 +191,7 @@ def test_stand_in_publishes_on_board_estimates():
 def test_stand_in_sends_estimates_only_on_the_internal_bus():
     import threading
 
-    from hil import can_bus
+    from hil.bus import can_bus
 
     cfg = can_bus.BusConfig("virtual", "board-main", fd=True, internal_channel="board-internal", source="test")
     stop = threading.Event()

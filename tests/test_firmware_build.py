@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from hil import firmware
+from hil.board import firmware
 
 
 @pytest.fixture

@@ -17,10 +17,16 @@ import numpy as np
 import pytest
 
 from hil import offline, scenario
+from hil.board.float32 import (
+    Float32Loop,
+    coefficients,
+    coefficients_header,
+    float32_deviation_bound,
+    reference_loop,
+)
 from hil.core.demodulators import Type3Config
 from hil.core.metrics import wrap_pi
 from hil.core.trajectories import PositionStep
-from hil.firmware_loop import Float32Loop, coefficients, coefficients_header, float32_deviation_bound, reference_loop
 
 LOOPS = ("type2", "type3")
 
@@ -118,7 +124,7 @@ def test_coefficients_header_compiles_and_holds_the_same_float32(tmp_path):
     """The generated header, compiled by the C compiler, holds exactly the coefficients the host uses."""
     import subprocess
 
-    from hil import firmware
+    from hil.board import firmware
 
     scn = scenario.load("paper-case1")
     loops = {k: v for k, v in scn.demodulators.items() if k != "atan"}
@@ -132,7 +138,8 @@ def test_coefficients_header_compiles_and_holds_the_same_float32(tmp_path):
         "int main(void) { dump(&HIL_LOOP_TYPE2); dump(&HIL_LOOP_TYPE3); return 0; }\n"
     )
     exe = tmp_path / "dump"
-    subprocess.run([firmware._compiler(), "-std=c99", "-Wall", "-Werror", f"-I{firmware.FIRMWARE_DIR / 'include'}", "-o", str(exe), str(tmp_path / "dump.c")], check=True)
+    subprocess.run([firmware._compiler(), "-std=c99", "-Wall", "-Werror", f"-I{firmware.FIRMWARE_DIR / 'include'}", "-o", str(exe),
+                    str(tmp_path / "dump.c")], check=True)
     out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split("\n")
     want = []
     for name in ("type2", "type3"):

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from hil import firmware, wire
-from hil.board_firmware import BoardFirmware
+from hil.board import firmware
+from hil.board.ffi import BoardFirmware
+from hil.protocol import wire
 
 BOARD = wire.NODE_IDS["BOARD"]
 
@@ -15,7 +16,7 @@ def test_checked_in_generated_code_is_up_to_date_with_the_dbc():
 
 
 def test_staleness_check_notices_a_changed_dbc(tmp_path):
-    text = firmware.DBC_PATH.read_text()
+    text = wire.DBC_PATH.read_text()
     changed = text.replace("SG_ Cos1 : 52|12@1+", "SG_ Cos1 : 52|11@1+", 1)
     assert changed != text
     (tmp_path / "hil.dbc").write_text(changed)
@@ -89,7 +90,7 @@ def test_checked_in_loop_coefficients_match_the_paper_scenario():
     """generated/loop_coeffs.h (the paper's loops at 10 kHz, for a board build) is what
     `hil firmware coefficients paper-case1` writes now."""
     from hil import scenario
-    from hil.firmware_loop import coefficients_header
+    from hil.board.float32 import coefficients_header
 
     scn = scenario.load("paper-case1")
     loops = {n: c for n, c in scn.demodulators.items() if c.kind in ("type2", "type3")}

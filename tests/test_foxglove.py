@@ -1,8 +1,9 @@
-from hil import foxglove, wire
+from hil.protocol import wire
+from hil.recording import foxglove
 
 
 def test_checked_in_layout_is_current():
-    # regenerate with: .venv/bin/python -c "from hil import foxglove; foxglove.write()"
+    # regenerate with: .venv/bin/python -c "from hil.recording import foxglove; foxglove.write()"
     assert foxglove.LAYOUT_PATH.read_text() == foxglove.text()
 
 

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import framebatch as fb
+from hil.recording import framebatch as fb
 
 frames = st.lists(st.tuples(st.integers(0, 2**62), st.integers(0, 2**29 - 1), st.integers(0, 15), st.binary(max_size=64)), max_size=60)
 

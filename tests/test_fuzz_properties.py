@@ -8,8 +8,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil import scenario, wire
+from hil import scenario
 from hil.errors import UsageError
+from hil.protocol import wire
 
 toml_scalars = st.one_of(
     st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
@@ -37,7 +38,9 @@ def scenario_tables(draw):
     if draw(st.booleans()):
         data["demodulators"] = {
             draw(st.sampled_from(["type2", "type3", "atan", "x"])): {
-                k: draw(toml_scalars) for k in draw(st.lists(st.sampled_from(["kind", "ripple_db", "omega0_rad_s", "order", "ka_per_s2", "cutoff_hz", "normalization", "bogus"]), max_size=3, unique=True))
+                k: draw(toml_scalars)
+                for k in draw(st.lists(st.sampled_from(["kind", "ripple_db", "omega0_rad_s", "order", "ka_per_s2", "cutoff_hz",
+                                                        "normalization", "bogus"]), max_size=3, unique=True))
             }
         }
     if draw(st.booleans()):

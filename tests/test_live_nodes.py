@@ -5,11 +5,12 @@ demodulator's estimates equal to the offline path on the same samples, bit for b
 import numpy as np
 import pytest
 
-from hil import offline, scenario, wire
-from hil.can_bus import Frame
+from hil import offline, scenario
+from hil.bus.can_bus import Frame
 from hil.errors import UsageError
 from hil.live.demodulator import DemodulatorNode
 from hil.live.simulator import SimulatorNode
+from hil.protocol import wire
 
 MS = 1_000_000
 T0 = 10 * 1_000_000_000  # an arbitrary monotonic start

@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hil import mcap_io, wire
-from hil.can_bus import Frame
+
+from hil.bus.can_bus import Frame
+from hil.protocol import wire
+from hil.recording import mcap_io
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -49,7 +51,7 @@ def test_frames_within_a_record_span_share_one_frames_message(tmp_path):
 
 
 def test_decoded_high_rate_topics_are_decimated_but_every_frame_is_kept(tmp_path):
-    from hil.can_bus import Frame
+    from hil.bus.can_bus import Frame
 
     path = tmp_path / "r.mcap"
     env = _frames()[0]
@@ -75,7 +77,9 @@ def test_raw_and_decoded_messages(tmp_path):
 
 
 def test_decoded_channel_schema_lists_the_dbc_signals(tmp_path):
-    from mcap.reader import make_reader  # reading the schema records directly, as Foxglove does
+    from mcap.reader import (
+        make_reader,  # reading the schema records directly, as Foxglove does
+    )
 
     path = tmp_path / "r.mcap"
     with mcap_io.Recorder(path) as rec:

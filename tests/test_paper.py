@@ -6,7 +6,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hil import figures, paper
+from hil.analysis import figures, paper
 from hil.cli.main import main
 from hil.core.loops import type2_loop, type3_loop
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.live.netns import netns_available, netns_command
+from hil.bus.netns import netns_available, netns_command
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from hil.analysis.paper import PAPER_TABLE1
 from hil.core.prototypes import prototype_coefficients, ripple_factor
 from hil.errors import UsageError
-from hil.paper import PAPER_TABLE1
 
 
 @pytest.mark.parametrize("ripple_db", sorted(PAPER_TABLE1))

@@ -11,11 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import can_bus, mcap_io, recording, replay, report, wire
-from hil.can_bus import Frame
-from hil.cli.log import recorder_for
+from hil.analysis import replay, report
+from hil.bus import can_bus
+from hil.bus.can_bus import Frame
 from hil.live import bench
 from hil.live.demodulator import DemodulatorNode
+from hil.protocol import wire
+from hil.recording import mcap_io
+from hil.recording import reader as recording
+from hil.recording.session import recorder_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -130,7 +134,7 @@ def test_bus_replay_into_a_live_demodulator_reproduces_the_recorded_estimates(fr
 
 def test_bus_replay_keeps_the_recorded_timing():
     t = np.array([0, 1_000_000, 3_000_000], dtype=np.int64)  # 0, 1 and 3 ms
-    from hil import framebatch
+    from hil.recording import framebatch
 
     fr = framebatch.unpack(framebatch.pack(t, [1, 2, 3], [0, 0, 0], [b"a", b"b", b"c"]))
     clock = [0]
@@ -236,7 +240,7 @@ date +%s%N > {tmp_path}/kill_ns
 kill -9 $LOG
 kill -TERM $SIM; wait $SIM
 """
-    from hil.live.netns import netns_command
+    from hil.bus.netns import netns_command
 
     r = subprocess.run(netns_command(["sh", "-c", script]), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from hil import regress
+from hil.analysis import regress
 
 REFS = regress.references()
 

@@ -7,7 +7,9 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hil import offline, report, run, scenario
+from hil import offline, scenario
+from hil.analysis import report
+from hil.recording import model as run
 
 
 @pytest.fixture(scope="module")

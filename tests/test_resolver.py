@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from hil.core import trajectories as tr
-from hil.core.resolver import NOISE_CHUNK, Adc, Resolver, modulated_windings, peak_detect, sample
+from hil.core.resolver import (
+    NOISE_CHUNK,
+    Adc,
+    Resolver,
+    modulated_windings,
+    peak_detect,
+    sample,
+)
 from hil.errors import UsageError
 
 FS = 10e3

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.live.netns import netns_available, netns_command
+from hil.bus.netns import netns_available, netns_command
 
 ROOT = str(Path(__file__).resolve().parent.parent)
 
@@ -21,7 +21,9 @@ ROOT = str(Path(__file__).resolve().parent.parent)
 _SCRIPT = r"""
 import json, sys
 sys.path.insert(0, sys.argv[1])
-from hil import can_bus, scenario, wire
+from hil import scenario
+from hil.bus import can_bus
+from hil.protocol import wire
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 interface, channel = sys.argv[2], sys.argv[3]
@@ -48,7 +50,7 @@ print(json.dumps({"before": before, "sent": sent, "after_flood": after_flood, "r
 
 
 def _check(r: dict) -> None:
-    from hil import wire
+    from hil.protocol import wire
     assert r["before"] == 0
     assert r["after_flood"] > 0  # the overflow was counted...
     # ...and nothing is unaccounted for: every frame of the flood was either kept and read (a
@@ -74,7 +76,7 @@ def test_udp_multicast_receive_overflow_reaches_report_status_and_heartbeat():
 
 @pytest.mark.vcan
 def test_socketcan_receive_overflow_reaches_report_status_and_heartbeat():
-    from hil import can_bus
+    from hil.bus import can_bus
     ok, why = can_bus.socketcan_available("vcan0")
     if not ok:
         pytest.skip(why)

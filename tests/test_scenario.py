@@ -2,7 +2,8 @@ import math
 
 import pytest
 
-from hil import paper, scenario
+from hil import scenario
+from hil.analysis import paper
 from hil.errors import UsageError
 
 

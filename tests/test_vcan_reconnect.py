@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from hil import can_bus
+from hil.bus import can_bus
 
 pytestmark = pytest.mark.vcan
 

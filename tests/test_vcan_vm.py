@@ -36,6 +36,8 @@ def test_socketcan_tests_pass_inside_the_vcan_vm():
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1000)
     out = r.stdout + r.stderr
     assert r.returncode == 0, out[-4000:]
-    m = re.search(r"(\d+) passed", out)
-    assert m and int(m.group(1)) > 0, out[-2000:]  # at least one SocketCAN test really ran
-    assert "failed" not in out.split("\n")[-2], out[-2000:]
+    # pytest's closing line (the console may end lines with \r alone): at least one SocketCAN test
+    # really ran, and none failed or errored
+    summary = [line for line in out.splitlines() if re.search(r"\d+ passed", line)]
+    assert summary and int(re.search(r"(\d+) passed", summary[-1]).group(1)) > 0, out[-2000:]
+    assert "failed" not in summary[-1] and "error" not in summary[-1], out[-2000:]

@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from hil import wire
 from hil.cli import protocol
 from hil.core.resolver import Adc
+from hil.protocol import wire
 
 
 def test_envelope_is_the_fixed_board_contract():

@@ -13,11 +13,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hil import can_bus
+from hil.bus import can_bus, netns
 from hil.cli.common import TABLE2_COLUMNS, add_scenario_argument
-from hil.cli.live_common import DEFAULT_SCENARIO, check_poll_us, check_rt_priority, fmt_s
-from hil.live import bench, netns
-
+from hil.cli.live_common import (
+    DEFAULT_SCENARIO,
+    check_poll_us,
+    check_rt_priority,
+    fmt_s,
+)
+from hil.live import bench
 
 #: udp_multicast group of the bench-internal streams when --internal-channel is not given
 UDP_INTERNAL_GROUP = "239.74.163.3"

@@ -12,15 +12,18 @@ from __future__ import annotations
 
 import json
 
-from hil import can_bus, scenario, wire
-from hil.board import BoardFaults, StandInBoard
+from hil import scenario
+from hil.board.standin import BoardFaults, StandInBoard
+from hil.bus import can_bus
 from hil.cli.common import add_set_argument
 from hil.errors import UsageError
+from hil.protocol import wire
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("board", help="stand-in board: the board firmware (C, host build) on a bus")
-    p.add_argument("scenario", nargs="?", default="paper-case1", help=f"resolver and trajectory to sample (default paper-case1; {', '.join(scenario.shipped())})")
+    p.add_argument("scenario", nargs="?", default="paper-case1",
+                   help=f"resolver and trajectory to sample (default paper-case1; {', '.join(scenario.shipped())})")
     add_set_argument(p)
     can_bus.add_bus_arguments(p)
     p.add_argument("--demodulator", metavar="NAME", help="run this type2/type3 loop of the scenario on board (float32)")

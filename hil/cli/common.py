@@ -7,7 +7,8 @@ import numpy as np
 from hil import scenario
 from hil.errors import UsageError
 
-TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"), ("vel_std", "vel STD (rad/s)"), ("pos_peak", "pos peak"), ("vel_peak", "vel peak"))
+TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"),
+                  ("vel_std", "vel STD (rad/s)"), ("pos_peak", "pos peak"), ("vel_peak", "vel peak"))
 
 
 def add_scenario_argument(p, default: str | None = None) -> None:

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 
-from hil import can_bus, conformance, wire
+from hil.board import conformance
+from hil.bus import can_bus
+from hil.protocol import wire
 
 
 def add_subparser(sub) -> None:

@@ -8,11 +8,24 @@ import logging
 
 import numpy as np
 
-from hil import can_bus, scenario, wire
+from hil import scenario
+from hil.bus import can_bus
 from hil.cli.common import add_scenario_argument
-from hil.cli.live_common import (DEFAULT_SCENARIO, add_poll_argument, add_report_arguments, add_rt_argument, emit_report, fmt_s, hold_signals, poll_period_ns, release_signals, rt_priority)
+from hil.cli.live_common import (
+    DEFAULT_SCENARIO,
+    add_poll_argument,
+    add_report_arguments,
+    add_rt_argument,
+    emit_report,
+    fmt_s,
+    hold_signals,
+    poll_period_ns,
+    release_signals,
+    rt_priority,
+)
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
+from hil.protocol import wire
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 
-from hil import can_bus, mcap_io, replay
+from hil.analysis import replay
+from hil.bus import can_bus
+from hil.recording import mcap_io
 
 
 def add_subparser(sub) -> None:

@@ -1,14 +1,13 @@
 """``hil faults matrix [--case NAME ...] [--out docs/fault-matrix.md] [--json]``: inject each fault
 kind in a short in-process run and report what was detected, when, what the estimates did, and
-whether anything was lost (:mod:`hil.faultmatrix`). Importing this module registers the
-scenario's ``[faults]`` section (:mod:`hil.faultinject`) for every command."""
+whether anything was lost (:mod:`hil.analysis.faultmatrix`)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from hil import faultinject, faultmatrix  # noqa: F401  (faultinject: registers [faults])
+from hil.analysis import faultmatrix
 from hil.errors import UsageError
 
 

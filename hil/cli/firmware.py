@@ -12,8 +12,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import firmware, scenario
+from hil import scenario
+from hil.board import firmware
 from hil.cli.common import add_scenario_argument
+from hil.protocol.wire import DBC_PATH
 
 
 def add_subparser(sub) -> None:
@@ -43,8 +45,8 @@ def run_generate(args) -> int:
         if args.json:
             print(json.dumps({"stale": stale, "up_to_date": not stale}))
         else:
-            print(f"stale against {firmware.DBC_PATH.name}: {', '.join(stale)} (run `hil firmware generate`)" if stale
-                  else f"{firmware.GENERATED_DIR} is up to date with {firmware.DBC_PATH}")
+            print(f"stale against {DBC_PATH.name}: {', '.join(stale)} (run `hil firmware generate`)" if stale
+                  else f"{firmware.GENERATED_DIR} is up to date with {DBC_PATH}")
         return 1 if stale else 0
     written = firmware.generate()
     if args.json:
@@ -65,7 +67,7 @@ def run_build(args) -> int:
 
 
 def run_coefficients(args) -> int:
-    from hil.firmware_loop import coefficients_header
+    from hil.board.float32 import coefficients_header
 
     scn = scenario.load(args.scenario, args.overrides)
     loops = {n: c for n, c in scn.demodulators.items() if c.kind in ("type2", "type3") and getattr(c, "order", 3) == 3}
@@ -79,7 +81,7 @@ def run_coefficients(args) -> int:
 
 
 def run_agreement(args) -> int:
-    from hil.firmware_loop import agreement
+    from hil.board.float32 import agreement
 
     scn = scenario.load(args.scenario, args.overrides)
     rows = agreement(scn)

@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import can_bus, scenario
+from hil import scenario
+from hil.bus import can_bus
 from hil.cli.common import add_set_argument
-from hil.cli.log import recorder_for
+from hil.recording.session import recorder_for
 
 
 def add_subparser(sub) -> None:

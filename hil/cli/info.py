@@ -7,7 +7,9 @@ import json
 
 import numpy as np
 
-from hil import mcap_io, recording, wire
+from hil.protocol import wire
+from hil.recording import mcap_io
+from hil.recording import reader as recording
 
 
 def add_subparser(sub) -> None:

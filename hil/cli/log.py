@@ -3,15 +3,25 @@
 
 from __future__ import annotations
 
-import json
-import platform
-import time
 from pathlib import Path
 
-from hil import __version__, can_bus, mcap_io, scenario, wire
-from hil.cli.live_common import (add_poll_argument, add_report_arguments, add_rt_argument, emit_report, hold_signals, poll_period_ns, release_signals, rt_priority)
+from hil import scenario
+from hil.bus import can_bus
+from hil.cli.live_common import (
+    add_poll_argument,
+    add_report_arguments,
+    add_rt_argument,
+    emit_report,
+    hold_signals,
+    poll_period_ns,
+    release_signals,
+    rt_priority,
+)
 from hil.live.logger import LoggerNode
 from hil.live.runner import run_node
+from hil.protocol import wire
+from hil.recording import mcap_io
+from hil.recording.session import recorder_for, recording_name
 
 RECORDINGS = Path("recordings")
 #: the logger's tick: nothing waits on it, and frames carry their receive time, so it takes ~200
@@ -32,26 +42,6 @@ def add_subparser(sub) -> None:
     add_rt_argument(p)
     add_report_arguments(p)
     p.set_defaults(func=run)
-
-
-def recording_name(scenario_name: str, t_ns: int | None = None) -> str:
-    t = time.gmtime((t_ns or time.time_ns()) / 1e9)
-    return time.strftime("%Y%m%dT%H%M%SZ", t) + f"_{scenario_name}.mcap"
-
-
-def recorder_for(path: Path, cfg, scn=None, slots=None, overrides=(), decoded: str = "decimated") -> mcap_io.Recorder:
-    meta = {"hil": {"hil": __version__, "python": platform.python_version(), **can_bus.versions(), **mcap_io.versions(),
-                    "cantools": wire.cantools_version(), "bus": cfg.describe(), "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
-    att = {"hil.dbc": ("text/plain", wire.dbc_text())}
-    if scn is not None:
-        slots = slots or list(scn.demodulators)
-        meta["scenario"] = {"name": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s,
-                            "demodulator_slots": ",".join(f"{k}={n}" for k, n in enumerate(slots)),
-                            "overrides": json.dumps(list(overrides)),
-                            # the effective scenario (file + overrides) as JSON: what replay re-runs
-                            "data_json": json.dumps(scn.data)}
-        att[f"{scn.name}.toml"] = ("application/toml", scn.source_text)
-    return mcap_io.Recorder(path, meta, att, decoded=decoded)
 
 
 def run(args) -> int:

@@ -13,7 +13,8 @@ from hil import __version__
 from hil.errors import HilError
 
 #: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
-SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "log", "bench", "firmware", "board", "conformance", "replay", "report", "info", "export", "import_log", "faults", "regress"]
+SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "log", "bench", "firmware", "board", "conformance",
+               "replay", "report", "info", "export", "import_log", "faults", "regress"]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import paper
+from hil.analysis import paper
 
 
 def add_subparser(sub) -> None:
@@ -16,7 +16,7 @@ def add_subparser(sub) -> None:
 
 
 def write(out: Path, r: dict) -> dict:
-    from hil import figures
+    from hil.analysis import figures
 
     runs = r["_runs"]
     type2 = runs["case1"].scenario.demodulators["type2"].tracking_loop()
@@ -55,6 +55,7 @@ def run(args) -> int:
             m = t2[case][name]
             print(f"{case:6} {name:6} {m['pos_avg']:11.4g} {m['pos_std']:11.4g} {m['vel_avg']:11.4g} {m['vel_std']:9.4g}")
     red = r["vel_std_reduction"]
-    print("velocity STD reduction type III vs II: " + ", ".join(f"{c} {100 * red['ours'][c]:.1f}% (paper {100 * red['paper'][c]:.1f}%)" for c in ("case1", "case2")))
+    print("velocity STD reduction type III vs II: "
+          + ", ".join(f"{c} {100 * red['ours'][c]:.1f}% (paper {100 * red['paper'][c]:.1f}%)" for c in ("case1", "case2")))
     print(f"report: {args.out / 'report.md'}")
     return 0

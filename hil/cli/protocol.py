@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from hil import wire
 from hil.errors import UsageError
+from hil.protocol import wire
 
 BOARD_BUDGET = 0.70  # the board-facing stream may use at most 70% of the board's bus
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import regress
+from hil.analysis import regress
 from hil.errors import HilError
 
 

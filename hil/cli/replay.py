@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import json
 
-from hil import can_bus, mcap_io, recording, replay
+from hil.analysis import replay
+from hil.bus import can_bus
 from hil.cli.common import add_set_argument
 from hil.core.metrics import Window
 from hil.errors import UsageError
+from hil.recording import mcap_io
+from hil.recording import reader as recording
 
 
 def add_subparser(sub) -> None:

@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import recording, report
+from hil.analysis import report
 from hil.cli.common import add_set_argument, metrics_table
 from hil.core.metrics import Window
+from hil.recording import reader as recording
 
 
 def add_subparser(sub) -> None:

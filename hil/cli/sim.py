@@ -3,11 +3,22 @@ rate (the resolver simulator and ADC of the paper's Fig. 8); TRUTH with --fd; ob
 
 from __future__ import annotations
 
-from hil import can_bus, scenario, wire
+from hil import scenario
+from hil.bus import can_bus
 from hil.cli.common import add_scenario_argument
-from hil.cli.live_common import (DEFAULT_SCENARIO, add_report_arguments, add_rt_argument, emit_report, fmt_s, hold_signals, release_signals, rt_priority)
+from hil.cli.live_common import (
+    DEFAULT_SCENARIO,
+    add_report_arguments,
+    add_rt_argument,
+    emit_report,
+    fmt_s,
+    hold_signals,
+    release_signals,
+    rt_priority,
+)
 from hil.live.runner import run_node
 from hil.live.simulator import SimulatorNode
+from hil.protocol import wire
 
 
 def add_subparser(sub) -> None:

@@ -8,9 +8,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import offline, recording, run as run_mod, scenario, tune
+from hil import offline, scenario
+from hil.analysis import tune
 from hil.cli.common import add_set_argument, parse_axis
 from hil.errors import UsageError
+from hil.recording import model as run_mod
+from hil.recording import reader as recording
 
 
 def add_subparser(sub) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from hil import vcan
+from hil.bus import vcan
 
 
 def add_subparser(sub) -> None:

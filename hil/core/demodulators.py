@@ -18,7 +18,13 @@ import numpy as np
 import scipy.signal
 
 from hil.core import faults, kernels
-from hil.core.loops import DiscreteLoop, TrackingLoop, discretize, type2_loop, type3_loop
+from hil.core.loops import (
+    DiscreteLoop,
+    TrackingLoop,
+    discretize,
+    type2_loop,
+    type3_loop,
+)
 from hil.errors import expect
 
 NORMALIZATIONS = ("none", "nominal", "instantaneous")

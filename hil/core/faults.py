@@ -77,8 +77,10 @@ class Detection:
         expect(self.lot_clear_rad <= self.lot_set_rad, "detection.lot_clear_rad", self.lot_clear_rad, f"<= lot_set_rad = {self.lot_set_rad} (hysteresis)")
         expect(self.lot_set_rad < math.pi, "detection.lot_set_rad", self.lot_set_rad, "< pi")
         expect(self.false_lock_rad < math.pi, "detection.false_lock_rad", self.false_lock_rad, "< pi")
-        expect(isinstance(self.false_lock_samples, int) and self.false_lock_samples >= 1, "detection.false_lock_samples", self.false_lock_samples, "an integer >= 1")
-        expect(isinstance(self.coast_max_samples, int) and self.coast_max_samples >= 0, "detection.coast_max_samples", self.coast_max_samples, "an integer >= 0")
+        expect(isinstance(self.false_lock_samples, int) and self.false_lock_samples >= 1, "detection.false_lock_samples",
+               self.false_lock_samples, "an integer >= 1")
+        expect(isinstance(self.coast_max_samples, int) and self.coast_max_samples >= 0, "detection.coast_max_samples",
+               self.coast_max_samples, "an integer >= 0")
 
     def params(self, sample_rate_hz: float) -> np.ndarray:
         """The parameter vector the kernels read."""

@@ -151,7 +151,8 @@ def modulated_windings(
     """The stator windings of eq. 1 at ``oversample`` points per excitation period:
     v = A sin(w_e t + carrier_phase) sin(theta(t)) (+ the same errors and noise as the envelope).
     Returns (t_s, v_sin, v_cos)."""
-    expect(isinstance(oversample, int) and oversample >= 4 and oversample % 4 == 0, "oversample", oversample, "a multiple of 4 (so a sample falls on each peak)")
+    expect(isinstance(oversample, int) and oversample >= 4 and oversample % 4 == 0, "oversample", oversample,
+           "a multiple of 4 (so a sample falls on each peak)")
     m = n_periods * oversample
     t = np.arange(m) / (excitation_hz * oversample)
     theta, _ = trajectory.evaluate(t)

@@ -7,16 +7,12 @@ three HEARTBEATs; send CONTROL START; wait for the simulator to finish and the d
 seen every frame; stop the demodulator, then the logger, with SIGTERM (each by its pid); read their
 reports. Every child is killed in the ``finally`` if it is still there.
 
-The comparison: the demodulator keeps the samples it received (indices, ADC codes) and its
-in-process float64 estimates. The offline path (:mod:`hil.offline`) runs the same demodulators
-over the same samples; live == offline is checked bit for bit on the in-process values, and the
-ESTIMATE frames in the recording are checked against the offline estimates quantised as the DBC
-says (raw integers equal).
+Then the comparison of the live run with the offline path (:mod:`hil.live.compare`); CPU and
+latency figures come from :mod:`hil.live.accounting`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
@@ -31,9 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import can_bus, coasting, faultinject, mcap_io, offline, scenario, wire
-from hil.core.resolver import Samples
+from hil import scenario
+from hil.bus import can_bus
 from hil.errors import HilError, UsageError
+from hil.live import accounting, compare
+from hil.protocol import wire
+from hil.recording.session import recorder_for, recording_name
 
 log = logging.getLogger(__name__)
 
@@ -45,9 +44,9 @@ STOP_TIMEOUT_S = 20.0
 #: always is): it is the node whose latency is measured (p99 1.7 -> 1.0 ms, p99.9 2.7 -> 1.4 ms
 #: in 20 s runs here); refused, it warns and runs at normal priority
 DEMOD_RT_PRIORITY = 10
-WATCH_TICK_S = 0.02
+WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 MAX_RESTARTS = 3  # per node, with --restart
-RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
+RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
 #: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
 #: must not hold up the demodulator's wake-up (measured: p99 latency 1.5-2.1 ms -> 1.5 ms)
@@ -89,104 +88,6 @@ def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, 
         raise UsageError(f"scenario.duration_s: expected a whole number of ENVELOPE frames ({wire.SAMPLES_PER_ENVELOPE} samples each), "
                          f"but got {scn.n_samples} samples")
     return scn, overrides, note
-
-
-def recording_path(out_dir: Path, scn_name: str) -> Path:
-    t = time.gmtime()
-    return Path(out_dir) / (time.strftime("%Y%m%dT%H%M%SZ", t) + f"_{scn_name}.mcap")
-
-
-# --- /proc CPU accounting -----------------------------------------------------------------------
-
-_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-
-
-def proc_cpu_s(pid: int) -> float | None:
-    """utime + stime of a process in seconds (Linux /proc), None when it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / _TICK
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-# --- the comparison -----------------------------------------------------------------------------
-
-def received_samples(scn, dump: dict) -> tuple[Samples, dict]:
-    """The samples the demodulator received, rebuilt from the scenario (truth and volts), checked
-    against the ADC codes that came over the wire; and the live estimates."""
-    idx = np.asarray(dump["sample_index"], dtype=np.int64)
-    full = faultinject.simulate(scn, 0, int(idx.max()) + 1 if idx.size else 0)  # with the [faults] signal faults
-    sel = idx
-    s = Samples(full.sample_index[sel], full.t_s[sel], full.theta_rad[sel], full.omega_rad_s[sel], full.y_s[sel], full.y_c[sel],
-                full.code_s[sel], full.code_c[sel])
-    codes_ok = bool(np.array_equal(s.code_s, dump["code_s"]) and np.array_equal(s.code_c, dump["code_c"]))
-    if not codes_ok:  # what the demodulator saw is what counts: volts from the received codes
-        adc = scn.resolver.adc
-        s = dataclasses.replace(s, code_s=np.asarray(dump["code_s"]), code_c=np.asarray(dump["code_c"]),
-                                y_s=adc.to_volts(dump["code_s"]), y_c=adc.to_volts(dump["code_c"]))
-    from hil.core.demodulators import Estimates
-
-    live = {n: Estimates(np.asarray(dump[f"theta_rad.{n}"]), np.asarray(dump[f"omega_rad_s.{n}"])) for n in scn.demodulators}
-    return s, {"codes_match_scenario": codes_ok, "estimates": live}
-
-
-def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarray) -> dict:
-    """ESTIMATE frames in the recording vs the reference estimates quantised by the DBC."""
-    pos_of = {int(i): k for k, i in enumerate(sample_index)}
-    ids = {wire.frame_id(wire.estimate_name(k)): n for k, n in enumerate(slots)}
-    ref_raw = {n: (wire.angle_raw(e.theta_rad), wire.velocity_raw(e.omega_rad_s)) for n, e in reference.items()}
-    counts = {n: 0 for n in slots}
-    mismatches = {n: 0 for n in slots}
-    before = 0
-    unmatched = 0
-    last_full = {n: -2 for n in slots}
-    for _t, f in mcap_io.iter_raw_frames(path):
-        name = ids.get(f["id"])
-        if name is None:
-            continue
-        _, v = wire.decode(f["id"], bytes.fromhex(f["data"]), scaling=False)
-        # unwrap the 16-bit counter against the previous frame of this slot
-        prev = last_full[name] + 2
-        full = prev + (((v["EstCounter"] - prev + 32768) & 0xFFFF) - 32768)
-        last_full[name] = full
-        k = pos_of.get(full)
-        if k is None and sample_index.size and full < sample_index[0]:
-            before += 1  # sent by an earlier instance of a restarted demodulator: its samples were not kept
-            continue
-        if k is None or k + 1 >= sample_index.size:
-            unmatched += 1
-            continue
-        counts[name] += 1
-        p, w = ref_raw[name]
-        if (v["EstPosition0"], v["EstVelocity0"], v["EstPosition1"], v["EstVelocity1"]) != (p[k], w[k], p[k + 1], w[k + 1]):
-            mismatches[name] += 1
-    return {"frames": counts, "mismatches": mismatches, "unmatched": unmatched, "before_first_sample": before,
-            "identical": all(m == 0 for m in mismatches.values()) and unmatched == 0}
-
-
-def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool, demod_report: dict | None = None) -> dict:
-    samples, live = received_samples(scn, dump)
-    same = coasting.demodulate_all(scn, samples)  # the offline path on exactly the received samples (coasting gaps)
-    identical = {n: bool(np.array_equal(live["estimates"][n].theta_rad, same[n].theta_rad)
-                         and np.array_equal(live["estimates"][n].omega_rad_s, same[n].omega_rad_s)) for n in scn.demodulators}
-    full = faultinject.run_offline(scn)  # offline.run, on the samples with the [faults] signal faults
-    out = {
-        "samples_received": int(samples.sample_index.size),
-        "samples_scenario": scn.n_samples,
-        "codes_match_scenario": live["codes_match_scenario"],
-        "bit_identical": identical,
-        "bit_identical_basis": "in-process float64 estimates of the live demodulator vs the offline demodulators on the received samples, coasting the same gaps (hil.coasting)",
-        "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()},
-        "offline_metrics": full.metrics_dict(),
-    }
-    out["metrics_equal"] = out["live_metrics"] == out["offline_metrics"]
-    if verify_wire and recording is not None and recording.exists():
-        out["wire"] = wire_check(recording, slots, same, samples.sample_index)
-    if faultinject.of(scn).events:
-        out["faults"] = faultinject.detections(scn, dump, demod_report)
-    return out
 
 
 # --- process mode -------------------------------------------------------------------------------
@@ -274,7 +175,7 @@ class _Children:
         return p.returncode
 
     def kill_all(self) -> None:
-        for name, p in self.procs.items():
+        for p in self.procs.values():
             if p.poll() is None:
                 p.terminate()
                 try:
@@ -342,7 +243,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     timing = {}
     try:
         with can_bus.open_bus(cfg) as bus:
-            children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg), "--report", str(r["log"])], work / "log.out")
+            children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
+                                         "--report", str(r["log"])], work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
                                            *([] if opts.demod_poll_us is None else ["--poll-period-us", str(opts.demod_poll_us)]),
                                            "--rt-priority", str(opts.demod_rt_priority),
@@ -356,7 +258,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                                  f"but got {sorted(status)} on {cfg.describe()}")
             timing["ready_s"] = time.monotonic() - t
             for name, p in children.procs.items():
-                cpu0[name] = proc_cpu_s(p.pid)
+                cpu0[name] = accounting.proc_cpu_s(p.pid)
             t_start = time.monotonic()
             children.t_start = t_start
             bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
@@ -370,7 +272,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 _watch(bus, lambda s: False, 0.2, children, status)
             t_sim_end = time.monotonic()
             # CPU over the run only for a process that lived through it (a restarted one did not)
-            cpu1 = {n: proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim" and n not in children.restarts}
+            cpu1 = {n: accounting.proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim" and n not in children.restarts}
             if sim.returncode != 0:
                 raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
             sim_report = json.loads(r["sim"].read_text())
@@ -405,13 +307,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         shutil.rmtree(work, ignore_errors=True)  # everything needed is in memory now; kept on failure
         lat = arrays.pop("latency_ns", None)
         if lat is not None and lat.size:
-            per_s = {}
-            t = np.arange(lat.size) * wire.SAMPLES_PER_ENVELOPE / scn.sample_rate_hz
-            for sec in range(int(t[-1]) + 1):
-                v = lat[(t >= sec) & (t < sec + 1)]
-                per_s[sec] = {"p50_s": float(np.percentile(v, 50)) * 1e-9, "p99_s": float(np.percentile(v, 99)) * 1e-9,
-                              "max_s": float(v.max()) * 1e-9}
-            timing["latency_by_second"] = per_s
+            timing["latency_by_second"] = accounting.latency_by_second(lat, wire.SAMPLES_PER_ENVELOPE, scn.sample_rate_hz)
         return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu, "events": children.events,
                 "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
                 "timing": timing, "dump": arrays}
@@ -425,7 +321,6 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
 # --- in-process mode ----------------------------------------------------------------------------
 
 def run_in_process(opts: BenchOptions, scn, rec_path: Path, channel: str | None = None) -> dict:
-    from hil.cli.log import recorder_for
     from hil.live.demodulator import DemodulatorNode
     from hil.live.logger import LoggerNode
     from hil.live.runner import run_together
@@ -455,14 +350,14 @@ def run(opts: BenchOptions) -> dict:
     scn, overrides, note = load_bench_scenario(opts.scenario, opts.overrides)
     if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
         raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS}, but got {len(scn.demodulators)}")
-    rec_path = recording_path(opts.out_dir, scn.name)
+    rec_path = Path(opts.out_dir) / recording_name(scn.name)
     t0 = time.time_ns()
     if opts.bus is None:
         res = run_in_process(opts, scn, rec_path)
     else:
         res = run_processes(opts, scn, overrides, rec_path)
     slots = list(scn.demodulators)
-    cmp_ = compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, res["reports"].get("demod"))
+    cmp_ = compare.compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, res["reports"].get("demod"))
     rep = res["reports"]
     d = rep["demod"]
     out = {

@@ -35,13 +35,12 @@ import logging
 
 import numpy as np
 
-from hil import wire
 from hil.core import faults as core_faults
 from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
 from hil.live.node import Node
-from hil.live.simulator import check_wire_adc
 from hil.live.stats import Samples
+from hil.protocol import wire
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +97,7 @@ class DemodulatorNode(Node):
                  poll_period_ns: int = 0):
         super().__init__(fd, poll_period_ns)
         self._last_envelope_ns: int | None = None
-        check_wire_adc(scn)
+        wire.check_envelope_adc(scn.resolver.adc)
         if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
             raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS} (ESTIMATE_0..7), but got {len(scn.demodulators)}")
         if estimate_every < 1:

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import logging
 
-from hil import wire
 from hil.errors import UsageError
+from hil.protocol import wire
 
 log = logging.getLogger(__name__)
 

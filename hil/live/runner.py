@@ -17,7 +17,7 @@ import logging
 import os
 import time
 
-from hil import can_bus
+from hil.bus import can_bus
 
 log = logging.getLogger(__name__)
 

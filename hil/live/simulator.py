@@ -7,7 +7,7 @@ t_start + (2j + 1) / sample_rate. The pacing error of a frame is how late it lef
 schedule (measured after the send returns). Samples come from :func:`hil.core.resolver.sample` in
 blocks, as ADC codes: the ENVELOPE frame carries 12-bit codes, so the scenario's ADC must be on.
 
-Faults (the scenario's ``[faults]`` section, :mod:`hil.faultinject`): signal-level faults are
+Faults (the scenario's ``[faults]`` section, :mod:`hil.scenario.faults`): signal-level faults are
 applied to each block of samples, bus-level faults to the outgoing ENVELOPE frames (frames held
 back by a delay or a reordering are sent when due, and at the end of the run at the latest).
 """
@@ -17,25 +17,17 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-from hil import faultinject, wire
 from hil.core.resolver import sample
 from hil.errors import UsageError
 from hil.live.node import Node
 from hil.live.stats import Samples
+from hil.protocol import wire
+from hil.scenario import faults, inject
 
 log = logging.getLogger(__name__)
 
 BLOCK_SAMPLES = 512  # samples generated at a time (~0.2 ms of work at 10 kHz: less than a frame period)
 MAX_BURST_FRAMES = 64  # frames sent per update when catching up after a stall
-
-
-def check_wire_adc(scn) -> None:
-    """The ENVELOPE contract: 12-bit codes, 3 V full scale, raw 2048 = 0 V."""
-    adc = scn.resolver.adc
-    if not adc.enabled:
-        raise UsageError("resolver.adc.enabled: expected true for the live bench (ENVELOPE carries 12-bit ADC codes), but got false")
-    if adc.bits != 12 or adc.full_scale_v != 3.0:
-        raise UsageError(f"resolver.adc: expected bits = 12, full_scale_v = 3.0 (the ENVELOPE contract), but got bits = {adc.bits}, full_scale_v = {adc.full_scale_v}")
 
 
 class SimulatorNode(Node):
@@ -46,7 +38,7 @@ class SimulatorNode(Node):
                  exit_when_done: bool = True):
         self.node = node
         super().__init__(fd)
-        check_wire_adc(scn)
+        wire.check_envelope_adc(scn.resolver.adc)
         if truth_every < 0:
             raise UsageError(f"truth_every: expected an integer >= 0 (0 = no TRUTH), but got {truth_every!r}")
         self.scn = scn
@@ -62,8 +54,8 @@ class SimulatorNode(Node):
         self._pending: list[int] = []
         self.t_start_ns: int | None = None
         self.runs = 0
-        self._faults = faultinject.of(scn)
-        self.injector: faultinject.BusInjector | None = None
+        self._faults = faults.of(scn)
+        self.injector: inject.BusInjector | None = None
 
     def _configure(self, rate_hz: float, duration_s: float) -> None:
         if rate_hz != self.scn.sample_rate_hz or duration_s != self.scn.duration_s:
@@ -81,8 +73,8 @@ class SimulatorNode(Node):
         self.pacing = Samples()
         self._block = None
         self.runs += 1
-        self._faults = faultinject.of(self.scn)
-        self.injector = faultinject.BusInjector(self._faults, self.rate_hz) if self._faults.bus_events else None
+        self._faults = faults.of(self.scn)
+        self.injector = inject.BusInjector(self._faults, self.rate_hz) if self._faults.bus_events else None
         log.info("SIM: start, %s frames at %g Hz", self.n_frames, self.rate_hz)
 
     def due_ns(self, j: int) -> int:
@@ -114,7 +106,7 @@ class SimulatorNode(Node):
         b = self._block
         if b is None or not (b.sample_index[0] <= first and first + 1 <= b.sample_index[-1]):
             b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
-            self._block = b = faultinject.apply_signal(self._faults, b, self.rate_hz, self.scn.resolver.adc)
+            self._block = b = inject.apply_signal(self._faults, b, self.rate_hz, self.scn.resolver.adc)
         return b, first - int(b.sample_index[0])
 
     def update(self, now_ns: int, frames: list) -> list:

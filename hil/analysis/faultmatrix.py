@@ -21,12 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import faultinject, mcap_io, scenario, wire
-from hil.can_bus import Frame
+from hil import offline, scenario
+from hil.bus.can_bus import Frame
 from hil.core import faults as core_faults
 from hil.live.demodulator import DemodulatorNode
 from hil.live.logger import LoggerNode
 from hil.live.simulator import SimulatorNode
+from hil.protocol import wire
+from hil.recording import mcap_io
 
 BASE = "bench-default"
 START_S = 0.3
@@ -106,7 +108,7 @@ def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec
     i1 = int(round((START_S + event["duration_s"]) * fs))
     store = dem.store.arrays()
     idx = store["sample_index"]
-    truth = faultinject.simulate(scn, 0, scn.n_samples)
+    truth = offline.simulate_with_faults(scn, 0, scn.n_samples)
     r = dem.report()
     demods = {}
     for n in scn.demodulators:

@@ -21,12 +21,13 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from hil import resources
 from hil.errors import HilError
+from hil.protocol.wire import DBC_PATH
 
 log = logging.getLogger(__name__)
 
-FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware_stub"
-BUILD_DIR = FIRMWARE_DIR / "build"
+FIRMWARE_DIR = resources.firmware_dir()
 SOURCE_DIRS = ("src", "generated", "host")
 INCLUDE_DIRS = ("include", "generated", "host")
 #: C99, warnings are errors, and no floating-point contraction: the float32 loops must do exactly
@@ -69,10 +70,19 @@ def build_key(root: Path = FIRMWARE_DIR, cc: str | None = None) -> str:
     return h.hexdigest()[:16]
 
 
+def default_build_dir(root: Path = FIRMWARE_DIR) -> Path:
+    """``build/`` beside the sources in a checkout; for an installed package, a per-user cache
+    (``$XDG_CACHE_HOME/hil/firmware``, else ``~/.cache/hil/firmware``), never site-packages."""
+    if resources.checkout() is not None:
+        return root / "build"
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "hil" / "firmware"
+
+
 def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None) -> Path:
     """Compile the firmware into a shared library (or reuse the one for the same sources); its path."""
     cc = _compiler()
-    build_dir = Path(build_dir) if build_dir is not None else root / "build"
+    build_dir = Path(build_dir) if build_dir is not None else default_build_dir(root)
     lib = build_dir / f"libhil_firmware-{build_key(root, cc)}.so"
     if lib.is_file():
         return lib
@@ -92,7 +102,7 @@ def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None) -> Path:
     return lib
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load(root: Path = FIRMWARE_DIR) -> ctypes.CDLL:
     """The firmware built for this machine, loaded (built on first use)."""
     return ctypes.CDLL(str(build(root)))
@@ -100,7 +110,6 @@ def load(root: Path = FIRMWARE_DIR) -> ctypes.CDLL:
 
 # --- generated pack/unpack code -------------------------------------------------------------------
 
-DBC_PATH = FIRMWARE_DIR.parent / "protocols" / "hil.dbc"
 GENERATED_DIR = FIRMWARE_DIR / "generated"
 #: the board's node in the DBC: cantools generates the messages it sends or receives, i.e. exactly
 #: the board-facing ones (CONTROL, ENVELOPE, HEARTBEAT_BOARD, STATUS_BOARD)

@@ -43,7 +43,7 @@ class Frames:
     def __len__(self) -> int:
         return int(self.t_ns.size)
 
-    def select(self, mask) -> "Frames":
+    def select(self, mask) -> Frames:
         return Frames(self.t_ns[mask], self.id[mask], self.flags[mask], self.length[mask], self.data[mask])
 
     def payloads(self, mask, width: int) -> np.ndarray:
@@ -51,7 +51,7 @@ class Frames:
         return self.data[mask][:, :width]
 
     @staticmethod
-    def concat(parts: list["Frames"]) -> "Frames":
+    def concat(parts: list[Frames]) -> Frames:
         if not parts:
             return Frames(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.uint8), np.zeros((0, 64), np.uint8))
         width = max(p.data.shape[1] for p in parts)

@@ -27,8 +27,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from hil import wire
 from hil.errors import expect
+from hil.protocol import wire
 
 log = logging.getLogger(__name__)
 

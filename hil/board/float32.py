@@ -14,8 +14,14 @@ import math
 
 import numpy as np
 
-from hil import firmware
-from hil.core.demodulators import AtanConfig, Estimates, LoopDemodulator, Type2Config, Type3Config
+from hil.board import firmware
+from hil.core.demodulators import (
+    AtanConfig,
+    Estimates,
+    LoopDemodulator,
+    Type2Config,
+    Type3Config,
+)
 from hil.errors import expect
 
 INIT_ZERO, INIT_ATAN2 = 0, 1

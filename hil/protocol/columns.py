@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil import wire
+from hil.protocol import wire
 
 
 def _layout(name: str):

@@ -20,9 +20,10 @@ from pathlib import Path
 import cantools
 import numpy as np
 
+from hil import resources
 from hil.errors import UsageError
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "protocols" / "hil.dbc"
+DBC_PATH = resources.dbc_path()
 
 #: node ids (HEARTBEAT_NODE = 0x700 + id, STATUS_NODE = 0x720 + id; CtlTarget values)
 NODE_IDS = {"SIM": 1, "BOARD": 2, "DEMOD": 3, "LOGGER": 4, "BENCH": 5}
@@ -144,6 +145,27 @@ def envelope_lsb_v() -> tuple[float, float]:
     """(scale, offset) of the envelope code signals."""
     s = message(ENVELOPE).get_signal_by_name("Sin0")
     return s.scale, s.offset
+
+
+@functools.cache
+def envelope_adc() -> tuple[int, float]:
+    """(bits, full scale V) of the ADC codes ENVELOPE carries: the code signals' length, and the
+    volts of code 0 (their offset, -full scale)."""
+    s = message(ENVELOPE).get_signal_by_name("Sin0")
+    return int(s.length), float(-s.offset)
+
+
+def check_envelope_adc(adc, must_be_enabled: bool = True) -> None:
+    """Raise :class:`UsageError` unless the scenario's ADC model (``resolver.adc``) converts as the
+    ENVELOPE contract says (12-bit codes over +-3 V, raw 2048 = 0 V): the simulator and the
+    stand-in board both put its codes on the wire. The board always converts, so it passes
+    ``must_be_enabled=False``."""
+    if must_be_enabled and not adc.enabled:
+        raise UsageError("resolver.adc.enabled: expected true for the live bench (ENVELOPE carries 12-bit ADC codes), but got false")
+    bits, full_scale_v = envelope_adc()
+    if adc.bits != bits or adc.full_scale_v != full_scale_v:
+        raise UsageError(f"resolver.adc: expected bits = {bits}, full_scale_v = {full_scale_v:g} (the ENVELOPE contract), "
+                         f"but got bits = {adc.bits}, full_scale_v = {adc.full_scale_v}")
 
 
 def angle_raw(theta_rad) -> np.ndarray:

@@ -1,8 +1,8 @@
 """A Foxglove layout that opens a bench recording with the useful plots ready.
 
 Generated from the DBC's message and signal names (so it cannot drift from the wire) and checked
-in as recordings/foxglove-layout.json; ``hil foxglove-layout`` writes it again (a test fails when
-the checked-in copy is stale). Import it in Foxglove with Layouts > Import from file.
+in as recordings/foxglove-layout.json; :func:`write` writes it again (a test fails when the
+checked-in copy is stale). Import it in Foxglove with Layouts > Import from file.
 """
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil import wire
+from hil import resources
+from hil.protocol import wire
 
-LAYOUT_PATH = Path(__file__).resolve().parent.parent / "recordings" / "foxglove-layout.json"
+LAYOUT_PATH = resources.foxglove_layout_path()
 DEFAULT_SLOTS = ("type2", "type3", "atan")  # the shipped scenarios' [demodulators] order
 
 

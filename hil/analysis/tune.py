@@ -18,7 +18,7 @@ from hil.core.faults import Detection
 from hil.core.metrics import Window
 from hil.core.sweep import grid, sweep
 from hil.errors import UsageError
-from hil.run import Run
+from hil.recording.model import Run
 
 METRICS = ("pos_avg", "pos_std", "vel_avg", "vel_std", "pos_peak", "vel_peak")
 _OPS = {"<=": operator.le, "<": operator.lt, ">=": operator.ge, ">": operator.gt}

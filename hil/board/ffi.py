@@ -16,9 +16,9 @@ import threading
 
 import numpy as np
 
-from hil import firmware
+from hil.board import firmware
+from hil.board.float32 import LoopCoeffs
 from hil.errors import HilError
-from hil.firmware_loop import LoopCoeffs
 
 MAX_DLC = 8
 _TX_BATCH = 1024

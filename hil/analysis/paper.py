@@ -207,11 +207,17 @@ def render_markdown(r: dict, figures: dict | None = None) -> str:
     dbw = r["discrete_bandwidth_rad_s"]
     out += ["## Bandwidth match (section 3.3, Figure 6b)", ""]
     out += ["| quantity | ours | paper | rel. diff |", "|---|---|---|---|"]
-    out.append(f"| omega0 matching the type II velocity bandwidth (rad/s) | {r['omega0_rad_s']:.2f} | {PAPER_OMEGA0_RAD_S:g} | {_pct(rel_diff(r['omega0_rad_s'], PAPER_OMEGA0_RAD_S))} |")
-    out.append(f"| type II velocity 3 dB bandwidth (rad/s) | {bw['type2']:.2f} | {PAPER_BANDWIDTH_RAD_S:g} | {_pct(rel_diff(bw['type2'], PAPER_BANDWIDTH_RAD_S))} |")
-    out.append(f"| type III velocity 3 dB bandwidth at omega0 = 378 (rad/s) | {bw['type3']:.2f} | {PAPER_BANDWIDTH_RAD_S:g} | {_pct(rel_diff(bw['type3'], PAPER_BANDWIDTH_RAD_S))} |")
-    out.append(f"| discrete type II loop at {inf['sample_rate_hz']:g} Hz (rad/s) | {dbw['type2']:.2f} | - | {_pct(rel_diff(dbw['type2'], bw['type2']))} vs continuous |")
-    out.append(f"| discrete type III loop at {inf['sample_rate_hz']:g} Hz (rad/s) | {dbw['type3']:.2f} | - | {_pct(rel_diff(dbw['type3'], bw['type3']))} vs continuous |")
+    rows = [("omega0 matching the type II velocity bandwidth (rad/s)", r["omega0_rad_s"], f"{PAPER_OMEGA0_RAD_S:g}",
+             _pct(rel_diff(r["omega0_rad_s"], PAPER_OMEGA0_RAD_S))),
+            ("type II velocity 3 dB bandwidth (rad/s)", bw["type2"], f"{PAPER_BANDWIDTH_RAD_S:g}",
+             _pct(rel_diff(bw["type2"], PAPER_BANDWIDTH_RAD_S))),
+            ("type III velocity 3 dB bandwidth at omega0 = 378 (rad/s)", bw["type3"], f"{PAPER_BANDWIDTH_RAD_S:g}",
+             _pct(rel_diff(bw["type3"], PAPER_BANDWIDTH_RAD_S))),
+            (f"discrete type II loop at {inf['sample_rate_hz']:g} Hz (rad/s)", dbw["type2"], "-",
+             f"{_pct(rel_diff(dbw['type2'], bw['type2']))} vs continuous"),
+            (f"discrete type III loop at {inf['sample_rate_hz']:g} Hz (rad/s)", dbw["type3"], "-",
+             f"{_pct(rel_diff(dbw['type3'], bw['type3']))} vs continuous")]
+    out += [f"| {label} | {ours:.2f} | {paper} | {diff} |" for label, ours, paper, diff in rows]
     out += ["", "Bandwidths are of G_omega at design gain 1 (the paper's Figure 6). The discrete loops (ZOH on the detector "
             "output, see `hil/core/loops.py`) are slightly wider: the hold adds half a sample of delay (1.7 degrees of phase "
             "at 601 rad/s), which lowers the phase margin and lifts the response near the corner; the excess shrinks in "

@@ -14,10 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import recording, replay
-from hil.report import compare
+from hil import resources
+from hil.analysis import replay
+from hil.analysis.report import compare
+from hil.recording import reader as recording
 
-REFERENCE_DIR = Path(__file__).resolve().parent.parent / "recordings" / "reference"
+#: the repository's reference recordings (a developer tool: a wheel does not ship them; an installed
+#: hil looks in ./recordings/reference)
+REFERENCE_DIR = (resources.checkout() or Path(".")) / "recordings" / "reference"
 STRIDE = 50
 #: named tolerances: what may differ between machines (libm's last bits) and nothing more
 TOLERANCES = {

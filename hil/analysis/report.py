@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.core import metrics as metrics_mod
-from hil.run import Run, Stream
+from hil.recording.model import Run, Stream
 
 PLOT_COLUMNS = 2000
 
@@ -175,16 +175,19 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
              f"{'' if s['contiguous'] else ' (with gaps)'}; metrics from {s['window']['start_s']:g} s.", ""]
     if s["warnings"]:
         lines += ["Warnings:", ""] + [f"- {w}" for w in s["warnings"]] + [""]
-    lines += ["## Estimation errors (Table 2 style)", "", "| demodulator | pos AVG (rad) | pos STD (rad) | vel AVG (rad/s) | vel STD (rad/s) | pos peak | vel peak |",
+    lines += ["## Estimation errors (Table 2 style)", "",
+              "| demodulator | pos AVG (rad) | pos STD (rad) | vel AVG (rad/s) | vel STD (rad/s) | pos peak | vel peak |",
               "|---|---|---|---|---|---|---|"]
     for name, m in s["metrics"].items():
-        lines.append(f"| {name} | {m['pos_avg']:.4g} | {m['pos_std']:.4g} | {m['vel_avg']:.4g} | {m['vel_std']:.4g} | {m['pos_peak']:.4g} | {m['vel_peak']:.4g} |")
+        lines.append(f"| {name} | {m['pos_avg']:.4g} | {m['pos_std']:.4g} | {m['vel_avg']:.4g} | {m['vel_std']:.4g} "
+                     f"| {m['pos_peak']:.4g} | {m['vel_peak']:.4g} |")
     if s["frame_stats"]:
         lines += ["", "## Frames", "", "| statistic | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in s["frame_stats"].items()]
     lat = s["latency"]
     if lat.get("count"):
         lines += ["", "## Latency (envelope arrival to estimate sent)", "",
-                  f"p50 {lat['p50_us']:.1f} us, p99 {lat['p99_us']:.1f} us, p99.9 {lat['p999_us']:.1f} us, max {lat['max_us']:.1f} us over {lat['count']} frames."]
+                  f"p50 {lat['p50_us']:.1f} us, p99 {lat['p99_us']:.1f} us, p99.9 {lat['p999_us']:.1f} us, max {lat['max_us']:.1f} us "
+                  f"over {lat['count']} frames."]
     if figure_paths:
         lines += ["", "## Figures", ""] + [f"- {k}: ![{k}]({Path(v).name})" for k, v in figure_paths.items()]
     lines.append("")

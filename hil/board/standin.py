@@ -25,12 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil import wire
-from hil.board_firmware import BoardFirmware
+from hil.board.ffi import BoardFirmware
+from hil.board.float32 import coefficients
 from hil.core.demodulators import AtanConfig
 from hil.core.resolver import sample
 from hil.errors import UsageError, expect
-from hil.firmware_loop import coefficients
+from hil.protocol import wire
 from hil.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -91,8 +91,7 @@ class StandInBoard:
         adc = scenario.resolver.adc
         # the board always converts: use the scenario's ADC model, enabled
         self.resolver = dataclasses.replace(scenario.resolver, adc=dataclasses.replace(adc, enabled=True))
-        expect(adc.bits == 12 and adc.full_scale_v == 3.0, "resolver.adc", (adc.bits, adc.full_scale_v),
-               "the board's 12-bit +-3 V ADC (bits = 12, full_scale_v = 3.0), as ENVELOPE carries it")
+        wire.check_envelope_adc(adc, must_be_enabled=False)
         self.demodulator = demodulator
         self.loop_config = None
         if demodulator is not None:

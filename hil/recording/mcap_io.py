@@ -33,12 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
-from mcap.records import Attachment, Channel, Message, Metadata, Footer
 from mcap.writer import CompressionType, Writer
 
-from hil import framebatch, wire
 from hil.errors import UsageError
+from hil.protocol import wire
+from hil.recording import framebatch
 
 log = logging.getLogger(__name__)
 

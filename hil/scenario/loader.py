@@ -9,7 +9,7 @@
                     normalization, nominal_amplitude_v, init
     [metrics]       start_s, end_s, settle_pos_rad, settle_vel_rad_s
     [detection]     fault thresholds shared by every demodulator (hil.core.faults.Detection)
-    [bench]         live-only settings (see hil.bench); ignored offline
+    [faults]        the fault timeline (hil.scenario.faults), applied live and offline
 
 Every key is checked: an unknown key, a wrong type or an out-of-range value is a
 :class:`~hil.errors.UsageError` naming the dotted key and the value. ``--set a.b=value`` overrides
@@ -33,13 +33,14 @@ from hil.core.faults import Detection
 from hil.core.metrics import Window
 from hil.core.resolver import Adc, Resolver
 from hil.errors import UsageError
+from hil.scenario import faults
 
-SCENARIO_DIR = Path(__file__).parent / "scenarios"
+SCENARIO_DIR = Path(__file__).parent / "shipped"
 DEMODULATOR_KINDS = {"type2": Type2Config, "type3": Type3Config, "atan": AtanConfig}
 LOOP_OPTION_KEYS = tuple(f.name for f in dataclasses.fields(LoopOptions))
 
-#: extra top-level tables other modules validate themselves (name -> validator(dict) -> object)
-SECTION_VALIDATORS: dict = {}
+#: extra top-level tables, each validated into an object kept in ``Scenario.sections``
+SECTION_VALIDATORS = {"faults": faults.validate}
 
 
 @dataclass(frozen=True)
@@ -212,8 +213,6 @@ TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "d
 
 
 def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
-    import hil.faultinject  # noqa: F401 - registers the [faults] section wherever a scenario is read
-
     allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
     for key in data:
         if key not in allowed:

@@ -53,7 +53,7 @@ class BusConfig:
     internal_channel: str | None = None  # bus for the bench-internal CAN FD streams; None: this bus
     reconnect: bool = False  # survive the interface going down: reopen with backoff (ReconnectingBus)
 
-    def internal(self) -> "BusConfig | None":
+    def internal(self) -> BusConfig | None:
         """The config of the bench-internal bus (same interface, other channel), or None."""
         if not self.internal_channel or self.internal_channel == self.channel:
             return None

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil import columns, scenario as scenario_mod, wire
+from hil import scenario as scenario_mod
 from hil.errors import UsageError
-from hil.framebatch import Frames
-from hil.run import Run, Stream
+from hil.protocol import columns, wire
+from hil.recording.framebatch import Frames
+from hil.recording.model import Run, Stream
 
 
 @dataclass
@@ -124,9 +125,9 @@ def _messages(frames: Frames, name: str):
     return mask, frames.payloads(mask, wire.message(name).length)
 
 
-def load(path, overrides: list[str] | None = None) -> tuple["Recording", Run]:
+def load(path, overrides: list[str] | None = None) -> tuple[Recording, Run]:
     """Read and decode a recording file (truncated files too, with warnings)."""
-    from hil import mcap_io
+    from hil.recording import mcap_io
 
     f = mcap_io.read_recording(path)
     rec = Recording(f.path, f.frames, f.metadata, f.attachments, list(f.warnings), f.complete)

@@ -19,13 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil import columns, wire
 from hil import offline as offline_mod
+from hil.analysis.report import compare
 from hil.errors import UsageError
-from hil.framebatch import Frames
-from hil.recording import Recording
-from hil.report import compare
-from hil.run import Run, Stream
+from hil.protocol import columns, wire
+from hil.recording.framebatch import Frames
+from hil.recording.model import Run, Stream
+from hil.recording.reader import Recording
 
 
 @dataclass
@@ -52,7 +52,7 @@ def _starts(frames: Frames) -> int:
 
 def _process(scn, frames: Frames, chunk: int = 64) -> dict:
     """Feed the recorded frames through a fresh DemodulatorNode; its in-process estimates."""
-    from hil.can_bus import Frame
+    from hil.bus.can_bus import Frame
     from hil.live.demodulator import DemodulatorNode
 
     node = DemodulatorNode(scn, estimate_every=1, fd=True, keep=True, warm_up=False)

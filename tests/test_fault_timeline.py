@@ -5,11 +5,15 @@ demodulator equals the offline path bit for bit under faults too); bus faults ar
 import numpy as np
 import pytest
 
-from hil import faultinject, offline, scenario, wire
-from hil.can_bus import Frame
+from hil import offline, scenario
+from hil.bus.can_bus import Frame
 from hil.errors import UsageError
+from hil.live import compare
 from hil.live.demodulator import DemodulatorNode
 from hil.live.simulator import SimulatorNode
+from hil.protocol import wire
+from hil.scenario import faults as timeline
+from hil.scenario import inject
 
 MS = 1_000_000
 T0 = 10 * 1_000_000_000
@@ -44,7 +48,7 @@ def test_a_scenario_file_with_a_faults_timeline_loads(tmp_path):
             + '\n[faults]\nseed = 3\n[[faults.events]]\nkind = "signal_loss"\nstart_s = 0.2\nduration_s = 0.01\n')
     p = tmp_path / "f.toml"
     p.write_text(text)
-    f = faultinject.of(scenario.load(str(p)))
+    f = timeline.of(scenario.load(str(p)))
     assert f.seed == 3 and [e.as_dict() for e in f.events] == [{"kind": "signal_loss", "start_s": 0.2, "duration_s": 0.01, "level": 0.0}]
 
 
@@ -60,9 +64,9 @@ ALL_SIGNAL = {"seed": 5, "events": [
 
 def test_signal_faults_are_the_same_whatever_the_block():
     scn = _scn(ALL_SIGNAL)
-    whole = faultinject.simulate(scn)
-    f = faultinject.of(scn)
-    parts = [faultinject.apply_signal(f, offline.simulate(scn, a, 333), scn.sample_rate_hz, scn.resolver.adc)
+    whole = offline.simulate_with_faults(scn)
+    f = timeline.of(scn)
+    parts = [inject.apply_signal(f, offline.simulate(scn, a, 333), scn.sample_rate_hz, scn.resolver.adc)
              for a in range(0, scn.n_samples, 333)]
     assert np.array_equal(np.concatenate([p.code_s for p in parts])[:scn.n_samples], whole.code_s)
     assert np.array_equal(np.concatenate([p.code_c for p in parts])[:scn.n_samples], whole.code_c)
@@ -88,7 +92,7 @@ def _run(scn):
 def test_live_under_signal_faults_equals_offline_bit_for_bit():
     scn = _scn(ALL_SIGNAL)
     _, dem, _ = _run(scn)
-    ref = faultinject.run_offline(scn)
+    ref = offline.run_with_faults(scn)
     got = dem.store.arrays()
     assert np.array_equal(got["code_s"], ref.samples.code_s)
     for n in scn.demodulators:
@@ -123,7 +127,7 @@ def test_no_faults_section_changes_nothing():
 def test_every_fault_kind_and_parameter_is_documented():
     from pathlib import Path
     doc = (Path(__file__).resolve().parent.parent / "docs" / "faults.md").read_text()
-    for kind, params in faultinject.PARAMS.items():
+    for kind, params in timeline.PARAMS.items():
         row = next((line for line in doc.splitlines() if line.startswith(f"| {kind} |")), None)
         assert row is not None, kind
         for p in params:
@@ -142,7 +146,7 @@ def test_each_injected_event_is_listed_beside_what_was_detected_and_when():
                                       {"kind": "drop", "start_s": 0.2, "duration_s": 0.005},
                                       {"kind": "flood", "start_s": 0.3, "duration_s": 0.01, "per_frame": 3}]})
     _, dem, _ = _run(scn)
-    los, drop, flood = faultinject.detections(scn, dem.store.arrays(), dem.report())
+    los, drop, flood = compare.detections(scn, dem.store.arrays(), dem.report())
     assert los["detected"] and los["first_flags"] == ["LOS"] and los["latency_samples"] == 0
     assert "REACQUIRED" in los["flags"]
     # 25 frames (50 samples) dropped: seen at the first sample after the gap
