@@ -21,7 +21,7 @@ import numpy as np
 
 from hil import offline, scenario
 from hil.analysis import replay, report
-from hil.bus.can_bus import BusConfig
+from hil.bus.config import BusConfig
 from hil.core.demodulators import build_demodulator
 from hil.protocol import columns, wire
 from hil.recording import framebatch

@@ -27,26 +27,32 @@ def _modules() -> dict[str, Path]:
     return out
 
 
-def _imports(path: Path, module: str) -> set[str]:
-    """Dotted names imported by a module (relative imports resolved)."""
+def _imports(path: Path, module: str, modules=()) -> set[str]:
+    """Dotted names a module imports (relative imports resolved). ``from pkg import name`` counts as
+    importing ``pkg.name`` where that is a module of ours, else ``pkg``. Imports only for type
+    checkers (under ``if TYPE_CHECKING:``) do not run, so they do not count."""
     tree = ast.parse(path.read_text())
     pkg = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+    typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+                   for n in ast.walk(node)}
     found = set()
     for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
                 base = ".".join(pkg.split(".")[: len(pkg.split(".")) - node.level + 1] + ([base] if base else []))
-            found.add(base)
-            found.update(f"{base}.{a.name}" for a in node.names)
+            for a in node.names:
+                found.add(f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base)
     return found
 
 
 def _graph() -> dict[str, set[str]]:
     mods = _modules()
-    return {m: {i for i in _imports(p, m) if i in mods and i != m} for m, p in mods.items()}
+    return {m: {i for i in _imports(p, m, mods) if i in mods and i != m} for m, p in mods.items()}
 
 
 def _room(module: str) -> str:
@@ -100,5 +106,5 @@ def test_at_most_six_plain_modules_in_hil():
 def test_each_outside_library_is_imported_in_one_place():
     mods = _modules()
     for lib, owner in SOLE_IMPORTERS.items():
-        users = sorted(m for m, p in mods.items() if any(i == lib or i.startswith(lib + ".") for i in _imports(p, m)))
+        users = sorted(m for m, p in mods.items() if any(i == lib or i.startswith(lib + ".") for i in _imports(p, m, mods)))
         assert users == [owner], (lib, users)

@@ -54,9 +54,9 @@ def test_bench_in_one_process_on_the_virtual_bus(tmp_path):
 
 
 def test_bench_cli_falls_back_to_the_virtual_bus_without_socketcan(tmp_path):
-    from hil.bus import can_bus
+    from hil.bus import sockets
 
-    if can_bus.socketcan_available("vcan0")[0]:
+    if sockets.socketcan_available("vcan0")[0]:
         pytest.skip("vcan0 exists here: there is nothing to fall back from")
     r = subprocess.run([sys.executable, "-m", "hil", "bench", "--set", "scenario.duration_s=0.6", "--out-dir", str(tmp_path), "--json"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)

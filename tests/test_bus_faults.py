@@ -7,8 +7,9 @@ import sys
 
 import pytest
 
-from hil.bus.can_bus import Frame, ReconnectingBus
+from hil.bus.interface import Frame
 from hil.bus.netns import netns_available, netns_command
+from hil.bus.reconnect import ReconnectingBus
 
 
 class Clock:
@@ -91,7 +92,7 @@ def test_the_first_open_failing_is_an_error_not_a_retry_loop():
 _FLOOD = r"""
 import socket, sys
 sys.path.insert(0, sys.argv[1])
-from hil.bus.can_bus import socket_drops
+from hil.bus.sockets import socket_drops
 rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer nobody reads
 rx.bind(("127.0.0.1", 0))
@@ -137,27 +138,29 @@ def test_an_interface_that_opens_but_fails_at_once_keeps_backing_off():
 def test_reconnect_is_a_bus_option():
     import argparse
 
-    from hil.bus import can_bus
+    from hil.bus import pair
+    from hil.cli.common import add_bus_arguments, config_from_args
     p = argparse.ArgumentParser()
-    can_bus.add_bus_arguments(p)
-    cfg = can_bus.config_from_args(p.parse_args(["-i", "virtual", "-c", "hil-test-reconnect", "--reconnect"]))
+    add_bus_arguments(p)
+    cfg = config_from_args(p.parse_args(["-i", "virtual", "-c", "hil-test-reconnect", "--reconnect"]))
     assert cfg.reconnect and cfg.as_dict()["reconnect"] is True
-    with can_bus.open_bus(cfg) as bus:
+    with pair.open_bus(cfg) as bus:
         assert isinstance(bus, ReconnectingBus) and bus.up
         assert bus.send(0x100, bytes(8)) is True
-    assert not can_bus.config_from_args(p.parse_args(["-i", "virtual"])).reconnect
+    assert not config_from_args(p.parse_args(["-i", "virtual"])).reconnect
 
 
 _NODE = r"""
 import json, sys
 sys.path.insert(0, sys.argv[1])
 from hil import scenario
-from hil.bus import can_bus
+from hil.bus import config, pair
+from hil.cli.common import add_bus_arguments, config_from_args
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
-cfg = can_bus.BusConfig("udp_multicast", "239.74.163.9", reconnect=True)
+cfg = config.BusConfig("udp_multicast", "239.74.163.9", reconnect=True)
 scn = scenario.load("bench-default", ["scenario.duration_s=0.2", "metrics.start_s=0.1"])
-with can_bus.open_bus(cfg) as bus:
+with pair.open_bus(cfg) as bus:
     r = run_node(DemodulatorNode(scn, warm_up=False), bus, stop_after_s=0.2)
 print(json.dumps({"rx_dropped": r.get("rx_dropped"), "bus_outages": r.get("bus_outages")}))
 """

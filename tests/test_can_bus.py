@@ -5,13 +5,14 @@ import argparse
 
 import pytest
 
-from hil.bus import can_bus
+from hil.bus import config, pair, sockets
+from hil.cli.common import add_bus_arguments, config_from_args
 from hil.errors import UsageError
 
 
 def _args(argv):
     p = argparse.ArgumentParser()
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     return p.parse_args(argv)
 
 
@@ -25,33 +26,33 @@ def clean_env(monkeypatch, tmp_path):
 
 
 def test_default_is_socketcan_vcan0(clean_env):
-    cfg = can_bus.config_from_args(_args([]))
+    cfg = config_from_args(_args([]))
     assert (cfg.interface, cfg.channel, cfg.fd, cfg.source) == ("socketcan", "vcan0", False, "default")
 
 
 def test_environment_then_arguments(clean_env, monkeypatch):
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", "from-env")
-    cfg = can_bus.config_from_args(_args([]))
+    cfg = config_from_args(_args([]))
     assert (cfg.interface, cfg.channel, cfg.source) == ("virtual", "from-env", "environment/config file")
-    cfg = can_bus.config_from_args(_args(["-i", "udp_multicast", "-c", "239.1.2.3", "--fd"]))
+    cfg = config_from_args(_args(["-i", "udp_multicast", "-c", "239.1.2.3", "--fd"]))
     assert (cfg.interface, cfg.channel, cfg.fd, cfg.source) == ("udp_multicast", "239.1.2.3", True, "arguments")
 
 
 def test_python_can_config_file(clean_env):
     (clean_env / "can.conf").write_text("[default]\ninterface = virtual\nchannel = from-file\nbitrate = 500000\n")
-    cfg = can_bus.config_from_args(_args([]))
+    cfg = config_from_args(_args([]))
     assert (cfg.interface, cfg.channel, cfg.bitrate) == ("virtual", "from-file", 500000)
 
 
 def test_unknown_interface_is_a_usage_error(clean_env):
     with pytest.raises(UsageError, match="--interface: expected one of"):
-        can_bus.config_from_args(_args(["-i", "nonesuch"]))
+        config_from_args(_args(["-i", "nonesuch"]))
 
 
 def test_frames_round_trip_on_the_virtual_bus_and_filters_skip_other_ids():
-    cfg = can_bus.BusConfig("virtual", "test-can-bus", fd=True)
-    with can_bus.open_bus(cfg) as tx, can_bus.open_bus(cfg, filters=[0x100]) as rx:
+    cfg = config.BusConfig("virtual", "test-can-bus", fd=True)
+    with pair.open_bus(cfg) as tx, pair.open_bus(cfg, filters=[0x100]) as rx:
         assert tx.send(0x200, bytes(range(20)), fd=True)
         assert tx.send(0x100, b"\x01\x02", fd=False)
         assert tx.send(0x300, b"\x03", fd=False)
@@ -63,18 +64,18 @@ def test_frames_round_trip_on_the_virtual_bus_and_filters_skip_other_ids():
 
 
 def test_socketcan_unavailable_is_explained():
-    ok, why = can_bus.socketcan_available("no-such-can-interface")
+    ok, why = sockets.socketcan_available("no-such-can-interface")
     assert not ok and why
 
 
 def test_internal_channel_carries_the_bench_internal_streams():
     from hil.protocol import wire
 
-    cfg = can_bus.BusConfig("virtual", "test-board-bus", fd=True, internal_channel="test-internal-bus")
+    cfg = config.BusConfig("virtual", "test-board-bus", fd=True, internal_channel="test-internal-bus")
     est, env = wire.frame_id("ESTIMATE_0"), wire.frame_id("ENVELOPE")
-    with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids()) as node, \
-            can_bus.open_bus(can_bus.BusConfig("virtual", "test-board-bus", fd=True)) as board, \
-            can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as logger:
+    with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids()) as node, \
+            pair.open_bus(config.BusConfig("virtual", "test-board-bus", fd=True)) as board, \
+            pair.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as logger:
         node.send(est, bytes(20), fd=True)
         node.send(env, bytes(8))
         assert [f.frame_id for f in board.drain(0.5)] == [env]  # the board's bus never sees the FD stream

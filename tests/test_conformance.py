@@ -15,8 +15,9 @@ import pytest
 from hil import scenario
 from hil.board import conformance
 from hil.board.standin import BoardFaults, StandInBoard
-from hil.bus import can_bus
-from hil.bus.can_bus import Bus, BusConfig
+from hil.bus import sockets
+from hil.bus.config import BusConfig
+from hil.bus.pycan import Bus
 
 #: short measurements keep the suite ~4 s per run; rates are still fitted over thousands of frames
 OPTIONS = conformance.ConformanceOptions(measure_s=0.8, interruption_s=0.3)
@@ -87,7 +88,7 @@ def test_silent_bus_fails_with_reasons_and_does_not_hang():
 
 
 @pytest.mark.vcan
-@pytest.mark.skipif(not can_bus.socketcan_available("vcan0")[0], reason="no SocketCAN vcan0 here: tests/test_vcan_vm.py runs this inside the VM")
+@pytest.mark.skipif(not sockets.socketcan_available("vcan0")[0], reason="no SocketCAN vcan0 here: tests/test_vcan_vm.py runs this inside the VM")
 def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
     """The same suite over SocketCAN (vcan0), run inside the emulated VM at 1 kHz (~500 frames/s).
 
@@ -118,7 +119,7 @@ def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
 def test_decode_check_names_an_undecodable_frame_and_other_checks_survive_it():
     """A STATUS page with a multiplexer value the DBC does not define does not decode: dbc_decode
     says so, and nothing else trips over it."""
-    from hil.bus.can_bus import Frame
+    from hil.bus.interface import Frame
 
     good = Frame(0x702, bytes(8), t_ns=1)
     bad = Frame(0x722, bytes([7]) + bytes(7), t_ns=2)  # StPage 7: no such page

@@ -6,7 +6,7 @@ bit-identical to the offline path, flags included."""
 import numpy as np
 
 from hil import offline, scenario
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.core import faults
 from hil.core.demodulators import build_demodulator
 from hil.live.demodulator import DemodulatorNode

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from hil import offline, scenario
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.live.demodulator import DemodulatorNode
 from hil.live.simulator import SimulatorNode
 from hil.protocol import wire

@@ -191,14 +191,14 @@ def test_stand_in_publishes_on_board_estimates():
 def test_stand_in_sends_estimates_only_on_the_internal_bus():
     import threading
 
-    from hil.bus import can_bus
+    from hil.bus import config, pair, pycan
 
-    cfg = can_bus.BusConfig("virtual", "board-main", fd=True, internal_channel="board-internal", source="test")
+    cfg = config.BusConfig("virtual", "board-main", fd=True, internal_channel="board-internal", source="test")
     stop = threading.Event()
     with StandInBoard(scenario.load("paper-case1"), demodulator="type2", estimate_slot=0) as board, \
-            can_bus.open_bus(cfg, filters=[CTL], internal_ids=wire.bench_internal_ids()) as bus, \
-            can_bus.Bus(can_bus.BusConfig("virtual", "board-main", fd=True)) as main, \
-            can_bus.Bus(can_bus.BusConfig("virtual", "board-internal", fd=True)) as internal:
+            pair.open_bus(cfg, filters=[CTL], internal_ids=wire.bench_internal_ids()) as bus, \
+            pycan.Bus(config.BusConfig("virtual", "board-main", fd=True)) as main, \
+            pycan.Bus(config.BusConfig("virtual", "board-internal", fd=True)) as internal:
         t = threading.Thread(target=board.run, args=(bus, stop), kwargs={"autostart": True, "duration_s": 0.3})
         t.start()
         t.join(timeout=10)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hil import offline, scenario
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.errors import UsageError
 from hil.live.demodulator import DemodulatorNode
 from hil.live.simulator import SimulatorNode

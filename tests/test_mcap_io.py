@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.protocol import wire
 from hil.recording import mcap_io
 
@@ -51,7 +51,7 @@ def test_frames_within_a_record_span_share_one_frames_message(tmp_path):
 
 
 def test_decoded_high_rate_topics_are_decimated_but_every_frame_is_kept(tmp_path):
-    from hil.bus.can_bus import Frame
+    from hil.bus.interface import Frame
 
     path = tmp_path / "r.mcap"
     env = _frames()[0]

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from hil.analysis import replay, report
-from hil.bus import can_bus
-from hil.bus.can_bus import Frame
+from hil.bus import config, pair
+from hil.bus.interface import Frame
 from hil.live import bench
 from hil.live.demodulator import DemodulatorNode
 from hil.protocol import wire
@@ -84,7 +84,7 @@ def _anomalous_recording(src: Path, dst: Path):
     order.insert(200, order[199])  # one duplicate
     order[300], order[301] = order[301], order[300]  # one pair swapped: one late frame
     node = DemodulatorNode(scn, warm_up=False)
-    with recorder_for(dst, can_bus.BusConfig("virtual", "x"), scn) as out:
+    with recorder_for(dst, config.BusConfig("virtual", "x"), scn) as out:
         for k in order:
             f = env[k]
             out.write(f)
@@ -109,7 +109,7 @@ def test_bus_replay_into_a_live_demodulator_reproduces_the_recorded_estimates(fr
     path, _ = fresh
     rec, run = recording.load(path)
     sel = replay.select(rec.frames, ids={wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)})
-    factory = can_bus.VirtualBusFactory(f"replay-test-{os.getpid()}", fd=True)
+    factory = pair.VirtualBusFactory(f"replay-test-{os.getpid()}", fd=True)
     try:
         player, listener = factory(), factory()
         node = DemodulatorNode(rec.scenario(), warm_up=False)

@@ -22,17 +22,17 @@ _SCRIPT = r"""
 import json, sys
 sys.path.insert(0, sys.argv[1])
 from hil import scenario
-from hil.bus import can_bus
+from hil.bus import config, pair, pycan, sockets
 from hil.protocol import wire
 from hil.live.demodulator import DemodulatorNode
 from hil.live.runner import run_node
 interface, channel = sys.argv[2], sys.argv[3]
-cfg = can_bus.BusConfig(interface, channel)
-with can_bus.open_bus(cfg) as rx, can_bus.Bus(cfg, receive=False) as tx:
-    can_bus.enlarge_receive_buffer(can_bus._raw_socket(rx._bus), 4096)
-    before = can_bus.rx_dropped(rx)
+cfg = config.BusConfig(interface, channel)
+with pair.open_bus(cfg) as rx, pycan.Bus(cfg, receive=False) as tx:
+    sockets.enlarge_receive_buffer(pycan._raw_socket(rx._bus), 4096)
+    before = rx.rx_dropped()
     sent = sum(tx.send(0x123, bytes(8)) for _ in range(3000))
-    after_flood = can_bus.rx_dropped(rx)
+    after_flood = rx.rx_dropped()
     node = DemodulatorNode(scenario.load("bench-default"), warm_up=False)
     report = run_node(node, rx, stop_after_s=0.3)
     pages = {}
@@ -45,7 +45,7 @@ with can_bus.open_bus(cfg) as rx, can_bus.Bus(cfg, receive=False) as tx:
             hb = v
 print(json.dumps({"before": before, "sent": sent, "after_flood": after_flood, "report": report["rx_dropped"],
                   "unknown": report["unknown_frames"], "rxq": pages[wire.STATUS_PAGE_RXQ]["StRxDropped"],
-                  "hb_faults": int(hb["HbFaults"]), "closed": can_bus.rx_dropped(rx)}))
+                  "hb_faults": int(hb["HbFaults"]), "closed": rx.rx_dropped()}))
 """
 
 
@@ -76,8 +76,8 @@ def test_udp_multicast_receive_overflow_reaches_report_status_and_heartbeat():
 
 @pytest.mark.vcan
 def test_socketcan_receive_overflow_reaches_report_status_and_heartbeat():
-    from hil.bus import can_bus
-    ok, why = can_bus.socketcan_available("vcan0")
+    from hil.bus import sockets
+    ok, why = sockets.socketcan_available("vcan0")
     if not ok:
         pytest.skip(why)
     done = subprocess.run([sys.executable, "-c", _SCRIPT, ROOT, "socketcan", "vcan0"], capture_output=True, text=True, timeout=600)

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from hil.bus import can_bus
+from hil.bus import config, pair, sockets
 
 pytestmark = pytest.mark.vcan
 
@@ -18,11 +18,11 @@ def _link(state):
 
 
 def test_the_bus_survives_vcan0_going_down_and_up():
-    ok, why = can_bus.socketcan_available("vcan0")
+    ok, why = sockets.socketcan_available("vcan0")
     if not ok:
         pytest.skip(why)
-    cfg = can_bus.BusConfig("socketcan", "vcan0", reconnect=True)
-    with can_bus.open_bus(cfg) as rx, can_bus.open_bus(can_bus.BusConfig("socketcan", "vcan0")) as tx:
+    cfg = config.BusConfig("socketcan", "vcan0", reconnect=True)
+    with pair.open_bus(cfg) as rx, pair.open_bus(config.BusConfig("socketcan", "vcan0")) as tx:
         assert tx.send(0x100, bytes(8)) and rx.drain(2.0, 4)
         try:
             _link("down")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import offline, scenario
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.core import faults as core_faults
 from hil.live.demodulator import DemodulatorNode
 from hil.live.logger import LoggerNode

@@ -52,7 +52,7 @@ def _starts(frames: Frames) -> int:
 
 def _process(scn, frames: Frames, chunk: int = 64) -> dict:
     """Feed the recorded frames through a fresh DemodulatorNode; its in-process estimates."""
-    from hil.bus.can_bus import Frame
+    from hil.bus.interface import Frame
     from hil.live.demodulator import DemodulatorNode
 
     node = DemodulatorNode(scn, estimate_every=1, fd=True, keep=True, warm_up=False)

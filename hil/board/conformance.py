@@ -1,7 +1,7 @@
 """The conformance suite: does the board on the bus honour the wire contract?
 
 It runs against whatever node sends ENVELOPE (the board, the stand-in board, or the simulator)
-through :mod:`hil.can_bus`, drives it with CONTROL and checks, each with a pass/fail and a reason:
+through :mod:`hil.bus`, drives it with CONTROL and checks, each with a pass/fail and a reason:
 
   heartbeat          HEARTBEAT_<node> present, at its DBC cycle time, HbCounter +1 each beat
   dbc_decode         every frame seen is in the DBC, has the DBC's length and decodes
@@ -476,7 +476,7 @@ class _Suite:
 
 
 def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
-    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.can_bus.Bus` (called again to come
+    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.pycan.Bus` (called again to come
     back after the interruption)."""
     suite = _Suite(open_bus, options)
     try:

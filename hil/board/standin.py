@@ -217,7 +217,7 @@ class StandInBoard:
 
     # --- live ------------------------------------------------------------------------------------
     def run(self, bus, stop=None, duration_s: float | None = None, autostart: bool = False, poll_s: float = 0.0005) -> BoardCounters:
-        """Serve ``bus`` (a :class:`hil.can_bus.Bus`) until ``stop`` is set, ``duration_s`` passes or Ctrl-C."""
+        """Serve ``bus`` (a :class:`hil.pycan.Bus`) until ``stop`` is set, ``duration_s`` passes or Ctrl-C."""
         start = time.monotonic_ns()
         end = None if duration_s is None else start + int(duration_s * 1e9)
         if autostart:

@@ -13,8 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hil.bus import can_bus, netns
-from hil.cli.common import TABLE2_COLUMNS, add_scenario_argument
+from hil.bus import netns, sockets
+from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     check_poll_us,
@@ -30,7 +30,7 @@ UDP_INTERNAL_GROUP = "239.74.163.3"
 def add_subparser(sub) -> None:
     p = sub.add_parser("bench", help="live bench run (sim + demod + log) compared with the offline result")
     add_scenario_argument(p, DEFAULT_SCENARIO)
-    can_bus.add_bus_arguments(p, fd_default=True)
+    add_bus_arguments(p, fd_default=True)
     p.add_argument("--netns", action="store_true", help="run inside a new private network namespace on udp_multicast (root)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame (default 10)")
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
@@ -61,7 +61,7 @@ def _reexec_in_netns(argv: list[str]) -> int:
 
 def choose_bus(args):
     """(bus config or None for in-process virtual, one-line note)."""
-    cfg = can_bus.config_from_args(args)
+    cfg = config_from_args(args)
     if cfg.interface == "virtual":
         return None, ""
     if cfg.interface == "udp_multicast":
@@ -70,7 +70,7 @@ def choose_bus(args):
             cfg = dataclasses.replace(cfg, internal_channel=UDP_INTERNAL_GROUP)
         return cfg, ""
     if cfg.interface == "socketcan":
-        ok, why = can_bus.socketcan_available(cfg.channel)
+        ok, why = sockets.socketcan_available(cfg.channel)
         if not ok:
             return None, f"SocketCAN unavailable ({why}): running the nodes in one process on python-can's virtual bus"
     return cfg, ""

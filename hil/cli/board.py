@@ -14,8 +14,8 @@ import json
 
 from hil import scenario
 from hil.board.standin import BoardFaults, StandInBoard
-from hil.bus import can_bus
-from hil.cli.common import add_set_argument
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args
 from hil.errors import UsageError
 from hil.protocol import wire
 
@@ -25,7 +25,7 @@ def add_subparser(sub) -> None:
     p.add_argument("scenario", nargs="?", default="paper-case1",
                    help=f"resolver and trajectory to sample (default paper-case1; {', '.join(scenario.shipped())})")
     add_set_argument(p)
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     p.add_argument("--demodulator", metavar="NAME", help="run this type2/type3 loop of the scenario on board (float32)")
     p.add_argument("--estimate-slot", type=int, metavar="K", help="publish the on-board estimates as ESTIMATE_K (CAN FD: needs --fd)")
     p.add_argument("--autostart", action="store_true", help="start a run at once instead of waiting for START")
@@ -46,11 +46,11 @@ def run(args) -> int:
     if args.estimate_slot is not None and not args.fd:
         raise UsageError(f"--estimate-slot: expected --fd as well (ESTIMATE_{args.estimate_slot} is a CAN FD frame), but got a classic bus")
     faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
-    config = can_bus.config_from_args(args)
+    config = config_from_args(args)
     # like the eCAN's acceptance filter: only CONTROL reaches the board; the on-board estimates
     # (CAN FD, bench-internal) go to --internal-channel when one is given, as the simulator's TRUTH does
     with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, \
-            can_bus.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+            pair.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         if not args.json:
             print(f"board on {config.describe()}: scenario {scn.name}"
                   + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")

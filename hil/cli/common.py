@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
+import re
+
 import numpy as np
 
 from hil import scenario
+from hil.bus import config as bus_config
 from hil.errors import UsageError
 
 TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"),
@@ -52,3 +56,52 @@ def parse_axis(text: str) -> tuple[str, list]:
     if not values:
         raise UsageError(f"--grid {name}: expected at least one value, but got {spec!r}")
     return name.strip(), values
+
+
+# --- the bus flags, shared by every command that opens a bus (python-can's add_bus_arguments) ------
+
+def add_bus_arguments(parser, fd_default: bool = False) -> None:
+    """The shared bus flags (python-can style) for every node command."""
+    g = parser.add_argument_group("bus (python-can: arguments > CAN_INTERFACE/CAN_CHANNEL > can.conf > socketcan vcan0)")
+    g.add_argument("-i", "--interface", help="python-can interface: socketcan, virtual, udp_multicast, ... (default socketcan)")
+    g.add_argument("-c", "--channel", help="channel: vcan0, can0, a virtual bus name, a multicast group (default per interface)")
+    g.add_argument("-b", "--bitrate", type=int, help="nominal bit rate, bit/s (hardware interfaces)")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s (hardware interfaces)")
+    g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=fd_default,
+                   help=f"CAN FD (needed for TRUTH/ESTIMATE at full rate; default {'on' if fd_default else 'off'})")
+    g.add_argument("--internal-channel", metavar="CH",
+                   help="second channel of the same interface for the bench-internal CAN FD streams (TRUTH, ESTIMATE), "
+                        "keeping them off the board's classic bus (default: the same bus)")
+    g.add_argument("--reconnect", action="store_true",
+                   help="survive the interface going down: reopen it with exponential backoff (0.05 s doubling to 2 s) "
+                        "instead of failing; the report says how often and for how long it was down")
+
+
+#: library parameter -> the flag that sets it, for error messages
+BUS_FLAGS = {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate", "data_bitrate": "--data-bitrate"}
+
+
+def config_from_args(args) -> bus_config.BusConfig:
+    """The bus from parsed arguments (then the environment, python-can's config file, the default)."""
+    with flag_errors(BUS_FLAGS):
+        return bus_config.resolve(getattr(args, "interface", None), getattr(args, "channel", None), getattr(args, "bitrate", None),
+                                  bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None),
+                                  getattr(args, "internal_channel", None), bool(getattr(args, "reconnect", False)))
+
+
+class flag_errors:
+    """Say a library's :class:`UsageError` in the command line's terms: an error that starts with a
+    parameter name in ``flags`` (``"interface: expected ..."``) starts with its flag instead."""
+
+    def __init__(self, flags: dict):
+        self.flags = flags
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, e, tb):
+        if kind is not None and issubclass(kind, UsageError):
+            m = re.match(r"(\w+)(?=: )", str(e))
+            if m and m.group(1) in self.flags:
+                raise UsageError(self.flags[m.group(1)] + str(e)[m.end():]) from None
+        return False

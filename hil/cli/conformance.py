@@ -11,13 +11,14 @@ from __future__ import annotations
 import json
 
 from hil.board import conformance
-from hil.bus import can_bus
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, config_from_args
 from hil.protocol import wire
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("conformance", help="check the board on the bus against the wire contract")
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     d = conformance.ConformanceOptions()
     p.add_argument("--node", default=d.node, choices=[n for n in wire.NODE_IDS if n in ("BOARD", "SIM")],
                    help="the node under test (default BOARD; SIM checks the simulator)")
@@ -34,8 +35,8 @@ def run(args) -> int:
     opts = conformance.ConformanceOptions(node=args.node, sample_rate_hz=args.sample_rate_hz, changed_rate_hz=args.changed_rate_hz,
                                           rate_tolerance=args.rate_tolerance, measure_s=args.measure_s,
                                           interruption_s=args.interruption_s)
-    config = can_bus.config_from_args(args)
-    report = conformance.run(lambda: can_bus.open_bus(config), opts)
+    config = config_from_args(args)
+    report = conformance.run(lambda: pair.open_bus(config), opts)
     if args.json:
         print(json.dumps(report.as_dict() | {"bus": config.as_dict()}, indent=2))
     else:

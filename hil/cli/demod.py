@@ -9,8 +9,8 @@ import logging
 import numpy as np
 
 from hil import scenario
-from hil.bus import can_bus
-from hil.cli.common import add_scenario_argument
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, add_scenario_argument, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     add_poll_argument,
@@ -37,7 +37,7 @@ POLL_PERIOD_US = 500.0
 def add_subparser(sub) -> None:
     p = sub.add_parser("demod", help="demodulators on the live ENVELOPE stream; ESTIMATE frames, loss and latency")
     add_scenario_argument(p, DEFAULT_SCENARIO)
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
     add_poll_argument(p, POLL_PERIOD_US, "while streaming")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
@@ -55,11 +55,11 @@ def save_dump(path: str, node: DemodulatorNode) -> None:
 def run(args) -> int:
     prio = rt_priority(args)
     scn = scenario.load(args.scenario, args.overrides)
-    cfg = can_bus.config_from_args(args)
+    cfg = config_from_args(args)
     if not cfg.fd:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
     node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd, poll_period_ns=poll_period_ns(args))
-    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+    with pair.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)
     held = hold_signals()
     try:

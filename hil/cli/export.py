@@ -6,14 +6,14 @@ from __future__ import annotations
 import json
 
 from hil.analysis import replay
-from hil.bus import can_bus
+from hil.bus import interface, pycan
 from hil.recording import mcap_io
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("export", help="write a recording's frames as candump .log, .asc, .blf (python-can formats)")
     p.add_argument("recording", help="MCAP file")
-    p.add_argument("-o", "--output", required=True, help=f"output file; the format follows the suffix ({', '.join(can_bus.LOG_SUFFIXES)})")
+    p.add_argument("-o", "--output", required=True, help=f"output file; the format follows the suffix ({', '.join(pycan.LOG_SUFFIXES)})")
     p.add_argument("--start", type=float, default=0.0)
     p.add_argument("--duration", type=float)
     p.add_argument("--ids")
@@ -27,14 +27,14 @@ def frames_of(fr):
     for k in range(len(fr)):
         n = int(fr.length[k])
         fl = int(fr.flags[k])
-        yield can_bus.Frame(int(fr.id[k]), bytes(fr.data[k, :n]), bool(fl & 2), int(fr.t_ns[k]), bool(fl & 1), bool(fl & 4))
+        yield interface.Frame(int(fr.id[k]), bytes(fr.data[k, :n]), bool(fl & 2), int(fr.t_ns[k]), bool(fl & 1), bool(fl & 4))
 
 
 def run(args) -> int:
-    can_bus.check_log_suffix(args.output)  # before reading a long recording
+    pycan.check_log_suffix(args.output)  # before reading a long recording
     f = mcap_io.read_recording(args.recording)
     sel = replay.select(f.frames, args.start, args.duration, replay.parse_ids(args.ids, args.messages))
-    n = can_bus.write_log(args.output, frames_of(sel), args.log_channel)
+    n = pycan.write_log(args.output, frames_of(sel), args.log_channel)
     out = {"recording": args.recording, "output": args.output, "frames": n, "warnings": f.warnings}
     print(json.dumps(out, indent=2) if args.json else f"{n} frames from {args.recording} to {args.output}")
     return 0

@@ -6,7 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from hil import scenario
-from hil.bus import can_bus
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, config_from_args
 from hil.cli.live_common import (
     add_poll_argument,
     add_report_arguments,
@@ -34,7 +35,7 @@ def add_subparser(sub) -> None:
     p.add_argument("-o", "--output", help="MCAP file (default recordings/UTC-TIME_SCENARIO.mcap)")
     p.add_argument("--scenario", help="scenario this recording belongs to (metadata + attachment)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides (as for --scenario)")
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--decoded", choices=mcap_io.DECODED_MODES, default="decimated",
                    help="decoded JSON channels for Foxglove: high-rate topics at <= 200 Hz (default), all frames, or none")
@@ -46,11 +47,11 @@ def add_subparser(sub) -> None:
 
 def run(args) -> int:
     prio = rt_priority(args)
-    cfg = can_bus.config_from_args(args)
+    cfg = config_from_args(args)
     poll_ns = poll_period_ns(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
-    with can_bus.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
+    with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
         with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
             node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)  # udp_multicast echoes own frames
             report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)

@@ -7,8 +7,8 @@ from __future__ import annotations
 import json
 
 from hil.analysis import replay
-from hil.bus import can_bus
-from hil.cli.common import add_set_argument
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args
 from hil.core.metrics import Window
 from hil.errors import UsageError
 from hil.recording import mcap_io
@@ -28,7 +28,7 @@ def add_subparser(sub) -> None:
     g.add_argument("--duration", type=float, help="play this many seconds")
     g.add_argument("--ids", help="only these frame ids, e.g. 0x100,0x010")
     g.add_argument("--messages", help="only these DBC messages, e.g. ENVELOPE,CONTROL")
-    can_bus.add_bus_arguments(p, fd_default=True)
+    add_bus_arguments(p, fd_default=True)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -66,8 +66,8 @@ def _bus(args) -> int:
     sel = replay.select(f.frames, args.start, args.duration, ids)
     if len(sel) == 0:
         raise UsageError(f"replay: expected frames to play, but the selection from {args.recording!r} is empty")
-    cfg = can_bus.config_from_args(args)
-    with can_bus.open_bus(cfg) as bus:
+    cfg = config_from_args(args)
+    with pair.open_bus(cfg) as bus:
         r = replay.to_bus(bus, sel, args.rate, args.loop)
     r["bus"] = cfg.as_dict()
     if args.json:

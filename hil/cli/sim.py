@@ -4,8 +4,8 @@ rate (the resolver simulator and ADC of the paper's Fig. 8); TRUTH with --fd; ob
 from __future__ import annotations
 
 from hil import scenario
-from hil.bus import can_bus
-from hil.cli.common import add_scenario_argument
+from hil.bus import pair
+from hil.cli.common import add_bus_arguments, add_scenario_argument, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     add_report_arguments,
@@ -24,7 +24,7 @@ from hil.protocol import wire
 def add_subparser(sub) -> None:
     p = sub.add_parser("sim", help="resolver + ADC simulator: ENVELOPE frames paced at the scenario's sample rate")
     add_scenario_argument(p, DEFAULT_SCENARIO)
-    can_bus.add_bus_arguments(p)
+    add_bus_arguments(p)
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
     p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
@@ -36,10 +36,10 @@ def add_subparser(sub) -> None:
 def run(args) -> int:
     prio = rt_priority(args)
     scn = scenario.load(args.scenario, args.overrides)
-    cfg = can_bus.config_from_args(args)
+    cfg = config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
                          exit_when_done=not args.keep_running)
-    with can_bus.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+    with pair.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         report = run_node(node, bus, rt_priority=prio)
     held = hold_signals()
     try:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import scenario
-from hil.bus import can_bus
+from hil.bus import config, pair
 from hil.errors import HilError, UsageError
 from hil.live import accounting, compare
 from hil.protocol import wire
@@ -61,7 +61,7 @@ class BenchError(HilError):
 class BenchOptions:
     scenario: str = "bench-default"
     overrides: list = field(default_factory=list)
-    bus: can_bus.BusConfig | None = None  # None: in-process virtual bus
+    bus: config.BusConfig | None = None  # None: in-process virtual bus
     out_dir: Path = Path("recordings")
     truth_every: int = 10
     estimate_every: int = 1
@@ -92,7 +92,7 @@ def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, 
 
 # --- process mode -------------------------------------------------------------------------------
 
-def _bus_args(cfg: can_bus.BusConfig) -> list[str]:
+def _bus_args(cfg: config.BusConfig) -> list[str]:
     a = ["-i", cfg.interface, "-c", cfg.channel, "--fd" if cfg.fd else "--no-fd"]
     if cfg.bitrate:
         a += ["-b", str(cfg.bitrate)]
@@ -242,7 +242,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     cpu0: dict = {}
     timing = {}
     try:
-        with can_bus.open_bus(cfg) as bus:
+        with pair.open_bus(cfg) as bus:
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
                                          "--report", str(r["log"])], work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
@@ -327,8 +327,8 @@ def run_in_process(opts: BenchOptions, scn, rec_path: Path, channel: str | None 
     from hil.live.simulator import SimulatorNode
 
     channel = channel or f"hil-bench-{os.getpid()}"
-    factory = can_bus.VirtualBusFactory(channel, fd=True)
-    cfg = can_bus.BusConfig("virtual", channel, fd=True, source="in-process")
+    factory = pair.VirtualBusFactory(channel, fd=True)
+    cfg = config.BusConfig("virtual", channel, fd=True, source="in-process")
     sim = SimulatorNode(scn, truth_every=opts.truth_every, autostart=True, fd=True)
     demod = DemodulatorNode(scn, estimate_every=opts.estimate_every, fd=True)
     try:

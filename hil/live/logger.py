@@ -3,7 +3,7 @@ HEARTBEAT/STATUS frames are recorded too (directly when the bus does not echo th
 
 from __future__ import annotations
 
-from hil.bus.can_bus import Frame
+from hil.bus.interface import Frame
 from hil.live.node import Node
 
 

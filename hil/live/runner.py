@@ -17,7 +17,7 @@ import logging
 import os
 import time
 
-from hil.bus import can_bus
+from hil.bus import reconnect
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
             frames = bus.drain(wait_s)
             now = time.monotonic_ns()
             if node.next_status_ns is not None and now >= node.next_status_ns:
-                node.rx_dropped = can_bus.rx_dropped(bus)  # read once per STATUS period, for its RXQ page
+                node.rx_dropped = bus.rx_dropped()  # read once per STATUS period, for its RXQ page
             out = node.update(now, frames)
             if out:
                 _send_all(bus, out)
@@ -99,7 +99,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
     if interrupted and getattr(node, "drain_on_stop", False):
         _drain_queued(node, bus)
     try:
-        node.rx_dropped = can_bus.rx_dropped(bus)
+        node.rx_dropped = bus.rx_dropped()
         _send_all(bus, node.final_status(time.monotonic_ns()))
         node.after_send(time.monotonic_ns(), time.time_ns())
     except Exception as e:  # the bus may already be gone; the report still matters
@@ -115,12 +115,12 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
 
 def _bus_faults(report: dict, bus) -> None:
     """Receive-buffer overflow (where the backend exposes it) and outages survived, in the report."""
-    dropped = can_bus.rx_dropped(bus)
+    dropped = bus.rx_dropped()
     if dropped is not None:
         report["rx_dropped"] = dropped
         if dropped:
             log.warning("receive buffer overflowed: %d frames dropped by the kernel", dropped)
-    if isinstance(bus, can_bus.ReconnectingBus):
+    if isinstance(bus, reconnect.ReconnectingBus):
         report["bus_outages"] = bus.status()
 
 

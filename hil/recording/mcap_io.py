@@ -70,7 +70,7 @@ def free_path(path: Path) -> Path:
 
 class Recorder:
     """Write a bus recording. ``write(frame)``/``write_batch(frames)`` take
-    :class:`hil.can_bus.Frame`-like objects (``frame_id``, ``data``, ``fd``, ``t_ns``, ``extended``, ``brs``)."""
+    :class:`hil.interface.Frame`-like objects (``frame_id``, ``data``, ``fd``, ``t_ns``, ``extended``, ``brs``)."""
 
     def __init__(self, path: str | Path, metadata: dict | None = None, attachments: dict | None = None,
                  chunk_size: int = 1 << 20, decoded: str = "decimated", decoded_max_hz: float = 200.0,

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from hil import __version__
-from hil.bus import can_bus
+from hil.bus import pycan
 from hil.protocol import wire
 from hil.recording import mcap_io
 
@@ -24,7 +24,7 @@ def recording_name(scenario_name: str, t_ns: int | None = None) -> str:
 def recorder_for(path: Path, cfg, scn=None, slots=None, overrides=(), decoded: str = "decimated") -> mcap_io.Recorder:
     """A :class:`~hil.recording.mcap_io.Recorder` for ``path`` carrying the bus ``cfg`` and, when
     given, the scenario (its effective data as JSON: what replay re-runs) and the ESTIMATE slots."""
-    meta = {"hil": {"hil": __version__, "python": platform.python_version(), **can_bus.versions(), **mcap_io.versions(),
+    meta = {"hil": {"hil": __version__, "python": platform.python_version(), **pycan.versions(), **mcap_io.versions(),
                     "cantools": wire.cantools_version(), "bus": cfg.describe(), "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
     att = {"hil.dbc": ("text/plain", wire.dbc_text())}
     if scn is not None:

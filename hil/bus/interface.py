@@ -1,0 +1,75 @@
+"""What every bus in the project is: a :class:`Frame` and the :class:`BusLike` interface.
+
+Nodes, the runner and the bench see only these. :class:`hil.bus.pycan.Bus` (python-can),
+:class:`hil.bus.pair.BusPair` (the board's bus plus the bench-internal bus) and
+:class:`hil.bus.reconnect.ReconnectingBus` implement it, as python-can's backends implement
+``BusABC``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+
+@dataclass(slots=True)
+class Frame:
+    """One received (or to-be-sent) frame. ``t_ns``: receive time, wall-clock integer ns."""
+
+    frame_id: int
+    data: bytes
+    fd: bool = False
+    t_ns: int = 0
+    extended: bool = False
+    brs: bool = False
+    error: bool = False
+    remote: bool = False
+
+
+@runtime_checkable
+class BusLike(Protocol):
+    """A bus that speaks :class:`Frame` (a context manager; ``close()`` is idempotent)."""
+
+    @property
+    def send_errors(self) -> int:
+        """Frames the backend refused (or that could not be sent while the bus was down)."""
+
+    def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
+        """Send one frame; False when it was not sent."""
+
+    def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
+        """Wait up to ``timeout_s`` for a frame, then take every frame already queued (up to ``max_frames``)."""
+
+    def fileno(self) -> int:
+        """A file descriptor that becomes readable when a frame arrives, or -1."""
+
+    def rx_dropped(self) -> int | None:
+        """Frames the receive buffer(s) overflowed by since the bus opened; None where the backend
+        has no socket to ask (python-can's virtual bus: an unbounded queue)."""
+
+    def close(self) -> None: ...
+
+    def __enter__(self): ...
+
+    def __exit__(self, *exc): ...
+
+
+def drain(recv, timeout_s: float, max_frames: int) -> list[Frame]:
+    """:meth:`BusLike.drain` for a bus with ``recv(timeout_s) -> Frame | None``: wait for the first
+    frame, then take what is queued without waiting."""
+    first = recv(timeout_s)
+    if first is None:
+        return []
+    frames = [first]
+    while len(frames) < max_frames:
+        f = recv(0.0)
+        if f is None:
+            break
+        frames.append(f)
+    return frames
+
+
+def sum_or_none(values) -> int | None:
+    """The sum of the values that are not None; None when all are (no counter to read)."""
+    vals = [v for v in values if v is not None]
+    return sum(vals) if vals else None
