@@ -27,7 +27,7 @@ from hil.core import faults as core_faults
 from hil.live.demodulator import DemodulatorNode
 from hil.live.logger import LoggerNode
 from hil.live.simulator import SimulatorNode
-from hil.protocol import wire
+from hil.protocol import counters, wire
 from hil.recording import mcap_io
 
 BASE = "bench-default"
@@ -135,7 +135,7 @@ def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec
     last = -2
     for fid, data in est_frames:
         v = wire.decode(fid, data)[1]
-        full = last + 2 + ((int(v["EstCounter"]) - last - 2 + 32768) & 0xFFFF) - 32768
+        full = counters.nearest(v["EstCounter"], last + wire.SAMPLES_PER_ENVELOPE, 16)
         last = full
         if full >= i0 and (int(v["EstStatus"]) & mark or int(v["EstFaults"])):
             wire_latency = int(full - i0)
@@ -143,13 +143,13 @@ def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec
     t3 = demods.get("type3", next(iter(demods.values())))
     det_flags = sorted(t3["first_flag_samples"], key=t3["first_flag_samples"].get)
     lat = min([*t3["first_flag_samples"].values(), *([wire_latency] if wire_latency is not None else [])], default=None)
-    counters = {k: r[k] for k in ("frames_lost", "frames_duplicated", "frames_out_of_order", "unknown_frames",
+    counted = {k: r[k] for k in ("frames_lost", "frames_duplicated", "frames_out_of_order", "unknown_frames",
                                   "coasted_samples", "held_samples")}
     return {
         "case": name, "event": {**event, "start_s": START_S}, "duration_s": scn.duration_s,
         "injected": sim.injector.counts.as_dict() if sim.injector is not None else None,
-        "detected_flags": det_flags, "counters": counters,
-        "detected": bool(det_flags) or any(counters[k] for k in counters),
+        "detected_flags": det_flags, "counters": counted,
+        "detected": bool(det_flags) or any(counted[k] for k in counted),
         "latency_samples": lat, "latency_ms": None if lat is None else lat / fs * 1e3,
         "wire_latency_samples": wire_latency,
         "demodulators": demods,

@@ -52,7 +52,6 @@ def _starts(frames: Frames) -> int:
 
 def _process(scn, frames: Frames, chunk: int = 64) -> dict:
     """Feed the recorded frames through a fresh DemodulatorNode; its in-process estimates."""
-    from hil.bus.interface import Frame
     from hil.live.demodulator import DemodulatorNode
 
     node = DemodulatorNode(scn, estimate_every=1, fd=True, keep=True, warm_up=False)
@@ -60,8 +59,7 @@ def _process(scn, frames: Frames, chunk: int = 64) -> dict:
     keep = np.flatnonzero((frames.id == env) | (frames.id == ctl))
     batch = []
     for k in keep:
-        n = int(frames.length[k])
-        batch.append(Frame(int(frames.id[k]), bytes(frames.data[k, :n]), bool(frames.flags[k] & 2), int(frames.t_ns[k])))
+        batch.append(frames.frame(k))
         if len(batch) >= chunk:
             node.update(int(frames.t_ns[k]), batch)
             batch = []
@@ -156,8 +154,8 @@ def to_bus(bus, frames: Frames, rate: float = 1.0, loops: int = 1, clock=time.mo
                     sleep((due - now) / 1e9)
                 else:
                     late_ns.append(now - due)
-            ln = int(frames.length[k])
-            ok = bus.send(int(frames.id[k]), bytes(frames.data[k, :ln]), bool(frames.flags[k] & 2))
+            f = frames.frame(k)
+            ok = bus.send(f.frame_id, f.data, f.fd)
             sent += ok
             errors += not ok
     late = np.asarray(late_ns if late_ns else [0])

@@ -16,12 +16,12 @@ import numpy as np
 
 from hil.board import firmware
 from hil.core.demodulators import (
-    AtanConfig,
     Estimates,
     LoopDemodulator,
     Type2Config,
     Type3Config,
 )
+from hil.core.faults import Detection
 from hil.errors import expect
 
 INIT_ZERO, INIT_ATAN2 = 0, 1
@@ -48,13 +48,15 @@ class LoopState(ctypes.Structure):
 _F32P = np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS")
 
 
+def board_runs(config) -> bool:
+    """Whether the board's C runs this demodulator: the three-state loops (type II, and type III of
+    order 3); the arctangent method and longer prototypes run on the host only."""
+    return isinstance(config, Type2Config) or (isinstance(config, Type3Config) and config.order == 3)
+
+
 def reference_loop(config: Type2Config | Type3Config, sample_rate_hz: float) -> LoopDemodulator:
     """The host's float64 loop doing exactly the board's recursion: the bare loop, without the
-    host's fault supervisor (hil.core.faults, when present), which the board firmware does not run."""
-    try:
-        from hil.core.faults import Detection
-    except ImportError:  # a core without the supervisor: the bare loop already
-        return LoopDemodulator(config, sample_rate_hz)
+    host's fault supervisor (:mod:`hil.core.faults`), which the board firmware does not run."""
     return LoopDemodulator(config, sample_rate_hz, detection=Detection(enabled=False))
 
 
@@ -221,7 +223,7 @@ def agreement(scn, names=None) -> dict:
     s = offline.simulate(scn)
     out = {}
     for name, cfg in scn.demodulators.items():
-        if (names and name not in names) or isinstance(cfg, AtanConfig) or getattr(cfg, "order", 3) != 3:
+        if (names and name not in names) or not board_runs(cfg):
             continue
         d = reference_loop(cfg, scn.sample_rate_hz)
         ref = d.process(s.y_s, s.y_c)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 from hil.analysis import replay
-from hil.bus import interface, pycan
+from hil.bus import pycan
 from hil.recording import mcap_io
 
 
@@ -24,10 +24,7 @@ def add_subparser(sub) -> None:
 
 
 def frames_of(fr):
-    for k in range(len(fr)):
-        n = int(fr.length[k])
-        fl = int(fr.flags[k])
-        yield interface.Frame(int(fr.id[k]), bytes(fr.data[k, :n]), bool(fl & 2), int(fr.t_ns[k]), bool(fl & 1), bool(fl & 4))
+    return (fr.frame(k) for k in range(len(fr)))
 
 
 def run(args) -> int:

@@ -67,10 +67,10 @@ def run_build(args) -> int:
 
 
 def run_coefficients(args) -> int:
-    from hil.board.float32 import coefficients_header
+    from hil.board.float32 import board_runs, coefficients_header
 
     scn = scenario.load(args.scenario, args.overrides)
-    loops = {n: c for n, c in scn.demodulators.items() if c.kind in ("type2", "type3") and getattr(c, "order", 3) == 3}
+    loops = {n: c for n, c in scn.demodulators.items() if board_runs(c)}
     text = coefficients_header(loops, scn.sample_rate_hz, scn.name)
     if args.output:
         Path(args.output).write_text(text)

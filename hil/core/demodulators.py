@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import numpy as np
 import scipy.signal
@@ -192,6 +193,9 @@ class LoopDemodulator:
 class AtanDemodulator:
     """atan2 of each sample (unfiltered position) and a low-passed first difference (velocity)."""
 
+    #: no loop to acquire: a gap is always coasted at the held velocity (:meth:`coast`)
+    started = True
+
     def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None,
                  detection: faults.Detection = faults.Detection()):
         self.config = config
@@ -267,7 +271,18 @@ class AtanDemodulator:
         return Estimates(theta, self._filter(raw), flags.astype(np.uint16))
 
 
-Demodulator = LoopDemodulator | AtanDemodulator
+class Demodulator(Protocol):
+    """What every demodulator offers the rest of the project (live node, offline path, sweeps)."""
+
+    name: str
+    detection: faults.Detection
+    started: bool  # a loop coasts a gap only once it has acquired; before that it holds
+
+    def reset(self) -> None: ...
+
+    def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates: ...
+
+    def coast(self, n: int) -> Estimates: ...
 
 
 def build_demodulator(config: DemodulatorConfig, sample_rate_hz: float, name: str | None = None,

@@ -41,15 +41,15 @@ DRAIN_TIMEOUT_S = 3.0  # no progress for this long: the demodulator has seen all
 DRAIN_MAX_S = 120.0
 STOP_TIMEOUT_S = 20.0
 #: the demodulator's loop runs under SCHED_FIFO at this priority where allowed (root: --netns
-#: always is): it is the node whose latency is measured (p99 1.7 -> 1.0 ms, p99.9 2.7 -> 1.4 ms
-#: in 20 s runs here); refused, it warns and runs at normal priority
+#: always is): it is the node whose latency is measured (figures: docs/live-bench.md); refused, it
+#: warns and runs at normal priority
 DEMOD_RT_PRIORITY = 10
 WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 MAX_RESTARTS = 3  # per node, with --restart
 RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
 #: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
-#: must not hold up the demodulator's wake-up (measured: p99 latency 1.5-2.1 ms -> 1.5 ms)
+#: must not hold up the demodulator's wake-up (docs/live-bench.md)
 LOGGER_NICE_STEP = 10
 
 

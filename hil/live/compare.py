@@ -19,7 +19,7 @@ from hil import offline
 from hil.core import faults as core_faults
 from hil.core.demodulators import Estimates
 from hil.core.resolver import Samples
-from hil.protocol import wire
+from hil.protocol import counters, wire
 from hil.recording import mcap_io
 from hil.scenario import faults
 
@@ -56,9 +56,7 @@ def wire_check(path: Path, slots: list, reference: dict, sample_index: np.ndarra
         if name is None:
             continue
         _, v = wire.decode(f["id"], bytes.fromhex(f["data"]), scaling=False)
-        # unwrap the 16-bit counter against the previous frame of this slot
-        prev = last_full[name] + 2
-        full = prev + (((v["EstCounter"] - prev + 32768) & 0xFFFF) - 32768)
+        full = counters.nearest(v["EstCounter"], last_full[name] + wire.SAMPLES_PER_ENVELOPE, 16)  # after this slot's last frame
         last_full[name] = full
         k = pos_of.get(full)
         if k is None and sample_index.size and full < sample_index[0]:

@@ -32,20 +32,33 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
 from hil.core import faults as core_faults
 from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
-from hil.live.node import Node
-from hil.live.stats import Samples
-from hil.protocol import wire
+from hil.live.node import Node, Out
+from hil.live.stats import Durations
+from hil.protocol import counters, wire
 
 log = logging.getLogger(__name__)
 
 SEEN_WINDOW = 4096  # frames remembered for duplicate / out-of-order classification
 IDLE_NS = 100_000_000  # periodic waking stops this long after the last ENVELOPE frame
+
+
+class Accepted(NamedTuple):
+    """An ENVELOPE frame that passed the sequence check, waiting to be demodulated."""
+
+    index: int  # full sample index of its first sample
+    counter: int  # EnvCounter as received
+    code_s: tuple  # its two ADC codes per channel
+    code_c: tuple
+    status: int  # EstStatus bits for its ESTIMATE frames
+    t_ns: int  # receive time (latency is measured from it)
+    missing: int  # samples missing before it (a gap to coast through first)
 
 
 class _Store:
@@ -126,7 +139,7 @@ class DemodulatorNode(Node):
         self.batches = 0
         self._seen: dict[int, None] = {}
         self._flags = wire.EST_FLAGS["REINIT"]
-        self.latency = Samples()
+        self.latency = Durations()
         self._pending: list[int] = []
         self.store = _Store(self.slots, self._capacity) if self.keep else None
         self.first_index: int | None = None
@@ -161,10 +174,7 @@ class DemodulatorNode(Node):
                 self._reset_run()
 
     def _unwrap(self, counter: int) -> int:
-        if self.expected is None:
-            return counter
-        delta = ((counter - self.expected + 32768) & 0xFFFF) - 32768
-        return self.expected + delta
+        return counter if self.expected is None else counters.nearest(counter, self.expected, 16)
 
     def polling(self) -> bool:
         """Tick only while RUNNING and fed: before START, after STOP or IDLE_NS after the last
@@ -196,9 +206,8 @@ class DemodulatorNode(Node):
         out += self.housekeeping(now_ns)
         return out
 
-    def _classify(self, f):
-        """Sequence check of one ENVELOPE frame; (index, counter, codes, flags, t_ns, missing samples
-        before it) if it is to be processed."""
+    def _classify(self, f) -> Accepted | None:
+        """Sequence check of one ENVELOPE frame; what is to be processed, or None."""
         self.received += 1
         try:
             counter, cs, cc = wire.envelope_codes(f.data)
@@ -233,31 +242,30 @@ class DemodulatorNode(Node):
         if 0 in cs or 0 in cc or 4095 in cs or 4095 in cc:
             flags |= wire.EST_FLAGS["ADC_CLIP"]
         self._flags = 0
-        return idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns, missing
+        return Accepted(idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns, missing)
 
     def _process(self, batch: list, out: list) -> None:
         """Demodulate the accepted frames, in runs without gaps; coast through each gap first."""
         start = 0
         for i in range(1, len(batch) + 1):
-            if i == len(batch) or batch[i][6]:
-                if batch[start][6]:
+            if i == len(batch) or batch[i].missing:
+                if batch[start].missing:
                     batch[start] = self._coast(batch[start])
                 self._process_run(batch[start:i], out)
                 start = i
 
-    def _coast(self, b: tuple) -> tuple:
-        """Propagate every demodulator through the ``b[6]`` samples missing before frame ``b``."""
-        n = b[6]
+    def _coast(self, b: Accepted) -> Accepted:
+        """Propagate every demodulator through the samples missing before frame ``b``."""
+        n = b.missing
         coasted = 0
         for d in self.demods:
-            started = getattr(d, "started", True)
+            started = d.started
             e = d.coast(n)
             coasted = min(n, d.detection.coast_max_samples) if started else 0
             self._count_flags(d.name, e.flags)
         self.coasted_samples += coasted
         self.held_samples += n - coasted
-        flags = b[4] | (wire.EST_FLAGS["COAST"] if coasted else 0)
-        return b[:4] + (flags,) + b[5:]
+        return b._replace(status=b.status | (wire.EST_FLAGS["COAST"] if coasted else 0))
 
     def _count_flags(self, name: str, flags: np.ndarray, any_flag: bool | None = None) -> None:
         if not flags.size:
@@ -283,12 +291,12 @@ class DemodulatorNode(Node):
         if not batch:
             return
         m = len(batch)
-        codes = np.array([[c for b in batch for c in b[2]], [c for b in batch for c in b[3]]], dtype=np.int64)
+        codes = np.array([[c for b in batch for c in b.code_s], [c for b in batch for c in b.code_c]], dtype=np.int64)
         ys, yc = self.adc.to_volts(codes)
         store = self.store
         if store is not None:
             sl = store.reserve(2 * m)
-            store.index[sl] = [i for b in batch for i in (b[0], b[0] + 1)]
+            store.index[sl] = [i for b in batch for i in (b.index, b.index + 1)]
             store.code_s[sl] = codes[0]
             store.code_c[sl] = codes[1]
         every = self.estimate_every
@@ -306,12 +314,12 @@ class DemodulatorNode(Node):
                 for i in send:
                     j = 2 * i
                     b = batch[i]
-                    out.append((fid, wire.estimate_payload(b[1], b[4], th[j:j + 2], om[j:j + 2],
-                                                           wire.est_faults_of(fl[j] | fl[j + 1])), True))
+                    out.append(Out(fid, wire.estimate_payload(b.counter, b.status, th[j:j + 2], om[j:j + 2],
+                                                              wire.est_faults_of(fl[j] | fl[j + 1])), True))
         self.estimates_sent += len(send) * len(self.demods)
         self.processed += m
         self.batches += 1
-        self._pending.extend(b[5] for b in batch)
+        self._pending.extend(b.t_ns for b in batch)
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
         for t in self._pending:

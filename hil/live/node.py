@@ -13,7 +13,10 @@ can wait (the logger always, the demodulator within its latency budget) ticks.
 from __future__ import annotations
 
 import logging
+from abc import ABC, abstractmethod
+from typing import NamedTuple, Protocol
 
+from hil.bus.interface import Frame
 from hil.errors import UsageError
 from hil.protocol import wire
 
@@ -21,11 +24,40 @@ log = logging.getLogger(__name__)
 
 STATUS_PERIOD_NS = 100_000_000  # HEARTBEAT and STATUS pages at 10 Hz
 
-Out = tuple  # (frame_id, payload bytes, fd)
+class Out(NamedTuple):
+    """A frame a node wants sent."""
+
+    frame_id: int
+    data: bytes
+    fd: bool
 
 
-class Node:
+class NodeLike(Protocol):
+    """What the runner (:mod:`hil.live.runner`) drives. :class:`Node` implements it for the bench's
+    nodes; the stand-in board is one too."""
+
+    node: str  # DBC node name
+    finished: bool  # the runner stops when it turns true
+    paced: bool  # wake on its own schedule (next_wakeup_ns), not on every frame heard
+    drain_on_stop: bool  # on Ctrl-C / SIGTERM, hand it what is already queued before the final status
+    quiet: bool  # set by the runner while draining: send nothing
+    next_status_ns: int | None
+    rx_dropped: int | None  # set by the runner: the bus's receive-buffer drops
+
+    def update(self, now_ns: int, frames: list[Frame]) -> list[Out]: ...
+
+    def after_send(self, now_ns: int, wall_ns: int) -> None: ...
+
+    def next_wakeup_ns(self) -> int: ...
+
+    def final_status(self, now_ns: int) -> list[Out]: ...
+
+    def report(self) -> dict: ...
+
+
+class Node(ABC):
     node = "NODE"  # DBC node name
+    drain_on_stop = False
 
     def __init__(self, fd: bool = True, poll_period_ns: int = 0):
         if poll_period_ns < 0:
@@ -49,6 +81,14 @@ class Node:
         self._st_id = wire.frame_id(wire.status_name(self.node))
 
     # --- to override -----------------------------------------------------------------------
+    @abstractmethod
+    def update(self, now_ns: int, frames: list[Frame]) -> list[Out]:
+        """Take the frames heard since the last call; return the frames to send now."""
+
+    @abstractmethod
+    def report(self) -> dict:
+        """What the node did, for the command's JSON report."""
+
     def status_values(self) -> dict:
         return {}
 
@@ -110,10 +150,10 @@ class Node:
         self.hb_counter += 1
         if self.rx_dropped:
             self.faults |= wire.FAULTS["RX_OVERFLOW"]
-        out = [(self._hb_id, wire.heartbeat_payload(self.node, self.state, self.faults, self.ctl_seq, self.hb_counter,
-                                                     (now_ns - self.boot_ns) * 1e-9), False)]
+        out = [Out(self._hb_id, wire.heartbeat_payload(self.node, self.state, self.faults, self.ctl_seq, self.hb_counter,
+                                                        (now_ns - self.boot_ns) * 1e-9), False)]
         values = {"StRxDropped": self.rx_dropped or 0, **self.status_values()}
-        out += [(self._st_id, p, False) for p in wire.status_payloads(self.node, values)]
+        out += [Out(self._st_id, p, False) for p in wire.status_payloads(self.node, values)]
         return out
 
     def final_status(self, now_ns: int) -> list:

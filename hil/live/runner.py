@@ -18,6 +18,8 @@ import os
 import time
 
 from hil.bus import reconnect
+from hil.bus.interface import BusLike
+from hil.live.node import NodeLike
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +66,7 @@ def realtime(priority: int) -> int:
     return int(priority)
 
 
-def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0) -> dict:
+def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0) -> dict:
     """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
     Returns the node's report plus CPU time and wall time of the loop. ``rt_priority`` > 0: the
     loop runs under SCHED_FIFO (:func:`realtime`)."""
@@ -83,7 +85,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
             if deadline is not None and now >= deadline:
                 break
             wait_s = min(max((node.next_wakeup_ns() - now) * 1e-9, 0.0), MAX_WAIT_S)
-            if wait_s > 0 and getattr(node, "paced", False):  # wake on the schedule, not on every frame heard
+            if wait_s > 0 and node.paced:  # wake on the schedule, not on every frame heard
                 time.sleep(wait_s)
                 wait_s = 0.0
             frames = bus.drain(wait_s)
@@ -96,7 +98,7 @@ def run_node(node, bus, stop_after_s: float | None = None, cpu_clock=time.proces
             node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:
         interrupted = True
-    if interrupted and getattr(node, "drain_on_stop", False):
+    if interrupted and node.drain_on_stop:
         _drain_queued(node, bus)
     try:
         node.rx_dropped = bus.rx_dropped()
@@ -124,7 +126,7 @@ def _bus_faults(report: dict, bus) -> None:
         report["bus_outages"] = bus.status()
 
 
-def run_together(pairs, stop_after_s: float | None = None, until=None) -> list[dict]:
+def run_together(pairs: list[tuple[NodeLike, BusLike]], stop_after_s: float | None = None, until=None) -> list[dict]:
     """Run several (node, bus) pairs round-robin in this process, until ``until(nodes)`` is true
     (default: the first node has finished), ``stop_after_s`` or KeyboardInterrupt."""
     nodes = [n for n, _ in pairs]

@@ -19,8 +19,8 @@ import logging
 
 from hil.core.resolver import sample
 from hil.errors import UsageError
-from hil.live.node import Node
-from hil.live.stats import Samples
+from hil.live.node import Node, Out
+from hil.live.stats import Durations
 from hil.protocol import wire
 from hil.scenario import faults, inject
 
@@ -50,7 +50,7 @@ class SimulatorNode(Node):
         self._configure(scn.sample_rate_hz, scn.duration_s)
         self.frames_sent = 0
         self.truth_sent = 0
-        self.pacing = Samples()
+        self.pacing = Durations()
         self._pending: list[int] = []
         self.t_start_ns: int | None = None
         self.runs = 0
@@ -70,7 +70,7 @@ class SimulatorNode(Node):
         self.next_frame = 0
         self.frames_sent = 0
         self.truth_sent = 0
-        self.pacing = Samples()
+        self.pacing = Durations()
         self._block = None
         self.runs += 1
         self._faults = faults.of(self.scn)
@@ -98,7 +98,7 @@ class SimulatorNode(Node):
             self.state = "READY"
             self.faults = 0
             self.frames_sent = 0
-            self.pacing = Samples()
+            self.pacing = Durations()
 
     def _samples(self, j: int):
         """The block of samples holding frame j's two samples."""
@@ -111,8 +111,7 @@ class SimulatorNode(Node):
 
     def update(self, now_ns: int, frames: list) -> list:
         for f in frames:
-            if not self.handle_control(f, now_ns) and f.frame_id not in (self._env_id, self._truth_id):
-                pass  # everything else on the bus is someone else's business
+            self.handle_control(f, now_ns)  # everything else on the bus is someone else's business
         if self.autostart and self.state == "READY" and self.runs == 0:
             self._start(now_ns)
         out = []
@@ -125,13 +124,13 @@ class SimulatorNode(Node):
                     break
                 j = self.next_frame
                 b, i = self._samples(j)
-                frame = (self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False)
+                frame = Out(self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False)
                 if env is None:
                     out.append(frame)
                 else:
                     env.append((j, frame))
                 if self.truth_every and j % self.truth_every == 0:
-                    out.append((self._truth_id, wire.truth_payload(2 * j, b.theta_rad[i:i + 2], b.omega_rad_s[i:i + 2]), True))
+                    out.append(Out(self._truth_id, wire.truth_payload(2 * j, b.theta_rad[i:i + 2], b.omega_rad_s[i:i + 2]), True))
                     self.truth_sent += 1
                 self._pending.append(due)
                 self.next_frame += 1

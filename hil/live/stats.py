@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 
-class Samples:
+class Durations:
     """A growing int64 array of durations in ns, with a bounded recent window for status frames."""
 
     def __init__(self, capacity: int = 1 << 16, recent: int = 8192):

@@ -15,14 +15,14 @@ import numpy as np
 from hil.protocol import wire
 
 
-def _layout(name: str):
-    msg = wire.message(name)
-    out = []
-    for s in msg.signals:
-        if s.byte_order != "little_endian" or s.multiplexer_ids or s.is_multiplexer or s.length > 57 or s.is_float:
+def _layout(name: str) -> tuple[wire.SignalLayout, ...]:
+    """The DBC's layout of ``name`` (:func:`hil.protocol.wire.layout`), if every signal is an
+    integer of up to 57 bits (what a uint64 accumulator holds after the byte shift)."""
+    signals, _length = wire.layout(name)
+    for s in signals:
+        if s.length > 57 or s.is_float:
             raise ValueError(f"{name}.{s.name}: not a plain little-endian integer signal")
-        out.append((s.name, s.start, s.length, s.is_signed, s.scale, s.offset))
-    return out
+    return signals
 
 
 ROWS_PER_PASS = 1 << 16  # rows decoded per pass: the temporaries stay in the CPU caches
@@ -41,45 +41,49 @@ def raw_columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
 
 def _raw_columns(name: str, p: np.ndarray) -> dict[str, np.ndarray]:
     out = {}
-    for sig, start, length, signed, _scale, _offset in _layout(name):
+    for sig in _layout(name):
+        start, length = sig.start, sig.length
         b0, b1 = start // 8, (start + length - 1) // 8
         if b1 >= p.shape[1]:
-            raise ValueError(f"{name}.{sig}: payloads of {p.shape[1]} bytes are too short")
+            raise ValueError(f"{name}.{sig.name}: payloads of {p.shape[1]} bytes are too short")
         acc = np.zeros(p.shape[0], dtype=np.uint64)
         for b in range(b0, b1 + 1):
             acc |= p[:, b].astype(np.uint64) << np.uint64(8 * (b - b0))
         v = (acc >> np.uint64(start - 8 * b0)) & np.uint64((1 << length) - 1)
         v = v.astype(np.int64)
-        if signed:
+        if sig.signed:
             v = np.where(v >= (1 << (length - 1)), v - (1 << length), v)
-        out[sig] = v
+        out[sig.name] = v
     return out
 
 
 def columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
     """Physical values (raw * scale + offset, float64) of every signal, as cantools computes them."""
-    layout = {sig: (scale, offset) for sig, _s, _l, _sg, scale, offset in _layout(name)}
-    return {sig: v * layout[sig][0] + layout[sig][1] for sig, v in raw_columns(name, payloads).items()}
+    return _physical(name, raw_columns(name, payloads))
 
 
 def raw_and_physical(name: str, payloads: np.ndarray) -> tuple[dict, dict]:
     """Both :func:`raw_columns` and :func:`columns` from one decoding pass."""
-    layout = {sig: (scale, offset) for sig, _s, _l, _sg, scale, offset in _layout(name)}
     raw = raw_columns(name, payloads)
-    return raw, {sig: v * layout[sig][0] + layout[sig][1] for sig, v in raw.items()}
+    return raw, _physical(name, raw)
+
+
+def _physical(name: str, raw: dict) -> dict[str, np.ndarray]:
+    by_name = {s.name: s for s in _layout(name)}
+    return {sig: v * by_name[sig].scale + by_name[sig].offset for sig, v in raw.items()}
 
 
 def pack_raw(name: str, raw: dict[str, np.ndarray]) -> np.ndarray:
     """Payloads (N, L) uint8 of message ``name`` from raw integer values per signal (every signal
     of the message must be given; values are masked to the signal's width, as on the wire)."""
-    msg = wire.message(name)
-    layout = _layout(name)
+    signals = _layout(name)
     n = len(next(iter(raw.values())))
-    acc = np.zeros((n, msg.length), dtype=np.uint8)
-    for sig, start, length, _signed, _scale, _offset in layout:
-        if sig not in raw:
-            raise ValueError(f"{name}: no values for signal {sig}")
-        v = np.asarray(raw[sig], dtype=np.int64).astype(np.uint64) & np.uint64((1 << length) - 1)
+    acc = np.zeros((n, wire.layout(name)[1]), dtype=np.uint8)
+    for sig in signals:
+        start, length = sig.start, sig.length
+        if sig.name not in raw:
+            raise ValueError(f"{name}: no values for signal {sig.name}")
+        v = np.asarray(raw[sig.name], dtype=np.int64).astype(np.uint64) & np.uint64((1 << length) - 1)
         v = v << np.uint64(start % 8)
         b0, b1 = start // 8, (start + length - 1) // 8
         for b in range(b0, b1 + 1):

@@ -16,6 +16,7 @@ import math
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import cantools
 import numpy as np
@@ -181,15 +182,33 @@ def velocity_raw(omega_rad_s) -> np.ndarray:
     return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
 
 
+class SignalLayout(NamedTuple):
+    """Where one signal sits in its message's payload, and how raw turns into physical."""
+
+    name: str
+    start: int  # first bit (little-endian numbering)
+    length: int  # bits
+    signed: bool
+    scale: float
+    offset: float
+    is_float: bool
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
 @functools.cache
-def _layout(name: str) -> tuple:
-    """((signal, start bit, mask), ...) of a plain little-endian message, read from the DBC."""
+def layout(name: str) -> tuple[tuple[SignalLayout, ...], int]:
+    """(the signals, payload bytes) of a plain little-endian message (no multiplexing), read from
+    the DBC: the one description the fast codecs here and the column decoder
+    (:mod:`hil.protocol.columns`) work from. ValueError for any other message."""
     msg = message(name)
     out = []
     for sig in msg.signals:
         if sig.byte_order != "little_endian" or sig.multiplexer_ids or sig.is_multiplexer:
-            raise ValueError(f"{name}.{sig.name}: the fast codec takes plain little-endian signals only")
-        out.append((sig.name, sig.start, (1 << sig.length) - 1, sig.length, sig.is_signed))
+            raise ValueError(f"{name}.{sig.name}: not a plain little-endian signal")
+        out.append(SignalLayout(sig.name, sig.start, sig.length, bool(sig.is_signed), sig.scale, sig.offset, bool(sig.is_float)))
     return tuple(out), msg.length
 
 
@@ -197,10 +216,10 @@ def pack_fast(name: str, raw: dict) -> bytes:
     """Raw signal values into a payload, by the DBC's layout: integer shifts instead of cantools'
     general encoder (~1 us against ~14 us a frame; the hot paths send 20 000 frames/s). The layout
     comes from the DBC, never from this code, and a test holds it byte-identical to cantools."""
-    layout, length = _layout(name)
+    signals, length = layout(name)
     v = 0
-    for sig, start, mask, _n, _signed in layout:
-        v |= (int(raw[sig]) & mask) << start
+    for s in signals:
+        v |= (int(raw[s.name]) & s.mask) << s.start
     return v.to_bytes(length, "little")
 
 
@@ -213,8 +232,8 @@ def packer(name: str, fields: tuple):
     into a payload of message ``name``, by the DBC's layout: the same bytes as :func:`pack_fast`
     (values masked to their width) in a third of the time when every signal is whole bytes, as
     ESTIMATE_k's are (one ``struct.Struct`` built from the DBC). The names are checked once, here."""
-    layout, length = _layout(name)
-    by_name = {sig: (start, mask, n) for sig, start, mask, n, _signed in layout}
+    signals, length = layout(name)
+    by_name = {s.name: (s.start, s.mask, s.length) for s in signals}
     if sorted(fields) != sorted(by_name):
         raise ValueError(f"{name}: expected the fields {sorted(by_name)}, but got {sorted(fields)}")
     spec = sorted((by_name[f] + (i,)) for i, f in enumerate(fields))  # (start, mask, n, position), by start bit
@@ -229,14 +248,14 @@ def packer(name: str, fields: tuple):
 def unpack_fast(name: str, data: bytes) -> dict:
     """Raw signal values of a payload by the DBC's layout (the inverse of :func:`pack_fast`);
     ValueError when the payload is shorter than the message."""
-    layout, length = _layout(name)
+    signals, length = layout(name)
     if len(data) < length:
         raise ValueError(f"{name}: expected {length} bytes, but got {len(data)}")
     v = int.from_bytes(data[:length], "little")
     out = {}
-    for sig, start, mask, n, signed in layout:
-        x = (v >> start) & mask
-        out[sig] = x - (1 << n) if signed and x >> (n - 1) else x
+    for s in signals:
+        x = (v >> s.start) & s.mask
+        out[s.name] = x - (1 << s.length) if s.signed and x >> (s.length - 1) else x
     return out
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.bus.interface import Frame
+
 MAGIC = b"HILF"
 VERSION = 1
 HEADER = 12
@@ -45,6 +47,12 @@ class Frames:
 
     def select(self, mask) -> Frames:
         return Frames(self.t_ns[mask], self.id[mask], self.flags[mask], self.length[mask], self.data[mask])
+
+    def frame(self, k: int) -> Frame:
+        """Frame ``k`` as the bus gives it (flags decoded: extended id, CAN FD, bit-rate switch, error)."""
+        n, fl = int(self.length[k]), int(self.flags[k])
+        return Frame(int(self.id[k]), bytes(self.data[k, :n]), bool(fl & FLAG_FD), int(self.t_ns[k]), bool(fl & FLAG_EXTENDED),
+                     bool(fl & FLAG_BRS), bool(fl & FLAG_ERROR))
 
     def payloads(self, mask, width: int) -> np.ndarray:
         """The first ``width`` payload bytes of the selected frames, (k, width) uint8."""

@@ -45,7 +45,6 @@ log = logging.getLogger(__name__)
 
 FRAMES_TOPIC = "/can/frames"
 FRAMES_ENCODING = "hil.frames.v1"
-RAW_TOPIC = FRAMES_TOPIC  # the channel every frame is on
 HIGH_RATE = ("ENVELOPE", "TRUTH") + tuple(wire.estimate_name(k) for k in range(wire.MAX_ESTIMATE_SLOTS))
 DECODED_MODES = ("decimated", "all", "none")
 RECORD_MAX_FRAMES = 8192
@@ -225,20 +224,6 @@ class RecordingFile:
     topics: dict = field(default_factory=dict)  # topic -> message count
     warnings: list = field(default_factory=list)
     complete: bool = False  # a footer was read: the logger finished the file
-    legacy_json_frames: int = 0
-
-
-def _legacy_frames(data: bytes) -> tuple[list, list, list, list]:
-    """Frames of an older recording's JSON ``/can/raw`` message (``hil.CanFrame(s)``)."""
-    obj = json.loads(data)
-    items = obj["frames"] if "frames" in obj else [obj]
-    t, i, fl, pl = [], [], [], []
-    for fr in items:
-        t.append(int(fr["t_ns"]))
-        i.append(int(fr["id"]))
-        fl.append((1 if fr.get("extended") else 0) | (2 if fr.get("fd") else 0) | (4 if fr.get("brs") else 0))
-        pl.append(bytes.fromhex(fr["data"]))
-    return t, i, fl, pl
 
 
 def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile:
@@ -254,7 +239,6 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
         raise UsageError(f"recording: expected a readable MCAP file, but got {str(p)!r} ({e.strerror})") from None
     out = RecordingFile(str(p), framebatch.Frames.concat([]))
     parts = []
-    legacy = []
     channels: dict[int, Channel] = {}
     with f:
         head = f.read(8)
@@ -276,8 +260,6 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
                             parts.append(framebatch.unpack_columns(rec.data))
                         except framebatch.BatchError as e:
                             out.warnings.append(f"{topic} message at {rec.log_time} ns skipped: {e}")
-                    elif ch.topic == "/can/raw" and ch.message_encoding == "json":
-                        legacy.append(_legacy_frames(rec.data))
                 elif isinstance(rec, Metadata):
                     out.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Attachment):
@@ -286,10 +268,6 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
                     out.complete = True
         except Exception as e:  # noqa: BLE001 - any damage (truncation, bad record, bad chunk) ends the read
             out.warnings.append(f"{p.name}: read stopped at damaged or truncated data ({type(e).__name__}: {e}); what came before is kept")
-    if legacy:
-        t, i, fl, pl = ([v for x in legacy for v in x[k]] for k in range(4))
-        parts.append(framebatch.unpack_columns(framebatch.pack(t, i, fl, pl)))
-        out.legacy_json_frames = len(t)
     out.frames = framebatch.from_columns(parts)
     if not out.complete:
         out.warnings.append(f"{p.name}: no summary (the logger did not finish the file): read as a truncated recording")
@@ -315,9 +293,9 @@ def iter_raw_frames(path: str | Path):
     """(receive time ns, frame dict) of every frame, in recording order (for small files and tests)."""
     fr = read_recording(path).frames
     for k in range(len(fr)):
-        n = int(fr.length[k])
-        yield int(fr.t_ns[k]), {"t_ns": int(fr.t_ns[k]), "id": int(fr.id[k]), "extended": bool(fr.flags[k] & 1),
-                                "fd": bool(fr.flags[k] & 2), "brs": bool(fr.flags[k] & 4), "dlc": n, "data": bytes(fr.data[k, :n]).hex()}
+        f = fr.frame(k)
+        yield f.t_ns, {"t_ns": f.t_ns, "id": f.frame_id, "extended": f.extended, "fd": f.fd, "brs": f.brs, "dlc": len(f.data),
+                       "data": f.data.hex()}
 
 
 def iter_decoded(path: str | Path, topic: str):

@@ -1,8 +1,8 @@
 """A bench recording decoded into a :class:`~hil.run.Run`.
 
-The frames come from the recording's ``/can/frames`` batches (or, in older or imported files,
-its per-frame ``/can/raw`` channel) through :mod:`hil.mcap_io`; here they are decoded by the DBC
-with numpy (:mod:`hil.columns`), sequence-checked by their counters, and matched with the scenario
+The frames come from the recording's ``/can/frames`` batches through
+:mod:`hil.recording.mcap_io`; here they are decoded by the DBC
+with numpy (:mod:`hil.protocol.columns`), sequence-checked by their counters, and matched with the scenario
 the recording carries as an attachment (which gives the exact truth for every sample).
 
 Counters: ENVELOPE and ESTIMATE carry 16-bit sample counters, TRUTH a 32-bit one. In arrival order
@@ -19,7 +19,8 @@ import numpy as np
 
 from hil import scenario as scenario_mod
 from hil.errors import UsageError
-from hil.protocol import columns, wire
+from hil.protocol import columns, counters, wire
+from hil.recording import framebatch
 from hil.recording.framebatch import Frames
 from hil.recording.model import Run, Stream
 
@@ -77,19 +78,6 @@ class Recording:
         return scenario_mod.from_dict(scenario_mod.apply_overrides(data, list(overrides or [])), None, text)
 
 
-def unwrap_counter(counters: np.ndarray, bits: int, start: int | None = None) -> np.ndarray:
-    """Full indices of modular counters in arrival order: each is taken as the value nearest to
-    the previous one (so steps of up to half the range in either direction are exact)."""
-    c = np.asarray(counters, dtype=np.int64)
-    if c.size == 0:
-        return c
-    m = 1 << bits
-    half = m >> 1
-    d = ((np.diff(c) + half) % m) - half
-    first = c[0] if start is None else start + (((c[0] - start) + half) % m) - half
-    return np.concatenate([[first], first + np.cumsum(d)])
-
-
 def sequence_stats(index: np.ndarray, step: int) -> dict:
     """Loss, duplication and reordering of frame indices in arrival order, counted as the live
     demodulator counts them (a frame behind the newest is dropped: duplicate if seen, else late)."""
@@ -121,7 +109,7 @@ def sequence_stats(index: np.ndarray, step: int) -> dict:
 
 def _messages(frames: Frames, name: str):
     fid = wire.frame_id(name)
-    mask = (frames.id == fid) & ((frames.flags & 1) == 0)
+    mask = (frames.id == fid) & ((frames.flags & framebatch.FLAG_EXTENDED) == 0)
     return mask, frames.payloads(mask, wire.message(name).length)
 
 
@@ -153,11 +141,11 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
     if tr_mask.any():
         tr, phys = columns.raw_and_physical(wire.TRUTH, tr_payload)
         tk = tr["TruthCounter"].astype(np.int64)
-        tk_full = unwrap_counter(tk, 32)
+        tk_full = counters.unwrap(tk, 32)
         truth_rec = (np.concatenate([tk_full, tk_full + 1]), np.concatenate([phys["TruthTheta0"], phys["TruthTheta1"]]),
                      np.concatenate([phys["TruthOmega0"], phys["TruthOmega1"]]))
     anchor = int(truth_rec[0][0]) if truth_rec is not None else None
-    env_idx = unwrap_counter(raw["EnvCounter"], 16, anchor)
+    env_idx = counters.unwrap(raw["EnvCounter"], 16, anchor)
     stats = sequence_stats(env_idx, wire.SAMPLES_PER_ENVELOPE)
     accepted = stats.pop("accepted")
     # samples of the accepted frames, in order
@@ -196,7 +184,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
         if not m.any():
             continue
         r, ph = columns.raw_and_physical(wire.estimate_name(k), pl)
-        ek = unwrap_counter(r["EstCounter"], 16, int(k0[0]) if k0.size else None)
+        ek = counters.unwrap(r["EstCounter"], 16, int(k0[0]) if k0.size else None)
         si = np.stack([ek, ek + 1], axis=1).ravel()
         estimates[name] = Stream(si, np.stack([ph["EstPosition0"], ph["EstPosition1"]], axis=1).ravel(),
                                  np.stack([ph["EstVelocity0"], ph["EstVelocity1"]], axis=1).ravel(),
