@@ -11,7 +11,7 @@ import pytest
 
 from hil.cli import protocol
 from hil.core.resolver import Adc
-from hil.protocol import wire
+from hil.protocol import busload, wire
 
 
 def test_envelope_is_the_fixed_board_contract():
@@ -80,8 +80,8 @@ def test_unknown_id_decodes_to_none():
 
 def test_classic_frame_bits_worst_case():
     # 8-byte standard frame: 34 + 64 = 98 stuffable bits, +24 stuff bits, +13 fixed = 135
-    assert wire.classic_frame_bits(8) == 135
-    assert wire.classic_frame_bits(0) == 34 + 8 + 13
+    assert busload.classic_frame_bits(8) == 135
+    assert busload.classic_frame_bits(0) == 34 + 8 + 13
 
 
 def _args(**kw):

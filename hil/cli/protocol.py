@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 from hil.errors import UsageError
-from hil.protocol import wire
+from hil.protocol import busload, wire
 
 BOARD_BUDGET = 0.70  # the board-facing stream may use at most 70% of the board's bus
 
@@ -33,7 +33,7 @@ def table(args) -> dict:
     for key in ("truth_every", "estimate_every"):
         if getattr(args, key) < 1:
             raise UsageError(f"--{key.replace('_', '-')}: expected an integer >= 1, but got {getattr(args, key)!r}")
-    rows = wire.stream_loads(args.sample_rate, args.demodulators, args.truth_every, args.estimate_every)
+    rows = busload.stream_loads(args.sample_rate, args.demodulators, args.truth_every, args.estimate_every)
     out = []
     for r in rows:
         out.append({"message": r.name, "id": r.frame_id, "fd": r.fd, "board_facing": r.board_facing,

@@ -1,0 +1,90 @@
+"""Bit timing and bus load: the worst-case length of each frame with bit stuffing, and the load
+the bench's messages put on each bus at a given bit rate (``hil protocol``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hil.errors import UsageError
+from hil.protocol import wire
+
+
+def classic_frame_bits(dlc: int, extended: bool = False) -> int:
+    """Worst-case length in bits of a classic CAN data frame with ``dlc`` bytes, including the
+    3-bit interframe space. Stuffable part (SOF .. CRC): 34 + 8 dlc bits (standard id), 54 + 8 dlc
+    (extended); worst-case stuffing adds floor((g - 1) / 4) bits (Davis et al., 2007); then CRC
+    delimiter, ACK slot and delimiter, 7-bit EOF and 3-bit IFS (13 bits) are never stuffed."""
+    g = (54 if extended else 34) + 8 * dlc
+    return g + (g - 1) // 4 + 13
+
+
+FD_DLC_BYTES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def fd_frame_bits(n_bytes: int) -> tuple[int, int]:
+    """Worst-case (nominal-rate bits, data-rate bits) of a CAN FD frame with bit-rate switch and a
+    standard id (ISO 11898-1:2015), an approximation documented here:
+    arbitration phase SOF, id 11, RRS, IDE, FDF, res, BRS = 17 bits, +4 dynamic stuff bits;
+    data phase ESI, DLC (5) + 8 n data bits with dynamic stuffing at worst one bit per 4,
+    the stuff count (4) and CRC (17 up to 16 bytes, 21 above) with one fixed stuff bit per 4 bits
+    (+1 before the stuff count), the CRC delimiter; back at the nominal rate ACK slot, ACK
+    delimiter, EOF 7 and IFS 3 (12 bits)."""
+    if n_bytes not in FD_DLC_BYTES:
+        raise UsageError(f"n_bytes: expected a CAN FD length {FD_DLC_BYTES}, but got {n_bytes!r}")
+    arb = 17 + 4 + 12
+    g = 5 + 8 * n_bytes
+    crc = 17 if n_bytes <= 16 else 21
+    data = g + g // 4 + (4 + crc) + math.ceil((4 + crc) / 4) + 1
+    return arb, data
+
+
+@dataclass(frozen=True)
+class StreamLoad:
+    name: str
+    frame_id: int
+    fd: bool
+    board_facing: bool
+    frames_per_s: float
+    bits_nominal: int  # worst case per frame at the nominal bit rate
+    bits_data: int  # worst case per frame at the data bit rate (CAN FD only)
+    why: str
+
+    def seconds_per_frame(self, bitrate: float, data_bitrate: float) -> float:
+        return self.bits_nominal / bitrate + (self.bits_data / data_bitrate if self.fd else 0.0)
+
+    def load(self, bitrate: float, data_bitrate: float) -> float:
+        return self.frames_per_s * self.seconds_per_frame(bitrate, data_bitrate)
+
+
+def _every(n: int) -> str:
+    return "one per envelope frame" if n == 1 else f"one per {n} envelope frames (decimated)"
+
+
+def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_every: int = 10,
+                 estimate_every: int = 1, control_per_s: float = 1.0, status_hz: float = 10.0) -> list[StreamLoad]:
+    """The messages of a bench run and their rates (see protocols/README.md)."""
+    db = wire.database()
+    env_fps = sample_rate_hz / wire.SAMPLES_PER_ENVELOPE
+    rows = []
+
+    def add(name, fps, board, why):
+        m = db.get_message_by_name(name)
+        if m.is_fd:
+            nb, db_ = fd_frame_bits(m.length)
+        else:
+            nb, db_ = classic_frame_bits(m.length), 0
+        rows.append(StreamLoad(name, m.frame_id, bool(m.is_fd), board, fps, nb, db_, why))
+
+    add(wire.CONTROL, control_per_s, True, "classic: the board receives it (eCAN has no FD); event-driven, budgeted at 1/s")
+    add(wire.ENVELOPE, env_fps, True, f"classic: board-facing; {wire.SAMPLES_PER_ENVELOPE} samples per 8-byte frame")
+    add(wire.heartbeat_name("BOARD"), status_hz, True, "classic: sent by the board")
+    add(wire.status_name("BOARD"), status_hz * len(wire.status_pages("BOARD")), True, f"classic: sent by the board, {len(wire.status_pages('BOARD'))} pages")
+    add(wire.TRUTH, env_fps / truth_every, False, "CAN FD, bench-internal: 32-bit angle+speed x2 do not fit 8 bytes; " + _every(truth_every))
+    for k in range(n_demodulators):
+        add(wire.estimate_name(k), env_fps / estimate_every, False,
+            "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
+    for node in ("SIM", "DEMOD", "LOGGER"):  # BENCH sends only CONTROL
+        add(wire.heartbeat_name(node), status_hz, False, "classic, bench node")
+        add(wire.status_name(node), status_hz * len(wire.status_pages(node)), False, f"classic, bench node, {len(wire.status_pages(node))} pages")
+    return rows
