@@ -1,4 +1,5 @@
-"""What every bus in the project is: a :class:`Frame` and the :class:`BusLike` interface.
+"""What every bus in the project is: a :class:`Frame`, the :class:`BusConfig` that names a bus, and
+the :class:`BusLike` interface.
 
 Nodes, the runner and the bench see only these. :class:`hil.bus.pycan.Bus` (python-can),
 :class:`hil.bus.pair.BusPair` (the board's bus plus the bench-internal bus) and
@@ -24,6 +25,37 @@ class Frame:
     brs: bool = False
     error: bool = False
     remote: bool = False
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str
+    channel: str
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    source: str = "default"  # where the interface came from: arguments, environment/config file, default
+    internal_channel: str | None = None  # bus for the bench-internal CAN FD streams; None: this bus
+    reconnect: bool = False  # survive the interface going down: reopen with backoff (ReconnectingBus)
+
+    def internal(self) -> BusConfig | None:
+        """The config of the bench-internal bus (same interface, other channel), or None."""
+        if not self.internal_channel or self.internal_channel == self.channel:
+            return None
+        return BusConfig(self.interface, self.internal_channel, self.bitrate, self.fd, self.data_bitrate, self.source)
+
+    def describe(self) -> str:
+        s = f"{self.interface}:{self.channel}" + (f"+{self.internal_channel}" if self.internal() else "")
+        if self.bitrate:
+            s += f" @ {self.bitrate / 1e6:g} Mbit/s"
+        return s + (" (CAN FD)" if self.fd else "")
+
+    def as_dict(self) -> dict:
+        d = {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd,
+             "data_bitrate": self.data_bitrate, "source": self.source, "internal_channel": self.internal_channel}
+        if self.reconnect:
+            d["reconnect"] = True
+        return d
 
 
 @runtime_checkable

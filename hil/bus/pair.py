@@ -7,8 +7,7 @@ import select
 from dataclasses import dataclass, field
 
 from hil.bus import interface
-from hil.bus.config import BusConfig
-from hil.bus.interface import Frame
+from hil.bus.interface import BusConfig, Frame
 from hil.bus.pycan import Bus, BusError
 from hil.bus.reconnect import ReconnectingBus
 

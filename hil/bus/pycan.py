@@ -15,17 +15,13 @@ import socket
 import struct
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import can
 import can.util
 
 from hil.bus import interface, sockets
-from hil.bus.interface import Frame
+from hil.bus.interface import BusConfig, Frame
 from hil.errors import HilError, UsageError
-
-if TYPE_CHECKING:  # config imports this module
-    from hil.bus.config import BusConfig
 
 log = logging.getLogger(__name__)
 
