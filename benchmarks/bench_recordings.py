@@ -4,7 +4,7 @@
 
 Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE, three ESTIMATE
 streams and TRUTH every 10th frame, as the live bench writes them: /can/frames records of 50 ms)
-directly through hil.mcap_io.Recorder.write_record (writing it the live way would take the hour),
+directly through hil.recording.mcap_io.Recorder.write_record (writing it the live way would take the hour),
 then times each step a user runs: read + decode (hil info / report), offline replay with the
 recorded configuration (the batch path), and the report with its figures.
 """

@@ -3,11 +3,11 @@
     python tests/fuzz_decoders.py [-atheris_runs=N] [-max_total_time=S] [CORPUS_DIR ...]
 
 Targets, chosen by the first input byte:
-  - hil.wire.decode(frame_id, payload[, scaling=False]) never raises: it returns None or
+  - hil.protocol.wire.decode(frame_id, payload[, scaling=False]) never raises: it returns None or
     (message name, {signal: number});
-  - hil.columns.raw_columns(name, (N, L) payloads) returns one int64 column of N values per
+  - hil.protocol.columns.raw_columns(name, (N, L) payloads) returns one int64 column of N values per
     signal, or raises ValueError (documented: payloads too short, a signal it does not handle);
-  - hil.framebatch.unpack(buffer) returns consistent columns or raises BatchError (documented),
+  - hil.recording.framebatch.unpack(buffer) returns consistent columns or raises BatchError (documented),
     fed both raw bytes and buffers that start with a valid header so the fuzzer gets past the magic.
 Any other exception, or a result that breaks these shapes, is a crash (libFuzzer writes the input
 to crash-* in the working directory and exits non-zero).

@@ -1,6 +1,6 @@
 """The board's C float32 tracking loops against the host's float64 reference (hil.core.demodulators).
 
-Tolerance (stated and derived, not tuned): hil.firmware_loop.float32_deviation_bound, a worst-case
+Tolerance (stated and derived, not tuned): hil.board.float32.float32_deviation_bound, a worst-case
 l1 bound on how far float32 rounding can move the loop's estimates from the float64 ones, computed
 from the loop's own closed-loop matrix and the run's signal and state magnitudes. For the paper's
 loops at 10 kHz it is ~2e-5 rad and ~1.3e-2 rad/s; the measured deviations are ~1.5e-6 rad and

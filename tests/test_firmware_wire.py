@@ -1,4 +1,4 @@
-"""The board's generated pack/unpack C against the DBC and against cantools (through hil.wire)."""
+"""The board's generated pack/unpack C against the DBC and against cantools (through hil.protocol.wire)."""
 
 import numpy as np
 import pytest

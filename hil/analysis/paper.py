@@ -3,7 +3,7 @@
 ``reproduce()`` returns plain data: Table 1, the bandwidth match, the inference of the unstated
 envelope amplitude / noise / sample rate, Table 2 for both cases, and checks against the
 final-value theorem. ``render_markdown()`` puts every number beside the paper's with the relative
-difference. The figures are drawn by :mod:`hil.figures` from the same data.
+difference. The figures are drawn by :mod:`hil.analysis.figures` from the same data.
 """
 
 from __future__ import annotations

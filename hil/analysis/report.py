@@ -1,4 +1,4 @@
-"""Reports on a :class:`~hil.run.Run`: the Table-2-style comparison of the demodulators, frame
+"""Reports on a :class:`~hil.recording.model.Run`: the Table-2-style comparison of the demodulators, frame
 statistics, latency percentiles, figures (errors over time as the paper's Figures 9-10, estimates as
 its Figure 12, error histograms) and a Markdown summary that links them.
 

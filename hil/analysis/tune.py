@@ -1,7 +1,7 @@
 """Tuning: sweep loop parameters over a run's envelope samples and pick the best by a metric,
 subject to bounds on others (for example velocity STD subject to |position AVG| <= 1e-6 rad).
 
-Works on any :class:`~hil.run.Run` with truth on every sample (a recording or an offline run).
+Works on any :class:`~hil.recording.model.Run` with truth on every sample (a recording or an offline run).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``LoggerNode``: every frame on the bus into an MCAP :class:`hil.mcap_io.Recorder`; its own
+"""``LoggerNode``: every frame on the bus into an MCAP :class:`hil.recording.mcap_io.Recorder`; its own
 HEARTBEAT/STATUS frames are recorded too (directly when the bus does not echo them back)."""
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Decoding a long recording frame by frame through cantools costs ~10 us a frame (an hour at 10 kHz
 is tens of millions of frames). Here the signal layout (start bit, length, byte order, sign,
-scale, offset) is read from the DBC's cantools objects (through :mod:`hil.wire`) and applied to a
+scale, offset) is read from the DBC's cantools objects (through :mod:`hil.protocol.wire`) and applied to a
 whole (N, L) byte array with numpy, giving the same numbers cantools gives (tested). Only
 little-endian, non-multiplexed signals of up to 57 bits are handled; anything else raises and the
 caller decodes those frames one by one.

@@ -3,7 +3,7 @@
 :class:`Recorder` writes one file:
 
 - ``/can/frames``: every frame, as received, in compact binary batches (message encoding
-  ``hil.frames.v1``, :mod:`hil.framebatch`, documented in protocols/README.md). This is the
+  ``hil.frames.v1``, :mod:`hil.recording.framebatch`, documented in protocols/README.md). This is the
   recording; replay, report, export and tune read it.
 - ``/can/NAME`` for each DBC message NAME: the decoded physical values as JSON, with a JSON schema
   generated from the DBC, so Foxglove plots each signal. High-rate streams (ENVELOPE, TRUTH,
@@ -143,7 +143,7 @@ class Recorder:
             self._last_flush = now
 
     def write_record(self, record: bytes, t_first_ns: int, n_frames: int) -> None:
-        """Add an already packed :mod:`hil.framebatch` record (importers and benchmarks)."""
+        """Add an already packed :mod:`hil.recording.framebatch` record (importers and benchmarks)."""
         self._emit()
         self._seq += 1
         self._writer.add_message(self._frames_ch, t_first_ns, record, t_first_ns, self._seq)

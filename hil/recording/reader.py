@@ -1,4 +1,4 @@
-"""A bench recording decoded into a :class:`~hil.run.Run`.
+"""A bench recording decoded into a :class:`~hil.recording.model.Run`.
 
 The frames come from the recording's ``/can/frames`` batches through
 :mod:`hil.recording.mcap_io`; here they are decoded by the DBC
