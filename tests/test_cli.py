@@ -37,6 +37,21 @@ def test_usage_errors(args, needle):
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0]
 
 
+def test_library_errors_name_the_parameter_and_the_cli_names_the_flag():
+    from hil import scenario
+    from hil.bus import config
+    from hil.errors import UsageError
+
+    with pytest.raises(UsageError, match="^override: expected key=value, but got 'foo'$"):
+        scenario.apply_overrides({}, ["foo"])
+    with pytest.raises(UsageError, match="^interface: expected one of .*, but got 'nonesuch'$"):
+        config.resolve("nonesuch")
+    r = hil("offline", "paper-case1", "--set", "foo")
+    assert r.returncode == 2 and r.stderr.strip() == "error: --set: expected key=value, but got 'foo'"
+    r = hil("bench", "-i", "nonesuch")
+    assert r.returncode == 2 and r.stderr.startswith("error: --interface: expected one of") and "'nonesuch'" in r.stderr
+
+
 def test_offline_json_twin():
     human = hil("offline", "paper-case1")
     machine = hil("offline", "paper-case1", "--json")

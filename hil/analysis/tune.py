@@ -28,11 +28,11 @@ def parse_constraint(text: str) -> tuple[str, str, float]:
     """``pos_peak<=1e-3`` -> ("pos_peak", "<=", 1e-3); the metric's absolute value is compared."""
     m = re.fullmatch(r"\s*(\w+)\s*(<=|>=|<|>)\s*([-+0-9.eE]+)\s*", text)
     if not m or m.group(1) not in METRICS:
-        raise UsageError(f"--subject-to: expected METRIC<=VALUE with METRIC one of {', '.join(METRICS)}, but got {text!r}")
+        raise UsageError(f"constraint: expected METRIC<=VALUE with METRIC one of {', '.join(METRICS)}, but got {text!r}")
     try:
         value = float(m.group(3))
     except ValueError:
-        raise UsageError(f"--subject-to: expected a number after {m.group(2)}, but got {m.group(3)!r}") from None
+        raise UsageError(f"constraint: expected a number after {m.group(2)}, but got {m.group(3)!r}") from None
     return m.group(1), m.group(2), value
 
 

@@ -48,5 +48,5 @@ def netns_command(cmd: list[str]) -> list[str]:
     """``cmd`` run inside a new network namespace whose lo carries multicast."""
     ok, why = netns_available()
     if not ok:
-        raise UsageError(f"--netns: expected root with unshare and ip, but got: {why}")
+        raise UsageError(f"netns: expected root with unshare and ip, but got: {why}")
     return ["unshare", "-n", "sh", "-c", f"{SETUP} && exec {shlex.join(cmd)}"]

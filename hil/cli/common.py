@@ -77,13 +77,15 @@ def add_bus_arguments(parser, fd_default: bool = False) -> None:
                         "instead of failing; the report says how often and for how long it was down")
 
 
-#: library parameter -> the flag that sets it, for error messages
-BUS_FLAGS = {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate", "data_bitrate": "--data-bitrate"}
+#: library parameter -> the flag that sets it, for error messages: the library says what was wrong
+#: in its own terms ("override: expected key=value"), the command line in its flags ("--set: ...")
+FLAGS = {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate", "data_bitrate": "--data-bitrate",
+         "override": "--set", "constraint": "--subject-to", "netns": "--netns"}
 
 
 def config_from_args(args) -> bus_config.BusConfig:
     """The bus from parsed arguments (then the environment, python-can's config file, the default)."""
-    with flag_errors(BUS_FLAGS):
+    with flag_errors(FLAGS):
         return bus_config.resolve(getattr(args, "interface", None), getattr(args, "channel", None), getattr(args, "bitrate", None),
                                   bool(getattr(args, "fd", False)), getattr(args, "data_bitrate", None),
                                   getattr(args, "internal_channel", None), bool(getattr(args, "reconnect", False)))
@@ -91,9 +93,10 @@ def config_from_args(args) -> bus_config.BusConfig:
 
 class flag_errors:
     """Say a library's :class:`UsageError` in the command line's terms: an error that starts with a
-    parameter name in ``flags`` (``"interface: expected ..."``) starts with its flag instead."""
+    parameter name in ``flags`` (``"interface: expected ..."``, ``"override KEY: ..."``) starts with
+    its flag instead. :func:`hil.cli.main.main` runs every command inside one with :data:`FLAGS`."""
 
-    def __init__(self, flags: dict):
+    def __init__(self, flags: dict = FLAGS):
         self.flags = flags
 
     def __enter__(self):
@@ -101,7 +104,7 @@ class flag_errors:
 
     def __exit__(self, kind, e, tb):
         if kind is not None and issubclass(kind, UsageError):
-            m = re.match(r"(\w+)(?=: )", str(e))
+            m = re.match(r"(\w+)(?=[: ])", str(e))
             if m and m.group(1) in self.flags:
                 raise UsageError(self.flags[m.group(1)] + str(e)[m.end():]) from None
         return False

@@ -10,6 +10,7 @@ import signal
 import sys
 
 from hil import __version__
+from hil.cli.common import flag_errors
 from hil.errors import HilError
 
 #: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
@@ -44,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        with flag_errors():
+            return int(args.func(args) or 0)
     except HilError as e:
         if args.debug:
             raise

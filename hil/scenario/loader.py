@@ -195,16 +195,16 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     data = copy.deepcopy(data)
     for item in overrides or []:
         if "=" not in item:
-            raise UsageError(f"--set: expected key=value, but got {item!r}")
+            raise UsageError(f"override: expected key=value, but got {item!r}")
         key, text = item.split("=", 1)
         parts = key.strip().split(".")
         if not all(parts):
-            raise UsageError(f"--set: expected a dotted key such as demodulators.type3.ripple_db, but got {key!r}")
+            raise UsageError(f"override: expected a dotted key such as demodulators.type3.ripple_db, but got {key!r}")
         node = data
         for p in parts[:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
-                raise UsageError(f"--set {key}: {p!r} is not a table")
+                raise UsageError(f"override {key}: {p!r} is not a table")
         node[parts[-1]] = parse_value(text.strip())
     return data
 
