@@ -1,12 +1,16 @@
 """The conformance suite against the stand-in board, and against deliberately broken boards.
 
-The board runs in a thread on a python-can virtual bus (one process); the suite talks to it through
-its own bus connection, which it closes and reopens for the recovery check. Each broken variant must
-fail exactly the check that its fault breaks, with the reason naming that fault, while the checks
-it does not touch still pass.
+The board and the suite run in one thread on made-up time (:class:`SimulatedBench`): whenever the
+suite waits, the board node is stepped as the runner would step it, so every run is the same run,
+whatever the machine's load. The suite talks to the board through its own bus connection, which it
+closes and reopens for the recovery check. Each broken variant must fail exactly the check that its
+fault breaks, with the reason naming that fault, while the checks it does not touch still pass.
+On the machine's clock the suite runs against a silent python-can virtual bus here, against the
+board over SocketCAN in the vcan VM, and against the board process in tests/test_firmware_cli.py.
 """
 
 import itertools
+import math
 import threading
 
 import numpy as np
@@ -17,25 +21,94 @@ from hil.board import conformance
 from hil.board.standin import BoardFaults, StandInBoard
 from hil.bus import sockets
 from hil.bus.config import BusConfig
+from hil.bus.interface import Frame
 from hil.bus.pycan import Bus
+from hil.cli.conformance import RealClock
+from hil.live.runner import run_node
 
-#: short measurements keep the suite ~4 s per run; rates are still fitted over thousands of frames
+#: short measurements keep the suite ~4 s of simulated time per run; rates are still fitted over
+#: thousands of frames
 OPTIONS = conformance.ConformanceOptions(measure_s=0.8, interruption_s=0.3)
 _channels = itertools.count()
 
 
+class SimulatedBench:
+    """A node and the suite in one thread on made-up time: the suite's clock, and its buses.
+
+    The node is stepped as :func:`hil.live.runner.run_node` steps it: at its ``next_wakeup_ns()``,
+    and at once when a frame is queued for it, with the monotonic time. What it sends reaches every
+    open suite bus stamped (``Frame.t_ns``) with the wall time it was sent; a closed bus hears
+    nothing. Monotonic and wall time start far apart, so a suite mixing them up would fail."""
+
+    MONOTONIC0_NS = 5_000_000_000
+    WALL0_NS = 1_700_000_000_000_000_000
+
+    def __init__(self, node=None):
+        self.node = node
+        self.t_ns = 0  # since the start
+        self.to_node: list[Frame] = []
+        self.buses: list[SimulatedBus] = []
+
+    def open_bus(self):
+        bus = SimulatedBus(self)
+        self.buses.append(bus)
+        return bus
+
+    # --- the suite's Clock ------------------------------------------------------------------
+    def monotonic_ns(self) -> int:
+        return self.MONOTONIC0_NS + self.t_ns
+
+    def wall_ns(self) -> int:
+        return self.WALL0_NS + self.t_ns
+
+    def wait(self, bus, timeout_s: float) -> list:
+        if not bus.queue:
+            self._run(self.t_ns + math.ceil(timeout_s * 1e9), until=lambda: bool(bus.queue))
+        got = bus.queue[:conformance.MAX_FRAMES_PER_WAIT]
+        del bus.queue[:len(got)]
+        return got
+
+    def sleep(self, seconds: float) -> None:
+        self._run(self.t_ns + math.ceil(seconds * 1e9))
+
+    # --- the node's side --------------------------------------------------------------------
+    def _run(self, end_ns: int, until=lambda: False) -> None:
+        """Step the node at its wake-ups up to ``end_ns``; return early once ``until()``."""
+        while self.node is not None:
+            wake = self.t_ns if self.to_node else max(self.t_ns, self.node.next_wakeup_ns() - self.MONOTONIC0_NS)
+            if wake > end_ns:
+                break
+            self.t_ns = wake
+            frames, self.to_node = self.to_node, []
+            for fid, data, fd in self.node.update(self.monotonic_ns(), frames):
+                for bus in self.buses:
+                    bus.queue.append(Frame(fid, data, fd, t_ns=self.wall_ns()))
+            self.node.after_send(self.monotonic_ns(), self.wall_ns())
+            if until():
+                return
+        self.t_ns = end_ns
+
+
+class SimulatedBus:
+    """The suite's connection to a :class:`SimulatedBench` (what the suite uses of a bus)."""
+
+    def __init__(self, bench: SimulatedBench):
+        self.bench = bench
+        self.queue: list[Frame] = []
+
+    def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
+        self.bench.to_node.append(Frame(frame_id, bytes(data), fd, t_ns=self.bench.wall_ns()))
+        return True
+
+    def close(self) -> None:
+        if self in self.bench.buses:
+            self.bench.buses.remove(self)
+
+
 def run_suite(faults=BoardFaults(), options=OPTIONS):
-    config = BusConfig("virtual", f"conformance-{next(_channels)}", fd=True, source="test")
-    stop = threading.Event()
-    with StandInBoard(scenario.load("paper-case1"), faults=faults) as board, Bus(config) as board_bus:
-        t = threading.Thread(target=board.run, args=(board_bus, stop), daemon=True)
-        t.start()
-        try:
-            return conformance.run(lambda: Bus(config), options)
-        finally:
-            stop.set()
-            t.join(timeout=10)
-            assert not t.is_alive()
+    with StandInBoard(scenario.load("paper-case1"), faults=faults) as board:
+        bench = SimulatedBench(board)
+        return conformance.run(bench.open_bus, bench, options)
 
 
 def _passed(report):
@@ -76,10 +149,18 @@ def test_broken_board_fails_the_right_check_for_the_right_reason(faults, check, 
     assert report.passed is False
 
 
+def test_simulated_runs_are_the_same_run():
+    """On made-up time the suite and the board meet the same way every time: the same report,
+    figures and all."""
+    assert run_suite().as_dict() == run_suite().as_dict()
+
+
 def test_silent_bus_fails_with_reasons_and_does_not_hang():
-    """No board at all: every check fails (nothing is assumed), each saying what it missed."""
+    """No board at all, on a python-can virtual bus and the machine's clock: every check fails
+    (nothing is assumed), each saying what it missed."""
     config = BusConfig("virtual", f"conformance-{next(_channels)}", fd=True, source="test")
-    report = conformance.run(lambda: Bus(config), conformance.ConformanceOptions(measure_s=0.3, interruption_s=0.0, response_s=0.2))
+    report = conformance.run(lambda: Bus(config), RealClock(),
+                             conformance.ConformanceOptions(measure_s=0.3, interruption_s=0.0, response_s=0.2))
     assert not any(c.passed for c in report.checks.values())
     assert "HEARTBEAT_BOARD" in report.checks["heartbeat"].reason
     assert "READY after RESET" in report.checks["control_start"].reason
@@ -100,14 +181,14 @@ def test_stand_in_board_obeys_the_protocol_on_socketcan_vcan():
     config = BusConfig("socketcan", "vcan0", fd=False, source="test")
     options = conformance.ConformanceOptions(sample_rate_hz=1000.0, rate_tolerance=0.05, measure_s=1.0, interruption_s=0.3,
                                              response_s=1.0, stop_grace_s=0.3)
-    stop = threading.Event()
-    with StandInBoard(scenario.load("paper-case1")) as board, Bus(config, filters=[0x010]) as board_bus:
-        t = threading.Thread(target=board.run, args=(board_bus, stop), kwargs={"poll_s": 0.002}, daemon=True)
+    # the board node on the runner in a thread, stepped every 2 ms (the VM's Python is slow)
+    with StandInBoard(scenario.load("paper-case1"), wake_period_ns=2_000_000) as board, Bus(config, filters=[0x010]) as board_bus:
+        t = threading.Thread(target=run_node, args=(board, board_bus), daemon=True)
         t.start()
         try:
-            report = conformance.run(lambda: Bus(config), options)
+            report = conformance.run(lambda: Bus(config), RealClock(), options)
         finally:
-            stop.set()
+            board.finished = True  # the runner ends its loop at the next wake-up
             t.join(timeout=30)
     protocol = ("dbc_decode", "control_start", "counter", "control_stop")
     failed = {n: report.checks[n].reason for n in protocol if not report.checks[n].passed}

@@ -1,6 +1,6 @@
 """The board firmware's behaviour (board.c on the host HAL) with a simulated clock: control
 semantics from protocols/README.md, heartbeat timing, duration, TX overflow, the on-board loop,
-and the stand-in board's pacing and faults."""
+and the stand-in board (a node: ``update(now_ns, frames)``) with its pacing and faults."""
 
 import dataclasses
 
@@ -10,9 +10,10 @@ import pytest
 from hil import scenario
 from hil.board.ffi import BoardFirmware
 from hil.board.float32 import Float32Loop, coefficients
-from hil.board.standin import BoardFaults, StandInBoard
+from hil.board.standin import WAKE_PERIOD_NS, BoardFaults, StandInBoard
+from hil.bus.interface import Frame
 from hil.core.resolver import sample
-from hil.errors import HilError
+from hil.errors import HilError, UsageError
 from hil.protocol import wire
 
 CTL = wire.frame_id("CONTROL")
@@ -143,12 +144,54 @@ def test_on_board_loop_equals_the_standalone_float32_loop(fw):
 # --- the stand-in board, with a simulated clock -------------------------------------------------
 
 def _run_stand_in(board, seconds, step_ms=1, rate_hz=10000):
-    board.receive(CTL, wire.control_payload("CONFIGURE", "BOARD", seq=1, sample_rate_hz=rate_hz))
-    board.receive(CTL, wire.control_payload("START", "BOARD", seq=2))
-    out = []
-    for k in range(int(seconds * 1000 / step_ms) + 1):
-        out += board.step(k * step_ms * 1_000_000)
+    out = board.update(0, [Frame(CTL, wire.control_payload("CONFIGURE", "BOARD", seq=1, sample_rate_hz=rate_hz)),
+                           Frame(CTL, wire.control_payload("START", "BOARD", seq=2))])
+    for k in range(1, int(seconds * 1000 / step_ms) + 1):
+        out += board.update(k * step_ms * 1_000_000, [])
     return out
+
+
+def test_stand_in_node_sends_the_firmwares_heartbeat_and_status_only():
+    """HEARTBEAT_BOARD and STATUS_BOARD are board.c's, on the board's clock: the node adds none of
+    its own (not at start, not at exit), and it wakes a period after each update."""
+    t0 = 7_000_000_000  # the monotonic clock does not start at 0: the board's clock does
+    with StandInBoard(scenario.load("paper-case1")) as board:
+        assert board.next_wakeup_ns() == 0  # at once
+        out = []
+        for k in range(1001):
+            out += board.update(t0 + k * 1_000_000, [])
+        assert board.next_wakeup_ns() == t0 + 1_000_000_000 + WAKE_PERIOD_NS
+        assert board.final_status(t0 + 1_000_000_000) == []
+        report = board.report()
+    assert {i for i, _, _ in out} == {HB, ST} and not any(fd for _, _, fd in out)
+    hbs = heartbeats([(i, d) for i, d, _ in out])  # board.c beats at boot, then every 100 ms
+    assert [hb["HbCounter"] for hb in hbs] == list(range(11))
+    assert [hb["HbUptime"] for hb in hbs] == pytest.approx([0.1 * k for k in range(11)])
+    assert report["runs"] == 0 and report["frames_out"] == len(out)
+
+
+def test_stand_in_receives_only_what_reaches_an_ecan():
+    """CAN FD, remote, error and extended-id frames never reach the classic eCAN."""
+    start = wire.control_payload("START", "BOARD", seq=2)
+    with StandInBoard(scenario.load("paper-case1")) as board:
+        board.update(0, [Frame(CTL, start, fd=True), Frame(CTL, start, remote=True), Frame(CTL, start, error=True),
+                         Frame(CTL, start, extended=True)])
+        board.update(1_000_000, [])
+        assert not board.fw.sampling and board.counters.frames_in == 0
+        board.update(2_000_000, [Frame(CTL, start)])
+        assert board.fw.sampling and board.counters.frames_in == 1
+
+
+@pytest.mark.parametrize("kw, needle", [
+    ({"demodulator": "nope"}, "demodulator: expected one of"),
+    ({"demodulator": "atan"}, "demodulator atan: expected a type2 or order-3 type3 loop"),
+    ({"demodulator": "type3", "estimate_slot": 99}, "estimate_slot: expected a slot 0.."),
+    ({"estimate_slot": 1}, "estimate_slot: expected a demodulator as well"),
+    ({"wake_period_ns": 0}, "wake_period_ns: expected a period > 0 ns"),
+])
+def test_stand_in_errors_name_its_parameters(kw, needle):
+    with pytest.raises(UsageError, match=needle):
+        StandInBoard(scenario.load("paper-case1"), **kw)
 
 
 def test_stand_in_paces_samples_by_its_clock_and_streams_the_scenario():
@@ -189,21 +232,23 @@ def test_stand_in_publishes_on_board_estimates():
 
 
 def test_stand_in_sends_estimates_only_on_the_internal_bus():
-    import threading
-
+    """The board node on the runner, on the machine's clock, as `hil board` runs it."""
     from hil.bus import config, pair, pycan
+    from hil.live.runner import run_node
 
     cfg = config.BusConfig("virtual", "board-main", fd=True, internal_channel="board-internal", source="test")
-    stop = threading.Event()
     with StandInBoard(scenario.load("paper-case1"), demodulator="type2", estimate_slot=0) as board, \
             pair.open_bus(cfg, filters=[CTL], internal_ids=wire.bench_internal_ids()) as bus, \
             pycan.Bus(config.BusConfig("virtual", "board-main", fd=True)) as main, \
             pycan.Bus(config.BusConfig("virtual", "board-internal", fd=True)) as internal:
-        t = threading.Thread(target=board.run, args=(bus, stop), kwargs={"autostart": True, "duration_s": 0.3})
-        t.start()
-        t.join(timeout=10)
+        board.autostart()
+        report = run_node(board, bus, stop_after_s=0.3)
         on_main = main.drain(0.2, max_frames=100_000)
         on_internal = internal.drain(0.2, max_frames=100_000)
     est = wire.frame_id("ESTIMATE_0")
     assert any(f.frame_id == ENV for f in on_main) and not any(f.fd or f.frame_id == est for f in on_main)
     assert on_internal and all(f.frame_id == est and f.fd for f in on_internal)
+    # the firmware's heartbeat alone (at 0, 0.1, 0.2 s, ... of board time), nothing at exit
+    beats = [wire.decode(f.frame_id, f.data)[1]["HbCounter"] for f in on_main if f.frame_id == HB]
+    assert 1 <= len(beats) <= 4 and beats == list(range(len(beats)))
+    assert report["runs"] == 1 and report["send_errors"] == 0 and report["estimates_out"] == len(on_internal)

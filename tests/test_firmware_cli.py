@@ -24,8 +24,11 @@ def hil(*args, timeout=120):
     (["board", "-i", "virtual", "--fault-envelope-dlc", "9"], "envelope_dlc: expected a classic CAN DLC"),
     (["board", "-i", "virtual", "--demodulator", "atan"], "--demodulator atan"),
     (["board", "-i", "virtual", "--demodulator", "nope"], "--demodulator: expected one of"),
+    (["board", "-i", "virtual", "--fd", "--demodulator", "type3", "--estimate-slot", "99"], "--estimate-slot: expected a slot 0.."),
+    (["board", "-i", "virtual", "--fd", "--estimate-slot", "1"], "--estimate-slot: expected --demodulator as well"),
     (["board", "-i", "virtual", "--duration", "0"], "--duration"),
-    (["conformance", "-i", "virtual", "--rate-tolerance", "2"], "--rate-tolerance"),
+    (["conformance", "-i", "virtual", "--rate-tolerance", "2"], "--rate-tolerance: expected a fraction between 0 and 1"),
+    (["conformance", "-i", "virtual", "--measure-s", "0.1"], "--measure-s: expected at least 0.3 s"),
     (["firmware", "coefficients", "no-such-scenario"], "no-such-scenario"),
 ])
 def test_usage_errors_are_one_line(args, needle):
@@ -58,6 +61,8 @@ def test_board_runs_for_a_duration_and_reports():
     s = json.loads(r.stdout)
     # nobody else on the channel: the board streams on its own after --autostart, at ~5000 frames/s
     assert s["runs"] == 1 and 1500 < s["envelopes_out"] <= 2600 and s["send_errors"] == 0
+    assert list(s) == ["frames_out", "envelopes_out", "estimates_out", "frames_in", "samples", "runs", "send_errors",
+                       "dropped_by_fault", "faults", "demodulator", "estimate_slot", "scenario", "bus"]
 
 
 NETNS_SCRIPT = """

@@ -16,14 +16,21 @@ through :mod:`hil.bus`, drives it with CONTROL and checks, each with a pass/fail
 
 The suite owns the sequence: RESET, CONFIGURE, START, measure, STOP, CONFIGURE at another rate,
 START, measure, drop off the bus, come back, STOP, then RESET and CONFIGURE back to the first rate.
-Times are wall-clock integer ns (the bus's receive timestamps).
+
+Time: the suite reads no clock and never sleeps; all of it passes through the :class:`Clock` it
+is given. Rates, heartbeat periods and "later than" are measured on the frames' receive times
+(``Frame.t_ns``, wall-clock integer ns), against the clock's ``wall_ns()`` for the moments the
+suite acts (a CONTROL sent, a measurement begun, the interruption); how long it waits is measured
+on ``monotonic_ns()``. Live, the clock is the machine's (``hil conformance``) and waiting means
+blocking on the bus; in tests it is made up, and waiting steps a stand-in board in the same
+thread, so a run is deterministic.
 """
 
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -34,6 +41,25 @@ log = logging.getLogger(__name__)
 
 COUNTER_MOD = 1 << 16
 SAMPLES_PER_FRAME = wire.SAMPLES_PER_ENVELOPE
+#: frames taken from the bus per wait at most
+MAX_FRAMES_PER_WAIT = 4096
+
+
+class Clock(Protocol):
+    """How time passes for the suite: the only way it learns the time or lets time go by."""
+
+    def monotonic_ns(self) -> int:
+        """Now, for deadlines (how long to wait)."""
+
+    def wall_ns(self) -> int:
+        """Now, on the clock the bus stamps received frames with (``Frame.t_ns``)."""
+
+    def wait(self, bus, timeout_s: float) -> list:
+        """Wait up to ``timeout_s`` for a frame on ``bus``, then take every frame already queued
+        (up to :data:`MAX_FRAMES_PER_WAIT`); [] if none came."""
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` pass (the suite is off the bus meanwhile)."""
 
 
 @dataclass(frozen=True)
@@ -49,11 +75,11 @@ class ConformanceOptions:
     heartbeat_tolerance: float = 0.25  # relative, on the mean period; the longest gap may be 2.5 periods
 
     def __post_init__(self):
-        expect(self.node in wire.NODE_IDS, "--node", self.node, f"one of {', '.join(wire.NODE_IDS)}")
-        expect(self.sample_rate_hz > 0, "--sample-rate-hz", self.sample_rate_hz, "a rate > 0 Hz")
-        expect(0 < self.rate_tolerance < 1, "--rate-tolerance", self.rate_tolerance, "a fraction between 0 and 1")
-        expect(self.measure_s >= 0.3, "--measure-s", self.measure_s, "at least 0.3 s (three heartbeats)")
-        expect(self.interruption_s >= 0, "--interruption-s", self.interruption_s, "a duration >= 0 s")
+        expect(self.node in wire.NODE_IDS, "node", self.node, f"one of {', '.join(wire.NODE_IDS)}")
+        expect(self.sample_rate_hz > 0, "sample_rate_hz", self.sample_rate_hz, "a rate > 0 Hz")
+        expect(0 < self.rate_tolerance < 1, "rate_tolerance", self.rate_tolerance, "a fraction between 0 and 1")
+        expect(self.measure_s >= 0.3, "measure_s", self.measure_s, "at least 0.3 s (three heartbeats)")
+        expect(self.interruption_s >= 0, "interruption_s", self.interruption_s, "a duration >= 0 s")
 
     @property
     def second_rate_hz(self) -> float:
@@ -144,8 +170,9 @@ def _decode(frame_id: int, data: bytes, scaling: bool = True) -> dict | None:
 class _Listener:
     """Receives everything, remembers it, and answers the suite's questions about it."""
 
-    def __init__(self, open_bus, node: str):
+    def __init__(self, open_bus, clock: Clock, node: str):
         self.open_bus = open_bus
+        self.clock = clock
         self.bus = open_bus()
         self.frames = []  # every frame received, in order
         self.node = node
@@ -156,21 +183,21 @@ class _Listener:
 
     def pump(self, duration_s: float) -> list:
         """Receive for ``duration_s``; the frames received."""
-        end = time.monotonic() + duration_s
+        end = self.clock.monotonic_ns() + int(duration_s * 1e9)
         got = []
         while True:
-            left = end - time.monotonic()
+            left = (end - self.clock.monotonic_ns()) / 1e9
             if left <= 0:
                 break
-            got += self.bus.drain(min(left, 0.01), max_frames=4096)
+            got += self.clock.wait(self.bus, min(left, 0.01))
         self.frames += got
         return got
 
     def wait_for(self, predicate, timeout_s: float):
         """Receive until a frame satisfies ``predicate`` (that frame) or ``timeout_s`` passes (None)."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            got = self.bus.drain(0.01, max_frames=4096)
+        end = self.clock.monotonic_ns() + int(timeout_s * 1e9)
+        while self.clock.monotonic_ns() < end:
+            got = self.clock.wait(self.bus, 0.01)
             self.frames += got
             for f in got:
                 if predicate(f):
@@ -183,16 +210,16 @@ class _Listener:
         return _decode(f.frame_id, f.data)
 
     def send_control(self, command: str, seq: int, **kw) -> int:
-        t = time.time_ns()
+        t = self.clock.wall_ns()
         self.bus.send(wire.frame_id(wire.CONTROL), wire.control_payload(command, self.node, seq=seq, **kw))
         return t
 
     def reopen(self, off_s: float) -> None:
-        t0 = time.time_ns()
+        t0 = self.clock.wall_ns()
         self.bus.close()
-        time.sleep(off_s)
+        self.clock.sleep(off_s)
         self.bus = self.open_bus()
-        self.gaps.append((t0, time.time_ns()))
+        self.gaps.append((t0, self.clock.wall_ns()))
 
     def close(self) -> None:
         self.bus.close()
@@ -313,10 +340,11 @@ def _check_decode(check: Check, frames) -> None:
 class _Suite:
     """One conformance run: the phases in order, each recording into the checks."""
 
-    def __init__(self, open_bus, options: ConformanceOptions):
+    def __init__(self, open_bus, clock: Clock, options: ConformanceOptions):
         self.o = options
+        self.clock = clock
         self.checks = {name: Check(name) for name in CHECKS}
-        self.lis = _Listener(open_bus, options.node)
+        self.lis = _Listener(open_bus, clock, options.node)
         self.hb_period_s = (wire.message(wire.heartbeat_name(options.node)).cycle_time or 100) / 1e3
         self.control_wait_s = options.response_s + 2 * self.hb_period_s  # act, then say so in a heartbeat
         self._seq = 100
@@ -341,7 +369,7 @@ class _Suite:
         """STOP, then (the node said STOPPED, ENVELOPE frames later than the grace time)."""
         t_stop, seq = self.send("STOP")
         stopped = self.wait_state("STOPPED", seq)
-        self.lis.pump(max(0.0, self.o.response_s - (time.time_ns() - t_stop) / 1e9))
+        self.lis.pump(max(0.0, self.o.response_s - (self.clock.wall_ns() - t_stop) / 1e9))
         late = self.envelopes_since(t_stop + int(self.o.stop_grace_s * 1e9))
         return stopped is not None, len(late)
 
@@ -376,7 +404,7 @@ class _Suite:
             st.fail("control_start: expected HbState RUNNING with HbCtlSeq echoing the START, but the heartbeat never said so")
         st.ok(f"control_start: streaming {((first.t_ns if first else t_start) - t_start) / 1e6:.1f} ms after START, "
               "from sample 0, state RUNNING")
-        t_measure = time.time_ns()
+        t_measure = self.clock.wall_ns()
         lis.pump(o.measure_s)
         env = self.envelopes_since(t_start)
         _check_counter(self.checks["counter"], env, "first run")
@@ -400,7 +428,7 @@ class _Suite:
             cf.fail(f"control_configure: expected HbCtlSeq to echo the CONFIGURE ({seq}), but it never did")
         t_start, seq = self.send("START")
         self.wait_state("RUNNING", seq)
-        t_measure = time.time_ns()
+        t_measure = self.clock.wall_ns()
         lis.pump(o.measure_s)
         env = self.envelopes_since(t_start)
         _check_counter(self.checks["counter"], env, "second run")
@@ -424,7 +452,7 @@ class _Suite:
         before = self.envelopes_since(t_start)
         beats = [(f.t_ns, lis.heartbeat(f)["HbUptime"]) for f in lis.frames if lis.heartbeat(f) is not None]
         lis.reopen(o.interruption_s)
-        t_back = time.time_ns()
+        t_back = self.clock.wall_ns()
         hb_back = lis.wait_for(lambda f: lis.heartbeat(f) is not None, self.control_wait_s)
         lis.pump(0.5)
         after = self.envelopes_since(t_back)
@@ -475,10 +503,10 @@ class _Suite:
         self.lis.pump(2 * self.hb_period_s)
 
 
-def run(open_bus, options: ConformanceOptions = ConformanceOptions()) -> Report:
-    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.pycan.Bus` (called again to come
-    back after the interruption)."""
-    suite = _Suite(open_bus, options)
+def run(open_bus, clock: Clock, options: ConformanceOptions = ConformanceOptions()) -> Report:
+    """Run the suite. ``open_bus()`` opens a fresh :class:`hil.bus.interface.BusLike` (called
+    again to come back after the interruption); ``clock`` is how time passes (:class:`Clock`)."""
+    suite = _Suite(open_bus, clock, options)
     try:
         ready = suite.reset()
         suite.first_run(ready)

@@ -11,8 +11,13 @@ Deliberate faults (:class:`BoardFaults`) make it a broken board, to show that th
 catches each kind of breakage. They act outside the firmware (on the sample timer and on the
 frames it sent), as a faulty board or a faulty driver would.
 
-Time is passed in (:meth:`StandInBoard.step` takes ``now_ns``), so the same code runs live
-(:meth:`StandInBoard.run`) and in tests with a simulated clock.
+:class:`StandInBoard` is a :class:`hil.live.node.Node`: ``update(now_ns, frames)`` hands the
+frames heard to the firmware, sets the firmware's microsecond clock to ``now_ns`` (monotonic ns
+since the first update), runs its main loop once and takes the sample interrupts due by then.
+No clock is read here: live, :func:`hil.live.runner.run_node` passes the monotonic clock in and
+wakes the board on a frame or every ``wake_period_ns``; tests pass made-up time. Unlike the
+Python nodes, the board's HEARTBEAT_BOARD and STATUS_BOARD come from the firmware (board.c), on
+its own clock, so the node's housekeeping is never used and nothing extra is sent at exit.
 """
 
 from __future__ import annotations
@@ -20,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +34,7 @@ from hil.board.float32 import coefficients
 from hil.core.demodulators import AtanConfig
 from hil.core.resolver import sample
 from hil.errors import UsageError, expect
+from hil.live.node import Node
 from hil.protocol import wire
 from hil.scenario import Scenario
 
@@ -40,6 +45,9 @@ MAX_CATCH_UP_S = 0.05
 #: the resolver model is evaluated this many samples ahead at a time (it is deterministic per
 #: sample range, so blocks change nothing but the cost: one noise chunk per block, not per step)
 MODEL_BLOCK = 4096
+#: with no frame to wake it, the board is stepped this often (board.c asks for a poll every 10 ms
+#: at least; ENVELOPE frames then leave in bursts of about this length, ~5 at 10 kHz)
+WAKE_PERIOD_NS = 500_000
 
 
 @dataclass(frozen=True)
@@ -77,17 +85,25 @@ class BoardCounters:
     frames_in: int = 0
     samples: int = 0
     runs: int = 0
-    send_errors: int = 0
     dropped_by_fault: int = 0
 
 
-class StandInBoard:
-    """The firmware plus a resolver model and a clock. One per process (the firmware's HAL is global)."""
+class StandInBoard(Node):
+    """The firmware plus a resolver model, as a node. One per process (the firmware's HAL is global).
+
+    The firmware owns the board's state, heartbeat and status: the :class:`Node` attributes for
+    those (``state``, ``faults``, ...) are not the board's. The deliberate faults are ``board_faults``.
+    """
+
+    node = "BOARD"
 
     def __init__(self, scenario: Scenario, demodulator: str | None = None, estimate_slot: int | None = None,
-                 faults: BoardFaults = BoardFaults()):
+                 faults: BoardFaults = BoardFaults(), wake_period_ns: int = WAKE_PERIOD_NS):
+        super().__init__(fd=False)  # the eCAN is classic CAN; only the on-board estimates are CAN FD
+        expect(isinstance(wake_period_ns, int) and wake_period_ns > 0, "wake_period_ns", wake_period_ns, "a period > 0 ns")
         self.scenario = scenario
-        self.faults = faults
+        self.board_faults = faults
+        self.wake_period_ns = wake_period_ns
         adc = scenario.resolver.adc
         # the board always converts: use the scenario's ADC model, enabled
         self.resolver = dataclasses.replace(scenario.resolver, adc=dataclasses.replace(adc, enabled=True))
@@ -96,18 +112,19 @@ class StandInBoard:
         self.loop_config = None
         if demodulator is not None:
             if demodulator not in scenario.demodulators:
-                raise UsageError(f"--demodulator: expected one of {', '.join(scenario.demodulators)}, but got {demodulator!r}")
+                raise UsageError(f"demodulator: expected one of {', '.join(scenario.demodulators)}, but got {demodulator!r}")
             cfg = scenario.demodulators[demodulator]
             if isinstance(cfg, AtanConfig) or getattr(cfg, "order", 3) != 3:
-                raise UsageError(f"--demodulator {demodulator}: expected a type2 or order-3 type3 loop (the board's float32 loops), but got {cfg.kind}")
+                raise UsageError(f"demodulator {demodulator}: expected a type2 or order-3 type3 loop (the board's float32 loops), but got {cfg.kind}")
             self.loop_config = cfg
         expect(estimate_slot is None or (isinstance(estimate_slot, int) and 0 <= estimate_slot < wire.MAX_ESTIMATE_SLOTS),
-               "--estimate-slot", estimate_slot, f"a slot 0..{wire.MAX_ESTIMATE_SLOTS - 1}")
-        expect(estimate_slot is None or demodulator is not None, "--estimate-slot", estimate_slot, "--demodulator as well")
+               "estimate_slot", estimate_slot, f"a slot 0..{wire.MAX_ESTIMATE_SLOTS - 1}")
+        expect(estimate_slot is None or demodulator is not None, "estimate_slot", estimate_slot, "a demodulator as well (the loop it carries)")
         self.estimate_slot = estimate_slot
         self.fw = BoardFirmware()
         self.counters = BoardCounters()
         self._t0_ns: int | None = None
+        self._last_ns: int | None = None  # the last update
         self._sampling = False
         self._run_start_ns = 0
         self._run_rate_hz = 0
@@ -128,11 +145,32 @@ class StandInBoard:
     def __exit__(self, *exc):
         self.close()
 
+    # --- the node ------------------------------------------------------------------------------------
+    def update(self, now_ns: int, frames: list) -> list[tuple[int, bytes, bool]]:
+        """The frames heard since the last update reach the eCAN (classic CAN only), then the board
+        runs to ``now_ns``: the frames to send, (id, data, fd)."""
+        for f in frames:
+            if not (f.fd or f.error or f.remote or f.extended):
+                self.receive(f.frame_id, f.data)
+        return self.step(now_ns)
+
+    def next_wakeup_ns(self) -> int:
+        """A period after the last update (at once before the first)."""
+        return 0 if self._last_ns is None else self._last_ns + self.wake_period_ns
+
+    def final_status(self, now_ns: int) -> list:
+        """Nothing: the firmware sends its own heartbeat and status, and a board going away says
+        nothing more."""
+        return []
+
+    def report(self) -> dict:
+        return self.summary()
+
     # --- one step of the board's life --------------------------------------------------------------
     def receive(self, frame_id: int, data: bytes) -> None:
-        """A frame from the bus (classic CAN only reaches the eCAN)."""
+        """A frame from the bus into the eCAN's receive mailbox (the firmware reads it at the next step)."""
         self.counters.frames_in += 1
-        if self.faults.ignore_stop and frame_id == self._control_id and len(data) == 8 and data[0] == wire.COMMANDS["STOP"]:
+        if self.board_faults.ignore_stop and frame_id == self._control_id and len(data) == 8 and data[0] == wire.COMMANDS["STOP"]:
             return
         self.fw.receive(frame_id, data)
 
@@ -144,6 +182,7 @@ class StandInBoard:
         """Advance the board to ``now_ns`` (monotonic ns): returns the frames to send (id, data, fd)."""
         if self._t0_ns is None:
             self._t0_ns = now_ns
+        self._last_ns = now_ns
         self.fw.set_time_us((now_ns - self._t0_ns) // 1000)
         self.fw.poll()
         estimates = self._sample(now_ns)
@@ -151,7 +190,7 @@ class StandInBoard:
         for fid, data in self.fw.sent():
             if fid == self._envelope_id:
                 self._envelope_index += 1
-                f = self.faults
+                f = self.board_faults
                 if f.skip_every and self._envelope_index % f.skip_every == 0:
                     self.counters.dropped_by_fault += 1
                     continue
@@ -179,7 +218,7 @@ class StandInBoard:
                 # would carry a table per rate, generated by `hil firmware coefficients`)
                 self.fw.set_loop(coefficients(self.loop_config, self._run_rate_hz))
                 self._loop_rate_hz = self._run_rate_hz
-        timer_hz = self._run_rate_hz * self.faults.rate_factor
+        timer_hz = self._run_rate_hz * self.board_faults.rate_factor
         due = int((now_ns - self._run_start_ns) * timer_hz // 1_000_000_000) + 1 - self._done
         due = min(due, max(2, int(MAX_CATCH_UP_S * timer_hz)))
         due -= due % 2  # whole frames, so each step's estimates pair up with its frames
@@ -215,28 +254,11 @@ class StandInBoard:
         i = start - b[0]
         return b[2].code_s[i:i + n], b[2].code_c[i:i + n]
 
-    # --- live ------------------------------------------------------------------------------------
-    def run(self, bus, stop=None, duration_s: float | None = None, autostart: bool = False, poll_s: float = 0.0005) -> BoardCounters:
-        """Serve ``bus`` (a :class:`hil.pycan.Bus`) until ``stop`` is set, ``duration_s`` passes or Ctrl-C."""
-        start = time.monotonic_ns()
-        end = None if duration_s is None else start + int(duration_s * 1e9)
-        if autostart:
-            self.autostart()
-        try:
-            while not (stop is not None and stop.is_set()) and (end is None or time.monotonic_ns() < end):
-                for f in bus.drain(poll_s):
-                    if not (f.fd or f.error or f.remote or f.extended):
-                        self.receive(f.frame_id, f.data)
-                for fid, data, fd in self.step(time.monotonic_ns()):
-                    if not bus.send(fid, data, fd):
-                        self.counters.send_errors += 1
-        except KeyboardInterrupt:
-            log.info("board: interrupted")
-        return self.counters
-
     def summary(self) -> dict:
+        """The board's figures. ``send_errors`` is the bus's to count (the board never sees a send
+        fail): :func:`hil.live.runner.run_node` puts the bus's count in its report, in this place."""
         c = self.counters
         return {"frames_out": c.frames_out, "envelopes_out": c.envelopes_out, "estimates_out": c.estimates_out,
-                "frames_in": c.frames_in, "samples": c.samples, "runs": c.runs, "send_errors": c.send_errors,
-                "dropped_by_fault": c.dropped_by_fault, "faults": dataclasses.asdict(self.faults),
+                "frames_in": c.frames_in, "samples": c.samples, "runs": c.runs, "send_errors": None,
+                "dropped_by_fault": c.dropped_by_fault, "faults": dataclasses.asdict(self.board_faults),
                 "demodulator": self.demodulator, "estimate_slot": self.estimate_slot, "scenario": self.scenario.name}

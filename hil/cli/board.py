@@ -6,18 +6,38 @@ READY, obeys CONTROL, sends its heartbeat and status, and streams ENVELOPE while
 publishes ESTIMATE_K (on ``--internal-channel`` when given, so the board's classic bus carries no
 CAN FD frame). ``--fault-*`` options make it a deliberately broken board (for the
 conformance suite). Runs until Ctrl-C / SIGTERM or ``--duration``.
+
+The board is a node run by :func:`hil.live.runner.run_node` against the monotonic clock: stepped
+when a CONTROL frame arrives, and every 0.5 ms otherwise (hil.board.standin.WAKE_PERIOD_NS).
 """
 
 from __future__ import annotations
 
 import json
+import re
 
 from hil import scenario
 from hil.board.standin import BoardFaults, StandInBoard
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args
+from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args, flag_errors
 from hil.errors import UsageError
+from hil.live.runner import run_node
 from hil.protocol import wire
+
+#: StandInBoard's parameters -> the flags that set them, for error messages
+BOARD_FLAGS = {"demodulator": "--demodulator", "estimate_slot": "--estimate-slot"}
+
+
+class _flag_errors(flag_errors):
+    """:class:`flag_errors`, and also for an error about one value of a parameter
+    (``"demodulator atan: expected ..."`` says ``"--demodulator atan: expected ..."``)."""
+
+    def __exit__(self, kind, e, tb):
+        if kind is not None and issubclass(kind, UsageError):
+            m = re.match(r"(\w+)(?= [^:\s]+: )", str(e))
+            if m and m.group(1) in self.flags:
+                raise UsageError(self.flags[m.group(1)] + str(e)[m.end():]) from None
+        return super().__exit__(kind, e, tb)
 
 
 def add_subparser(sub) -> None:
@@ -45,18 +65,24 @@ def run(args) -> int:
         raise UsageError(f"--duration: expected a time > 0 s, but got {args.duration!r}")
     if args.estimate_slot is not None and not args.fd:
         raise UsageError(f"--estimate-slot: expected --fd as well (ESTIMATE_{args.estimate_slot} is a CAN FD frame), but got a classic bus")
+    if args.estimate_slot is not None and args.demodulator is None:
+        raise UsageError(f"--estimate-slot: expected --demodulator as well, but got {args.estimate_slot!r}")
     faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
     config = config_from_args(args)
+    with _flag_errors(BOARD_FLAGS):
+        board = StandInBoard(scn, args.demodulator, args.estimate_slot, faults)
     # like the eCAN's acceptance filter: only CONTROL reaches the board; the on-board estimates
     # (CAN FD, bench-internal) go to --internal-channel when one is given, as the simulator's TRUTH does
-    with StandInBoard(scn, args.demodulator, args.estimate_slot, faults) as board, \
-            pair.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+    with board, pair.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
         if not args.json:
             print(f"board on {config.describe()}: scenario {scn.name}"
                   + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")
                   + (f", FAULTS {faults}" if faults.any else "") + ("; autostart" if args.autostart else "; waiting for START"), flush=True)
-        board.run(bus, duration_s=args.duration, autostart=args.autostart)
-        summary = board.summary() | {"bus": config.as_dict()}
+        if args.autostart:
+            board.autostart()
+        report = run_node(board, bus, stop_after_s=args.duration)
+    # the board's figures as the runner filled them in (the bus's send_errors); not its cpu and wall times
+    summary = {k: report[k] for k in board.summary()} | {"bus": config.as_dict()}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

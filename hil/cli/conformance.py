@@ -3,17 +3,39 @@
 Drives the node with CONTROL (RESET, CONFIGURE, START, STOP), watches its frames and reports each
 check (heartbeat, dbc_decode, control_start, counter, sample_rate, control_stop, control_configure,
 recovery) as PASS or FAIL with a reason. Exit 0 when all pass, 1 otherwise. Takes about
-2 x --measure-s + --interruption-s + 3 s.
+2 x --measure-s + --interruption-s + 3 s of this machine's time (:class:`RealClock`).
 """
 
 from __future__ import annotations
 
 import json
+import time
 
 from hil.board import conformance
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, config_from_args
+from hil.cli.common import add_bus_arguments, config_from_args, flag_errors
 from hil.protocol import wire
+
+#: ConformanceOptions' fields -> the flags that set them, for error messages
+OPTION_FLAGS = {"node": "--node", "sample_rate_hz": "--sample-rate-hz", "rate_tolerance": "--rate-tolerance",
+                "measure_s": "--measure-s", "interruption_s": "--interruption-s"}
+
+
+class RealClock:
+    """The suite's :class:`hil.board.conformance.Clock` on this machine: waiting blocks on the bus
+    (which stamps frames with the wall clock), deadlines run on the monotonic clock."""
+
+    def monotonic_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def wall_ns(self) -> int:
+        return time.time_ns()
+
+    def wait(self, bus, timeout_s: float) -> list:
+        return bus.drain(timeout_s, max_frames=conformance.MAX_FRAMES_PER_WAIT)
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
 
 
 def add_subparser(sub) -> None:
@@ -32,11 +54,12 @@ def add_subparser(sub) -> None:
 
 
 def run(args) -> int:
-    opts = conformance.ConformanceOptions(node=args.node, sample_rate_hz=args.sample_rate_hz, changed_rate_hz=args.changed_rate_hz,
-                                          rate_tolerance=args.rate_tolerance, measure_s=args.measure_s,
-                                          interruption_s=args.interruption_s)
+    with flag_errors(OPTION_FLAGS):
+        opts = conformance.ConformanceOptions(node=args.node, sample_rate_hz=args.sample_rate_hz, changed_rate_hz=args.changed_rate_hz,
+                                              rate_tolerance=args.rate_tolerance, measure_s=args.measure_s,
+                                              interruption_s=args.interruption_s)
     config = config_from_args(args)
-    report = conformance.run(lambda: pair.open_bus(config), opts)
+    report = conformance.run(lambda: pair.open_bus(config), RealClock(), opts)
     if args.json:
         print(json.dumps(report.as_dict() | {"bus": config.as_dict()}, indent=2))
     else:
