@@ -14,7 +14,6 @@ when a CONTROL frame arrives, and every 0.5 ms otherwise (hil.board.standin.WAKE
 from __future__ import annotations
 
 import json
-import re
 
 from hil import scenario
 from hil.board.standin import BoardFaults, StandInBoard
@@ -26,18 +25,6 @@ from hil.protocol import wire
 
 #: StandInBoard's parameters -> the flags that set them, for error messages
 BOARD_FLAGS = {"demodulator": "--demodulator", "estimate_slot": "--estimate-slot"}
-
-
-class _flag_errors(flag_errors):
-    """:class:`flag_errors`, and also for an error about one value of a parameter
-    (``"demodulator atan: expected ..."`` says ``"--demodulator atan: expected ..."``)."""
-
-    def __exit__(self, kind, e, tb):
-        if kind is not None and issubclass(kind, UsageError):
-            m = re.match(r"(\w+)(?= [^:\s]+: )", str(e))
-            if m and m.group(1) in self.flags:
-                raise UsageError(self.flags[m.group(1)] + str(e)[m.end():]) from None
-        return super().__exit__(kind, e, tb)
 
 
 def add_subparser(sub) -> None:
@@ -69,7 +56,7 @@ def run(args) -> int:
         raise UsageError(f"--estimate-slot: expected --demodulator as well, but got {args.estimate_slot!r}")
     faults = BoardFaults(args.fault_rate_factor, args.fault_skip_every, args.fault_envelope_dlc, args.fault_ignore_stop)
     config = config_from_args(args)
-    with _flag_errors(BOARD_FLAGS):
+    with flag_errors(BOARD_FLAGS):
         board = StandInBoard(scn, args.demodulator, args.estimate_slot, faults)
     # like the eCAN's acceptance filter: only CONTROL reaches the board; the on-board estimates
     # (CAN FD, bench-internal) go to --internal-channel when one is given, as the simulator's TRUTH does
