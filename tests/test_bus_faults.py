@@ -43,6 +43,9 @@ class FakeBus:
             raise OSError(100, "Network is down")
         return True
 
+    def rx_dropped(self):
+        return None  # no socket: nothing to count (as python-can's virtual bus)
+
     def close(self):
         self.closed = True
 

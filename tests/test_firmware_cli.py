@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -130,3 +131,26 @@ def test_board_publishes_on_board_estimates_on_the_internal_channel():
     s = json.loads(r.stdout)
     assert s["estimates_out"] == s["envelopes_out"] > 500 and s["send_errors"] == 0
     assert s["bus"]["internal_channel"] == "cli-board-est-internal"
+
+
+def test_twenty_sigterms_mid_run_each_end_cleanly_with_the_summary():
+    # A signal handler that raises lands wherever the interpreter is, ctypes argument conversion
+    # included (ctypes.ArgumentError, exit 1, no summary); the runner takes signals as a request.
+    # The delays spread the signal over the loop: between firmware calls, inside them, at exit.
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    delays = [0.02 * k for k in range(20)]  # 0 .. 0.38 s after the board says it runs
+    for k, delay in enumerate(delays):
+        p = subprocess.Popen([sys.executable, "-m", "hil", "board", "-i", "virtual", "-c", f"sigterm-{os.getpid()}-{k}", "--autostart"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+        try:
+            first = p.stdout.readline()
+            assert first.startswith("board on "), first + p.stderr.read()
+            time.sleep(delay)
+            p.send_signal(signal.SIGTERM)
+            out, err = p.communicate(timeout=30)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        assert p.returncode == 0, (k, err)
+        assert "Traceback" not in err and out.strip().splitlines()[-1].startswith("board: "), (k, out, err)

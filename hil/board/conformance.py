@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 
 from hil.errors import expect
-from hil.protocol import wire
+from hil.protocol import counters, wire
 
 log = logging.getLogger(__name__)
 
@@ -122,16 +122,6 @@ class Report:
     def as_dict(self) -> dict:
         return {"passed": self.passed, "options": asdict(self.options), "frames_seen": self.frames_seen,
                 "checks": [asdict(c) for c in self.checks.values()]}
-
-
-def unwrap_counters(counters) -> np.ndarray:
-    """16-bit counters to a running sample index (each step taken as the shortest forward/back move)."""
-    c = np.asarray(counters, dtype=np.int64)
-    if c.size == 0:
-        return c
-    d = np.diff(c) % COUNTER_MOD
-    d = np.where(d >= COUNTER_MOD // 2, d - COUNTER_MOD, d)
-    return np.concatenate([[c[0]], c[0] + np.cumsum(d)])
 
 
 def fit_rate_hz(t_ns, index, bins: int = 10) -> float:
@@ -236,11 +226,11 @@ def _envelopes(frames, env_id):
 
 
 def _check_counter(check: Check, env, label: str) -> None:
-    counters = [c for _, c in env]
-    if len(counters) < 2:
-        check.fail(f"{label}: expected a stream of ENVELOPE frames, but got {len(counters)}")
+    seen = [c for _, c in env]
+    if len(seen) < 2:
+        check.fail(f"{label}: expected a stream of ENVELOPE frames, but got {len(seen)}")
         return
-    steps = (np.diff(np.asarray(counters, dtype=np.int64)) % COUNTER_MOD)
+    steps = (np.diff(np.asarray(seen, dtype=np.int64)) % COUNTER_MOD)
     bad = np.flatnonzero(steps != SAMPLES_PER_FRAME)
     if bad.size:
         i = int(bad[0])
@@ -251,11 +241,11 @@ def _check_counter(check: Check, env, label: str) -> None:
             what = f"went back by {COUNTER_MOD - step}"
         else:
             what = f"jumped by {step} ({step - SAMPLES_PER_FRAME} samples missing)"
-        check.fail(f"{label}: EnvCounter {what} from {counters[i]} to {counters[i + 1]} "
-                   f"(expected +{SAMPLES_PER_FRAME} per frame); {bad.size} bad steps in {len(counters)} frames",
+        check.fail(f"{label}: EnvCounter {what} from {seen[i]} to {seen[i + 1]} "
+                   f"(expected +{SAMPLES_PER_FRAME} per frame); {bad.size} bad steps in {len(seen)} frames",
                    bad_steps=int(bad.size))
         return
-    check.ok(f"{label}: {len(counters)} frames, EnvCounter +{SAMPLES_PER_FRAME} each, no gaps")
+    check.ok(f"{label}: {len(seen)} frames, EnvCounter +{SAMPLES_PER_FRAME} each, no gaps")
 
 
 def _check_rate(check: Check, env, want_hz: float, tol: float, label: str) -> float | None:
@@ -263,7 +253,7 @@ def _check_rate(check: Check, env, want_hz: float, tol: float, label: str) -> fl
         check.fail(f"{label}: expected ENVELOPE frames to measure the rate, but got {len(env)}")
         return None
     t = [t for t, _ in env]
-    k = unwrap_counters([c for _, c in env])
+    k = counters.unwrap([c for _, c in env], 16)
     got = fit_rate_hz(t, k)
     err = got / want_hz - 1.0
     d = {f"{label}_measured_hz": got, f"{label}_configured_hz": want_hz}
@@ -469,7 +459,7 @@ class _Suite:
             # schedule is the lower edge of (time - index / rate): frames leave late, never early.
             # The least-late frame after coming back must sit on the schedule kept before.
             rate = measured_hz if measured_hz else o.second_rate_hz
-            k = unwrap_counters([c for _, c in before] + [c for _, c in after])
+            k = counters.unwrap([c for _, c in before] + [c for _, c in after], 16)
             t = np.array([t for t, _ in before] + [t for t, _ in after], dtype=np.int64)
             offset_s = (t - t[0]) / 1e9 - (k - k[0]) / rate
             drift_s = float(np.min(offset_s[len(before):]) - np.min(offset_s[:len(before)]))

@@ -30,8 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.board.ffi import BoardFirmware
-from hil.board.float32 import coefficients
-from hil.core.demodulators import AtanConfig
+from hil.board.float32 import board_runs, coefficients
 from hil.core.resolver import sample
 from hil.errors import UsageError, expect
 from hil.live.node import Node
@@ -114,7 +113,7 @@ class StandInBoard(Node):
             if demodulator not in scenario.demodulators:
                 raise UsageError(f"demodulator: expected one of {', '.join(scenario.demodulators)}, but got {demodulator!r}")
             cfg = scenario.demodulators[demodulator]
-            if isinstance(cfg, AtanConfig) or getattr(cfg, "order", 3) != 3:
+            if not board_runs(cfg):
                 raise UsageError(f"demodulator {demodulator}: expected a type2 or order-3 type3 loop (the board's float32 loops), but got {cfg.kind}")
             self.loop_config = cfg
         expect(estimate_slot is None or (isinstance(estimate_slot, int) and 0 <= estimate_slot < wire.MAX_ESTIMATE_SLOTS),

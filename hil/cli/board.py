@@ -20,7 +20,7 @@ from hil.board.standin import BoardFaults, StandInBoard
 from hil.bus import pair
 from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args, flag_errors
 from hil.errors import UsageError
-from hil.live.runner import run_node
+from hil.live.runner import run_node, stop_on_signals
 from hil.protocol import wire
 
 #: StandInBoard's parameters -> the flags that set them, for error messages
@@ -60,19 +60,23 @@ def run(args) -> int:
         board = StandInBoard(scn, args.demodulator, args.estimate_slot, faults)
     # like the eCAN's acceptance filter: only CONTROL reaches the board; the on-board estimates
     # (CAN FD, bench-internal) go to --internal-channel when one is given, as the simulator's TRUTH does
-    with board, pair.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
-        if not args.json:
-            print(f"board on {config.describe()}: scenario {scn.name}"
-                  + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")
-                  + (f", FAULTS {faults}" if faults.any else "") + ("; autostart" if args.autostart else "; waiting for START"), flush=True)
-        if args.autostart:
-            board.autostart()
-        report = run_node(board, bus, stop_after_s=args.duration)
-    # the board's figures as the runner filled them in (the bus's send_errors); not its cpu and wall times
-    summary = {k: report[k] for k in board.summary()} | {"bus": config.as_dict()}
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"board: {summary['envelopes_out']} ENVELOPE frames in {summary['runs']} runs, {summary['estimates_out']} estimates, "
-              f"{summary['frames_in']} frames received, {summary['send_errors']} send errors")
+    # a signal from here until the summary is out stops the loop and nothing else: raised as an
+    # exception, it could land inside a ctypes call into the firmware and lose the summary
+    with stop_on_signals() as stop:
+        with board, pair.open_bus(config, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+            if not args.json:
+                print(f"board on {config.describe()}: scenario {scn.name}"
+                      + (f", on-board {args.demodulator} -> ESTIMATE_{args.estimate_slot}" if args.demodulator else "")
+                      + (f", FAULTS {faults}" if faults.any else "") + ("; autostart" if args.autostart else "; waiting for START"),
+                      flush=True)
+            if args.autostart:
+                board.autostart()
+            report = run_node(board, bus, stop_after_s=args.duration, stop=stop)
+        # the board's figures as the runner filled them in (the bus's send_errors); not its cpu and wall times
+        summary = {k: report[k] for k in board.summary()} | {"bus": config.as_dict()}
+        if args.json:
+            print(json.dumps(summary, indent=2), flush=True)
+        else:
+            print(f"board: {summary['envelopes_out']} ENVELOPE frames in {summary['runs']} runs, {summary['estimates_out']} estimates, "
+                  f"{summary['frames_in']} frames received, {summary['send_errors']} send errors", flush=True)
     return 0

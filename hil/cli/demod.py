@@ -18,13 +18,11 @@ from hil.cli.live_common import (
     add_rt_argument,
     emit_report,
     fmt_s,
-    hold_signals,
     poll_period_ns,
-    release_signals,
     rt_priority,
 )
 from hil.live.demodulator import DemodulatorNode
-from hil.live.runner import run_node
+from hil.live.runner import run_node, stop_on_signals
 from hil.protocol import wire
 
 log = logging.getLogger(__name__)
@@ -59,10 +57,10 @@ def run(args) -> int:
     if not cfg.fd:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
     node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd, poll_period_ns=poll_period_ns(args))
-    with pair.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
-        report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)
-    held = hold_signals()
-    try:
+    with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
+        with pair.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)],
+                           internal_ids=wire.bench_internal_ids()) as bus:
+            report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio, stop=stop)
         if args.dump:
             save_dump(args.dump, node)
         report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes, "dump": args.dump})
@@ -72,6 +70,4 @@ def run(args) -> int:
                  f"{report['estimates_sent']} ESTIMATE frames; latency p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
                  f"p99.9 {fmt_s(lat['p999_s'])}; cpu {100 * report['cpu_fraction']:.1f}% of a core")
         emit_report(args, report, human)
-    finally:
-        release_signals(held)
     return 0

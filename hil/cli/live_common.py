@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 from pathlib import Path
 
 from hil.errors import UsageError
@@ -46,16 +45,6 @@ def poll_period_ns(args) -> int:
 def add_report_arguments(p) -> None:
     p.add_argument("--report", metavar="PATH", help="write the exit report as JSON to PATH")
     p.add_argument("--json", action="store_true", help="print the exit report as JSON")
-
-
-def hold_signals():
-    """Ignore SIGINT/SIGTERM while writing results (a second Ctrl-C must not lose them)."""
-    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-
-
-def release_signals(held) -> None:
-    for s, h in held.items():
-        signal.signal(s, h)
 
 
 def emit_report(args, report: dict, human: str) -> None:

@@ -13,13 +13,11 @@ from hil.cli.live_common import (
     add_report_arguments,
     add_rt_argument,
     emit_report,
-    hold_signals,
     poll_period_ns,
-    release_signals,
     rt_priority,
 )
 from hil.live.logger import LoggerNode
-from hil.live.runner import run_node
+from hil.live.runner import run_node, stop_on_signals
 from hil.protocol import wire
 from hil.recording import mcap_io
 from hil.recording.session import recorder_for, recording_name
@@ -51,16 +49,14 @@ def run(args) -> int:
     poll_ns = poll_period_ns(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
-    with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
-        with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
-            node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)  # udp_multicast echoes own frames
-            report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio)
-    held = hold_signals()
-    try:
+    with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
+        with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
+            with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
+                # udp_multicast echoes a node's own frames: the logger records them as heard
+                node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)
+                report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio, stop=stop)
         report.update({"bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
         human = (f"log on {cfg.describe()}: {report['frames_recorded']} frames to {report['path']} "
                  f"({report['unknown_frames']} not in the DBC); cpu {100 * report['cpu_fraction']:.1f}% of a core")
         emit_report(args, report, human)
-    finally:
-        release_signals(held)
     return 0

@@ -12,11 +12,9 @@ from hil.cli.live_common import (
     add_rt_argument,
     emit_report,
     fmt_s,
-    hold_signals,
-    release_signals,
     rt_priority,
 )
-from hil.live.runner import run_node
+from hil.live.runner import run_node, stop_on_signals
 from hil.live.simulator import SimulatorNode
 from hil.protocol import wire
 
@@ -39,16 +37,13 @@ def run(args) -> int:
     cfg = config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
                          exit_when_done=not args.keep_running)
-    with pair.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
-        report = run_node(node, bus, rt_priority=prio)
-    held = hold_signals()
-    try:
+    with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
+        with pair.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
+            report = run_node(node, bus, rt_priority=prio, stop=stop)
         report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
         p = report["pacing_error"]
         human = (f"sim {scn.name} on {cfg.describe()}: {report['frames_sent']}/{report['frames_expected']} ENVELOPE frames "
                  f"at {report['sample_rate_hz']:g} Hz, {report['truth_sent']} TRUTH; pacing error p50 {fmt_s(p['p50_s'])}, "
                  f"p99 {fmt_s(p['p99_s'])}, max {fmt_s(p['max_s'])}; cpu {100 * report['cpu_fraction']:.1f}% of a core")
         emit_report(args, report, human)
-    finally:
-        release_signals(held)
     return 0

@@ -4,7 +4,10 @@ nodes in one process on a shared python-can virtual bus (tests, and where there 
 The loop: wait for frames until the node's next deadline (a ``paced`` node: sleep until it, then
 take what is queued), hand them to ``update(now_ns, frames)`` with the monotonic clock, send what
 it returns, then ``after_send(monotonic_ns, wall_ns)``.
-Ctrl-C / SIGTERM (KeyboardInterrupt) ends the loop; the node's final HEARTBEAT/STATUS is sent.
+Ctrl-C / SIGTERM ends the loop; the node's final HEARTBEAT/STATUS is sent. While a loop runs, the
+two signals only set a flag (:class:`StopRequest`) that the loop reads between iterations: an
+exception raised wherever the signal lands could surface inside a C call (the board firmware's
+ctypes calls: ``ctypes.ArgumentError``) instead of as KeyboardInterrupt, and lose the report.
 A node's report also says how many frames its receive buffer dropped (``rx_dropped``: the kernel's
 count for its sockets, SocketCAN and udp_multicast; also live, in STATUS page RXQ and HbFaults
 RX_OVERFLOW) and, with ``--reconnect``, how often and how long the bus was down.
@@ -12,9 +15,12 @@ RX_OVERFLOW) and, with ``--reconnect``, how often and how long the bus was down.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
+import signal
+import threading
 import time
 
 from hil.bus import reconnect
@@ -32,21 +38,46 @@ def _send_all(bus, out) -> None:
 
 
 DRAIN_ON_STOP_S = 30.0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def _drain_queued(node, bus) -> None:
+class StopRequest:
+    """Counts SIGINT / SIGTERM while a loop runs (the handler does nothing else)."""
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self, signum, frame) -> None:
+        self.count += 1
+
+
+@contextlib.contextmanager
+def stop_on_signals():
+    """SIGINT and SIGTERM set a :class:`StopRequest` for the duration (main thread only: elsewhere
+    signals cannot be caught, and the request never fires); the previous handlers come back after."""
+    req = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield req
+        return
+    old = {s: signal.signal(s, req) for s in STOP_SIGNALS}
+    try:
+        yield req
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _drain_queued(node, bus, stop: StopRequest) -> None:
     """Hand the node what is already queued on the bus (a stopped logger records what arrived
     before the stop), for at most DRAIN_ON_STOP_S; a second Ctrl-C ends it."""
     end = time.monotonic() + DRAIN_ON_STOP_S
     node.quiet = True  # nothing is sent while stopping
     try:
-        while time.monotonic() < end:
+        while time.monotonic() < end and stop.count < 2:
             frames = bus.drain(0.0, 4096)
             if not frames:
                 break
             node.update(time.monotonic_ns(), frames)
-    except KeyboardInterrupt:
-        pass
     finally:
         node.quiet = False
 
@@ -66,10 +97,16 @@ def realtime(priority: int) -> int:
     return int(priority)
 
 
-def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0) -> dict:
-    """Run one node until it finishes, ``stop_after_s`` passes, or KeyboardInterrupt.
+def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0,
+             stop: StopRequest | None = None) -> dict:
+    """Run one node until it finishes, ``stop_after_s`` passes, or SIGINT / SIGTERM.
     Returns the node's report plus CPU time and wall time of the loop. ``rt_priority`` > 0: the
-    loop runs under SCHED_FIFO (:func:`realtime`)."""
+    loop runs under SCHED_FIFO (:func:`realtime`). ``stop``: the request of a caller that holds
+    the signals itself (:func:`stop_on_signals`) for longer than the loop (a command writing its
+    report); else the loop holds them while it runs."""
+    if stop is None:
+        with stop_on_signals() as stop:
+            return run_node(node, bus, stop_after_s, cpu_clock, rt_priority, stop)
     # What was allocated up to here (imports, numba, scipy, cantools, the node) is never garbage:
     # keep the collector from walking it. A full collection of that heap took up to 68 ms here,
     # a stall the latency figures show (openpilot's realtime processes go further, gc.disable()).
@@ -78,9 +115,9 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
     granted = realtime(rt_priority)
     t0, c0 = time.monotonic_ns(), cpu_clock()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
-    interrupted = False
+    seen = stop.count  # a stop requested before the loop (during start-up) still counts
     try:
-        while not node.finished:
+        while not node.finished and not stop.count:
             now = time.monotonic_ns()
             if deadline is not None and now >= deadline:
                 break
@@ -96,10 +133,11 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
             if out:
                 _send_all(bus, out)
             node.after_send(time.monotonic_ns(), time.time_ns())
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt:  # raised by a handler of the caller's (outside stop_on_signals)
+        stop.count += 1
+    interrupted = stop.count > 0 or seen > 0
     if interrupted and node.drain_on_stop:
-        _drain_queued(node, bus)
+        _drain_queued(node, bus, stop)
     try:
         node.rx_dropped = bus.rx_dropped()
         _send_all(bus, node.final_status(time.monotonic_ns()))
