@@ -42,3 +42,18 @@ def test_window_outside_the_run_is_refused():
         compute(np.zeros(10), np.zeros(10), np.zeros(10), np.zeros(10), 10.0, Window(start_s=5.0))
     with pytest.raises(UsageError, match="end_s"):
         Window(start_s=1.0, end_s=0.5)
+
+
+def test_velocity_noise_bands_put_a_tone_in_its_band():
+    from hil.core.metrics import velocity_noise_bands, velocity_stats
+
+    fs = 10_000.0
+    t = np.arange(40_000) / fs
+    w = 6.0 + 0.3 * np.sin(2 * np.pi * 50.0 * t)  # 0.3 rad/s at 50 Hz on 6 rad/s
+    b = velocity_noise_bands(w, fs)
+    # Parseval: the band holding the tone carries its RMS, a / sqrt(2); Welch's Hann window spreads
+    # it over a few bins (all inside 10-100 Hz), so 2 % holds; the mean is removed first
+    assert b["10-100 Hz"] == pytest.approx(0.3 / np.sqrt(2), rel=0.02)
+    assert b["0-10 Hz"] < 0.01 and b["100-1000 Hz"] < 0.01 and b["1000-5000 Hz"] < 0.01
+    v = velocity_stats(w, commanded_rad_s=6.5)
+    assert v.vel_avg == pytest.approx(6.0, abs=1e-3) and v.vel_avg_minus_commanded == pytest.approx(-0.5, abs=1e-3)

@@ -14,13 +14,14 @@ Bus replay (:func:`to_bus`) re-emits recorded frames with their original timing,
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from hil import offline as offline_mod
-from hil.analysis.report import compare
+from hil.analysis.report import compare, without_truth
 from hil.errors import UsageError
 from hil.protocol import columns, wire
 from hil.recording.framebatch import Frames
@@ -100,15 +101,18 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
         rec_v = np.rint(recorded.omega_rad_s[ok] / lsb_v).astype(np.int64)
         identical[name] = bool(ok.all() and np.array_equal(got_a, rec_a) and np.array_equal(got_v, rec_v))
         compared[name] = int(ok.sum())
-    replayed = Run(run.sample_rate_hz, run.sample_index, run.y_s, run.y_c, run.t_ns, run.truth, streams, run.frame_stats,
-                   None, run.metadata, run.scenario_text, list(run.warnings))
+    replayed = dataclasses.replace(run, estimates=streams, latency_ns=None, warnings=list(run.warnings))
     return Replayed(replayed, path, identical, compared)
 
 
-def ab_table(run: Run, replayed: Replayed, window) -> dict:
-    """Metrics of the recorded (live) estimates and of the replayed ones, side by side."""
-    live = compare(run, window) if run.truth is not None else {}
-    new = compare(replayed.run, window) if run.truth is not None else {}
+def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None = None) -> dict:
+    """Metrics of the recorded (live) estimates and of the replayed ones, side by side: the
+    Table 2 errors where the run has truth, else the Table 4 velocity statistics."""
+    if run.truth is not None:
+        live, new = compare(run, window), compare(replayed.run, window)
+    else:
+        live = without_truth(run, window, commanded_rad_s)["velocity"]
+        new = without_truth(replayed.run, window, commanded_rad_s)["velocity"]
     rows = {}
     for name in list(dict.fromkeys(list(live) + list(new))):
         rows[name] = {"recorded": live.get(name), "replayed": new.get(name), "identical": replayed.identical.get(name)}

@@ -39,7 +39,8 @@ def parse_constraint(text: str) -> tuple[str, str, float]:
 def signal_arrays(run: Run):
     """(y_s, y_c, theta_true, omega_true) on the run's contiguous envelope samples."""
     if run.truth is None:
-        raise UsageError("recording: expected truth for every sample (a scenario or TRUTH frames), but got none")
+        raise UsageError("recording: expected truth for every sample (TRUTH frames, or --truth scenario where the attached "
+                         "scenario's trajectory is what the rotor did), but got none")
     if not run.contiguous():
         raise UsageError("recording: expected contiguous envelope samples to sweep over, but got gaps (lost frames)")
     pos = np.searchsorted(run.truth.sample_index, run.sample_index)

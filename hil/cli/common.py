@@ -28,6 +28,47 @@ def add_set_argument(p) -> None:
                    help="override a scenario value, e.g. --set demodulators.type3.ripple_db=0.5 (repeatable)")
 
 
+def add_truth_arguments(p) -> None:
+    """Where a recording's truth comes from: never assumed (hil.recording.reader.decode)."""
+    g = p.add_argument_group("truth (a result that needs truth is only computed against the truth named here)")
+    g.add_argument("--truth", choices=("frames", "scenario", "none"), default="frames",
+                   help="frames: the recorded TRUTH frames, none without them (default); scenario: the trajectory of the "
+                        "scenario attached to the recording; none: no truth")
+    g.add_argument("--truth-model", metavar="SCENARIO", help="take this scenario's trajectory (file or shipped name) as truth")
+    g.add_argument("--commanded-speed", type=float, metavar="RAD_S",
+                   help="the speed the motor was commanded to: velocity estimates are also given against it (Table 4)")
+
+
+def truth_from_args(args):
+    """The ``truth`` argument of :func:`hil.recording.reader.decode` the flags name."""
+    if args.truth_model:
+        if args.truth != "frames":
+            raise UsageError(f"--truth-model: expected it alone, but --truth {args.truth} names another truth as well")
+        return scenario.load(args.truth_model)
+    return args.truth
+
+
+def commanded_speed(args) -> float | None:
+    v = args.commanded_speed
+    if v is not None and not (np.isfinite(v) and abs(v) < 1e5):
+        raise UsageError(f"--commanded-speed: expected a finite speed in rad/s (|speed| < 1e5), but got {v!r}")
+    return v
+
+
+def velocity_table(velocity: dict, commanded_rad_s: float | None) -> str:
+    """The paper's Table 4 as fixed-width text: {name: VelocityStats.as_dict()}."""
+    head = f"{'demodulator':14}{'vel AVG (rad/s)':>18}{'vel STD (rad/s)':>18}"
+    if commanded_rad_s is not None:
+        head += f"{f'AVG - {commanded_rad_s:g}':>18}{f'RMS about {commanded_rad_s:g}':>18}"
+    lines = [head]
+    for name, v in velocity.items():
+        row = f"{name:14}{v['vel_avg']:18.4g}{v['vel_std']:18.4g}"
+        if commanded_rad_s is not None:
+            row += f"{v['vel_avg_minus_commanded']:18.4g}{v['vel_rms_about_commanded']:18.4g}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
 def metrics_table(rows: dict, columns=TABLE2_COLUMNS) -> str:
     """A fixed-width table of {name: metrics dict}."""
     head = f"{'demodulator':14}" + "".join(f"{label:>16}" for _, label in columns)

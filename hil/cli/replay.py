@@ -8,7 +8,14 @@ import json
 
 from hil.analysis import replay
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args
+from hil.cli.common import (
+    add_bus_arguments,
+    add_set_argument,
+    add_truth_arguments,
+    commanded_speed,
+    config_from_args,
+    truth_from_args,
+)
 from hil.core.metrics import Window
 from hil.errors import UsageError
 from hil.recording import mcap_io
@@ -21,6 +28,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--offline", action="store_true", help="re-run the demodulators offline and compare (no bus)")
     p.add_argument("--process", action="store_true", help="offline: always feed the frames through the live demodulator node")
     add_set_argument(p)
+    add_truth_arguments(p)
     g = p.add_argument_group("onto a bus")
     g.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast; 0: as fast as possible)")
     g.add_argument("--loop", type=int, default=1, help="play the selection this many times")
@@ -34,27 +42,34 @@ def add_subparser(sub) -> None:
 
 
 def _offline(args) -> int:
-    rec, r = recording.load(args.recording)
+    cmd = commanded_speed(args)
+    rec, r = recording.load(args.recording, None, truth_from_args(args))
     res = replay.offline(rec, r, args.overrides, force_process=args.process)
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
-    rows = replay.ab_table(r, res, w)
+    rows = replay.ab_table(r, res, w, cmd)
     out = {"recording": args.recording, "overrides": args.overrides, "path": res.path, "identical": res.identical,
-           "compared_samples": res.compared_frames, "metrics": rows, "warnings": r.warnings}
+           "compared_samples": res.compared_frames, "truth": r.truth_source, "metrics": rows, "warnings": r.warnings}
     if args.json:
         print(json.dumps(out, indent=2, default=float))
         return 0
     print(f"{args.recording}: replayed offline ({res.path} path){' with ' + ' '.join(args.overrides) if args.overrides else ''}")
     for w_ in r.warnings:
         print(f"warning: {w_}")
-    print(f"{'demodulator':14}{'':10}{'pos AVG':>12}{'pos STD':>12}{'vel AVG':>12}{'vel STD':>12}   same as recorded")
+    with_truth = r.truth is not None
+    if with_truth:
+        print(f"{'demodulator':14}{'':10}{'pos AVG':>12}{'pos STD':>12}{'vel AVG':>12}{'vel STD':>12}   same as recorded")
+    else:
+        print(f"truth: {r.truth_source}: velocity estimates (Table 4), no errors")
+        print(f"{'demodulator':14}{'':10}{'vel AVG':>12}{'vel STD':>12}   same as recorded")
     for name, row in rows.items():
         for which in ("recorded", "replayed"):
             m = row[which]
             if m is None:
                 continue
             same = "" if which == "recorded" else ("yes" if row["identical"] else ("new" if row["identical"] is None else "no"))
-            print(f"{name:14}{which:10}{m['pos_avg']:12.4g}{m['pos_std']:12.4g}{m['vel_avg']:12.4g}{m['vel_std']:12.4g}   {same}")
+            errors = f"{m['pos_avg']:12.4g}{m['pos_std']:12.4g}" if with_truth else ""
+            print(f"{name:14}{which:10}{errors}{m['vel_avg']:12.4g}{m['vel_std']:12.4g}   {same}")
     return 0
 
 

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from hil.analysis import report
-from hil.cli.common import add_set_argument, metrics_table
+from hil.cli.common import add_set_argument, add_truth_arguments, commanded_speed, metrics_table, truth_from_args, velocity_table
 from hil.core.metrics import Window
 from hil.recording import reader as recording
 
@@ -19,21 +19,23 @@ def add_subparser(sub) -> None:
     p.add_argument("--start-s", type=float, help="metric window start in sample time (default: the scenario's)")
     p.add_argument("--no-figures", action="store_true", help="numbers only")
     add_set_argument(p)
+    add_truth_arguments(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    rec, r = recording.load(args.recording, args.overrides)
+    cmd = commanded_speed(args)
+    rec, r = recording.load(args.recording, args.overrides, truth_from_args(args))
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:
         w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
     out = args.out or Path(args.recording).with_suffix("")
     if args.no_figures:
-        s = report.summary(r, w)
+        s = report.summary(r, w, cmd)
     else:
-        s = report.write(r, out, w, title=f"Report: {Path(args.recording).name}")
+        s = report.write(r, out, w, title=f"Report: {Path(args.recording).name}", commanded_rad_s=cmd)
     if args.json:
         print(json.dumps(s, indent=2, default=float))
         return 0
@@ -42,6 +44,10 @@ def run(args) -> int:
         print(f"warning: {warning}")
     if s["metrics"]:
         print(metrics_table(s["metrics"]))
+    if r.truth is None or cmd is not None:  # what needs no truth: the paper's Table 4
+        print(f"truth: {s['truth']}; velocity estimates from {w.start_s:g} s after the first sample received (sample "
+              f"{s['window']['from_sample']})")
+        print(velocity_table(s["without_truth"]["velocity"], cmd))
     f = s["frame_stats"]
     print(f"frames: {f.get('received')} envelope received, lost {f.get('lost')}, duplicated {f.get('duplicated')}, "
           f"out of order {f.get('out_of_order')}; {f.get('frames_total')} frames in all, {f.get('unknown_frames')} not in the DBC")

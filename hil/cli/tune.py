@@ -26,14 +26,16 @@ def add_subparser(sub) -> None:
     p.add_argument("--top", type=int, default=10, help="rows to print")
     p.add_argument("--out", type=Path, help="write tradeoff.png (and tune.json) here")
     add_set_argument(p)
+    p.add_argument("--truth", choices=("frames", "scenario"), default="frames",
+                   help="a recording's truth: its TRUTH frames (default), or the attached scenario's trajectory")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
-def source_run(source: str, overrides: list[str]):
+def source_run(source: str, overrides: list[str], truth: str = "frames"):
     """(scenario, Run) of a recording or of a scenario simulated offline."""
     if source.endswith(".mcap"):
-        rec, r = recording.load(source, overrides)
+        rec, r = recording.load(source, overrides, truth)
         scn = rec.scenario(overrides)
         if scn is None:
             raise UsageError(f"{source}: expected a scenario in the recording (truth and loop settings), but it has none")
@@ -43,7 +45,7 @@ def source_run(source: str, overrides: list[str]):
 
 
 def run(args) -> int:
-    scn, r = source_run(args.source, args.overrides)
+    scn, r = source_run(args.source, args.overrides, args.truth)
     if args.demod not in scn.demodulators:
         raise UsageError(f"--demod: expected one of {', '.join(scn.demodulators)}, but got {args.demod!r}")
     base = scn.demodulators[args.demod]

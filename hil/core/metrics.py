@@ -11,6 +11,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import scipy.signal
 
 from hil.errors import expect
 
@@ -90,3 +91,75 @@ def compute(theta_true, omega_true, theta_hat, omega_hat, sample_rate_hz: float,
         settling_vel_s=settling_time_s(ve[:k1], window.settle_vel_rad_s, sample_rate_hz),
         samples=int(k1 - k0),
     )
+
+
+# --- without truth (the paper's Table 4: a real motor, no reference) ----------------------------
+
+#: velocity noise bands (Hz) for :func:`velocity_noise_bands`: below the loops' bandwidth, around
+#: it (the paper's 601 rad/s is 96 Hz), and above
+NOISE_BANDS_HZ = ((0.0, 10.0), (10.0, 100.0), (100.0, 1000.0), (1000.0, float("inf")))
+
+
+@dataclass(frozen=True)
+class VelocityStats:
+    """Table 4 of the paper: AVG and STD of the velocity estimates, and, with a commanded speed,
+    the mean's offset from it and the RMS about it."""
+
+    vel_avg: float  # rad/s
+    vel_std: float  # rad/s
+    commanded_rad_s: float | None
+    vel_avg_minus_commanded: float | None  # rad/s
+    vel_rms_about_commanded: float | None  # rad/s
+    samples: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def velocity_stats(omega_hat, commanded_rad_s: float | None = None) -> VelocityStats:
+    """Table 4 statistics of velocity estimates (already windowed)."""
+    w = np.asarray(omega_hat, dtype=float)
+    expect(w.size > 0, "velocity estimates", w.size, "at least one sample in the metric window")
+    avg = float(w.mean())
+    if commanded_rad_s is None:
+        return VelocityStats(avg, float(w.std()), None, None, None, int(w.size))
+    return VelocityStats(avg, float(w.std()), float(commanded_rad_s), avg - commanded_rad_s,
+                         float(np.sqrt(np.mean((w - commanded_rad_s) ** 2))), int(w.size))
+
+
+def difference_stats(theta_a, omega_a, theta_b, omega_b) -> dict:
+    """Two demodulators against each other on the same samples (a minus b): mean and STD of the
+    position difference (wrapped to (-pi, pi]) and of the velocity difference."""
+    dp = wrap_pi(np.asarray(theta_a) - np.asarray(theta_b))
+    dv = np.asarray(omega_a) - np.asarray(omega_b)
+    return {"pos_diff_avg": float(dp.mean()), "pos_diff_std": float(dp.std()), "vel_diff_avg": float(dv.mean()),
+            "vel_diff_std": float(dv.std()), "samples": int(dp.size)}
+
+
+def _welch(omega_hat, sample_rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD ((rad/s)^2/Hz) of the mean-removed estimates, in segments of about an eighth of
+    the run (a power of two, 256 at least): averaging eight segments keeps the spread low."""
+    w = np.asarray(omega_hat, dtype=float)
+    nper = int(min(w.size, max(256, 2 ** int(np.log2(max(w.size // 8, 1))))))
+    return scipy.signal.welch(w - w.mean(), fs=sample_rate_hz, nperseg=nper)
+
+
+def velocity_noise_bands(omega_hat, sample_rate_hz: float, bands=NOISE_BANDS_HZ) -> dict:
+    """RMS of the velocity estimates' fluctuation in each frequency band (rad/s), from the Welch
+    PSD; bands above Nyquist are left out."""
+    f, psd = _welch(omega_hat, sample_rate_hz)
+    df = f[1] - f[0] if f.size > 1 else 0.0
+    nyquist = sample_rate_hz / 2
+    out = {}
+    for lo, hi in bands:
+        if lo >= nyquist:
+            continue
+        sel = (f >= lo) & (f < hi) if hi < nyquist else f >= lo
+        out[f"{lo:g}-{min(hi, nyquist):g} Hz"] = float(np.sqrt(np.sum(psd[sel]) * df))
+    return out
+
+
+def velocity_spectrum(omega_hat, sample_rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(frequency Hz, amplitude spectral density (rad/s)/sqrt(Hz)) of the velocity estimates."""
+    f, psd = _welch(omega_hat, sample_rate_hz)
+    return f, np.sqrt(psd)

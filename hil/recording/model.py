@@ -37,6 +37,7 @@ class Run:
     metadata: dict = field(default_factory=dict)
     scenario_text: str = ""
     warnings: list = field(default_factory=list)
+    truth_source: str = "none"  # where ``truth`` came from: TRUTH frames, a scenario named for it, or none
 
     @property
     def n_samples(self) -> int:
@@ -56,4 +57,5 @@ def from_offline(result) -> Run:
     s = result.samples
     est = {n: Stream(s.sample_index, e.theta_rad, e.omega_rad_s) for n, e in result.estimates.items()}
     return Run(result.scenario.sample_rate_hz, s.sample_index, s.y_s, s.y_c, None,
-               Stream(s.sample_index, s.theta_rad, s.omega_rad_s), est, {}, None, {"source": "offline"}, result.scenario.source_text)
+               Stream(s.sample_index, s.theta_rad, s.omega_rad_s), est, {}, None, {"source": "offline"}, result.scenario.source_text,
+               truth_source=f"scenario {result.scenario.name} (simulated)")

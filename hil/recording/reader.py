@@ -113,7 +113,11 @@ def _messages(frames: Frames, name: str):
     return mask, frames.payloads(mask, wire.message(name).length)
 
 
-def load(path, overrides: list[str] | None = None) -> tuple[Recording, Run]:
+#: where a recording's truth comes from (``decode(truth=...)``), besides a scenario the caller gives
+TRUTH_MODES = ("frames", "scenario", "none")
+
+
+def load(path, overrides: list[str] | None = None, truth="frames") -> tuple[Recording, Run]:
     """Read and decode a recording file (truncated files too, with warnings)."""
     from hil.recording import mcap_io
 
@@ -121,13 +125,25 @@ def load(path, overrides: list[str] | None = None) -> tuple[Recording, Run]:
     rec = Recording(f.path, f.frames, f.metadata, f.attachments, list(f.warnings), f.complete)
     if len(rec.frames) == 0:
         raise UsageError(f"recording: expected CAN frames in {str(path)!r}, but it has none{' (' + f.warnings[0] + ')' if f.warnings else ''}")
-    return rec, decode(rec, overrides)
+    return rec, decode(rec, overrides, truth)
 
 
-def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_truth: bool = True) -> Run:
-    """Decode a recording into a :class:`Run` (envelope, truth, estimates, statistics)."""
+def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -> Run:
+    """Decode a recording into a :class:`Run` (envelope, truth, estimates, statistics).
+
+    Truth is explicit, never assumed: ``truth="frames"`` takes the recorded TRUTH frames (where
+    the recording also carries its scenario and the frames agree with its trajectory, the
+    trajectory gives the truth at every sample, exactly); without TRUTH frames the run has no
+    truth. ``"scenario"`` takes the attached scenario's trajectory, a :class:`~hil.scenario.Scenario`
+    that one's, both because the caller named them; ``"none"`` gives no truth.
+    """
     frames = rec.frames
     scn = rec.scenario(overrides)
+    if isinstance(truth, str) and truth not in TRUTH_MODES:
+        raise UsageError(f"truth: expected one of {', '.join(TRUTH_MODES)} or a scenario, but got {truth!r}")
+    if truth == "scenario" and scn is None:
+        raise UsageError(f"truth: expected a scenario attached to {rec.path} to take its trajectory as truth, but it has none")
+    model = scn if truth == "scenario" else (truth if not isinstance(truth, str) else None)
     warnings = list(rec.warnings)
     # envelope
     env_mask, env_payload = _messages(frames, wire.ENVELOPE)
@@ -161,19 +177,31 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
     if rate is None:
         rate = _rate_from_times(k0, env_t[accepted])
         warnings.append(f"no scenario in the recording: sample rate {rate:.6g} Hz estimated from arrival times")
-    # truth for every sample: from the scenario (exact), checked against the recorded TRUTH frames
-    truth = None
-    if scn is not None and use_scenario_truth:
-        th, om = scn.trajectory.evaluate(idx / scn.sample_rate_hz)
-        truth = Stream(idx, th, om)
-        if truth_rec is not None:
+    truth_stream, source = None, "none"
+    if model is not None:  # a model the caller named: its trajectory at every sample
+        th, om = model.trajectory.evaluate(idx / rate)
+        truth_stream = Stream(idx, th, om)
+        source = f"scenario {model.name} ({'attached' if truth == 'scenario' else 'given'}), named as truth"
+    elif truth == "frames" and truth_rec is not None:
+        agrees = False
+        if scn is not None:  # the attached trajectory, where the TRUTH frames vouch for it, gives every sample exactly
             th_r, _ = scn.trajectory.evaluate(truth_rec[0] / scn.sample_rate_hz)
             dev = np.abs(math.pi - np.mod(math.pi - (th_r - truth_rec[1]), 2 * math.pi))
-            if dev.size and dev.max() > 2 * wire.angle_lsb_rad():
-                warnings.append(f"recorded TRUTH differs from the scenario's trajectory by up to {dev.max():.3g} rad")
-    elif truth_rec is not None:
-        order = np.argsort(truth_rec[0], kind="stable")
-        truth = Stream(truth_rec[0][order], truth_rec[1][order], truth_rec[2][order])
+            agrees = not (dev.size and dev.max() > 2 * wire.angle_lsb_rad())
+            if not agrees:
+                warnings.append(f"recorded TRUTH differs from the scenario's trajectory by up to {dev.max():.3g} rad: "
+                                "truth from the TRUTH frames alone")
+        if agrees:
+            th, om = scn.trajectory.evaluate(idx / scn.sample_rate_hz)
+            truth_stream, source = Stream(idx, th, om), f"TRUTH frames (every sample from scenario {scn.name}, which they match)"
+        else:
+            order = np.argsort(truth_rec[0], kind="stable")
+            truth_stream = Stream(truth_rec[0][order], truth_rec[1][order], truth_rec[2][order])
+            source = "TRUTH frames"
+    elif truth == "frames":
+        warnings.append("no TRUTH frames: no truth, so no estimation errors (--truth scenario takes the attached scenario's "
+                        "trajectory as truth, where that is what the rotor did)" if scn is not None else
+                        "no TRUTH frames: no truth, so no estimation errors")
     # estimates, per slot
     slots = rec.slots() or (list(scn.demodulators) if scn is not None else [])
     estimates = {}
@@ -195,8 +223,8 @@ def decode(rec: Recording, overrides: list[str] | None = None, use_scenario_trut
             ok = k0[pos] == ek if k0.size else np.zeros(ek.size, bool)
             lat = frames.t_ns[m][ok] - env_t[accepted][pos[ok]]
     stats.update({"frames_total": int(len(frames)), "unknown_frames": int(np.count_nonzero(~np.isin(frames.id, list(_known_ids()))))})
-    return Run(rate, idx, y_s, y_c, t_env, truth, estimates, stats, np.asarray(lat, dtype=np.int64) if len(lat) else None,
-               rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings)
+    return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, np.asarray(lat, dtype=np.int64) if len(lat) else None,
+               rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
 
 
 def _known_ids():
