@@ -50,7 +50,13 @@ void hal_sample_timer_stop(void);
 
 /* --- time ------------------------------------------------------------------------------------- */
 
-/* A free-running microsecond counter (wraps at 2^32 us, about 71 minutes). */
+/* A free-running microsecond counter over the full 32 bits: it counts every microsecond and wraps
+ * from 0xFFFFFFFF to 0 (every 2^32 us, 71.6 minutes). board.c only ever takes unsigned differences
+ * of two values, so that wrap is harmless; a counter that wraps anywhere else is not: on an
+ * unprescaled 150 MHz timer, `count / 150` wraps at 2^32 / 150 us = 28.6 s, and the difference
+ * across that wrap reads as 2^32 - 28.6e6 us, an uptime jump of 71.1 minutes. On the F28335:
+ * CPU timer 0 with divide-down 149 (150 SYSCLKOUT cycles = 1 us per count), PRD = 0xFFFFFFFF,
+ * and return ~TIM (it counts down, and reloads PRD after 0: a period of exactly 2^32 counts). */
 uint32_t hal_time_us(void);
 
 #ifdef __cplusplus
