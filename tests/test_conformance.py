@@ -23,7 +23,7 @@ from hil.bus import sockets
 from hil.bus.config import BusConfig
 from hil.bus.interface import Frame
 from hil.bus.pycan import Bus
-from hil.cli.conformance import RealClock
+from hil.live.control import MAX_FRAMES_PER_WAIT, RealClock
 from hil.live.runner import run_node
 
 #: short measurements keep the suite ~4 s of simulated time per run; rates are still fitted over
@@ -64,7 +64,7 @@ class SimulatedBench:
     def wait(self, bus, timeout_s: float) -> list:
         if not bus.queue:
             self._run(self.t_ns + math.ceil(timeout_s * 1e9), until=lambda: bool(bus.queue))
-        got = bus.queue[:conformance.MAX_FRAMES_PER_WAIT]
+        got = bus.queue[:MAX_FRAMES_PER_WAIT]
         del bus.queue[:len(got)]
         return got
 

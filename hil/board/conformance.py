@@ -30,36 +30,17 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass, field
-from typing import Protocol
 
 import numpy as np
 
 from hil.errors import expect
+from hil.live.control import Clock
 from hil.protocol import counters, wire
 
 log = logging.getLogger(__name__)
 
 COUNTER_MOD = 1 << 16
 SAMPLES_PER_FRAME = wire.SAMPLES_PER_ENVELOPE
-#: frames taken from the bus per wait at most
-MAX_FRAMES_PER_WAIT = 4096
-
-
-class Clock(Protocol):
-    """How time passes for the suite: the only way it learns the time or lets time go by."""
-
-    def monotonic_ns(self) -> int:
-        """Now, for deadlines (how long to wait)."""
-
-    def wall_ns(self) -> int:
-        """Now, on the clock the bus stamps received frames with (``Frame.t_ns``)."""
-
-    def wait(self, bus, timeout_s: float) -> list:
-        """Wait up to ``timeout_s`` for a frame on ``bus``, then take every frame already queued
-        (up to :data:`MAX_FRAMES_PER_WAIT`); [] if none came."""
-
-    def sleep(self, seconds: float) -> None:
-        """Let ``seconds`` pass (the suite is off the bus meanwhile)."""
 
 
 @dataclass(frozen=True)

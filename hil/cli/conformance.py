@@ -9,33 +9,16 @@ recovery) as PASS or FAIL with a reason. Exit 0 when all pass, 1 otherwise. Take
 from __future__ import annotations
 
 import json
-import time
 
 from hil.board import conformance
 from hil.bus import pair
 from hil.cli.common import add_bus_arguments, config_from_args, flag_errors
+from hil.live.control import RealClock
 from hil.protocol import wire
 
 #: ConformanceOptions' fields -> the flags that set them, for error messages
 OPTION_FLAGS = {"node": "--node", "sample_rate_hz": "--sample-rate-hz", "rate_tolerance": "--rate-tolerance",
                 "measure_s": "--measure-s", "interruption_s": "--interruption-s"}
-
-
-class RealClock:
-    """The suite's :class:`hil.board.conformance.Clock` on this machine: waiting blocks on the bus
-    (which stamps frames with the wall clock), deadlines run on the monotonic clock."""
-
-    def monotonic_ns(self) -> int:
-        return time.monotonic_ns()
-
-    def wall_ns(self) -> int:
-        return time.time_ns()
-
-    def wait(self, bus, timeout_s: float) -> list:
-        return bus.drain(timeout_s, max_frames=conformance.MAX_FRAMES_PER_WAIT)
-
-    def sleep(self, seconds: float) -> None:
-        time.sleep(seconds)
 
 
 def add_subparser(sub) -> None:
