@@ -127,6 +127,48 @@ def test_tx_overflow_counts_lost_frames_and_sets_the_fault(fw):
     assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [20]
 
 
+def test_the_sample_interrupt_only_queues_and_the_main_loop_sends(fw):
+    """hal.h: only the main loop calls hal_can_send. With the main loop starved, the interrupt's
+    frames wait in the ring (HIL_BOARD_RING_FRAMES = 64); the ones it has no room for are lost,
+    counted and flagged by the main loop; the counter keeps counting samples through the gap."""
+    ring = 64
+    control(fw, "START", 1)
+    taken, _, _ = fw.run_samples(np.full(2 * (ring + 10), 2048), np.full(2 * (ring + 10), 2048), main_loop=False)
+    assert taken == 2 * (ring + 10)
+    assert fw.sent() == []  # nothing went out from the interrupt
+    fw.set_time_us(100_000)
+    fw.poll()
+    frames = fw.sent()
+    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(0, 2 * ring, 2))
+    assert frames[0][0] == ENV  # queued before the poll, so sent before its heartbeat
+    assert heartbeats(frames)[-1]["HbFaults"] == wire.FAULTS["TX_OVERFLOW"]
+    loss = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["LOSS"])
+    tx = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["TX"])
+    assert loss["StFramesLost"] == 10 and tx["StFramesSent"] == ring
+    fw.run_samples(np.full(2, 2048), np.full(2, 2048))  # the main loop is back: the stream goes on
+    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [2 * (ring + 10)]
+    control(fw, "RESET", 2)  # RESET forgets the drops with the other counters
+    fw.set_time_us(200_000)
+    fw.poll()
+    frames = fw.sent()
+    assert heartbeats(frames)[-1]["HbFaults"] == 0
+    assert next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["LOSS"])["StFramesLost"] == 0
+
+
+def test_a_timed_run_is_ended_by_the_main_loop(fw):
+    """The interrupt marks the run's last sample and ignores the ones after it; the main loop
+    stops the timer and reports STOPPED (hal_sample_timer_stop is a main-loop call)."""
+    control(fw, "CONFIGURE", 1, sample_rate_hz=1000, duration_s=0.1)  # 100 samples
+    control(fw, "START", 2)
+    taken, _, _ = fw.run_samples(np.full(150, 2048), np.full(150, 2048), main_loop=False)
+    assert taken == 150 and fw.sampling  # the trigger still runs: nobody has stopped it yet
+    fw.set_time_us(100_000)
+    fw.poll()
+    frames = fw.sent()
+    assert not fw.sampling and heartbeats(frames)[-1]["HbState"] == wire.STATES["STOPPED"]
+    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(0, 100, 2))  # the run's 100 samples only
+
+
 def test_on_board_loop_equals_the_standalone_float32_loop(fw):
     """The board runs the same C loop on its ADC codes: estimates identical to Float32Loop on the
     same volts (code - 2048) x 6/4096 V, which is exact in float32."""

@@ -76,7 +76,7 @@ uint32_t host_can_tx_pop(uint16_t *ids, uint8_t *dlcs, uint8_t *data, uint32_t m
 }
 
 uint32_t host_board_run(hil_board_t *b, const uint16_t *code_sin, const uint16_t *code_cos, uint32_t n,
-                        float *theta_rad, float *omega_rad_s)
+                        int32_t main_loop, float *theta_rad, float *omega_rad_s)
 {
     uint32_t k;
     for (k = 0u; k < n && timer_running; ++k) {
@@ -86,6 +86,9 @@ uint32_t host_board_run(hil_board_t *b, const uint16_t *code_sin, const uint16_t
         hil_board_on_sample(b);
         theta_rad[k] = b->theta_rad[slot];
         omega_rad_s[k] = b->omega_rad_s[slot];
+        if (main_loop) {
+            hil_board_drain(b);
+        }
     }
     return k;
 }

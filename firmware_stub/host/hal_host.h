@@ -28,8 +28,13 @@ uint32_t host_timer_rate_hz(void);
 int32_t host_timer_running(void);
 
 /* Run up to n sample interrupts with the given ADC codes while the sample timer runs. Writes the
- * on-board estimate of each sample taken (when the loop is enabled). Returns the samples taken. */
+ * on-board estimate of each sample taken (when the loop is enabled). Returns the samples taken.
+ * main_loop != 0: the main loop gets its turn between two interrupts, as on a board whose main
+ * loop spins while the interrupt takes a fraction of the sample period; only its hil_board_drain
+ * part, since time stands still inside this call (no heartbeat falls due) and frames for the
+ * board are applied at the next hil_board_poll as before. main_loop == 0: the interrupts come
+ * back to back with the main loop starved, to fill the ring. */
 uint32_t host_board_run(hil_board_t *b, const uint16_t *code_sin, const uint16_t *code_cos, uint32_t n,
-                        float *theta_rad, float *omega_rad_s);
+                        int32_t main_loop, float *theta_rad, float *omega_rad_s);
 
 #endif /* HIL_HAL_HOST_H */

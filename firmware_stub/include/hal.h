@@ -8,8 +8,22 @@
  *
  * Contract:
  * - All functions are non-blocking and return at once.
- * - hal_can_send and hal_adc_read may be called from the sample interrupt; hal_can_receive and
- *   hal_time_us from the main loop. A HAL needs no other synchronisation with board.c.
+ * - One context each: hal_adc_read is called from the sample interrupt only (hil_board_on_sample);
+ *   every other function from the main loop only (hil_board_poll, hil_board_drain, hil_board_init).
+ *   So hal_can_send never re-enters itself: a HAL may pick a free mailbox by reading its
+ *   transmit-request bits and then claiming one, with no interrupt masking and no lock.
+ * - Why CAN is main-loop only: sending from both contexts (ENVELOPE from the interrupt, heartbeat
+ *   and status from the main loop) made the mailbox choice a read-modify-write that an interrupt
+ *   could split (both contexts claiming one mailbox), and made board.c's `faults |=` a
+ *   read-modify-write in both contexts (an interrupt between the read and the write lost its
+ *   fault bit). Now the interrupt puts each complete frame's samples in a ring (board.h) and the
+ *   main loop packs and sends them; what the interrupt reports (frames the ring had no room for,
+ *   the end of a timed run) sits in fields only the interrupt writes, merged by the main loop.
+ * - The price is latency: an ENVELOPE frame leaves when the main loop next comes round, not at the
+ *   end of the interrupt. With a main loop that only calls hil_board_poll, that is one pass of it,
+ *   at most a pass that sends the heartbeat and five status pages (a few thousand cycles, of the
+ *   order of 10 us at 150 MHz: an estimate, not a measurement), against a frame every 200 us at
+ *   10 kHz and a ring that holds 12.8 ms (board.h).
  */
 #ifndef HIL_HAL_H
 #define HIL_HAL_H
@@ -24,8 +38,9 @@ extern "C" {
 
 /* --- CAN (classic, 11-bit identifiers) ---------------------------------------------------- */
 
-/* Queue one data frame for transmission. Returns 0 when queued, -1 when no mailbox is free
- * (the frame is dropped and the board counts it as lost). dlc <= 8. */
+/* Queue one data frame for transmission, to go on the wire after every frame queued before it
+ * (the board's frames must leave in the order it sends them). Returns 0 when queued, -1 when no
+ * mailbox is free (the frame is dropped and the board counts it as lost). dlc <= 8. */
 int hal_can_send(uint16_t id, const uint8_t *data, uint8_t dlc);
 
 /* Take one received frame if there is one: returns 1 and fills id, data[0..dlc-1], dlc;
@@ -45,7 +60,8 @@ void hal_adc_read(uint16_t *code_sin, uint16_t *code_cos);
  * the rate cannot be produced (the board then reports CONFIG_ERROR). */
 int hal_sample_timer_start(uint32_t sample_rate_hz);
 
-/* Stop the sample trigger: no more hil_board_on_sample calls until the next start. */
+/* Stop the sample trigger: no more hil_board_on_sample calls until the next start (one already
+ * pending may still come; board.c ignores it). */
 void hal_sample_timer_stop(void);
 
 /* --- time ------------------------------------------------------------------------------------- */

@@ -3,6 +3,11 @@
  *
  * Every frame is packed and unpacked by the cantools-generated code (generated/hil.h, from
  * protocols/hil.dbc); this file only decides what goes into the frames and when.
+ *
+ * Two contexts, one writer per field (board.h): the sample interrupt (hil_board_on_sample) fills
+ * the ring and its own counters; everything else, every hal_can_send included, runs in the main
+ * loop. The main loop cannot be interrupted by itself, and the interrupt runs to completion, so
+ * a read-modify-write such as `faults |=` is safe as long as only one context does it.
  */
 #include "board.h"
 
@@ -12,6 +17,8 @@
 #define ADC_MID_CODE 2048
 #define ADC_LSB_V 0.00146484375f /* 6 V / 4096, exact in float32 */
 #define MAX_RATE_HZ 100000u       /* 50 k ENVELOPE frames/s would already exceed a 1 Mbit/s bus */
+
+#define RING_MASK (HIL_BOARD_RING_FRAMES - 1u)
 
 static void send_or_count(hil_board_t *b, uint16_t id, const uint8_t *data, int len, uint8_t fault)
 {
@@ -35,6 +42,7 @@ static void clear_counters(hil_board_t *b)
     b->unknown_frames = 0u;
     b->frames_lost = 0u;
     b->sample_index = 0u;
+    b->isr_dropped_seen = b->isr_dropped; /* drops before the RESET are forgotten with the rest */
 }
 
 void hil_board_init(hil_board_t *b)
@@ -47,12 +55,15 @@ void hil_board_init(hil_board_t *b)
     b->hb_counter = 0u;
     b->pending_sin = 0u;
     b->pending_cos = 0u;
+    b->ring_head = 0u;
+    b->ring_tail = 0u;
+    b->isr_dropped = 0u;
+    b->isr_run_done = 0u;
     clear_counters(b);
     b->last_us = hal_time_us();
     b->uptime_ms = 0u;
     b->uptime_rem_us = 0u;
     b->next_beat_ms = 0u;
-    b->next_page = 0u;
     b->loop_enabled = 0;
     b->theta_rad[0] = b->theta_rad[1] = 0.0f;
     b->omega_rad_s[0] = b->omega_rad_s[1] = 0.0f;
@@ -68,24 +79,23 @@ void hil_board_set_loop(hil_board_t *b, const hil_loop_coeffs_t *coeffs)
     b->loop_enabled = 1;
 }
 
-static void send_envelope(hil_board_t *b, uint16_t code_sin, uint16_t code_cos)
+/* Interrupt side: the frame's samples into the ring, or a drop the main loop will count. */
+static void queue_envelope(hil_board_t *b, uint16_t code_sin, uint16_t code_cos)
 {
-    struct hil_envelope_t m;
-    uint8_t data[HIL_ENVELOPE_LENGTH];
-    int len;
+    uint16_t head = b->ring_head;
+    volatile hil_board_envelope_t *e;
 
-    m.env_counter = (uint16_t)((b->sample_index - 2u) & 0xffffu); /* index of the frame's first sample */
-    m.sin0 = b->pending_sin;
-    m.cos0 = b->pending_cos;
-    m.sin1 = code_sin;
-    m.cos1 = code_cos;
-    len = hil_envelope_pack(data, &m, sizeof(data));
-    if (len >= 0 && hal_can_send(HIL_ENVELOPE_FRAME_ID, data, (uint8_t)len) == 0) {
-        b->frames_sent++;
-    } else {
-        b->frames_lost++;
-        b->faults |= HIL_FAULT_TX_OVERFLOW;
+    if ((uint16_t)(head - b->ring_tail) >= HIL_BOARD_RING_FRAMES) {
+        b->isr_dropped = (uint16_t)(b->isr_dropped + 1u);
+        return;
     }
+    e = &b->ring[head & RING_MASK];
+    e->counter = (uint16_t)((b->sample_index - 2u) & 0xffffu); /* index of the frame's first sample */
+    e->sin0 = b->pending_sin;
+    e->cos0 = b->pending_cos;
+    e->sin1 = code_sin;
+    e->cos1 = code_cos;
+    b->ring_head = (uint16_t)(head + 1u); /* volatile, after the entry: the main loop sees it whole */
 }
 
 int hil_board_on_sample(hil_board_t *b)
@@ -94,8 +104,8 @@ int hil_board_on_sample(hil_board_t *b)
     uint32_t slot;
     int done = 0;
 
-    if (b->state != HIL_STATE_RUNNING) {
-        return 0;
+    if (b->state != HIL_STATE_RUNNING || b->isr_run_done) {
+        return 0; /* a pending interrupt after STOP, or after the run's last sample */
     }
     hal_adc_read(&code_sin, &code_cos);
     code_sin &= 0x0fffu;
@@ -111,18 +121,59 @@ int hil_board_on_sample(hil_board_t *b)
         b->pending_sin = code_sin;
         b->pending_cos = code_cos;
     } else {
-        send_envelope(b, code_sin, code_cos);
+        queue_envelope(b, code_sin, code_cos);
         done = 1;
     }
     if (b->duration_samples != 0u && b->sample_index >= b->duration_samples) {
-        stop_run(b);
+        b->isr_run_done = 1u; /* the main loop stops the timer and changes the state */
     }
     return done;
+}
+
+/* Main-loop side: pack and send one frame from the ring. */
+static void send_envelope(hil_board_t *b, const volatile hil_board_envelope_t *e)
+{
+    struct hil_envelope_t m;
+    uint8_t data[HIL_ENVELOPE_LENGTH];
+    int len;
+
+    m.env_counter = e->counter;
+    m.sin0 = e->sin0;
+    m.cos0 = e->cos0;
+    m.sin1 = e->sin1;
+    m.cos1 = e->cos1;
+    len = hil_envelope_pack(data, &m, sizeof(data));
+    if (len >= 0 && hal_can_send(HIL_ENVELOPE_FRAME_ID, data, (uint8_t)len) == 0) {
+        b->frames_sent++;
+    } else {
+        b->frames_lost++;
+        b->faults |= HIL_FAULT_TX_OVERFLOW;
+    }
+}
+
+void hil_board_drain(hil_board_t *b)
+{
+    uint16_t dropped;
+
+    while (b->ring_tail != b->ring_head) {
+        send_envelope(b, &b->ring[b->ring_tail & RING_MASK]);
+        b->ring_tail = (uint16_t)(b->ring_tail + 1u); /* after the send: the slot is free only now */
+    }
+    dropped = (uint16_t)(b->isr_dropped - b->isr_dropped_seen);
+    if (dropped != 0u) {
+        b->frames_lost += dropped;
+        b->isr_dropped_seen = (uint16_t)(b->isr_dropped_seen + dropped);
+        b->faults |= HIL_FAULT_TX_OVERFLOW;
+    }
+    if (b->isr_run_done && b->state == HIL_STATE_RUNNING) {
+        stop_run(b);
+    }
 }
 
 static void start_run(hil_board_t *b)
 {
     b->sample_index = 0u;
+    b->isr_run_done = 0u; /* the interrupt is idle: no run is in progress */
     if (b->loop_enabled) {
         hil_loop_reset(&b->loop);
     }
@@ -242,6 +293,7 @@ void hil_board_poll(hil_board_t *b)
     b->uptime_ms += b->uptime_rem_us / 1000u;
     b->uptime_rem_us %= 1000u;
 
+    hil_board_drain(b); /* frames sampled before this poll leave before anything it sends */
     while (hal_can_receive(&id, data, &dlc)) {
         hil_board_on_frame(b, id, data, dlc);
     }

@@ -45,7 +45,7 @@ def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
         "host_can_tx_pop": ([_U16P, _U8P, _U8P, ctypes.c_uint32], ctypes.c_uint32),
         "host_timer_rate_hz": ([], ctypes.c_uint32),
         "host_timer_running": ([], ctypes.c_int32),
-        "host_board_run": ([P, _U16P, _U16P, ctypes.c_uint32, _F32P, _F32P], ctypes.c_uint32),
+        "host_board_run": ([P, _U16P, _U16P, ctypes.c_uint32, ctypes.c_int32, _F32P, _F32P], ctypes.c_uint32),
     }
     for name, (args, res) in sig.items():
         f = getattr(lib, name)
@@ -123,14 +123,18 @@ class BoardFirmware:
         """The rate the firmware last started the sample timer at (0 before the first start)."""
         return int(self._lib.host_timer_rate_hz())
 
-    def run_samples(self, code_sin, code_cos) -> tuple[int, np.ndarray, np.ndarray]:
+    def run_samples(self, code_sin, code_cos, main_loop: bool = True) -> tuple[int, np.ndarray, np.ndarray]:
         """Sample interrupts with these ADC codes while the timer runs: (samples taken, on-board
-        theta_hat, omega_hat of each taken sample, float32 as computed on board)."""
+        theta_hat, omega_hat of each taken sample, float32 as computed on board).
+
+        Between two interrupts the main loop sends what the interrupt queued (``hil_board_drain``),
+        as on a board whose main loop spins between samples; ``main_loop=False`` starves it, so
+        the interrupt's ring fills (and the run's end waits for the next poll)."""
         s = np.ascontiguousarray(code_sin, dtype=np.uint16)
         c = np.ascontiguousarray(code_cos, dtype=np.uint16)
         th = np.zeros(s.size, dtype=np.float32)
         om = np.zeros(s.size, dtype=np.float32)
-        n = int(self._lib.host_board_run(self._ptr, s, c, s.size, th, om))
+        n = int(self._lib.host_board_run(self._ptr, s, c, s.size, 1 if main_loop else 0, th, om))
         return n, th[:n], om[:n]
 
     def sent(self) -> list[tuple[int, bytes]]:
