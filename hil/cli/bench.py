@@ -14,13 +14,14 @@ import sys
 from pathlib import Path
 
 from hil.bus import netns, sockets
-from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, config_from_args
+from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, commanded_speed, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     check_poll_us,
     check_rt_priority,
     fmt_s,
 )
+from hil.errors import UsageError
 from hil.live import bench
 
 #: udp_multicast group of the bench-internal streams when --internal-channel is not given
@@ -48,6 +49,11 @@ def add_subparser(sub) -> None:
     p.add_argument("--restart", action="store_true",
                    help="start the demodulator or logger again when it dies mid-run (at most 3 times each) and report it, "
                         "instead of failing the run")
+    p.add_argument("--source", choices=("sim", "board"), default="sim",
+                   help="sim: the bench starts its simulator (with TRUTH); board: a board already on the bus (real, or hil board) "
+                        "is found by its heartbeat, configured and started by CONTROL; no truth, so the velocity estimates are "
+                        "reported (the paper's Table 4)")
+    p.add_argument("--commanded-speed", type=float, metavar="RAD_S", help="--source board: the speed the motor was commanded to")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -72,6 +78,8 @@ def choose_bus(args):
     if cfg.interface == "socketcan":
         ok, why = sockets.socketcan_available(cfg.channel)
         if not ok:
+            if args.source == "board":
+                raise UsageError(f"--source board: expected the board's bus {cfg.describe()}, but {why}")
             return None, f"SocketCAN unavailable ({why}): running the nodes in one process on python-can's virtual bus"
     return cfg, ""
 
@@ -89,7 +97,7 @@ def run(args) -> int:
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
                               demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,
-                              restart=args.restart)
+                              restart=args.restart, source=args.source, commanded_rad_s=commanded_speed(args))
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:
@@ -111,12 +119,15 @@ def render(out: dict) -> str:
     lat, pac = out["latency"], out["pacing_error"]
     lines.append(f"latency (ENVELOPE arrival -> ESTIMATE sent): p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
                  f"p99.9 {fmt_s(lat['p999_s'])}, max {fmt_s(lat['max_s'])}")
-    lines.append(f"pacing error (sim): p50 {fmt_s(pac['p50_s'])}, p99 {fmt_s(pac['p99_s'])}, max {fmt_s(pac['max_s'])}")
-    if pac["p99_s"] > 2.0 / out["sample_rate_hz"]:
+    if pac is not None:
+        lines.append(f"pacing error (sim): p50 {fmt_s(pac['p50_s'])}, p99 {fmt_s(pac['p99_s'])}, max {fmt_s(pac['max_s'])}")
+    if pac is not None and pac["p99_s"] > 2.0 / out["sample_rate_hz"]:
         lines.append("note: the simulator did not keep real time (p99 pacing error above one frame period): frames left late "
                      f"({'one process runs every node' if out['mode'] == 'in-process' else 'the machine is short of CPU'}); "
                      "the comparison below is unaffected (sample time is counter x period)")
     lines.append("cpu: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in out["cpu_fraction"].items()) + f" of a core ({out['cpu_basis']})")
+    if out.get("source") == "board":
+        return "\n".join(lines + [""] + _render_external(out))
     rt = {n: r.get("rt_priority") for n, r in out["reports"].items() if r.get("rt_priority")}
     drops = {n: r["rx_dropped"] for n, r in out["reports"].items() if r.get("rx_dropped") is not None}
     if rt:
@@ -147,3 +158,28 @@ def render(out: dict) -> str:
                         if w.get("before_first_sample") else ""))
     lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
     return "\n".join(lines)
+
+
+def _render_external(out: dict) -> list[str]:
+    """The comparison of a run with an external source: no truth, so Table 4 (live and offline)."""
+    c = out["comparison"]
+    cmd = c["commanded_rad_s"]
+    lines = [f"truth: {c['truth']}; velocity estimates from the scenario's metric window after the first sample received "
+             f"(sample {c['first_sample']})"]
+    head = f"{'demodulator':14}{'run':9}{'vel AVG (rad/s)':>18}{'vel STD (rad/s)':>18}"
+    lines.append(head + (f"{f'AVG - {cmd:g}':>18}" if cmd is not None else "") + "  identical")
+    for name in out["slots"]:
+        for src in ("live", "offline"):
+            v = c["velocity"][name][src]
+            ident = ("yes" if c["bit_identical"][name] else "NO") if src == "live" else ""
+            lines.append(f"{name:14}{src:9}{v['vel_avg']:18.4g}{v['vel_std']:18.4g}"
+                         + (f"{v['vel_avg_minus_commanded']:18.4g}" if cmd is not None else "") + f"  {ident}")
+    lines.append("")
+    lines.append(f"live == offline: estimates bit-identical ({c['bit_identical_basis']}): "
+                 f"{'all' if all(c['bit_identical'].values()) else 'NOT all'}")
+    if "wire" in c:
+        w = c["wire"]
+        lines.append(f"recorded ESTIMATE frames vs offline quantised by the DBC: {sum(w['frames'].values())} frames, "
+                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched")
+    lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
+    return lines

@@ -29,8 +29,8 @@ BOARD_FLAGS = {"demodulator": "--demodulator", "estimate_slot": "--estimate-slot
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("board", help="stand-in board: the board firmware (C, host build) on a bus")
-    p.add_argument("scenario", nargs="?", default="paper-case1",
-                   help=f"resolver and trajectory to sample (default paper-case1; {', '.join(scenario.shipped())})")
+    p.add_argument("scenario", nargs="?", default="real-motor",
+                   help=f"resolver and trajectory to sample (default real-motor, the paper's real-motor run; {', '.join(scenario.shipped())})")
     add_set_argument(p)
     add_bus_arguments(p)
     p.add_argument("--demodulator", metavar="NAME", help="run this type2/type3 loop of the scenario on board (float32)")

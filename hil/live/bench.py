@@ -31,6 +31,7 @@ from hil import scenario
 from hil.bus import config, pair
 from hil.errors import HilError, UsageError
 from hil.live import accounting, compare
+from hil.live.control import Controller, RealClock
 from hil.protocol import wire
 from hil.recording.session import recorder_for, recording_name
 
@@ -73,6 +74,8 @@ class BenchOptions:
     demod_poll_us: float | None = None  # the demodulator's tick (None: hil demod's default)
     demod_rt_priority: int = DEMOD_RT_PRIORITY  # SCHED_FIFO priority of the demodulator's loop (0: normal)
     restart: bool = False  # a demodulator or logger that dies mid-run is started again (else the run fails)
+    source: str = "sim"  # the sample source: "sim" (started here, with truth) or "board" (on the bus already, found by its heartbeat)
+    commanded_rad_s: float | None = None  # with an external source: the speed the motor was commanded to (Table 4)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -234,7 +237,9 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     scn_path = str(scenario.resolve_path(opts.scenario).resolve())
     sets = [x for o in overrides for x in ("--set", o)]
     work = Path(tempfile.mkdtemp(prefix="hil-bench-"))
-    r = {n: work / f"{n}.json" for n in ("sim", "demod", "log")}
+    board = opts.source == "board"
+    source = "BOARD" if board else "SIM"
+    r = {n: work / f"{n}.json" for n in (("demod", "log") if board else ("sim", "demod", "log"))}
     dump = work / "demod.npz"
     hil = [opts.python, "-m", "hil"]
     children = _Children(opts.nice, opts.pin, opts.restart)
@@ -249,33 +254,41 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                                            *([] if opts.demod_poll_us is None else ["--poll-period-us", str(opts.demod_poll_us)]),
                                            "--rt-priority", str(opts.demod_rt_priority),
                                            "--dump", str(dump), "--report", str(r["demod"])], work / "demod.out")
-            children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every", str(opts.truth_every),
-                                         "--report", str(r["sim"])], work / "sim.out")
-            ready = lambda s: all(s.get(n, {}).get("state") in ("READY", "RUNNING") for n in ("SIM", "DEMOD", "LOGGER"))
+            if not board:
+                children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every",
+                                             str(opts.truth_every), "--report", str(r["sim"])], work / "sim.out")
+            # an external board is found by its heartbeat; READY or STOPPED (after an earlier run) will take a START
+            ready = lambda s: all(s.get(n, {}).get("state") in ("READY", "RUNNING", "STOPPED" if n == "BOARD" else "READY")
+                                  for n in (source, "DEMOD", "LOGGER"))
             t = time.monotonic()
             if not _watch(bus, ready, opts.ready_timeout_s, children, status):
-                raise BenchError(f"nodes: expected HEARTBEATs from SIM, DEMOD and LOGGER within {opts.ready_timeout_s:g} s, "
+                raise BenchError(f"nodes: expected HEARTBEATs from {source}, DEMOD and LOGGER within {opts.ready_timeout_s:g} s, "
                                  f"but got {sorted(status)} on {cfg.describe()}")
             timing["ready_s"] = time.monotonic() - t
             for name, p in children.procs.items():
                 cpu0[name] = accounting.proc_cpu_s(p.pid)
             t_start = time.monotonic()
             children.t_start = t_start
-            bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
-            log.info("START sent")
-            sim = children.procs["sim"]
             limit = scn.duration_s * 3 + 30
-            # keep reading the bus while the run lasts: a socket nobody reads only fills up
-            while sim.poll() is None:
-                if time.monotonic() - t_start > limit:
-                    raise BenchError(f"sim: expected the run to end within {limit:g} s, but it is still running")
-                _watch(bus, lambda s: False, 0.2, children, status)
-            t_sim_end = time.monotonic()
-            # CPU over the run only for a process that lived through it (a restarted one did not)
-            cpu1 = {n: accounting.proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim" and n not in children.restarts}
-            if sim.returncode != 0:
-                raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
-            sim_report = json.loads(r["sim"].read_text())
+            if board:
+                sim_report = _run_external(bus, scn, children, status, limit)
+                t_sim_end = time.monotonic()
+                cpu1 = {n: accounting.proc_cpu_s(p.pid) for n, p in children.procs.items() if n not in children.restarts}
+            else:
+                bus.send(wire.frame_id(wire.CONTROL), wire.control_payload("START", "ALL", seq=1), False)
+                log.info("START sent")
+                sim = children.procs["sim"]
+                # keep reading the bus while the run lasts: a socket nobody reads only fills up
+                while sim.poll() is None:
+                    if time.monotonic() - t_start > limit:
+                        raise BenchError(f"sim: expected the run to end within {limit:g} s, but it is still running")
+                    _watch(bus, lambda s: False, 0.2, children, status)
+                t_sim_end = time.monotonic()
+                # CPU over the run only for a process that lived through it (a restarted one did not)
+                cpu1 = {n: accounting.proc_cpu_s(p.pid) for n, p in children.procs.items() if n != "sim" and n not in children.restarts}
+                if sim.returncode != 0:
+                    raise BenchError(f"sim: expected exit code 0, but got {sim.returncode}: {children.tail('sim')}")
+                sim_report = json.loads(r["sim"].read_text())
             n_sent = sim_report["frames_sent"]
             seen = lambda s: s.get("DEMOD", {}).get("StFramesReceived", 0) + s.get("DEMOD", {}).get("StFramesLost", 0)
             # wait while the demodulator is still catching up (it reports at 10 Hz), at most DRAIN_MAX_S
@@ -296,9 +309,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         if rc_demod != 0 or rc_log != 0:
             raise BenchError(f"demod/log: expected a clean exit on SIGTERM, but got {rc_demod}/{rc_log}: "
                              f"{children.tail('demod')} {children.tail('log')}")
-        reports = {n: json.loads(r[n].read_text()) for n in r}
-        sim_cpu = sim_report["cpu_s"]
-        cpu = {"sim": sim_cpu / timing["run_s"] if timing["run_s"] else 0.0}
+        reports = {n: json.loads(r[n].read_text()) for n in r} | ({"board": sim_report} if board else {})
+        cpu = {} if board else {"sim": sim_report["cpu_s"] / timing["run_s"] if timing["run_s"] else 0.0}
         for n in ("demod", "log"):
             if cpu0.get(n) is not None and cpu1.get(n) is not None:
                 cpu[n] = (cpu1[n] - cpu0[n]) / (t_sim_end - t_start)
@@ -309,13 +321,37 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         if lat is not None and lat.size:
             timing["latency_by_second"] = accounting.latency_by_second(lat, wire.SAMPLES_PER_ENVELOPE, scn.sample_rate_hz)
         return {"mode": "processes", "bus": cfg.as_dict(), "reports": reports, "cpu_fraction": cpu, "events": children.events,
-                "cpu_basis": "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)",
+                "cpu_basis": ("utime+stime from /proc between START and the board's STOPPED, per wall second" if board else
+                              "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)"),
                 "timing": timing, "dump": arrays}
     except BaseException:
         log.warning("bench: node logs and reports kept in %s", work)
         raise
     finally:
         children.kill_all()
+
+
+def _run_external(bus, scn, children: _Children, status: dict, limit_s: float) -> dict:
+    """A run of a sample source the bench did not start (a board, real or stand-in): CONFIGURE it
+    to the scenario's rate and duration and START every node, each acknowledged in the board's
+    heartbeat (:class:`hil.live.control.Controller`), then read the bus until the board reports
+    STOPPED (it ends the run after CtlDuration) and STOP it. What stands in for the simulator's
+    report: the board's own counts from its STATUS pages."""
+    ctl = Controller(bus, RealClock(), "BOARD")
+    ctl.find(5.0)
+    ctl.command("CONFIGURE", sample_rate_hz=scn.sample_rate_hz, duration_s=scn.duration_s)
+    t0 = time.monotonic()
+    children.t_start = t0
+    ctl.command("START", address="ALL")  # the demodulator starts its run at sample 0 on the same START
+    log.info("START acknowledged by the board")
+    stopped = lambda s: s.get("BOARD", {}).get("state") == "STOPPED" and s["BOARD"].get("HbCtlSeq") == ctl.seq
+    if not _watch(bus, stopped, limit_s, children, status):
+        raise BenchError(f"BOARD: expected it to end the {scn.duration_s:g} s run by itself (state STOPPED), "
+                         f"but after {limit_s:g} s it says {status.get('BOARD', {}).get('state')}")
+    board = status.get("BOARD", {})
+    return {"node": "BOARD", "frames_sent": int(board.get("StFramesSent", scn.n_samples // wire.SAMPLES_PER_ENVELOPE)),
+            "frames_expected": scn.n_samples // wire.SAMPLES_PER_ENVELOPE, "pacing_error": None, "cpu_s": None,
+            "run_s": time.monotonic() - t0}
 
 
 # --- in-process mode ----------------------------------------------------------------------------
@@ -350,6 +386,11 @@ def run(opts: BenchOptions) -> dict:
     scn, overrides, note = load_bench_scenario(opts.scenario, opts.overrides)
     if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
         raise UsageError(f"demodulators: expected at most {wire.MAX_ESTIMATE_SLOTS}, but got {len(scn.demodulators)}")
+    if opts.source not in ("sim", "board"):
+        raise UsageError(f"source: expected sim or board, but got {opts.source!r}")
+    if opts.source == "board" and opts.bus is None:
+        raise UsageError("source: expected a bus the board is on (SocketCAN, or udp_multicast in a network namespace) for an "
+                         "external source, but got the in-process virtual bus")
     rec_path = Path(opts.out_dir) / recording_name(scn.name)
     t0 = time.time_ns()
     if opts.bus is None:
@@ -357,17 +398,22 @@ def run(opts: BenchOptions) -> dict:
     else:
         res = run_processes(opts, scn, overrides, rec_path)
     slots = list(scn.demodulators)
-    cmp_ = compare.compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, res["reports"].get("demod"))
+    if opts.source == "board":  # no truth: what needs none (Table 4), and live == offline on the received codes
+        cmp_ = compare.compare_external(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, opts.commanded_rad_s)
+    else:
+        cmp_ = compare.compare(scn, res.pop("dump"), rec_path, slots, opts.verify_wire, res["reports"].get("demod"))
     rep = res["reports"]
     d = rep["demod"]
+    src = rep["board" if opts.source == "board" else "sim"]
     out = {
         "scenario": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s, "note": note,
         "overrides": overrides, "recording": str(rec_path), "started_utc_ns": t0, "slots": slots,
         "mode": res["mode"], "bus": res["bus"],
-        "frames": {"sent": rep["sim"]["frames_sent"], "expected": rep["sim"]["frames_expected"], "received": d["frames_received"],
+        "source": opts.source,
+        "frames": {"sent": src["frames_sent"], "expected": src["frames_expected"], "received": d["frames_received"],
                    "lost": d["frames_lost"], "duplicated": d["frames_duplicated"], "out_of_order": d["frames_out_of_order"],
                    "estimates_sent": d["estimates_sent"], "recorded": rep["log"]["frames_recorded"]},
-        "latency": d["latency"], "pacing_error": rep["sim"]["pacing_error"],
+        "latency": d["latency"], "pacing_error": src["pacing_error"],
         "cpu_fraction": res["cpu_fraction"], "cpu_basis": res["cpu_basis"], "timing": res["timing"],
         "comparison": cmp_, "reports": rep, "events": res.get("events", []),
     }

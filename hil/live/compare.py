@@ -17,8 +17,10 @@ import numpy as np
 
 from hil import offline
 from hil.core import faults as core_faults
+from hil.core import metrics as metrics_mod
 from hil.core.demodulators import Estimates
 from hil.core.resolver import Samples
+from hil.errors import HilError
 from hil.protocol import counters, wire
 from hil.recording import mcap_io
 from hil.scenario import faults
@@ -94,6 +96,49 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
         out["wire"] = wire_check(recording, slots, same, samples.sample_index)
     if faults.of(scn).events:
         out["faults"] = detections(scn, dump, demod_report)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Received:
+    """The envelope samples a demodulator received from a source with no model behind it: the ADC
+    codes, in volts by the scenario's ADC (what :func:`hil.offline.demodulate_all` takes)."""
+
+    sample_index: np.ndarray
+    y_s: np.ndarray
+    y_c: np.ndarray
+
+
+def compare_external(scn, dump: dict, recording: Path | None, slots: list, verify_wire: bool,
+                     commanded_rad_s: float | None = None) -> dict:
+    """The live run of an external source (a board) against the offline path, with no truth: the
+    offline demodulators on the received codes, bit for bit; the recorded ESTIMATE frames; and what
+    needs no truth, the velocity estimates' AVG and STD (the paper's Table 4) from the scenario's
+    metric window, counted from the first sample received."""
+    idx = np.asarray(dump["sample_index"], dtype=np.int64)
+    adc = scn.resolver.adc
+    samples = Received(idx, adc.to_volts(dump["code_s"]), adc.to_volts(dump["code_c"]))
+    live = {n: Estimates(np.asarray(dump[f"theta_rad.{n}"]), np.asarray(dump[f"omega_rad_s.{n}"])) for n in scn.demodulators}
+    same = offline.demodulate_all(scn, samples)
+    identical = {n: bool(np.array_equal(live[n].theta_rad, same[n].theta_rad) and np.array_equal(live[n].omega_rad_s, same[n].omega_rad_s))
+                 for n in scn.demodulators}
+    k0 = int(round(scn.window.start_s * scn.sample_rate_hz))
+    if idx.size <= k0:
+        raise HilError(f"samples: expected more than the metric window's start ({k0} samples) from the board, but got {idx.size}")
+    velocity = {n: {src: metrics_mod.velocity_stats(e[n].omega_rad_s[k0:], commanded_rad_s).as_dict() for src, e in
+                    (("live", live), ("offline", same))} for n in scn.demodulators}
+    out = {
+        "truth": "none (an external source: no TRUTH frames, no model named)",
+        "samples_received": int(idx.size),
+        "first_sample": int(idx[0]) if idx.size else None,
+        "bit_identical": identical,
+        "bit_identical_basis": "in-process float64 estimates of the live demodulator vs the offline demodulators on the received "
+                               "ADC codes, coasting the same gaps (hil.offline.demodulate_all)",
+        "velocity": velocity,
+        "commanded_rad_s": commanded_rad_s,
+    }
+    if verify_wire and recording is not None and recording.exists():
+        out["wire"] = wire_check(recording, slots, same, samples.sample_index)
     return out
 
 

@@ -125,15 +125,17 @@ class Controller:
             return next(iter(self.heartbeats.values()), None)
         return self.heartbeats.get(self.target)
 
-    def send(self, command: str, sample_rate_hz: float = 0.0, duration_s: float = 0.0, flags: int = 0) -> int:
-        """Send one CONTROL frame; its sequence number (one after the last the target applied)."""
+    def send(self, command: str, sample_rate_hz: float = 0.0, duration_s: float = 0.0, flags: int = 0, address: str | None = None) -> int:
+        """Send one CONTROL frame; its sequence number (one after the last the target applied).
+        ``address``: the frame's CtlTarget when it is not the target itself (ALL: every node acts
+        on it; the acknowledgement is still the target's)."""
         if self.seq is None:
             hb = self._target_heartbeat()
             self.seq = ((hb.ctl_seq if hb is not None else 0) + 1) & 0xFF
         else:
             self.seq = (self.seq + 1) & 0xFF
-        self.bus.send(wire.frame_id(wire.CONTROL), wire.control_payload(command, self.target, self.seq, sample_rate_hz, duration_s, flags),
-                      False)
+        self.bus.send(wire.frame_id(wire.CONTROL),
+                      wire.control_payload(command, address or self.target, self.seq, sample_rate_hz, duration_s, flags), False)
         return self.seq
 
     def acknowledged(self, command: str, seq: int, timeout_s: float) -> Heartbeat:
