@@ -19,11 +19,23 @@
 #define HOST_TX_CAPACITY 8192u
 #define HOST_RX_CAPACITY 256u
 
+/* A real 8-bit byte: what crosses to Python (ctypes uint8). Inside the firmware a payload byte is
+ * a uint8_t, which the C28x-model build makes 16 bits wide, as on the part; the functions below
+ * convert between the two, so Python sees the same frames from either build. */
+typedef unsigned char host_octet_t;
+
 void host_hal_reset(void);
 void host_set_time_us(uint32_t now_us);
 void host_can_set_connected(int32_t connected);
-int32_t host_can_rx_push(uint16_t id, const uint8_t *data, uint8_t dlc);
-uint32_t host_can_tx_pop(uint16_t *ids, uint8_t *dlcs, uint8_t *data, uint32_t max_frames);
+/* dlc octets of data for the board; -1 if its queue is full or dlc > 8 */
+int32_t host_can_rx_push(uint16_t id, const host_octet_t *data, uint32_t dlc);
+/* up to max_frames sent frames: ids[k], dlcs[k], data[8k .. 8k+7] (zero past the dlc) */
+uint32_t host_can_tx_pop(uint16_t *ids, host_octet_t *dlcs, host_octet_t *data, uint32_t max_frames);
+/* payload bytes handed to hal_can_send with a bit above bit 7 set: on the part such a "byte"
+ * would not fit the eCAN's 8-bit data field; 0 unless the firmware relies on 8-bit wrap-around */
+uint32_t host_can_tx_wide_bytes(void);
+/* sizeof(uint8_t) as the firmware was compiled: 1, or 2 in the C28x-model build */
+uint32_t host_sizeof_uint8(void);
 uint32_t host_timer_rate_hz(void);
 int32_t host_timer_running(void);
 

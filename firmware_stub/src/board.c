@@ -20,6 +20,17 @@
 
 #define RING_MASK (HIL_BOARD_RING_FRAMES - 1u)
 
+/*
+ * Payload buffers and the generated packers. A payload byte is a uint8_t, 8 bits wide here and
+ * 16 on the C28x (no 8-bit type). The generated pack functions start with
+ * `memset(&dst_p[0], 0, 8)`, a count of chars: it clears 8 bytes only where a uint8_t is one char
+ * (this machine: both 8 bits; the C28x: both 16 bits), and half of them where uint8_t is wider
+ * than char (the host's C28x-model build, which exists to find such assumptions). So board.c
+ * zeroes every buffer itself before packing, and passes the packers their size argument as the
+ * element count (HIL_*_LENGTH), never sizeof(buffer), which counts chars and not bytes of payload.
+ * The packers' own arithmetic is right at either width: every byte is masked with 0xff.
+ */
+
 static void send_or_count(hil_board_t *b, uint16_t id, const uint8_t *data, int len, uint8_t fault)
 {
     if (len < 0 || hal_can_send(id, data, (uint8_t)len) != 0) {
@@ -134,7 +145,7 @@ int hil_board_on_sample(hil_board_t *b)
 static void send_envelope(hil_board_t *b, const volatile hil_board_envelope_t *e)
 {
     struct hil_envelope_t m;
-    uint8_t data[HIL_ENVELOPE_LENGTH];
+    uint8_t data[HIL_ENVELOPE_LENGTH] = {0};
     int len;
 
     m.env_counter = e->counter;
@@ -142,7 +153,7 @@ static void send_envelope(hil_board_t *b, const volatile hil_board_envelope_t *e
     m.cos0 = e->cos0;
     m.sin1 = e->sin1;
     m.cos1 = e->cos1;
-    len = hil_envelope_pack(data, &m, sizeof(data));
+    len = hil_envelope_pack(data, &m, HIL_ENVELOPE_LENGTH);
     if (len >= 0 && hal_can_send(HIL_ENVELOPE_FRAME_ID, data, (uint8_t)len) == 0) {
         b->frames_sent++;
     } else {
@@ -246,21 +257,22 @@ void hil_board_on_frame(hil_board_t *b, uint16_t id, const uint8_t *data, uint8_
 static void send_heartbeat(hil_board_t *b)
 {
     struct hil_heartbeat_board_t hb;
-    uint8_t data[HIL_HEARTBEAT_BOARD_LENGTH];
+    uint8_t data[HIL_HEARTBEAT_BOARD_LENGTH] = {0};
 
     hb.hb_state = b->state;
     hb.hb_faults = b->faults;
     hb.hb_ctl_seq = b->ctl_seq;
-    hb.hb_counter = b->hb_counter++;
+    hb.hb_counter = b->hb_counter;
+    b->hb_counter = (uint8_t)((b->hb_counter + 1u) & 0xffu); /* HbCounter is 8 bits; a uint8_t may be 16 */
     hb.hb_uptime = b->uptime_ms; /* 1 ms LSB */
-    send_or_count(b, HIL_HEARTBEAT_BOARD_FRAME_ID, data, hil_heartbeat_board_pack(data, &hb, sizeof(data)),
+    send_or_count(b, HIL_HEARTBEAT_BOARD_FRAME_ID, data, hil_heartbeat_board_pack(data, &hb, HIL_HEARTBEAT_BOARD_LENGTH),
                   HIL_FAULT_BUS_ERROR);
 }
 
 static void send_status_page(hil_board_t *b, uint8_t page)
 {
     struct hil_status_board_t st;
-    uint8_t data[HIL_STATUS_BOARD_LENGTH];
+    uint8_t data[HIL_STATUS_BOARD_LENGTH] = {0};
     uint32_t lost = b->frames_lost > 0xffffffu ? 0xffffffu : b->frames_lost;
     uint32_t unknown = b->unknown_frames > 0xffffffu ? 0xffffffu : b->unknown_frames;
 
@@ -276,7 +288,7 @@ static void send_status_page(hil_board_t *b, uint8_t page)
     st.st_latency_p50 = st.st_latency_p99 = st.st_latency_p999 = 0u;
     st.st_pacing_err_p50 = st.st_pacing_err_p99 = 0u;
     st.st_pacing_err_max = 0u;
-    send_or_count(b, HIL_STATUS_BOARD_FRAME_ID, data, hil_status_board_pack(data, &st, sizeof(data)),
+    send_or_count(b, HIL_STATUS_BOARD_FRAME_ID, data, hil_status_board_pack(data, &st, HIL_STATUS_BOARD_LENGTH),
                   HIL_FAULT_BUS_ERROR);
 }
 

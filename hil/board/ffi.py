@@ -6,7 +6,9 @@ timer the firmware starts and stops. Everything on the wire is packed and unpack
 cantools-generated C; this module moves bytes, it never packs them.
 
 The host HAL is global (as a board's hardware is), so one :class:`BoardFirmware` exists per process
-at a time; a second one is refused until the first is closed.
+and build at a time; a second one is refused until the first is closed. ``c28x_model=True`` runs
+the C28x-model build (:mod:`hil.board.firmware`: 8-bit types 16 bits wide), a separate library
+with its own HAL, so one of each may run side by side; its frames reach Python as real bytes.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ _U16P = np.ctypeslib.ndpointer(dtype=np.uint16, flags="C_CONTIGUOUS")
 _U8P = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 _F32P = np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS")
 _lock = threading.Lock()
-_open = False
+_open: set[bool] = set()  # the builds (c28x_model) with a BoardFirmware open
 
 
 def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
@@ -41,8 +43,10 @@ def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
         "host_hal_reset": ([], None),
         "host_set_time_us": ([ctypes.c_uint32], None),
         "host_can_set_connected": ([ctypes.c_int32], None),
-        "host_can_rx_push": ([ctypes.c_uint16, _U8P, ctypes.c_uint8], ctypes.c_int32),
+        "host_can_rx_push": ([ctypes.c_uint16, _U8P, ctypes.c_uint32], ctypes.c_int32),
         "host_can_tx_pop": ([_U16P, _U8P, _U8P, ctypes.c_uint32], ctypes.c_uint32),
+        "host_can_tx_wide_bytes": ([], ctypes.c_uint32),
+        "host_sizeof_uint8": ([], ctypes.c_uint32),
         "host_timer_rate_hz": ([], ctypes.c_uint32),
         "host_timer_running": ([], ctypes.c_int32),
         "host_board_run": ([P, _U16P, _U16P, ctypes.c_uint32, ctypes.c_int32, _F32P, _F32P], ctypes.c_uint32),
@@ -57,13 +61,18 @@ def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
 class BoardFirmware:
     """One instance of the board firmware with its host HAL. Use as a context manager (or close())."""
 
-    def __init__(self):
-        global _open
+    def __init__(self, c28x_model: bool = False):
+        self.c28x_model = bool(c28x_model)
         with _lock:
-            if _open:
+            if self.c28x_model in _open:
                 raise HilError("board firmware: expected one board per process (the HAL is global), but one is already open")
-            _open = True
-        self._lib = _typed(firmware.load())
+            _open.add(self.c28x_model)
+        try:
+            self._lib = _typed(firmware.load(c28x_model=self.c28x_model))
+        except BaseException:
+            with _lock:
+                _open.discard(self.c28x_model)
+            raise
         self._lib.host_hal_reset()
         self._state = ctypes.create_string_buffer(self._lib.hil_board_sizeof())
         self._ptr = ctypes.cast(self._state, ctypes.c_void_p)
@@ -74,11 +83,10 @@ class BoardFirmware:
         self._closed = False
 
     def close(self) -> None:
-        global _open
         if not self._closed:
             self._closed = True
             with _lock:
-                _open = False
+                _open.discard(self.c28x_model)
 
     def __enter__(self):
         return self
@@ -117,6 +125,17 @@ class BoardFirmware:
     def sampling(self) -> bool:
         """True while the firmware has the sample timer running."""
         return bool(self._lib.host_timer_running())
+
+    @property
+    def wide_bytes(self) -> int:
+        """Payload bytes the firmware handed to hal_can_send with bits above bit 7 set (only
+        possible in the C28x-model build, and a bug there: the eCAN's data field is 8 bits)."""
+        return int(self._lib.host_can_tx_wide_bytes())
+
+    @property
+    def uint8_size(self) -> int:
+        """sizeof(uint8_t) in the firmware as built: 1, or 2 in the C28x-model build."""
+        return int(self._lib.host_sizeof_uint8())
 
     @property
     def sample_rate_hz(self) -> int:

@@ -6,6 +6,13 @@ shared library under firmware_stub/build/. The library's name carries a hash of 
 and compiler flag, so a changed source rebuilds and an unchanged one is loaded as it is: no hand
 steps, the first import in a test run builds it (about a second).
 
+A second build, ``c28x_model=True``, compiles the same sources with ``host/c28x_model.h`` forced
+in front of each (``-include``): the 8-bit types become 16 bits wide, as on the TMS320C28x (16-bit
+char, no 8-bit type, C2000Ware's uint8_t is 16 bits), so code that relies on 8-bit wrap-around or
+counts uint8_t elements as chars breaks here as it would on the part. It is hashed apart
+(``libhil_firmware-c28x-<hash>.so``); the host HAL converts its wide "bytes" to real ones at the
+ctypes boundary, so Python sees the same frames from both.
+
 ``CC`` in the environment picks the compiler (default ``cc``).
 """
 
@@ -35,6 +42,8 @@ INCLUDE_DIRS = ("include", "generated", "host")
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-Wconversion",
           "-Wsign-conversion", "-Werror", "-pedantic")
 LIBS = ("-lm",)
+#: forced in front of every source by the C28x-model build
+C28X_MODEL_HEADER = Path("host") / "c28x_model.h"
 
 
 class FirmwareBuildError(HilError):
@@ -58,13 +67,21 @@ def _compiler() -> str:
     return path
 
 
-def build_key(root: Path = FIRMWARE_DIR, cc: str | None = None) -> str:
-    """Hash of the compiler, the flags and every source and header (names and contents)."""
+def model_flags(root: Path = FIRMWARE_DIR, c28x_model: bool = False) -> list[str]:
+    """The flags that select the data model: none for this machine's, the forced shim for the C28x's."""
+    return ["-include", str(root / C28X_MODEL_HEADER)] if c28x_model else []
+
+
+def build_key(root: Path = FIRMWARE_DIR, cc: str | None = None, c28x_model: bool = False) -> str:
+    """Hash of the compiler, the flags (the data model's included) and every source and header
+    (names and contents)."""
     cc = cc or _compiler()
     h = hashlib.sha256()
     version = subprocess.run([cc, "--version"], capture_output=True, text=True, check=False).stdout
     h.update(version.encode())
     h.update(" ".join(CFLAGS + LIBS).encode())
+    if c28x_model:  # the path is the tree's; the hash names the model, and the shim's text is hashed below
+        h.update(b"\0c28x-model:" + str(C28X_MODEL_HEADER).encode())
     for p in sources(root) + _headers(root):
         h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()[:16]
@@ -79,11 +96,15 @@ def default_build_dir(root: Path = FIRMWARE_DIR) -> Path:
     return Path(cache) / "hil" / "firmware"
 
 
-def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None) -> Path:
-    """Compile the firmware into a shared library (or reuse the one for the same sources); its path."""
+def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None, c28x_model: bool = False) -> Path:
+    """Compile the firmware into a shared library (or reuse the one for the same sources); its path.
+    ``c28x_model``: with the 8-bit types 16 bits wide, as on the C28x (see the module's doc)."""
     cc = _compiler()
     build_dir = Path(build_dir) if build_dir is not None else default_build_dir(root)
-    lib = build_dir / f"libhil_firmware-{build_key(root, cc)}.so"
+    if c28x_model and not (root / C28X_MODEL_HEADER).is_file():
+        raise FirmwareBuildError(f"c28x_model: expected the data-model shim at {root / C28X_MODEL_HEADER}, but got no such file")
+    tag = "c28x-" if c28x_model else ""
+    lib = build_dir / f"libhil_firmware-{tag}{build_key(root, cc, c28x_model)}.so"
     if lib.is_file():
         return lib
     build_dir.mkdir(parents=True, exist_ok=True)
@@ -92,7 +113,7 @@ def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None) -> Path:
         raise FirmwareBuildError(f"firmware sources: expected C files under {root}, but got none")
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=build_dir)
     os.close(fd)
-    cmd = [cc, *CFLAGS, *(f"-I{root / d}" for d in INCLUDE_DIRS), "-o", tmp, *map(str, srcs), *LIBS]
+    cmd = [cc, *CFLAGS, *model_flags(root, c28x_model), *(f"-I{root / d}" for d in INCLUDE_DIRS), "-o", tmp, *map(str, srcs), *LIBS]
     log.info("building firmware: %s", " ".join(cmd))
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -103,9 +124,10 @@ def build(root: Path = FIRMWARE_DIR, build_dir: Path | None = None) -> Path:
 
 
 @functools.cache
-def load(root: Path = FIRMWARE_DIR) -> ctypes.CDLL:
-    """The firmware built for this machine, loaded (built on first use)."""
-    return ctypes.CDLL(str(build(root)))
+def load(root: Path = FIRMWARE_DIR, c28x_model: bool = False) -> ctypes.CDLL:
+    """The firmware built for this machine (or in the C28x data model), loaded (built on first use).
+    The two builds are separate libraries with separate HAL state, and may be loaded side by side."""
+    return ctypes.CDLL(str(build(root, c28x_model=c28x_model)))
 
 
 # --- generated pack/unpack code -------------------------------------------------------------------

@@ -60,8 +60,8 @@ def reference_loop(config: Type2Config | Type3Config, sample_rate_hz: float) -> 
     return LoopDemodulator(config, sample_rate_hz, detection=Detection(enabled=False))
 
 
-def _lib() -> ctypes.CDLL:
-    lib = firmware.load()
+def _lib(c28x_model: bool = False) -> ctypes.CDLL:
+    lib = firmware.load(c28x_model=c28x_model)
     if not getattr(lib, "_hil_loop_typed", False):
         lib.hil_loop_init.argtypes = [ctypes.POINTER(LoopState), ctypes.POINTER(LoopCoeffs)]
         lib.hil_loop_init.restype = None
@@ -91,14 +91,16 @@ def coefficients(config: Type2Config | Type3Config, sample_rate_hz: float) -> Lo
 
 
 class Float32Loop:
-    """The C float32 loop as a streaming demodulator (state carried across calls)."""
+    """The C float32 loop as a streaming demodulator (state carried across calls); ``c28x_model``
+    runs it from the C28x-model build (:mod:`hil.board.firmware`)."""
 
-    def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None):
+    def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None,
+                 c28x_model: bool = False):
         self.config = config
         self.name = name or f"{config.kind}_f32"
         self.sample_rate_hz = float(sample_rate_hz)
         self.coeffs = coefficients(config, sample_rate_hz)
-        self._lib = _lib()
+        self._lib = _lib(c28x_model)
         self._loop = LoopState()
         self._lib.hil_loop_init(ctypes.byref(self._loop), ctypes.byref(self.coeffs))
 
