@@ -93,12 +93,28 @@ def _args(**kw):
 def test_default_board_facing_stream_within_70_percent_of_1_mbit():
     t = protocol.table(_args())
     board = [r for r in t["messages"] if r["board_facing"]]
-    assert {r["message"] for r in board} == {"CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD"}
+    assert {r["message"] for r in board} == {"CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD", "ESTIMATE_BOARD"}
     assert t["board_facing_load"] == pytest.approx(sum(r["load"] for r in board))
     # ENVELOPE alone: 5000 frames/s x 135 bits = 67.5% of 1 Mbit/s
     env = next(r for r in board if r["message"] == "ENVELOPE")
     assert env["load"] == pytest.approx(0.675)
     assert t["board_facing_load"] <= 0.70 and t["board_within_budget"]
+
+
+def test_each_channel_s_load_and_what_one_bus_would_carry():
+    t = protocol.table(_args())
+    ch = t["channels"]
+    assert ch["board"]["load"] == pytest.approx(t["board_facing_load"]) and ch["board"]["within_budget"]
+    # the board's loop estimates at 100 Hz: 100 frames x 135 bits of 1 Mbit/s
+    est = next(r for r in t["messages"] if r["message"] == "ESTIMATE_BOARD")
+    assert not est["fd"] and est["frames_per_s"] == pytest.approx(100.0) and est["load"] == pytest.approx(0.0135)
+    # the PC nodes' heartbeats and status are what a single bus cannot take: over budget there
+    pc = [r for r in t["messages"] if r["message"].endswith(("_DEMOD", "_LOGGER"))]
+    assert pc and all(r["message"] in ch["internal"]["messages"] for r in pc)
+    one = t["board_bus_without_internal_channel"]
+    assert one["load"] == pytest.approx(ch["board"]["load"] + sum(r["load"] for r in pc)) and not one["within_budget"]
+    ids = wire.bench_internal_ids()
+    assert {wire.frame_id(r["message"]) for r in pc} <= ids and wire.frame_id("HEARTBEAT_BOARD") not in ids
 
 
 def test_budget_is_exceeded_at_half_the_bitrate():
@@ -126,7 +142,8 @@ def test_hil_protocol_json_cli():
     assert t["board_within_budget"] and t["bitrate"] == 1e6
     names = [m["message"] for m in t["messages"]]
     assert names[:4] == ["CONTROL", "ENVELOPE", "HEARTBEAT_BOARD", "STATUS_BOARD"]
-    assert all(m["fd"] for m in t["messages"] if m["message"].startswith(("ESTIMATE", "TRUTH")))
+    assert all(m["fd"] for m in t["messages"] if m["message"].startswith(("ESTIMATE_", "TRUTH")) and m["message"] != "ESTIMATE_BOARD")
+    assert not next(m for m in t["messages"] if m["message"] == "ESTIMATE_BOARD")["fd"]  # the board's eCAN is classic only
 
 
 def test_hil_protocol_rejects_a_bad_bitrate():

@@ -294,6 +294,86 @@ bool hil_envelope_cos1_is_in_phys_range(double value)
     return ((value >= -3.0) && (value <= 2.99853515625));
 }
 
+int hil_estimate_board_pack(
+    uint8_t *dst_p,
+    const struct hil_estimate_board_t *src_p,
+    size_t size)
+{
+    uint32_t eb_position;
+    uint32_t eb_velocity;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->eb_counter, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->eb_counter, 8u, 0xffu);
+    eb_position = (uint32_t)src_p->eb_position;
+    dst_p[2] |= pack_left_shift_u32(eb_position, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u32(eb_position, 8u, 0xffu);
+    dst_p[4] |= pack_right_shift_u32(eb_position, 16u, 0xffu);
+    eb_velocity = (uint32_t)src_p->eb_velocity;
+    dst_p[5] |= pack_left_shift_u32(eb_velocity, 0u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(eb_velocity, 8u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(eb_velocity, 16u, 0x0fu);
+    dst_p[7] |= pack_left_shift_u8(src_p->eb_flags, 4u, 0xf0u);
+
+    return (8);
+}
+
+int hil_estimate_board_init(struct hil_estimate_board_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct hil_estimate_board_t));
+
+    return 0;
+}
+
+bool hil_estimate_board_eb_counter_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool hil_estimate_board_eb_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+bool hil_estimate_board_eb_position_is_in_range(int32_t value)
+{
+    return ((value >= -8388608) && (value <= 8388607));
+}
+
+bool hil_estimate_board_eb_position_is_in_phys_range(double value)
+{
+    return ((value >= -3.141592653589793) && (value <= 3.1415922790827646));
+}
+
+bool hil_estimate_board_eb_velocity_is_in_range(int32_t value)
+{
+    return ((value >= -524288) && (value <= 524287));
+}
+
+bool hil_estimate_board_eb_velocity_is_in_phys_range(double value)
+{
+    return ((value >= -524.288) && (value <= 524.287));
+}
+
+bool hil_estimate_board_eb_flags_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool hil_estimate_board_eb_flags_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
 int hil_heartbeat_board_pack(
     uint8_t *dst_p,
     const struct hil_heartbeat_board_t *src_p,

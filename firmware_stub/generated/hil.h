@@ -47,22 +47,26 @@ extern "C" {
 /* Frame ids. */
 #define HIL_CONTROL_FRAME_ID (0x10u)
 #define HIL_ENVELOPE_FRAME_ID (0x100u)
+#define HIL_ESTIMATE_BOARD_FRAME_ID (0x140u)
 #define HIL_HEARTBEAT_BOARD_FRAME_ID (0x702u)
 #define HIL_STATUS_BOARD_FRAME_ID (0x722u)
 
 /* Frame lengths in bytes. */
 #define HIL_CONTROL_LENGTH (8u)
 #define HIL_ENVELOPE_LENGTH (8u)
+#define HIL_ESTIMATE_BOARD_LENGTH (8u)
 #define HIL_HEARTBEAT_BOARD_LENGTH (8u)
 #define HIL_STATUS_BOARD_LENGTH (8u)
 
 /* Extended or standard frame types. */
 #define HIL_CONTROL_IS_EXTENDED (0)
 #define HIL_ENVELOPE_IS_EXTENDED (0)
+#define HIL_ESTIMATE_BOARD_IS_EXTENDED (0)
 #define HIL_HEARTBEAT_BOARD_IS_EXTENDED (0)
 #define HIL_STATUS_BOARD_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
+#define HIL_ESTIMATE_BOARD_CYCLE_TIME_MS (10u)
 #define HIL_HEARTBEAT_BOARD_CYCLE_TIME_MS (100u)
 #define HIL_STATUS_BOARD_CYCLE_TIME_MS (100u)
 
@@ -95,6 +99,7 @@ extern "C" {
 /* Frame Names. */
 #define HIL_CONTROL_NAME "CONTROL"
 #define HIL_ENVELOPE_NAME "ENVELOPE"
+#define HIL_ESTIMATE_BOARD_NAME "ESTIMATE_BOARD"
 #define HIL_HEARTBEAT_BOARD_NAME "HEARTBEAT_BOARD"
 #define HIL_STATUS_BOARD_NAME "STATUS_BOARD"
 
@@ -110,6 +115,10 @@ extern "C" {
 #define HIL_ENVELOPE_COS0_NAME "Cos0"
 #define HIL_ENVELOPE_SIN1_NAME "Sin1"
 #define HIL_ENVELOPE_COS1_NAME "Cos1"
+#define HIL_ESTIMATE_BOARD_EB_COUNTER_NAME "EbCounter"
+#define HIL_ESTIMATE_BOARD_EB_POSITION_NAME "EbPosition"
+#define HIL_ESTIMATE_BOARD_EB_VELOCITY_NAME "EbVelocity"
+#define HIL_ESTIMATE_BOARD_EB_FLAGS_NAME "EbFlags"
 #define HIL_HEARTBEAT_BOARD_HB_STATE_NAME "HbState"
 #define HIL_HEARTBEAT_BOARD_HB_FAULTS_NAME "HbFaults"
 #define HIL_HEARTBEAT_BOARD_HB_CTL_SEQ_NAME "HbCtlSeq"
@@ -243,6 +252,51 @@ struct hil_envelope_t {
      * Offset: -3
      */
     uint16_t cos1;
+};
+
+/**
+ * Signals in message ESTIMATE_BOARD.
+ *
+ * The board's own float32 tracking loop on classic CAN (the F28335's eCAN has no FD): the estimate for one sample every 50th ENVELOPE frame (100 Hz at 10 kHz, within the board bus's 70 % budget), packed by the generated code in board.c.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct hil_estimate_board_t {
+    /**
+     * Sample index of the estimated sample, mod 65536 (the second sample of the ENVELOPE frame it follows).
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t eb_counter;
+
+    /**
+     * Estimated angle, wrapped to [-pi, pi), LSB 2 pi / 2^24.
+     *
+     * Range: -8388608..8388607 (-3.14159..3.14159 rad)
+     * Scale: 3.7450702829239286e-07
+     * Offset: 0
+     */
+    int32_t eb_position;
+
+    /**
+     * Estimated velocity, LSB 0.001 rad/s, saturated at the range.
+     *
+     * Range: -524288..524287 (-524.288..524.287 rad/s)
+     * Scale: 0.001
+     * Offset: 0
+     */
+    int32_t eb_velocity;
+
+    /**
+     * bit0 VALID (the loop has acquired), bit1 LOS, bit2 DOS (over-range or mismatch), bit3 LOT: the board's fault supervisor, thresholds from the scenario's [detection].
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t eb_flags;
 };
 
 /**
@@ -687,6 +741,117 @@ bool hil_envelope_cos1_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool hil_envelope_cos1_is_in_phys_range(double value);
+
+/**
+ * Pack message ESTIMATE_BOARD.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int hil_estimate_board_pack(
+    uint8_t *dst_p,
+    const struct hil_estimate_board_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ESTIMATE_BOARD.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int hil_estimate_board_init(struct hil_estimate_board_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_counter_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_counter_is_in_phys_range(double value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_position_is_in_range(int32_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_position_is_in_phys_range(double value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_velocity_is_in_range(int32_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_velocity_is_in_phys_range(double value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_flags_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_estimate_board_eb_flags_is_in_phys_range(double value);
 
 /**
  * Pack message HEARTBEAT_BOARD.

@@ -41,9 +41,15 @@ def table(args) -> dict:
                     "load": r.load(args.bitrate, args.data_bitrate), "why": r.why})
     board = sum(r["load"] for r in out if r["board_facing"])
     internal = sum(r["load"] for r in out if not r["board_facing"])
+    # without a second channel the PC nodes' classic frames share the board's bus too
+    one_bus = board + sum(r["load"] for r in out if not r["board_facing"] and not r["fd"])
     return {"bitrate": args.bitrate, "data_bitrate": args.data_bitrate, "sample_rate_hz": args.sample_rate,
             "messages": out, "board_facing_load": board, "board_budget": BOARD_BUDGET,
-            "board_within_budget": board <= BOARD_BUDGET, "bench_internal_load_on_physical_fd_bus": internal}
+            "board_within_budget": board <= BOARD_BUDGET, "bench_internal_load_on_physical_fd_bus": internal,
+            "channels": {"board": {"load": board, "budget": BOARD_BUDGET, "within_budget": board <= BOARD_BUDGET,
+                                   "messages": [r["message"] for r in out if r["board_facing"]]},
+                         "internal": {"load": internal, "messages": [r["message"] for r in out if not r["board_facing"]]}},
+            "board_bus_without_internal_channel": {"load": one_bus, "within_budget": one_bus <= BOARD_BUDGET}}
 
 
 def run(args) -> int:
@@ -60,6 +66,9 @@ def run(args) -> int:
               f"{r['frames_per_s']:>10.1f}{bits:>10}{100 * r['load']:>8.2f}%  {r['why']}")
     ok = "within" if t["board_within_budget"] else "OVER"
     print(f"board-facing total: {100 * t['board_facing_load']:.2f}% of {t['bitrate'] / 1e6:g} Mbit/s ({ok} the {100 * BOARD_BUDGET:.0f}% budget)")
+    one = t["board_bus_without_internal_channel"]
+    print(f"board's bus without an internal channel (the PC nodes' HEARTBEAT/STATUS on it too): {100 * one['load']:.2f}% "
+          f"({'within' if one['within_budget'] else 'OVER'} the budget: give the nodes --internal-channel)")
     print(f"bench-internal total: {100 * t['bench_internal_load_on_physical_fd_bus']:.2f}% if carried on a physical CAN FD bus at these rates; "
           "the bench runs them on vcan/virtual/udp_multicast (no bit-rate limit); on a physical bus decimate with --estimate-every/--truth-every")
     return 0

@@ -247,7 +247,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     cpu0: dict = {}
     timing = {}
     try:
-        with pair.open_bus(cfg) as bus:
+        with pair.open_bus(cfg, receive_internal=True) as bus:  # the PC nodes' heartbeats are on the internal channel
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
                                          "--report", str(r["log"])], work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),

@@ -80,11 +80,14 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
     add(wire.ENVELOPE, env_fps, True, f"classic: board-facing; {wire.SAMPLES_PER_ENVELOPE} samples per 8-byte frame")
     add(wire.heartbeat_name("BOARD"), status_hz, True, "classic: sent by the board")
     add(wire.status_name("BOARD"), status_hz * len(wire.status_pages("BOARD")), True, f"classic: sent by the board, {len(wire.status_pages('BOARD'))} pages")
+    add("ESTIMATE_BOARD", env_fps / wire.BOARD_ESTIMATE_EVERY, True,
+        f"classic: the board's float32 loop, one per {wire.BOARD_ESTIMATE_EVERY} envelope frames (eCAN has no FD)")
     add(wire.TRUTH, env_fps / truth_every, False, "CAN FD, bench-internal: 32-bit angle+speed x2 do not fit 8 bytes; " + _every(truth_every))
     for k in range(n_demodulators):
         add(wire.estimate_name(k), env_fps / estimate_every, False,
             "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
-    for node in ("SIM", "DEMOD", "LOGGER"):  # BENCH sends only CONTROL
-        add(wire.heartbeat_name(node), status_hz, False, "classic, bench node")
-        add(wire.status_name(node), status_hz * len(wire.status_pages(node)), False, f"classic, bench node, {len(wire.status_pages(node))} pages")
+    for node in ("DEMOD", "LOGGER"):  # BENCH sends only CONTROL; SIM is not on the bus when a board is
+        add(wire.heartbeat_name(node), status_hz, False, "classic, PC node: on the internal channel")
+        add(wire.status_name(node), status_hz * len(wire.status_pages(node)), False,
+            f"classic, PC node, {len(wire.status_pages(node))} pages: on the internal channel")
     return rows

@@ -40,6 +40,8 @@ STATUS_PAGE_RXQ = 6  # bench nodes (SIM, DEMOD, LOGGER): receive-buffer drops
 CTL_FLAG_TRUTH = 1
 
 SAMPLES_PER_ENVELOPE = 2
+#: the board sends ESTIMATE_BOARD after every this-many ENVELOPE frames (firmware_stub/include/board.h)
+BOARD_ESTIMATE_EVERY = 50
 ENVELOPE = "ENVELOPE"
 TRUTH = "TRUTH"
 CONTROL = "CONTROL"
@@ -115,10 +117,17 @@ def decode(frame_id_: int, data: bytes, scaling: bool = True) -> tuple[str, dict
         return None
 
 
+#: the PC-side nodes whose HEARTBEAT and STATUS need not share the board's bus (SIM stays on it:
+#: it plays the board, and what tests a board tests it too)
+PC_NODES = ("DEMOD", "LOGGER", "BENCH")
+
+
 def bench_internal_ids() -> frozenset:
-    """Ids of the bench-internal CAN FD streams (TRUTH, ESTIMATE_k): never on the board's bus
-    when a separate internal bus is configured."""
-    return frozenset([frame_id(TRUTH)] + [frame_id(estimate_name(k)) for k in range(MAX_ESTIMATE_SLOTS)])
+    """Ids that stay off the board's bus when a separate internal bus is configured: the CAN FD
+    streams (TRUTH, ESTIMATE_k) and the PC nodes' HEARTBEAT and STATUS (on the board's 1 Mbit/s
+    bus they would push it past its 70 % budget: ``hil protocol``)."""
+    return frozenset([frame_id(TRUTH)] + [frame_id(estimate_name(k)) for k in range(MAX_ESTIMATE_SLOTS)]
+                     + [frame_id(f(n)) for n in PC_NODES for f in (heartbeat_name, status_name)])
 
 
 # --- quantisation the DBC implies -------------------------------------------------------------
