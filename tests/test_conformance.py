@@ -25,6 +25,7 @@ from hil.bus.interface import Frame
 from hil.bus.pycan import Bus
 from hil.live.control import MAX_FRAMES_PER_WAIT, RealClock
 from hil.live.runner import run_node
+from hil.protocol import wire
 
 #: short measurements keep the suite ~4 s of simulated time per run; rates are still fitted over
 #: thousands of frames
@@ -105,10 +106,20 @@ class SimulatedBus:
             self.bench.buses.remove(self)
 
 
-def run_suite(faults=BoardFaults(), options=OPTIONS):
-    with StandInBoard(scenario.load("paper-case1"), faults=faults) as board:
+def run_suite(faults=BoardFaults(), options=OPTIONS, demodulator=None):
+    with StandInBoard(scenario.load("paper-case1"), demodulator, faults=faults) as board:
         bench = SimulatedBench(board)
         return conformance.run(bench.open_bus, bench, options)
+
+
+def test_a_board_running_its_own_loop_passes_with_its_classic_estimates_checked():
+    report = run_suite(demodulator="type3")
+    failed = {n: c.reason for n, c in report.checks.items() if not c.passed}
+    assert failed == {}
+    reason = report.checks["board_estimate"].reason
+    assert "ESTIMATE_BOARD frames for" in reason and f"one per {wire.BOARD_ESTIMATE_EVERY}" in reason
+    # without a loop the check has nothing to look at, and says so
+    assert "no on-board loop" in run_suite().checks["board_estimate"].reason
 
 
 def _passed(report):

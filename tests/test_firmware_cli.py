@@ -62,7 +62,7 @@ def test_board_runs_for_a_duration_and_reports():
     s = json.loads(r.stdout)
     # nobody else on the channel: the board streams on its own after --autostart, at ~5000 frames/s
     assert s["runs"] == 1 and 1500 < s["envelopes_out"] <= 2600 and s["send_errors"] == 0
-    assert list(s) == ["frames_out", "envelopes_out", "estimates_out", "frames_in", "samples", "runs", "send_errors",
+    assert list(s) == ["frames_out", "envelopes_out", "estimates_out", "board_estimates_out", "frames_in", "samples", "runs", "send_errors",
                        "dropped_by_fault", "faults", "demodulator", "estimate_slot", "scenario", "bus"]
 
 

@@ -33,6 +33,13 @@ extern "C" {
 #define HIL_BOARD_HEARTBEAT_PERIOD_US 100000u /* HEARTBEAT_BOARD and each STATUS page: 10 Hz */
 #define HIL_BOARD_DEFAULT_RATE_HZ 10000u /* one sample per period of a 10 kHz excitation */
 #define HIL_BOARD_STATUS_PAGES 5u        /* TX, RX, LOSS, LATENCY, PACING (3 and 4 sent as zeros) */
+/* With the loop on, one ESTIMATE_BOARD frame per this many ENVELOPE frames (the first of a run
+ * included): 100 Hz at 10 kHz, 1.35 % of 1 Mbit/s, which keeps the board's bus within its 70 %
+ * budget (hil protocol; hil.protocol.wire.BOARD_ESTIMATE_EVERY says the same, by test). */
+#define HIL_BOARD_ESTIMATE_EVERY 50u
+
+/* EbFlags */
+#define HIL_EB_FLAG_VALID 0x1u /* the loop has acquired (it has seen a sample of this run) */
 
 /* HbState */
 #define HIL_STATE_BOOT 0u
@@ -48,10 +55,14 @@ extern "C" {
 #define HIL_FAULT_CONFIG_ERROR 0x08u
 #define HIL_FAULT_TX_OVERFLOW 0x10u
 
-/* One ENVELOPE frame's worth of samples, as the sample interrupt queues it for the main loop. */
+/* One ENVELOPE frame's worth of samples, as the sample interrupt queues it for the main loop, and,
+ * on the frames that carry one, the loop's estimate of its second sample for ESTIMATE_BOARD. */
 typedef struct {
     uint16_t counter; /* EnvCounter: index of the frame's first sample, mod 2^16 */
     uint16_t sin0, cos0, sin1, cos1;
+    uint16_t estimate; /* 1: send ESTIMATE_BOARD after this frame */
+    uint16_t est_flags; /* EbFlags */
+    float est_theta_rad, est_omega_rad_s;
 } hil_board_envelope_t;
 
 /* The ring between the sample interrupt and the main loop, in ENVELOPE frames (a power of two).
@@ -75,6 +86,7 @@ typedef struct {
     uint32_t frames_received;  /* CONTROL frames for this board */
     uint32_t unknown_frames;   /* frames of another id or a bad length */
     uint32_t frames_lost;      /* ENVELOPE frames refused by hal_can_send or dropped by a full ring */
+    uint32_t estimates_sent;   /* ESTIMATE_BOARD frames */
     /* time */
     uint32_t last_us;          /* hal_time_us at the last poll: only differences of it are used */
     uint32_t uptime_ms;

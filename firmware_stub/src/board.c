@@ -20,6 +20,12 @@
 
 #define RING_MASK (HIL_BOARD_RING_FRAMES - 1u)
 
+/* ESTIMATE_BOARD's raw units (protocols/hil.dbc): EbPosition LSB 2 pi / 2^24, EbVelocity 0.001 rad/s */
+#define EB_POS_PER_RAD 2670176.8f     /* 2^24 / (2 pi), float32 */
+#define EB_POS_HALF_TURN 8388608L     /* 2^23: +pi, which the signed 24-bit field holds as -pi */
+#define EB_VEL_PER_RAD_S 1000.0f
+#define EB_VEL_MAX 524287L            /* 20 bits, signed */
+
 /*
  * Payload buffers and the generated packers. A payload byte is a uint8_t, 8 bits wide here and
  * 16 on the C28x (no 8-bit type). The generated pack functions start with
@@ -31,11 +37,14 @@
  * The packers' own arithmetic is right at either width: every byte is masked with 0xff.
  */
 
-static void send_or_count(hil_board_t *b, uint16_t id, const uint8_t *data, int len, uint8_t fault)
+/* Returns 1 when the frame was queued; else counts the fault. */
+static int send_or_count(hil_board_t *b, uint16_t id, const uint8_t *data, int len, uint8_t fault)
 {
     if (len < 0 || hal_can_send(id, data, (uint8_t)len) != 0) {
         b->faults |= fault;
+        return 0;
     }
+    return 1;
 }
 
 static void stop_run(hil_board_t *b)
@@ -52,6 +61,7 @@ static void clear_counters(hil_board_t *b)
     b->frames_received = 0u;
     b->unknown_frames = 0u;
     b->frames_lost = 0u;
+    b->estimates_sent = 0u;
     b->sample_index = 0u;
     b->isr_dropped_seen = b->isr_dropped; /* drops before the RESET are forgotten with the rest */
 }
@@ -106,6 +116,12 @@ static void queue_envelope(hil_board_t *b, uint16_t code_sin, uint16_t code_cos)
     e->cos0 = b->pending_cos;
     e->sin1 = code_sin;
     e->cos1 = code_cos;
+    /* frame j = sample_index / 2 - 1 of the run (the full index: a 16-bit counter would shift the
+     * decimation's phase at each wrap, 32768 frames not being a multiple of 50) */
+    e->estimate = (uint16_t)(b->loop_enabled && ((b->sample_index / 2u - 1u) % HIL_BOARD_ESTIMATE_EVERY) == 0u);
+    e->est_flags = (uint16_t)(b->loop_enabled && b->loop.started ? HIL_EB_FLAG_VALID : 0u);
+    e->est_theta_rad = b->theta_rad[1];
+    e->est_omega_rad_s = b->omega_rad_s[1];
     b->ring_head = (uint16_t)(head + 1u); /* volatile, after the entry: the main loop sees it whole */
 }
 
@@ -162,12 +178,43 @@ static void send_envelope(hil_board_t *b, const volatile hil_board_envelope_t *e
     }
 }
 
+/* Round half away from zero in float32, as the board's FPU would (no double on the hot path). */
+static int32_t round_f32(float x)
+{
+    return (int32_t)(x >= 0.0f ? x + 0.5f : x - 0.5f);
+}
+
+/* Main-loop side: the loop's estimate of a frame's second sample, on classic CAN. */
+static void send_estimate(hil_board_t *b, const volatile hil_board_envelope_t *e)
+{
+    struct hil_estimate_board_t m;
+    uint8_t data[HIL_ESTIMATE_BOARD_LENGTH] = {0};
+    int32_t pos = round_f32(e->est_theta_rad * EB_POS_PER_RAD);
+    int32_t vel = round_f32(e->est_omega_rad_s * EB_VEL_PER_RAD_S);
+
+    if (pos >= EB_POS_HALF_TURN) {
+        pos -= 2L * EB_POS_HALF_TURN; /* theta_hat is wrapped to (-pi, pi]: +pi goes as -pi */
+    }
+    m.eb_counter = (uint16_t)((e->counter + 1u) & 0xffffu);
+    m.eb_position = pos;
+    m.eb_velocity = vel > EB_VEL_MAX ? EB_VEL_MAX : (vel < -EB_VEL_MAX - 1L ? -EB_VEL_MAX - 1L : vel);
+    m.eb_flags = (uint8_t)(e->est_flags & 0x0fu);
+    if (send_or_count(b, HIL_ESTIMATE_BOARD_FRAME_ID, data, hil_estimate_board_pack(data, &m, HIL_ESTIMATE_BOARD_LENGTH),
+                      HIL_FAULT_TX_OVERFLOW)) {
+        b->estimates_sent++;
+    }
+}
+
 void hil_board_drain(hil_board_t *b)
 {
     uint16_t dropped;
 
     while (b->ring_tail != b->ring_head) {
-        send_envelope(b, &b->ring[b->ring_tail & RING_MASK]);
+        const volatile hil_board_envelope_t *e = &b->ring[b->ring_tail & RING_MASK];
+        send_envelope(b, e);
+        if (e->estimate) {
+            send_estimate(b, e);
+        }
         b->ring_tail = (uint16_t)(b->ring_tail + 1u); /* after the send: the slot is free only now */
     }
     dropped = (uint16_t)(b->isr_dropped - b->isr_dropped_seen);

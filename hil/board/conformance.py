@@ -13,6 +13,9 @@ through :mod:`hil.bus`, drives it with CONTROL and checks, each with a pass/fail
   recovery           after the suite drops off the bus and comes back, heartbeat and stream are
                      back, the counter went on at the configured rate (no reboot, no stall) and
                      STOP is still obeyed
+  board_estimate     where the node runs its own loop: ESTIMATE_BOARD on classic CAN, one per
+                     BOARD_ESTIMATE_EVERY envelope frames, for the second sample of the frame it
+                     follows, VALID once acquired (a node without one passes: it is optional)
 
 The suite owns the sequence: RESET, CONFIGURE, START, measure, STOP, CONFIGURE at another rate,
 START, measure, drop off the bus, come back, STOP, then RESET and CONFIGURE back to the first rate.
@@ -87,7 +90,8 @@ class Check:
         self.details.update(details)
 
 
-CHECKS = ("heartbeat", "dbc_decode", "control_start", "counter", "sample_rate", "control_stop", "control_configure", "recovery")
+CHECKS = ("heartbeat", "dbc_decode", "control_start", "counter", "sample_rate", "control_stop", "control_configure", "recovery",
+          "board_estimate")
 
 
 @dataclass
@@ -204,6 +208,48 @@ def _envelopes(frames, env_id):
             if v is not None and "EnvCounter" in v:
                 out.append((f.t_ns, v["EnvCounter"]))
     return out
+
+
+def _check_board_estimate(check: Check, frames, env) -> None:
+    """ESTIMATE_BOARD over the first run: classic, one per BOARD_ESTIMATE_EVERY ENVELOPE frames
+    (the first frame of the run included), for the second sample of the frame it follows."""
+    eid = wire.frame_id("ESTIMATE_BOARD")
+    est = [f for f in frames if f.frame_id == eid]
+    if not env:
+        check.fail("board_estimate: expected an ENVELOPE stream to check ESTIMATE_BOARD against, but got none")
+        return
+    if not est:
+        check.ok("board_estimate: no on-board loop (no ESTIMATE_BOARD frames): optional, nothing to check")
+        return
+    if any(f.fd for f in est):
+        check.fail("board_estimate: expected ESTIMATE_BOARD as classic CAN (the eCAN has no FD), but got CAN FD frames")
+        return
+    every = wire.BOARD_ESTIMATE_EVERY
+    env_counters = {c for _, c in env}
+    got = [(_decode(eid, f.data, scaling=False) or {}) for f in est]
+    counters_ = [v.get("EbCounter") for v in got]
+    if None in counters_ or counters_[0] != 1:
+        check.fail(f"board_estimate: expected the run's first ESTIMATE_BOARD for sample 1 (frame 0's second sample), "
+                   f"but got EbCounter {counters_[0]}")
+        return
+    steps = [(b - a) % COUNTER_MOD for a, b in zip(counters_, counters_[1:])]
+    bad = [i for i, d in enumerate(steps) if d != 2 * every]
+    if bad:
+        i = bad[0]
+        check.fail(f"board_estimate: expected EbCounter to advance by {2 * every} samples ({every} frames), but it went from "
+                   f"{counters_[i]} to {counters_[i + 1]}", bad_steps=len(bad))
+        return
+    if any((c - 1) % COUNTER_MOD not in env_counters for c in counters_):
+        check.fail("board_estimate: expected each ESTIMATE_BOARD to follow an ENVELOPE frame it estimates, but one has none")
+        return
+    want = -(-len(env) // every)  # frames 0, every, 2 every, ... of those sent
+    if abs(len(est) - want) > 1:
+        check.fail(f"board_estimate: expected one per {every} ENVELOPE frames ({want} for {len(env)}), but got {len(est)}")
+        return
+    if not all(int(v.get("EbFlags", 0)) & 1 for v in got[1:]):
+        check.fail("board_estimate: expected EbFlags VALID once the loop has seen a sample, but it is missing")
+        return
+    check.ok(f"board_estimate: {len(est)} ESTIMATE_BOARD frames for {len(env)} ENVELOPE frames, one per {every}, VALID")
 
 
 def _check_counter(check: Check, env, label: str) -> None:
@@ -379,6 +425,7 @@ class _Suite:
         lis.pump(o.measure_s)
         env = self.envelopes_since(t_start)
         _check_counter(self.checks["counter"], env, "first run")
+        _check_board_estimate(self.checks["board_estimate"], [f for f in lis.frames if f.t_ns >= t_start], env)
         _check_rate(self.checks["sample_rate"], [e for e in env if e[0] >= t_measure], o.sample_rate_hz, o.rate_tolerance, "first_run")
 
     def stop(self) -> None:

@@ -80,7 +80,8 @@ class BoardFaults:
 class BoardCounters:
     frames_out: int = 0
     envelopes_out: int = 0
-    estimates_out: int = 0
+    estimates_out: int = 0  # ESTIMATE_k (CAN FD, packed here from the loop's output)
+    board_estimates_out: int = 0  # ESTIMATE_BOARD (classic, sent by the firmware itself)
     frames_in: int = 0
     samples: int = 0
     runs: int = 0
@@ -133,6 +134,7 @@ class StandInBoard(Node):
         self._first_estimate = True
         self._block = None  # (first sample index, rate, Samples) of the model block in hand
         self._envelope_id = wire.frame_id("ENVELOPE")
+        self._board_estimate_id = wire.frame_id("ESTIMATE_BOARD")
         self._control_id = wire.frame_id("CONTROL")
 
     def close(self) -> None:
@@ -196,6 +198,8 @@ class StandInBoard(Node):
                 if f.envelope_dlc is not None:
                     data = (data + bytes(8))[: f.envelope_dlc]
                 self.counters.envelopes_out += 1
+            elif fid == self._board_estimate_id:
+                self.counters.board_estimates_out += 1
             out.append((fid, data, False))
         out += estimates
         self.counters.frames_out += len(out)
@@ -258,6 +262,7 @@ class StandInBoard(Node):
         fail): :func:`hil.live.runner.run_node` puts the bus's count in its report, in this place."""
         c = self.counters
         return {"frames_out": c.frames_out, "envelopes_out": c.envelopes_out, "estimates_out": c.estimates_out,
+                "board_estimates_out": c.board_estimates_out,
                 "frames_in": c.frames_in, "samples": c.samples, "runs": c.runs, "send_errors": None,
                 "dropped_by_fault": c.dropped_by_fault, "faults": dataclasses.asdict(self.board_faults),
                 "demodulator": self.demodulator, "estimate_slot": self.estimate_slot, "scenario": self.scenario.name}
