@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 SCRIPT = """
 ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo
-{py} -m hil board real-motor -i udp_multicast -c 239.74.163.2 > {out}/board.txt 2>&1 &
+{py} -m hil board real-motor --demodulator type3 -i udp_multicast -c 239.74.163.2 > {out}/board.txt 2>&1 &
 B=$!
 trap 'kill -TERM $B 2>/dev/null || true' EXIT
 {py} -m hil bench real-motor --source board -i udp_multicast --set scenario.duration_s=2 --commanded-speed 6.283185 \
@@ -54,3 +54,9 @@ def test_a_board_run_without_simulator_or_truth_gives_table_4(tmp_path):
     assert s["metrics"] == {} and s["truth"] == "none"
     vel = s["without_truth"]["velocity"]["type3"]
     assert math.isclose(vel["vel_avg"], c["velocity"]["type3"]["live"]["vel_avg"], abs_tol=2 * 2147.483648 / 2**31)  # wire LSB
+    # the board's own float32 type III loop (ESTIMATE_BOARD, classic CAN) against the PC's float64
+    # one on the samples it names: the same loop on the same codes, so they differ by float32
+    # rounding and the wire's quantisation (LSB 3.7e-7 rad, 1e-3 rad/s), not by noise (0.05 rad/s)
+    assert "board" in s["without_truth"]["velocity"]
+    pair = s["without_truth"]["pairs"]["type3 - board"]
+    assert pair["samples"] >= 150 and pair["pos_diff_std"] < 2e-6 and pair["vel_diff_std"] < 2e-3

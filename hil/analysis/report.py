@@ -82,6 +82,13 @@ def windowed(run: Run, stream: Stream, window: metrics_mod.Window) -> Stream:
     return Stream(stream.sample_index[sel], stream.theta_rad[sel], stream.omega_rad_s[sel])
 
 
+def stream_rate_hz(run: Run, stream: Stream) -> float:
+    """Samples per second of an estimate stream: the run's rate, or less for a decimated one (the
+    board's ESTIMATE_BOARD carries one sample in a hundred)."""
+    step = np.median(np.diff(stream.sample_index)) if stream.sample_index.size > 1 else 1.0
+    return run.sample_rate_hz / max(float(step), 1.0)
+
+
 def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None) -> dict:
     """What needs no truth, per demodulator over the metric window: the paper's Table 4 (velocity
     AVG and STD; with ``commanded_rad_s``, the offset from it and the RMS about it), velocity noise
@@ -89,7 +96,7 @@ def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float |
     streams = {n: windowed(run, s, window) for n, s in run.estimates.items()}
     streams = {n: s for n, s in streams.items() if s.sample_index.size}
     velocity = {n: metrics_mod.velocity_stats(s.omega_rad_s, commanded_rad_s).as_dict() for n, s in streams.items()}
-    noise = {n: metrics_mod.velocity_noise_bands(s.omega_rad_s, run.sample_rate_hz) for n, s in streams.items()
+    noise = {n: metrics_mod.velocity_noise_bands(s.omega_rad_s, stream_rate_hz(run, s)) for n, s in streams.items()
              if s.sample_index.size >= 256}
     pairs = {}
     names = list(streams)
@@ -208,7 +215,7 @@ def figures(run: Run, out: Path, window: metrics_mod.Window) -> dict:
     for name, stream in run.estimates.items():
         w = windowed(run, stream, window)
         if w.sample_index.size >= 256:
-            f, asd = metrics_mod.velocity_spectrum(w.omega_rad_s, run.sample_rate_hz)
+            f, asd = metrics_mod.velocity_spectrum(w.omega_rad_s, stream_rate_hz(run, w))
             ax.loglog(f[1:], asd[1:], lw=0.8, label=name)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("velocity noise ((rad/s)/sqrt(Hz))")
@@ -267,10 +274,10 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
         lines += [f"| {k} | {d['pos_diff_avg']:.4g} | {d['pos_diff_std']:.4g} | {d['vel_diff_avg']:.4g} | {d['vel_diff_std']:.4g} |"
                   for k, d in nt["pairs"].items()]
     if nt["noise_bands"]:
-        bands = list(next(iter(nt["noise_bands"].values())))
+        bands = list(dict.fromkeys(b for v in nt["noise_bands"].values() for b in v))  # a decimated stream has fewer
         lines += ["", "## Velocity noise by band (RMS, rad/s)", "", "| demodulator | " + " | ".join(bands) + " |",
                   "|---|" + "---|" * len(bands)]
-        lines += [f"| {n} | " + " | ".join(f"{v[b]:.3g}" for b in bands) + " |" for n, v in nt["noise_bands"].items()]
+        lines += [f"| {n} | " + " | ".join(f"{v[b]:.3g}" if b in v else "-" for b in bands) + " |" for n, v in nt["noise_bands"].items()]
     if s["frame_stats"]:
         lines += ["", "## Frames", "", "| statistic | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in s["frame_stats"].items()]
     lat = s["latency"]

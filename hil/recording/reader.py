@@ -222,6 +222,14 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
             pos = np.clip(pos, 0, max(k0.size - 1, 0))
             ok = k0[pos] == ek if k0.size else np.zeros(ek.size, bool)
             lat = frames.t_ns[m][ok] - env_t[accepted][pos[ok]]
+    # the board's own loop (ESTIMATE_BOARD, classic CAN): one sample every BOARD_ESTIMATE_EVERY frames
+    m, pl = _messages(frames, "ESTIMATE_BOARD")
+    if m.any():
+        r, ph = columns.raw_and_physical("ESTIMATE_BOARD", pl)
+        ek = counters.unwrap(r["EbCounter"], 16, int(k0[0]) if k0.size else None)
+        order = np.argsort(ek, kind="stable")
+        estimates["board" if "board" not in estimates else "ESTIMATE_BOARD"] = Stream(ek[order], ph["EbPosition"][order], ph["EbVelocity"][order],
+                                    r["EbFlags"][order].astype(np.uint8), frames.t_ns[m][order])
     stats.update({"frames_total": int(len(frames)), "unknown_frames": int(np.count_nonzero(~np.isin(frames.id, list(_known_ids()))))})
     return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, np.asarray(lat, dtype=np.int64) if len(lat) else None,
                rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
