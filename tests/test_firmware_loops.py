@@ -18,6 +18,7 @@ import pytest
 
 from hil import offline, scenario
 from hil.board.float32 import (
+    BARE,
     Float32Loop,
     coefficients,
     coefficients_header,
@@ -64,7 +65,7 @@ def test_float32_loop_tracks_float64_reference_within_the_rounding_bound(case, n
     scn, s = case
     cfg = scn.demodulators[name]
     ref, xmax = _reference_with_states(cfg, scn.sample_rate_hz, s.y_s, s.y_c)
-    f32 = Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)
+    f32 = Float32Loop(cfg, scn.sample_rate_hz, detection=BARE).process(s.y_s, s.y_c)
     y_max = float(np.max(np.abs(s.y_s)) + np.max(np.abs(s.y_c)))
     tol_th, tol_om = float32_deviation_bound(cfg, scn.sample_rate_hz, scn.resolver.amplitude_v, xmax, y_max)
     d_th = np.abs(wrap_pi(ref.theta_rad - f32.theta_rad))
@@ -81,7 +82,7 @@ def test_float32_loop_gives_the_same_table2_metrics(case, name):
     scn, s = case
     cfg = scn.demodulators[name]
     ref = offline.score(scn, s, {name: reference_loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)})[name]
-    got = offline.score(scn, s, {name: Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)})[name]
+    got = offline.score(scn, s, {name: Float32Loop(cfg, scn.sample_rate_hz, detection=BARE).process(s.y_s, s.y_c)})[name]
     # the mean/STD of errors move by at most the max deviation (~2e-6 rad, ~2e-3 rad/s measured);
     # the paper's values are 1e-4..1e-1, so float32 changes no reported digit that matters
     assert abs(got.pos_avg - ref.pos_avg) <= 1e-5 and abs(got.pos_std - ref.pos_std) <= 1e-5
@@ -93,7 +94,7 @@ def test_step_179_is_followed_the_right_way_round_on_board():
     scn = _step_scenario()
     s = offline.simulate(scn)
     for name in LOOPS:
-        est = Float32Loop(scn.demodulators[name], scn.sample_rate_hz).process(s.y_s, s.y_c)
+        est = Float32Loop(scn.demodulators[name], scn.sample_rate_hz, detection=BARE).process(s.y_s, s.y_c)
         err = wrap_pi(s.theta_rad - est.theta_rad)
         assert np.max(np.abs(err[-1000:])) < 1e-2, name
 
@@ -102,8 +103,8 @@ def test_streaming_in_blocks_equals_one_call():
     scn = scenario.load("paper-case1")
     s = offline.simulate(scn, 0, 5000)
     cfg = scn.demodulators["type3"]
-    whole = Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)
-    loop = Float32Loop(cfg, scn.sample_rate_hz)
+    whole = Float32Loop(cfg, scn.sample_rate_hz, detection=BARE).process(s.y_s, s.y_c)
+    loop = Float32Loop(cfg, scn.sample_rate_hz, detection=BARE)
     parts = [loop.process(s.y_s[i:i + 333], s.y_c[i:i + 333]) for i in range(0, 5000, 333)]
     assert np.array_equal(whole.theta_rad, np.concatenate([p.theta_rad for p in parts]))
     assert np.array_equal(whole.omega_rad_s, np.concatenate([p.omega_rad_s for p in parts]))

@@ -21,4 +21,19 @@ static const hil_loop_coeffs_t HIL_LOOP_TYPE3 = {
     0, 1.0f, 1
 };
 
+/* fault supervisor: the [detection] thresholds (hil.core.faults.Detection), angles as cosines (float64), rounded to float32 */
+static const hil_fault_thresholds_t HIL_DETECTION = {
+    .enabled = 1,
+    .los_set_v = 0.75f,
+    .los_clear_v = 0.850000024f,
+    .dos_overrange_v = 2.95000005f,
+    .dos_mismatch_v = 0.25f,
+    .cos_lot_set = 0.995004177f,
+    .cos_lot_clear = 0.998750269f,
+    .overspeed_rad_s = 1000.0f,
+    .clip_v = 2.99799991f,
+    .cos_false_lock = -0.866025388f,
+    .false_lock_samples = 20u,
+};
+
 #endif /* HIL_LOOP_COEFFS_H */

@@ -5,6 +5,13 @@
 runs. Its coefficients are the host's: :func:`coefficients` takes phi and gamma from
 :func:`hil.core.loops.discretize` (float64) and rounds them to float32, exactly what
 :func:`coefficients_header` writes into a header for a board build.
+
+The board runs the host's fault supervisor too (firmware_stub/src/fault_supervisor.c, the logic of
+:mod:`hil.core.faults` in float32): :class:`Float32Loop` runs it with the :class:`Detection` it is
+given, as :class:`hil.core.demodulators.LoopDemodulator` does, and returns the C's flags;
+:func:`thresholds` is that table in float32 and :func:`coefficients_header` writes it into the
+header as ``HIL_DETECTION``. ``detection=BARE`` runs the bare loop, which :func:`reference_loop`
+(the host's float64 loop with the same switch) compares against.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import math
 import numpy as np
 
 from hil.board import firmware
+from hil.core import faults
 from hil.core.demodulators import (
     Estimates,
     LoopDemodulator,
@@ -25,6 +33,9 @@ from hil.core.faults import Detection
 from hil.errors import expect
 
 INIT_ZERO, INIT_ATAN2 = 0, 1
+
+#: no fault supervisor: the loop's recursion alone
+BARE = Detection(enabled=False)
 
 
 class LoopCoeffs(ctypes.Structure):
@@ -39,13 +50,48 @@ class LoopCoeffs(ctypes.Structure):
     ]
 
 
+class FaultThresholds(ctypes.Structure):
+    """``hil_fault_thresholds_t``."""
+
+    _fields_ = [
+        ("enabled", ctypes.c_int32),
+        ("los_set_v", ctypes.c_float),
+        ("los_clear_v", ctypes.c_float),
+        ("dos_overrange_v", ctypes.c_float),
+        ("dos_mismatch_v", ctypes.c_float),
+        ("cos_lot_set", ctypes.c_float),
+        ("cos_lot_clear", ctypes.c_float),
+        ("overspeed_rad_s", ctypes.c_float),
+        ("clip_v", ctypes.c_float),
+        ("cos_false_lock", ctypes.c_float),
+        ("false_lock_samples", ctypes.c_uint32),
+    ]
+
+
+class SupervisorState(ctypes.Structure):
+    """``hil_supervisor_t``."""
+
+    _fields_ = [
+        ("los", ctypes.c_int32),
+        ("lot", ctypes.c_int32),
+        ("false_lock_n", ctypes.c_uint32),
+        ("peak_s", ctypes.c_float),
+        ("peak_c", ctypes.c_float),
+        ("turned", ctypes.c_float),
+        ("mismatch", ctypes.c_int32),
+        ("last_step", ctypes.c_float),
+    ]
+
+
 class LoopState(ctypes.Structure):
     """``hil_loop_t``."""
 
-    _fields_ = [("c", LoopCoeffs), ("x", ctypes.c_float * 3), ("started", ctypes.c_int32)]
+    _fields_ = [("c", LoopCoeffs), ("x", ctypes.c_float * 3), ("started", ctypes.c_int32), ("det", FaultThresholds),
+                ("sup", SupervisorState)]
 
 
 _F32P = np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS")
+_U16P = np.ctypeslib.ndpointer(dtype=np.uint16, flags="C_CONTIGUOUS")
 
 
 def board_runs(config) -> bool:
@@ -54,10 +100,11 @@ def board_runs(config) -> bool:
     return isinstance(config, Type2Config) or (isinstance(config, Type3Config) and config.order == 3)
 
 
-def reference_loop(config: Type2Config | Type3Config, sample_rate_hz: float) -> LoopDemodulator:
-    """The host's float64 loop doing exactly the board's recursion: the bare loop, without the
-    host's fault supervisor (:mod:`hil.core.faults`), which the board firmware does not run."""
-    return LoopDemodulator(config, sample_rate_hz, detection=Detection(enabled=False))
+def reference_loop(config: Type2Config | Type3Config, sample_rate_hz: float, detection: Detection = BARE) -> LoopDemodulator:
+    """The host's float64 loop doing exactly the board's recursion: by default the bare loop; with
+    ``detection``, the fault supervisor as well (then it is :class:`Float32Loop` with the same
+    ``detection`` in float64)."""
+    return LoopDemodulator(config, sample_rate_hz, detection=detection)
 
 
 def _lib(c28x_model: bool = False) -> ctypes.CDLL:
@@ -67,8 +114,16 @@ def _lib(c28x_model: bool = False) -> ctypes.CDLL:
         lib.hil_loop_init.restype = None
         lib.hil_loop_reset.argtypes = [ctypes.POINTER(LoopState)]
         lib.hil_loop_reset.restype = None
-        lib.hil_loop_process.argtypes = [ctypes.POINTER(LoopState), _F32P, _F32P, ctypes.c_uint32, _F32P, _F32P]
+        lib.hil_loop_set_detection.argtypes = [ctypes.POINTER(LoopState), ctypes.POINTER(FaultThresholds)]
+        lib.hil_loop_set_detection.restype = None
+        lib.hil_loop_process.argtypes = [ctypes.POINTER(LoopState), _F32P, _F32P, ctypes.c_uint32, _F32P, _F32P, _U16P]
         lib.hil_loop_process.restype = None
+        lib.hil_loop_sizeof.argtypes = []
+        lib.hil_loop_sizeof.restype = ctypes.c_uint32
+        size = lib.hil_loop_sizeof()
+        if size != ctypes.sizeof(LoopState):
+            raise firmware.FirmwareBuildError(f"hil_loop_t: expected {ctypes.sizeof(LoopState)} bytes (LoopState), but the "
+                                              f"firmware's is {size}: the ctypes mirror is out of step with tracking_loop.h")
         lib._hil_loop_typed = True
     return lib
 
@@ -90,19 +145,39 @@ def coefficients(config: Type2Config | Type3Config, sample_rate_hz: float) -> Lo
     return c
 
 
+def thresholds(detection: Detection) -> FaultThresholds:
+    """The board's float32 fault thresholds for ``detection`` (a scenario's ``[detection]``): the
+    values of :meth:`Detection.params`, the angles as their cosines computed in float64, each
+    rounded once to float32."""
+    p = detection.params(1.0)  # the rate only sets P_PERIOD, which the loops' supervisor does not read
+    t = FaultThresholds()
+    t.enabled = 1 if detection.enabled else 0
+    t.los_set_v, t.los_clear_v = p[faults.P_LOS_SET], p[faults.P_LOS_CLEAR]
+    t.dos_overrange_v, t.dos_mismatch_v = p[faults.P_OVERRANGE], p[faults.P_MISMATCH]
+    t.cos_lot_set, t.cos_lot_clear = p[faults.P_COS_LOT_SET], p[faults.P_COS_LOT_CLEAR]
+    t.overspeed_rad_s, t.clip_v = p[faults.P_OVERSPEED], p[faults.P_CLIP]
+    t.cos_false_lock = p[faults.P_COS_FALSE_LOCK]
+    t.false_lock_samples = int(p[faults.P_FALSE_LOCK_N])
+    return t
+
+
 class Float32Loop:
-    """The C float32 loop as a streaming demodulator (state carried across calls); ``c28x_model``
-    runs it from the C28x-model build (:mod:`hil.board.firmware`)."""
+    """The C float32 loop as a streaming demodulator (state carried across calls), with the board's
+    fault supervisor configured by ``detection`` as :class:`LoopDemodulator` is (``BARE``: none);
+    ``c28x_model`` runs it from the C28x-model build (:mod:`hil.board.firmware`)."""
 
     def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None,
-                 c28x_model: bool = False):
+                 c28x_model: bool = False, detection: Detection = Detection()):
         self.config = config
         self.name = name or f"{config.kind}_f32"
         self.sample_rate_hz = float(sample_rate_hz)
+        self.detection = detection
         self.coeffs = coefficients(config, sample_rate_hz)
+        self.thresholds = thresholds(detection)
         self._lib = _lib(c28x_model)
         self._loop = LoopState()
         self._lib.hil_loop_init(ctypes.byref(self._loop), ctypes.byref(self.coeffs))
+        self._lib.hil_loop_set_detection(ctypes.byref(self._loop), ctypes.byref(self.thresholds))
 
     def reset(self) -> None:
         self._lib.hil_loop_reset(ctypes.byref(self._loop))
@@ -110,17 +185,20 @@ class Float32Loop:
     @property
     def state(self) -> dict:
         x = [float(v) for v in self._loop.x]
-        return {"theta_hat_rad": x[0], "omega_hat_rad_s": x[1], "x": x, "started": bool(self._loop.started)}
+        sup = {name: getattr(self._loop.sup, name) for name, _ in SupervisorState._fields_}
+        return {"theta_hat_rad": x[0], "omega_hat_rad_s": x[1], "x": x, "started": bool(self._loop.started), "fault_state": sup}
 
     def process(self, y_s, y_c) -> Estimates:
-        """Estimates for a block of envelope samples (volts, rounded to float32 as the board holds them)."""
+        """Estimates and fault flags for a block of envelope samples (volts, rounded to float32 as
+        the board holds them)."""
         ys = np.ascontiguousarray(y_s, dtype=np.float32)
         yc = np.ascontiguousarray(y_c, dtype=np.float32)
         expect(ys.shape == yc.shape and ys.ndim == 1, "y_s, y_c", (ys.shape, yc.shape), "two 1-D arrays of one length")
         th = np.empty(ys.size, dtype=np.float32)
         om = np.empty(ys.size, dtype=np.float32)
-        self._lib.hil_loop_process(ctypes.byref(self._loop), ys, yc, ys.size, th, om)
-        return Estimates(th.astype(np.float64), om.astype(np.float64))
+        flags = np.empty(ys.size, dtype=np.uint16)
+        self._lib.hil_loop_process(ctypes.byref(self._loop), ys, yc, ys.size, th, om, flags)
+        return Estimates(th.astype(np.float64), om.astype(np.float64), flags)
 
 
 def _c_float(v: float) -> str:
@@ -130,8 +208,10 @@ def _c_float(v: float) -> str:
     return f"{f:.9g}f" if ("e" in f"{f:.9g}" or "." in f"{f:.9g}") else f"{f:.9g}.0f"
 
 
-def coefficients_header(configs: dict, sample_rate_hz: float, source: str = "") -> str:
-    """C header text defining one ``const hil_loop_coeffs_t HIL_LOOP_<NAME>`` per loop in ``configs``."""
+def coefficients_header(configs: dict, sample_rate_hz: float, source: str = "", detection: Detection = Detection()) -> str:
+    """C header text defining one ``const hil_loop_coeffs_t HIL_LOOP_<NAME>`` per loop in ``configs``
+    and ``const hil_fault_thresholds_t HIL_DETECTION``, the supervisor's thresholds for
+    ``detection`` (the scenario's ``[detection]``), for ``hil_loop_set_detection``."""
     lines = [
         "/* Generated by `hil firmware coefficients`: do not edit. */",
         f"/* {source} at {sample_rate_hz:g} Hz: phi, gamma = hil.core.loops.discretize (float64), rounded to float32. */",
@@ -157,7 +237,17 @@ def coefficients_header(configs: dict, sample_rate_hz: float, source: str = "") 
             "};",
             "",
         ]
-    lines += ["#endif /* HIL_LOOP_COEFFS_H */", ""]
+    t = thresholds(detection)
+    lines += [
+        "/* fault supervisor: the [detection] thresholds (hil.core.faults.Detection), angles as cosines (float64), rounded to float32 */",
+        "static const hil_fault_thresholds_t HIL_DETECTION = {",
+        *(f"    .{name} = {_c_float(getattr(t, name)) if kind is ctypes.c_float else str(getattr(t, name)) + ('u' if kind is ctypes.c_uint32 else '')},"
+          for name, kind in FaultThresholds._fields_),
+        "};",
+        "",
+        "#endif /* HIL_LOOP_COEFFS_H */",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -217,8 +307,8 @@ def float32_deviation_bound(config: Type2Config | Type3Config, sample_rate_hz: f
 
 
 def agreement(scn, names=None) -> dict:
-    """Float32 (board C) against float64 (host) over a scenario: per loop, the largest deviations of
-    theta_hat and omega_hat and the rounding bound they must stay within."""
+    """Float32 (board C) against float64 (host) over a scenario, both bare loops (no supervisor): per
+    loop, the largest deviations of theta_hat and omega_hat and the rounding bound they must stay within."""
     from hil import offline
     from hil.core.metrics import wrap_pi
 
@@ -235,7 +325,7 @@ def agreement(scn, names=None) -> dict:
             d.process(s.y_s[k:k + 1], s.y_c[k:k + 1])
             xmax = np.maximum(xmax, np.abs(d.x))
         xmax[0] = math.pi
-        f32 = Float32Loop(cfg, scn.sample_rate_hz).process(s.y_s, s.y_c)
+        f32 = Float32Loop(cfg, scn.sample_rate_hz, detection=BARE).process(s.y_s, s.y_c)
         y_max = float(np.max(np.abs(s.y_s)) + np.max(np.abs(s.y_c)))
         b_th, b_om = float32_deviation_bound(cfg, scn.sample_rate_hz, scn.resolver.amplitude_v, xmax, y_max)
         d_th = float(np.max(np.abs(wrap_pi(ref.theta_rad - f32.theta_rad))))
