@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +24,7 @@ from hil.cli.live_common import (
 )
 from hil.errors import UsageError
 from hil.live import bench
+from hil.live.runner import stop_on_signals
 
 #: udp_multicast group of the bench-internal streams when --internal-channel is not given
 UDP_INTERNAL_GROUP = "239.74.163.3"
@@ -59,10 +61,22 @@ def add_subparser(sub) -> None:
 
 
 def _reexec_in_netns(argv: list[str]) -> int:
+    """The bench again inside a new network namespace. A signal to this process goes on to the
+    inner bench, which stops its nodes, lets the logger finish the recording and removes its
+    temporary files; this one waits for it and exits with its code."""
     rest = [a for a in argv if a != "--netns"]
     if "-i" not in rest and "--interface" not in rest:
         rest += ["-i", "udp_multicast"]
-    return subprocess.call(netns.netns_command([sys.executable, "-m", "hil", *rest]))
+    with stop_on_signals() as stop:
+        p = subprocess.Popen(netns.netns_command([sys.executable, "-m", "hil", *rest]))
+        forwarded = 0
+        while True:
+            try:
+                return p.wait(0.2)
+            except subprocess.TimeoutExpired:
+                if stop.count > forwarded:  # unshare and sh exec into the inner bench: same pid
+                    p.send_signal(signal.SIGTERM)
+                    forwarded = stop.count
 
 
 def choose_bus(args):
@@ -102,8 +116,11 @@ def run(args) -> int:
     out["bus_note"] = note
     if args.json:
         print(json.dumps(out, indent=2, default=str))
-        return 0
-    print(render(out))
+    else:
+        print(render(out))
+    if out["failed_checks"]:  # the run happened and is recorded, but it is not what a bench run must show
+        print(f"error: bench: {len(out['failed_checks'])} check(s) failed: " + "; ".join(out["failed_checks"]), file=sys.stderr)
+        return 1
     return 0
 
 

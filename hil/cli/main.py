@@ -39,8 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # SIGTERM ends the process like Ctrl-C: every command's KeyboardInterrupt path cleans up.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    # SIGTERM and SIGHUP end the process like Ctrl-C: every command's KeyboardInterrupt path cleans
+    # up (the live loops take them as a stop request instead: hil.live.runner.stop_on_signals)
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], format="%(levelname)s %(name)s: %(message)s")

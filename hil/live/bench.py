@@ -32,8 +32,10 @@ from hil.bus import config, pair
 from hil.errors import HilError, UsageError
 from hil.live import accounting, compare
 from hil.live.control import Controller, RealClock
+from hil.live.runner import stop_on_signals
 from hil.protocol import wire
 from hil.recording.session import recorder_for, recording_name
+from hil.scenario import faults
 
 log = logging.getLogger(__name__)
 
@@ -177,15 +179,24 @@ class _Children:
                 p.wait()
         return p.returncode
 
-    def kill_all(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+    def kill_all(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """Stop every child still running and wait for it: SIGTERM to the sample source and the
+        demodulator first, then to the logger (it records what they sent last and finishes the
+        file), SIGKILL only to what is still there after ``timeout_s``. Signals to the bench itself
+        meanwhile are counted, not raised: the cleanup is not cut short (hil.live.runner)."""
+        with stop_on_signals():
+            for group in ([n for n in self.procs if n != "log"], ["log"]):
+                live = [self.procs[n] for n in group if n in self.procs and self.procs[n].poll() is None]
+                for p in live:
+                    p.terminate()
+                end = time.monotonic() + timeout_s
+                for p in live:
+                    try:
+                        p.wait(max(end - time.monotonic(), 0.1))
+                    except subprocess.TimeoutExpired:
+                        log.warning("pid %d did not stop on SIGTERM within %g s; SIGKILL", p.pid, timeout_s)
+                        p.kill()
+                        p.wait()
 
 
 def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> bool:
@@ -316,7 +327,6 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 cpu[n] = (cpu1[n] - cpu0[n]) / (t_sim_end - t_start)
         with np.load(dump) as z:
             arrays = {k: z[k] for k in z.files}
-        shutil.rmtree(work, ignore_errors=True)  # everything needed is in memory now; kept on failure
         lat = arrays.pop("latency_ns", None)
         if lat is not None and lat.size:
             timing["latency_by_second"] = accounting.latency_by_second(lat, wire.SAMPLES_PER_ENVELOPE, scn.sample_rate_hz)
@@ -324,11 +334,9 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                 "cpu_basis": ("utime+stime from /proc between START and the board's STOPPED, per wall second" if board else
                               "utime+stime from /proc between START and the simulator's exit, per wall second (sim: its own run loop)"),
                 "timing": timing, "dump": arrays}
-    except BaseException:
-        log.warning("bench: node logs and reports kept in %s", work)
-        raise
     finally:
         children.kill_all()
+        shutil.rmtree(work, ignore_errors=True)  # what a failure needs to say is in its message (the nodes' last lines)
 
 
 def _run_external(bus, scn, children: _Children, status: dict, limit_s: float) -> dict:
@@ -348,6 +356,7 @@ def _run_external(bus, scn, children: _Children, status: dict, limit_s: float) -
     if not _watch(bus, stopped, limit_s, children, status):
         raise BenchError(f"BOARD: expected it to end the {scn.duration_s:g} s run by itself (state STOPPED), "
                          f"but after {limit_s:g} s it says {status.get('BOARD', {}).get('state')}")
+    _watch(bus, lambda s: False, 0.3, children, status)  # the STATUS pages sent with that heartbeat, and the last
     board = status.get("BOARD", {})
     return {"node": "BOARD", "frames_sent": int(board.get("StFramesSent", scn.n_samples // wire.SAMPLES_PER_ENVELOPE)),
             "frames_expected": scn.n_samples // wire.SAMPLES_PER_ENVELOPE, "pacing_error": None, "cpu_s": None,
@@ -417,7 +426,41 @@ def run(opts: BenchOptions) -> dict:
         "cpu_fraction": res["cpu_fraction"], "cpu_basis": res["cpu_basis"], "timing": res["timing"],
         "comparison": cmp_, "reports": rep, "events": res.get("events", []),
     }
+    out["failed_checks"] = failed_checks(out, bool(faults.of(scn).bus_events))
     summary = rec_path.with_suffix(".json")
     summary.write_text(json.dumps(out, indent=2, default=str))
     out["summary_file"] = str(summary)
     return out
+
+
+def failed_checks(out: dict, bus_faults_injected: bool) -> list[str]:
+    """What the run should have shown and did not, each as a reason; [] for a good run. Loss,
+    duplicates and reordering count only where the scenario injected no bus faults (there they
+    are the point of the run)."""
+    f, c = out["frames"], out["comparison"]
+    bad = []
+    if not bus_faults_injected:
+        if f["sent"] != f["expected"]:
+            bad.append(f"ENVELOPE frames sent: expected {f['expected']}, but {f['sent']} were sent")
+        if f["received"] != f["sent"]:
+            bad.append(f"ENVELOPE frames demodulated: expected all {f['sent']} sent, but got {f['received']} "
+                       f"({f['sent'] - f['received']} never demodulated)")
+        for key in ("lost", "duplicated", "out_of_order"):
+            if f[key]:
+                bad.append(f"frames {key.replace('_', ' ')}: expected 0, but got {f[key]}")
+        if "metrics_equal" in c and not c["metrics_equal"]:
+            bad.append("live metrics: expected them equal to the offline run's, but they differ")
+    not_identical = [n for n, ok in c["bit_identical"].items() if not ok]
+    if not_identical:
+        bad.append(f"live estimates: expected them bit-identical to the offline path, but {', '.join(not_identical)} are not")
+    w = c.get("wire")
+    if w is not None and (sum(w["mismatches"].values()) or w["unmatched"]):
+        bad.append(f"recorded ESTIMATE frames: expected them equal to the offline estimates, but {sum(w['mismatches'].values())} "
+                   f"differ and {w['unmatched']} match no sample")
+    for node, r in out["reports"].items():
+        if r.get("rx_dropped"):
+            bad.append(f"{node}: expected no kernel receive drops, but its buffer overflowed by {r['rx_dropped']} frames")
+    for e in out.get("events", []):
+        if e.get("event") == "restarted by the bench":
+            bad.append(f"{e['node']}: restarted mid-run (exit code {e.get('exit_code')}): what it had not yet handled is lost")
+    return bad

@@ -38,11 +38,11 @@ def _send_all(bus, out) -> None:
 
 
 DRAIN_ON_STOP_S = 30.0
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class StopRequest:
-    """Counts SIGINT / SIGTERM while a loop runs (the handler does nothing else)."""
+    """Counts SIGINT / SIGTERM / SIGHUP while a loop runs (the handler does nothing else)."""
 
     def __init__(self):
         self.count = 0
@@ -53,7 +53,7 @@ class StopRequest:
 
 @contextlib.contextmanager
 def stop_on_signals():
-    """SIGINT and SIGTERM set a :class:`StopRequest` for the duration (main thread only: elsewhere
+    """SIGINT, SIGTERM and SIGHUP set a :class:`StopRequest` for the duration (main thread only: elsewhere
     signals cannot be caught, and the request never fires); the previous handlers come back after."""
     req = StopRequest()
     if threading.current_thread() is not threading.main_thread():
