@@ -1,4 +1,6 @@
-"""The board's C float32 tracking loops against the host's float64 reference (hil.core.demodulators).
+"""The board's C float32 tracking loops against the host's float64 reference (hil.core.demodulators),
+both bare (detection=BARE: no fault supervisor; tests/test_firmware_supervisor.py compares the two
+with it).
 
 Tolerance (stated and derived, not tuned): hil.board.float32.float32_deviation_bound, a worst-case
 l1 bound on how far float32 rounding can move the loop's estimates from the float64 ones, computed

@@ -111,8 +111,11 @@ def faulted():
 
 @pytest.fixture(scope="module", params=LOOPS)
 def run(request, faulted) -> Run:
-    scn, s = faulted
-    cfg = scn.demodulators[request.param]
+    return _run(*faulted, request.param)
+
+
+def _run(scn, s, name) -> Run:
+    cfg = scn.demodulators[name]
     ref = reference_loop(cfg, scn.sample_rate_hz, scn.detection).process(s.y_s, s.y_c)
     # sample by sample (bit-identical to one call) for the supervisor's state and the loop's
     # state magnitudes, which the deviation bound needs
@@ -395,3 +398,18 @@ def test_header_carries_the_scenarios_detection_thresholds(tmp_path):
     got = [float.fromhex(v) for v in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()]
     t = thresholds(d)
     assert got == [float(getattr(t, f)) for f in fields]
+
+
+if __name__ == "__main__":  # the figures in docs/faults.md: .venv/bin/python tests/test_firmware_supervisor.py
+    scn_ = _scenario()
+    s_ = offline.simulate_with_faults(scn_)
+    for loop in LOOPS:
+        r_ = _run(scn_, s_, loop)
+        ex_, found_ = _excused(r_)
+        quiet_ = ~r_.fault_active & (r_.ref.flags == 0) & (r_.f32.flags == 0)
+        d_th_ = np.abs(wrap_pi(r_.ref.theta_rad - r_.f32.theta_rad))
+        d_om_ = np.abs(r_.ref.omega_rad_s - r_.f32.omega_rad_s)
+        print(f"{loop}: {s_.y_s.size} samples, {np.count_nonzero(r_.ref.flags != r_.f32.flags)} with different flags; "
+              f"host flags {({k: v for k, v in faults.counts(r_.ref.flags).items() if v})}; near a threshold {found_}")
+        print(f"  no fault active ({np.count_nonzero(quiet_)} samples): max |dtheta| {d_th_[quiet_].max():.3g} rad (bound {r_.b_th:.3g}), "
+              f"max |domega| {d_om_[quiet_].max():.3g} rad/s (bound {r_.b_om:.3g}); whole run {d_th_.max():.3g} rad, {d_om_.max():.3g} rad/s")
