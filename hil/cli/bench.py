@@ -161,9 +161,10 @@ def render(out: dict) -> str:
     lines.append(head)
     for name in out["slots"]:
         for src, key in (("live", "live_metrics"), ("offline", "offline_metrics")):
-            m = c[key][name]
+            m = c[key].get(name)
             ident = ("yes" if c["bit_identical"][name] else "NO") if src == "live" else ""
-            lines.append(f"{name:14}{src:9}" + "".join(f"{m[k]:16.4g}" for k, _ in TABLE2_COLUMNS) + f"  {ident}")
+            cells = "".join(f"{m[k]:16.4g}" for k, _ in TABLE2_COLUMNS) if m is not None else f"  ({c.get('live_metrics_note', 'none')})"
+            lines.append(f"{name:14}{src:9}" + cells + f"  {ident}")
     lines.append("")
     lines.append(f"live == offline: metrics {'equal' if c['metrics_equal'] else 'DIFFER'}; estimates bit-identical "
                  f"({c['bit_identical_basis']}): {'all' if all(c['bit_identical'].values()) else 'NOT all'}")

@@ -449,7 +449,7 @@ def failed_checks(out: dict, bus_faults_injected: bool) -> list[str]:
             if f[key]:
                 bad.append(f"frames {key.replace('_', ' ')}: expected 0, but got {f[key]}")
         if "metrics_equal" in c and not c["metrics_equal"]:
-            bad.append("live metrics: expected them equal to the offline run's, but they differ")
+            bad.append(f"live metrics: expected them equal to the offline run's, but {c.get('live_metrics_note', 'they differ')}")
     not_identical = [n for n, ok in c["bit_identical"].items() if not ok]
     if not_identical:
         bad.append(f"live estimates: expected them bit-identical to the offline path, but {', '.join(not_identical)} are not")

@@ -81,6 +81,8 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
     identical = {n: bool(np.array_equal(live["estimates"][n].theta_rad, same[n].theta_rad)
                          and np.array_equal(live["estimates"][n].omega_rad_s, same[n].omega_rad_s)) for n in scn.demodulators}
     full = offline.run_with_faults(scn)
+    # a demodulator started late (a restart) may have received fewer samples than the window skips
+    enough = samples.sample_index.size > int(round(scn.window.start_s * scn.sample_rate_hz))
     out = {
         "samples_received": int(samples.sample_index.size),
         "samples_scenario": scn.n_samples,
@@ -88,10 +90,13 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
         "bit_identical": identical,
         "bit_identical_basis": "in-process float64 estimates of the live demodulator vs the offline demodulators on the received "
                                "samples, coasting the same gaps (hil.offline.demodulate_all)",
-        "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()},
+        "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()} if enough else {},
         "offline_metrics": full.metrics_dict(),
     }
     out["metrics_equal"] = out["live_metrics"] == out["offline_metrics"]
+    if not enough:
+        out["live_metrics_note"] = (f"{samples.sample_index.size} samples received: fewer than the metric window's start "
+                                    f"({scn.window.start_s:g} s) skips")
     if verify_wire and recording is not None and recording.exists():
         out["wire"] = wire_check(recording, slots, same, samples.sample_index)
     if faults.of(scn).events:
