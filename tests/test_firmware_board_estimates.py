@@ -61,3 +61,23 @@ def test_board_estimates_are_classic_decodable_and_equal_the_float32_loop(run):
     assert d_pos.max() <= 1.0 * lsb_pos + 1e-12
     assert np.abs(omega - ref.omega_rad_s[counters]).max() <= 1.0 * lsb_vel + 1e-9
     assert all(int(v["EbFlags"]) & 1 for v in decoded)  # VALID: the loop has seen the run's first sample
+
+
+def test_the_board_s_supervisor_flags_a_signal_loss_in_its_estimates():
+    # the stand-in's resolver loses its signal for 50 ms from 0.2 s (the scenario's [faults]): the
+    # board's own supervisor (float32 C, the scenario's [detection]) raises LOS, and ESTIMATE_BOARD
+    # carries it (EbFlags bit1, ORed since the previous estimate, so none of the 50 ms is missed)
+    base = scenario.load("real-motor")
+    data = {**base.data, "faults": {"events": [{"kind": "signal_loss", "start_s": 0.2, "duration_s": 0.05, "level": 0.0}]}}
+    scn = scenario.from_dict(data, None, "")
+    frames = []
+    with StandInBoard(scn, demodulator="type3") as board:
+        board.autostart()
+        for k in range(1, 401):
+            frames += board.update(k * MS, [])
+    est = [wire.decode(EB, d)[1] for fid, d, _fd in frames if fid == EB]
+    los = [int(v["EbCounter"]) for v in est if int(v["EbFlags"]) & 0x2]
+    # estimates every 100 samples: the ones following samples 2000..2499 (and the next, whose span
+    # holds the last of the loss) say LOS; none before the loss does
+    assert los and min(los) == 2001 and 2401 <= max(los) <= 2601, los
+    assert not any(int(v["EbFlags"]) & 0x2 for v in est if int(v["EbCounter"]) < 2000)

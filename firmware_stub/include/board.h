@@ -38,8 +38,12 @@ extern "C" {
  * budget (hil protocol; hil.protocol.wire.BOARD_ESTIMATE_EVERY says the same, by test). */
 #define HIL_BOARD_ESTIMATE_EVERY 50u
 
-/* EbFlags */
+/* EbFlags: VALID, and the fault supervisor's flags (fault_supervisor.h) ORed over the samples
+ * since the previous ESTIMATE_BOARD, so a fault between two estimates is not lost */
 #define HIL_EB_FLAG_VALID 0x1u /* the loop has acquired (it has seen a sample of this run) */
+#define HIL_EB_FLAG_LOS 0x2u   /* HIL_FLAG_LOS */
+#define HIL_EB_FLAG_DOS 0x4u   /* HIL_FLAG_DOS_OVERRANGE or HIL_FLAG_DOS_MISMATCH */
+#define HIL_EB_FLAG_LOT 0x8u   /* HIL_FLAG_LOT */
 
 /* HbState */
 #define HIL_STATE_BOOT 0u
@@ -107,6 +111,7 @@ typedef struct {
     volatile uint16_t isr_run_done; /* 1: the run's duration is reached; the main loop stops the run */
     hil_loop_t loop;
     float theta_rad[2], omega_rad_s[2]; /* estimates of the last frame's two samples */
+    uint32_t fault_flags;      /* the supervisor's HIL_FLAG_* ORed since the last ESTIMATE_BOARD */
 } hil_board_t;
 
 /* Power-on: READY at HIL_BOARD_DEFAULT_RATE_HZ, until STOP, demodulator off. */
@@ -115,6 +120,11 @@ void hil_board_init(hil_board_t *b);
 /* Run the float32 loop on every sample from now on (NULL: stop running it). On a board, call it
  * while no run is in progress: the sample interrupt runs the loop. */
 void hil_board_set_loop(hil_board_t *b, const hil_loop_coeffs_t *coeffs);
+
+/* Run the fault supervisor in the loop with these thresholds (the scenario's [detection], as
+ * `hil firmware coefficients` writes them: HIL_DETECTION); NULL: the bare loop. After
+ * hil_board_set_loop, while no run is in progress. */
+void hil_board_set_detection(hil_board_t *b, const hil_fault_thresholds_t *thresholds);
 
 /* The sample interrupt: read one conversion; every second sample, queue one ENVELOPE frame for
  * the main loop. Returns 1 when a frame was completed by this sample (then the estimates of its

@@ -88,6 +88,7 @@ void hil_board_init(hil_board_t *b)
     b->loop_enabled = 0;
     b->theta_rad[0] = b->theta_rad[1] = 0.0f;
     b->omega_rad_s[0] = b->omega_rad_s[1] = 0.0f;
+    b->fault_flags = 0u;
 }
 
 void hil_board_set_loop(hil_board_t *b, const hil_loop_coeffs_t *coeffs)
@@ -98,6 +99,21 @@ void hil_board_set_loop(hil_board_t *b, const hil_loop_coeffs_t *coeffs)
     }
     hil_loop_init(&b->loop, coeffs);
     b->loop_enabled = 1;
+}
+
+void hil_board_set_detection(hil_board_t *b, const hil_fault_thresholds_t *thresholds)
+{
+    if (b->loop_enabled) {
+        hil_loop_set_detection(&b->loop, thresholds);
+    }
+}
+
+/* EbFlags from the supervisor's HIL_FLAG_* (protocols/hil.dbc: bit1 LOS, bit2 DOS, bit3 LOT) */
+static uint16_t eb_fault_flags(uint32_t f)
+{
+    return (uint16_t)(((f & HIL_FLAG_LOS) ? HIL_EB_FLAG_LOS : 0u)
+                      | ((f & (HIL_FLAG_DOS_OVERRANGE | HIL_FLAG_DOS_MISMATCH)) ? HIL_EB_FLAG_DOS : 0u)
+                      | ((f & HIL_FLAG_LOT) ? HIL_EB_FLAG_LOT : 0u));
 }
 
 /* Interrupt side: the frame's samples into the ring, or a drop the main loop will count. */
@@ -119,7 +135,10 @@ static void queue_envelope(hil_board_t *b, uint16_t code_sin, uint16_t code_cos)
     /* frame j = sample_index / 2 - 1 of the run (the full index: a 16-bit counter would shift the
      * decimation's phase at each wrap, 32768 frames not being a multiple of 50) */
     e->estimate = (uint16_t)(b->loop_enabled && ((b->sample_index / 2u - 1u) % HIL_BOARD_ESTIMATE_EVERY) == 0u);
-    e->est_flags = (uint16_t)(b->loop_enabled && b->loop.started ? HIL_EB_FLAG_VALID : 0u);
+    e->est_flags = (uint16_t)((b->loop_enabled && b->loop.started ? HIL_EB_FLAG_VALID : 0u) | eb_fault_flags(b->fault_flags));
+    if (e->estimate) {
+        b->fault_flags = 0u; /* the next estimate reports what happens from here on */
+    }
     e->est_theta_rad = b->theta_rad[1];
     e->est_omega_rad_s = b->omega_rad_s[1];
     b->ring_head = (uint16_t)(head + 1u); /* volatile, after the entry: the main loop sees it whole */
@@ -141,7 +160,7 @@ int hil_board_on_sample(hil_board_t *b)
     if (b->loop_enabled) {
         float y_s = (float)((int32_t)code_sin - ADC_MID_CODE) * ADC_LSB_V;
         float y_c = (float)((int32_t)code_cos - ADC_MID_CODE) * ADC_LSB_V;
-        hil_loop_step(&b->loop, y_s, y_c, &b->theta_rad[slot], &b->omega_rad_s[slot]);
+        b->fault_flags |= hil_loop_step(&b->loop, y_s, y_c, &b->theta_rad[slot], &b->omega_rad_s[slot]);
     }
     b->sample_index++;
     if (slot == 0u) {
@@ -235,6 +254,7 @@ static void start_run(hil_board_t *b)
     if (b->loop_enabled) {
         hil_loop_reset(&b->loop);
     }
+    b->fault_flags = 0u;
     if (hal_sample_timer_start(b->sample_rate_hz) != 0) {
         b->faults |= HIL_FAULT_CONFIG_ERROR;
         b->state = HIL_STATE_FAULT;

@@ -19,7 +19,7 @@ import threading
 import numpy as np
 
 from hil.board import firmware
-from hil.board.float32 import LoopCoeffs
+from hil.board.float32 import FaultThresholds, LoopCoeffs
 from hil.errors import HilError
 
 MAX_DLC = 8
@@ -39,6 +39,7 @@ def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
         "hil_board_sizeof": ([], ctypes.c_uint32),
         "hil_board_init": ([P], None),
         "hil_board_set_loop": ([P, ctypes.POINTER(LoopCoeffs)], None),
+        "hil_board_set_detection": ([P, ctypes.POINTER(FaultThresholds)], None),
         "hil_board_poll": ([P], None),
         "host_hal_reset": ([], None),
         "host_set_time_us": ([ctypes.c_uint32], None),
@@ -111,6 +112,10 @@ class BoardFirmware:
     def set_connected(self, connected: bool) -> None:
         """False: every send fails, as on a bus where nobody acknowledges."""
         self._lib.host_can_set_connected(1 if connected else 0)
+
+    def set_detection(self, thresholds: FaultThresholds | None) -> None:
+        """The fault supervisor's thresholds for the loop set by :meth:`set_loop` (None: the bare loop)."""
+        self._lib.hil_board_set_detection(self._ptr, None if thresholds is None else ctypes.byref(thresholds))
 
     def set_loop(self, coeffs: LoopCoeffs | None) -> None:
         """Run the float32 tracking loop on board (None: stop running it)."""

@@ -71,7 +71,7 @@ def run_coefficients(args) -> int:
 
     scn = scenario.load(args.scenario, args.overrides)
     loops = {n: c for n, c in scn.demodulators.items() if board_runs(c)}
-    text = coefficients_header(loops, scn.sample_rate_hz, scn.name)
+    text = coefficients_header(loops, scn.sample_rate_hz, scn.name, detection=scn.detection)
     if args.output:
         Path(args.output).write_text(text)
         print(f"wrote {args.output}")
