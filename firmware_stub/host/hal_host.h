@@ -1,5 +1,5 @@
 /*
- * hal_host.h - the host side of host/hal_host.c: how the stand-in board (hil/board.py, through
+ * hal_host.h - the host side of host/hal_host.c: how the stand-in board (hil/board/standin.py, through
  * ctypes) plays the board's hardware. One board per process (the HAL is global, as on a board).
  *
  *   CAN:   frames the board sends queue up until host_can_tx_pop; frames for the board are

@@ -3,8 +3,8 @@
  *
  * Five groups of functions, all called from board.c only. On a TMS320F28335 they map onto the
  * eCAN-A mailboxes, the ADC sequencer triggered by an ePWM at the excitation peak, and CPU timer 0
- * (see firmware_stub/README.md). On this machine, host/hal_host.c implements them with queues
- * that the stand-in board (hil/board.py) fills and drains.
+ * (firmware_stub/f28335/hal_f28335.c, firmware_stub/README.md). On this machine, host/hal_host.c implements them with queues
+ * that the stand-in board (hil/board/standin.py, through hil/board/ffi.py) fills and drains.
  *
  * Contract:
  * - All functions are non-blocking and return at once.
