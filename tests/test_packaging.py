@@ -48,6 +48,7 @@ def test_the_wheel_carries_what_the_commands_read(wheel):
     for needed in ("hil/_shipped/protocols/hil.dbc", "hil/_shipped/layouts/foxglove-layout.json",
                    "hil/_shipped/firmware_stub/src/board.c", "hil/_shipped/firmware_stub/include/hal.h",
                    "hil/_shipped/firmware_stub/generated/hil.h", "hil/_shipped/firmware_stub/host/hal_host.c",
+                   "hil/_shipped/firmware_stub/f28335/main.c", "hil/_shipped/firmware_stub/src/fault_supervisor.c",
                    "hil/scenario/shipped/bench-default.toml", "hil/scenario/shipped/paper-case1.toml"):
         assert needed in names, needed
     # nothing of the user's: no recordings, no build output

@@ -1,7 +1,7 @@
 /*
  * main.c - the hil board on a TMS320F28335: start-up order, the sample interrupt, the main loop.
  *
- * Build with src/board.c, src/tracking_loop.c, generated/hil.c and f28335/hal_f28335.c, include
+ * Build with src/board.c, src/tracking_loop.c, src/fault_supervisor.c, generated/hil.c and f28335/hal_f28335.c, include
  * paths include/, generated/ and f28335/ (firmware_stub/README.md, docs/real-board.md).
  * HIL_BOARD_LOOP picks the float32 loop run on board: 0 none (the default: the bench demodulates
  * the ENVELOPE stream on the PC), 2 the type II loop, 3 the type III PLL (generated/loop_coeffs.h).
@@ -52,6 +52,7 @@ void hil_start(void)
     hal_f28335_init();
     hil_board_init(&hil_board);
     hil_board_set_loop(&hil_board, board_loop());
+    hil_board_set_detection(&hil_board, &HIL_DETECTION); /* the scenario's [detection]: LOS, DOS, LOT in ESTIMATE_BOARD */
     hal_f28335_enable_sample_interrupt(hil_sample_isr);
 }
 

@@ -27,6 +27,7 @@ def add_subparser(sub) -> None:
     g.add_argument("--json", action="store_true", help="print JSON")
     g.set_defaults(func=run_generate)
     b = s.add_parser("build", help="compile firmware_stub for this machine (shared library for ctypes)")
+    b.add_argument("--c28x-model", action="store_true", help="emulate the C28x data model (8-bit types 16 bits wide, as on the part)")
     b.add_argument("--json", action="store_true", help="print JSON")
     b.set_defaults(func=run_build)
     c = s.add_parser("coefficients", help="C header with a scenario's type II/III loop coefficients (float32)")
@@ -58,7 +59,7 @@ def run_generate(args) -> int:
 
 
 def run_build(args) -> int:
-    lib = firmware.build()
+    lib = firmware.build(c28x_model=args.c28x_model)
     if args.json:
         print(json.dumps({"library": str(lib), "sources": [str(p) for p in firmware.sources()]}))
     else:
