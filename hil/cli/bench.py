@@ -168,14 +168,7 @@ def render(out: dict) -> str:
     lines.append("")
     lines.append(f"live == offline: metrics {'equal' if c['metrics_equal'] else 'DIFFER'}; estimates bit-identical "
                  f"({c['bit_identical_basis']}): {'all' if all(c['bit_identical'].values()) else 'NOT all'}")
-    if "wire" in c:
-        w = c["wire"]
-        lines.append(f"recorded ESTIMATE frames vs offline quantised by the DBC: {sum(w['frames'].values())} frames, "
-                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched"
-                     + (f", {w['before_first_sample']} from before the demodulator's first kept sample (restarted)"
-                        if w.get("before_first_sample") else ""))
-    lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
-    return "\n".join(lines)
+    return "\n".join(lines + _closing_lines(out))
 
 
 def _render_external(out: dict) -> list[str]:
@@ -195,9 +188,17 @@ def _render_external(out: dict) -> list[str]:
     lines.append("")
     lines.append(f"live == offline: estimates bit-identical ({c['bit_identical_basis']}): "
                  f"{'all' if all(c['bit_identical'].values()) else 'NOT all'}")
-    if "wire" in c:
-        w = c["wire"]
+    return lines + _closing_lines(out)
+
+
+def _closing_lines(out: dict) -> list[str]:
+    """The recorded ESTIMATE frames against the offline path, and where the recording is."""
+    lines = []
+    if "wire" in out["comparison"]:
+        w = out["comparison"]["wire"]
         lines.append(f"recorded ESTIMATE frames vs offline quantised by the DBC: {sum(w['frames'].values())} frames, "
-                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched")
+                     f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched"
+                     + (f", {w['before_first_sample']} from before the demodulator's first kept sample (restarted)"
+                        if w.get("before_first_sample") else ""))
     lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
     return lines
