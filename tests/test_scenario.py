@@ -38,7 +38,7 @@ def test_overrides_are_parsed_as_toml():
     ("bogus.x=1", r"bogus: unknown section"),
     ("resolver.noise_std_v=\"loud\"", r"resolver\.noise_std_v: expected a number, but got 'loud'"),
     ("resolver.adc.bits=12.5", r"resolver\.adc\.bits: expected an integer, but got 12\.5"),
-    ("demodulators.type3.ripple_db=0", r"demodulators\.type3\.ripple_db: expected a pass-band ripple > 0 dB, but got 0"),
+    ("demodulators.type3.ripple_db=0", r"demodulators\.type3\.ripple_db: expected a pass-band ripple in \(0, 20\] dB, but got 0"),
     ("demodulators.type3.omega0_rad_s=-5", r"demodulators\.type3\.omega0_rad_s: .* but got -5"),
     ("demodulators.type2.t1_s=1e-4", r"demodulators\.type2\.t1_s: expected t1_s > t2_s"),
     ("scenario.sample_rate_hz=150", r"demodulators\.type2: sample_rate_hz: .* stable .* but got 150"),

@@ -12,10 +12,9 @@ import json
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 from hil.bus import netns, sockets
-from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, commanded_speed, config_from_args
+from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, commanded_speed, config_from_args, number, output_dir
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     check_poll_us,
@@ -39,7 +38,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
     p.add_argument("--out-dir", default="recordings", help="where the recording goes (default recordings/)")
     p.add_argument("--no-verify-wire", dest="verify_wire", action="store_false", help="skip checking the recorded ESTIMATE frames")
-    p.add_argument("--ready-timeout", type=float, default=bench.READY_TIMEOUT_S,
+    p.add_argument("--ready-timeout", type=number("a number of seconds > 0 and at most 3600", 0.0, 3600.0, lo_open=True),
+                   default=bench.READY_TIMEOUT_S,
                    help=f"seconds to wait for the nodes' first HEARTBEATs (default {bench.READY_TIMEOUT_S:g})")
     p.add_argument("--nice", type=int, default=0, help="niceness of the node processes, e.g. -10 to run ahead of other work (root)")
     p.add_argument("--pin", action="store_true", help="pin the demodulator to the last CPU and the other nodes to the rest")
@@ -55,7 +55,8 @@ def add_subparser(sub) -> None:
                    help="sim: the bench starts its simulator (with TRUTH); board: a board already on the bus (real, or hil board) "
                         "is found by its heartbeat, configured and started by CONTROL; no truth, so the velocity estimates are "
                         "reported (the paper's Table 4)")
-    p.add_argument("--commanded-speed", type=float, metavar="RAD_S", help="--source board: the speed the motor was commanded to")
+    p.add_argument("--commanded-speed", type=number("a speed in rad/s with |speed| <= 1e5", -1e5, 1e5), metavar="RAD_S",
+                   help="--source board: the speed the motor was commanded to")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -101,13 +102,14 @@ def choose_bus(args):
 def run(args) -> int:
     if args.netns:
         return _reexec_in_netns(sys.argv[1:])
+    out_dir = output_dir("--out-dir", args.out_dir)  # before anything runs or is said
     check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
     if args.demod_poll_us is not None:
         check_poll_us(args.demod_poll_us, "--demod-poll-us")
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)
-    opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=Path(args.out_dir),
+    opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=out_dir,
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
                               demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,

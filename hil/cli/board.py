@@ -18,7 +18,7 @@ import json
 from hil import scenario
 from hil.board.standin import BoardFaults, StandInBoard
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, add_set_argument, config_from_args, flag_errors
+from hil.cli.common import POSITIVE_SECONDS, add_bus_arguments, add_set_argument, config_from_args, flag_errors
 from hil.errors import UsageError
 from hil.live.runner import run_node, stop_on_signals
 from hil.protocol import wire
@@ -36,7 +36,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--demodulator", metavar="NAME", help="run this type2/type3 loop of the scenario on board (float32)")
     p.add_argument("--estimate-slot", type=int, metavar="K", help="publish the on-board estimates as ESTIMATE_K (CAN FD: needs --fd)")
     p.add_argument("--autostart", action="store_true", help="start a run at once instead of waiting for START")
-    p.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", type=POSITIVE_SECONDS, metavar="S", help="exit after S seconds (default: run until Ctrl-C)")
     f = p.add_argument_group("deliberate faults (a broken board, for testing the conformance suite)")
     f.add_argument("--fault-rate-factor", type=float, default=1.0, metavar="F", help="sample timer at F x the configured rate")
     f.add_argument("--fault-skip-every", type=int, default=0, metavar="N", help="drop every Nth ENVELOPE frame (counter gaps)")

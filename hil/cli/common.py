@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 import re
+from pathlib import Path
 
 import numpy as np
 
@@ -28,6 +30,26 @@ def add_set_argument(p) -> None:
                    help="override a scenario value, e.g. --set demodulators.type3.ripple_db=0.5 (repeatable)")
 
 
+def number(what: str, lo: float | None = None, hi: float | None = None, lo_open: bool = False, integer: bool = False):
+    """An argparse ``type``: a finite number (an integer with ``integer``) in [lo, hi] ((lo, hi] with
+    ``lo_open``); anything else is one line naming the flag, the value and the bound (exit 2)."""
+    def parse(text: str):
+        try:
+            v = int(text, 0) if integer else float(text)
+        except ValueError:
+            v = None
+        ok = v is not None and math.isfinite(v) and (lo is None or (v > lo if lo_open else v >= lo)) and (hi is None or v <= hi)
+        if not ok:
+            raise argparse.ArgumentTypeError(f"expected {what}, but got {text!r}")
+        return v
+    return parse
+
+
+#: a duration in seconds an option may name: a year is more than any bench run
+SECONDS = number("a number of seconds from 0 to 3.2e7", 0.0, 3.2e7)
+POSITIVE_SECONDS = number("a number of seconds > 0 and at most 3.2e7", 0.0, 3.2e7, lo_open=True)
+
+
 def add_truth_arguments(p) -> None:
     """Where a recording's truth comes from: never assumed (hil.recording.reader.decode)."""
     g = p.add_argument_group("truth (a result that needs truth is only computed against the truth named here)")
@@ -35,7 +57,7 @@ def add_truth_arguments(p) -> None:
                    help="frames: the recorded TRUTH frames, none without them (default); scenario: the trajectory of the "
                         "scenario attached to the recording; none: no truth")
     g.add_argument("--truth-model", metavar="SCENARIO", help="take this scenario's trajectory (file or shipped name) as truth")
-    g.add_argument("--commanded-speed", type=float, metavar="RAD_S",
+    g.add_argument("--commanded-speed", type=number("a speed in rad/s with |speed| <= 1e5", -1e5, 1e5), metavar="RAD_S",
                    help="the speed the motor was commanded to: velocity estimates are also given against it (Table 4)")
 
 
@@ -49,10 +71,16 @@ def truth_from_args(args):
 
 
 def commanded_speed(args) -> float | None:
-    v = args.commanded_speed
-    if v is not None and not (np.isfinite(v) and abs(v) < 1e5):
-        raise UsageError(f"--commanded-speed: expected a finite speed in rad/s (|speed| < 1e5), but got {v!r}")
-    return v
+    return args.commanded_speed  # checked by its argparse type
+
+
+def output_dir(flag: str, path) -> Path:
+    """A directory to write into, checked before any work: a file there is an error, not a crash
+    at the end of the run."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag}: expected a directory to write into, but {str(p)!r} is a file")
+    return p
 
 
 def velocity_table(velocity: dict, commanded_rad_s: float | None) -> str:
@@ -78,6 +106,10 @@ def metrics_table(rows: dict, columns=TABLE2_COLUMNS) -> str:
     return "\n".join(lines)
 
 
+#: values of one tuning axis at most (a grid of several axes multiplies them; hil.core.sweep runs them at once)
+MAX_AXIS_VALUES = 10_000
+
+
 def parse_axis(text: str) -> tuple[str, list]:
     """``name=v1,v2,v3`` or ``name=start:stop:count`` (inclusive linspace) -> (name, values)."""
     if "=" not in text:
@@ -87,15 +119,15 @@ def parse_axis(text: str) -> tuple[str, list]:
         if ":" in spec:
             a, b, n = spec.split(":")
             n = int(n)
-            if n < 1:
-                raise ValueError
+            if not 1 <= n <= MAX_AXIS_VALUES:
+                raise UsageError(f"--grid {name}: expected a count from 1 to {MAX_AXIS_VALUES}, but got {n!r}")
             values = np.linspace(float(a), float(b), n).tolist()
         else:
             values = [float(v) for v in spec.split(",") if v.strip()]
     except ValueError:
         raise UsageError(f"--grid {name}: expected numbers like 0.5,1,2 or 200:600:41, but got {spec!r}") from None
-    if not values:
-        raise UsageError(f"--grid {name}: expected at least one value, but got {spec!r}")
+    if not values or len(values) > MAX_AXIS_VALUES or not all(math.isfinite(v) for v in values):
+        raise UsageError(f"--grid {name}: expected 1 to {MAX_AXIS_VALUES} finite values, but got {spec!r}")
     return name.strip(), values
 
 

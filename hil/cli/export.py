@@ -7,6 +7,7 @@ import json
 
 from hil.analysis import replay
 from hil.bus import pycan
+from hil.cli.common import POSITIVE_SECONDS, SECONDS
 from hil.recording import mcap_io
 
 
@@ -14,8 +15,8 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("export", help="write a recording's frames as candump .log, .asc, .blf (python-can formats)")
     p.add_argument("recording", help="MCAP file")
     p.add_argument("-o", "--output", required=True, help=f"output file; the format follows the suffix ({', '.join(pycan.LOG_SUFFIXES)})")
-    p.add_argument("--start", type=float, default=0.0)
-    p.add_argument("--duration", type=float)
+    p.add_argument("--start", type=SECONDS, default=0.0, help="skip this many seconds from the first frame")
+    p.add_argument("--duration", type=POSITIVE_SECONDS, help="export this many seconds")
     p.add_argument("--ids")
     p.add_argument("--messages")
     p.add_argument("--log-channel", default="can0", help="channel name written into the log (default can0)")

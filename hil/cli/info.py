@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 
+from hil.cli.common import number
 from hil.protocol import wire
 from hil.recording import mcap_io
 from hil.recording import reader as recording
@@ -15,7 +16,8 @@ from hil.recording import reader as recording
 def add_subparser(sub) -> None:
     p = sub.add_parser("info", help="duration, channels, message counts, metadata, attachments and gaps of a recording")
     p.add_argument("recording", help="MCAP file")
-    p.add_argument("--gap-ms", type=float, default=50.0, help="report arrival gaps longer than this (default 50 ms)")
+    p.add_argument("--gap-ms", type=number("a time in ms > 0 and at most 3.6e6", 0.0, 3.6e6, lo_open=True), default=50.0,
+                   help="report arrival gaps longer than this (default 50 ms)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 

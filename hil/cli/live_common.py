@@ -29,8 +29,8 @@ def check_rt_priority(n: int, flag: str = "--rt-priority") -> int:
 
 
 def check_poll_us(us: float, flag: str = "--poll-period-us") -> float:
-    if not us >= 0:  # also NaN
-        raise UsageError(f"{flag}: expected 0 or a positive number of microseconds, but got {us!r}")
+    if not 0 <= us <= 1e6:  # also NaN and inf
+        raise UsageError(f"{flag}: expected 0 or a number of microseconds up to 1e6, but got {us!r}")
     return us
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from hil import scenario
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, config_from_args
+from hil.cli.common import POSITIVE_SECONDS, add_bus_arguments, config_from_args
 from hil.cli.live_common import (
     add_poll_argument,
     add_report_arguments,
@@ -34,7 +34,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--scenario", help="scenario this recording belongs to (metadata + attachment)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides (as for --scenario)")
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--duration", type=POSITIVE_SECONDS, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--decoded", choices=mcap_io.DECODED_MODES, default="decimated",
                    help="decoded JSON channels for Foxglove: high-rate topics at <= 200 Hz (default), all frames, or none")
     add_poll_argument(p, POLL_PERIOD_US, "always")

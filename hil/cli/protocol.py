@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+from hil.cli.common import number
 from hil.errors import UsageError
 from hil.protocol import busload, wire
 
@@ -13,9 +14,12 @@ BOARD_BUDGET = 0.70  # the board-facing stream may use at most 70% of the board'
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("protocol", help="bus-load table of the wire contract (protocols/hil.dbc)")
-    p.add_argument("--bitrate", type=float, default=1e6, help="nominal (arbitration) bit rate, bit/s (default 1e6: the F28335 eCAN maximum)")
-    p.add_argument("--data-bitrate", type=float, default=2e6, help="CAN FD data-phase bit rate for the bench-internal streams (default 2e6)")
-    p.add_argument("--sample-rate", type=float, default=10e3, help="envelope sample rate, Hz (default 10000)")
+    p.add_argument("--bitrate", type=number("a bit rate > 0 and at most 1e9 bit/s", 0.0, 1e9, lo_open=True), default=1e6,
+                   help="nominal (arbitration) bit rate, bit/s (default 1e6: the F28335 eCAN maximum)")
+    p.add_argument("--data-bitrate", type=number("a bit rate > 0 and at most 1e9 bit/s", 0.0, 1e9, lo_open=True), default=2e6,
+                   help="CAN FD data-phase bit rate for the bench-internal streams (default 2e6)")
+    p.add_argument("--sample-rate", type=number("a rate > 0 and at most 1e6 Hz", 0.0, 1e6, lo_open=True), default=10e3,
+                   help="envelope sample rate, Hz (default 10000)")
     p.add_argument("--demodulators", type=int, default=3, help="number of ESTIMATE streams (default 3)")
     p.add_argument("--truth-every", type=int, default=10, help="TRUTH sent for every Nth envelope frame (default 10)")
     p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE sent for every Nth envelope frame (default 1)")

@@ -9,11 +9,14 @@ import json
 from hil.analysis import replay
 from hil.bus import pair
 from hil.cli.common import (
+    POSITIVE_SECONDS,
+    SECONDS,
     add_bus_arguments,
     add_set_argument,
     add_truth_arguments,
     commanded_speed,
     config_from_args,
+    number,
     truth_from_args,
 )
 from hil.core.metrics import Window
@@ -30,10 +33,11 @@ def add_subparser(sub) -> None:
     add_set_argument(p)
     add_truth_arguments(p)
     g = p.add_argument_group("onto a bus")
-    g.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast; 0: as fast as possible)")
-    g.add_argument("--loop", type=int, default=1, help="play the selection this many times")
-    g.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the first frame")
-    g.add_argument("--duration", type=float, help="play this many seconds")
+    g.add_argument("--rate", type=number("a speed factor from 0 to 1000", 0.0, 1000.0), default=1.0,
+                   help="speed factor (2: twice as fast; 0: as fast as possible)")
+    g.add_argument("--loop", type=number("a count from 1 to 1000000", 1, 1_000_000, integer=True), default=1, help="play the selection this many times")
+    g.add_argument("--start", type=SECONDS, default=0.0, help="skip this many seconds from the first frame")
+    g.add_argument("--duration", type=POSITIVE_SECONDS, help="play this many seconds")
     g.add_argument("--ids", help="only these frame ids, e.g. 0x100,0x010")
     g.add_argument("--messages", help="only these DBC messages, e.g. ENVELOPE,CONTROL")
     add_bus_arguments(p, fd_default=True)

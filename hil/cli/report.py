@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from hil.analysis import report
-from hil.cli.common import add_set_argument, add_truth_arguments, commanded_speed, metrics_table, truth_from_args, velocity_table
+from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, commanded_speed, metrics_table, output_dir, truth_from_args, velocity_table
 from hil.core.metrics import Window
 from hil.recording import reader as recording
 
@@ -16,7 +16,7 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("report", help="Table 2 comparison, frame statistics, latency and figures of a recording")
     p.add_argument("recording", help="MCAP file")
     p.add_argument("--out", type=Path, help="directory for summary.md, summary.json and figures (default: next to the recording)")
-    p.add_argument("--start-s", type=float, help="metric window start in sample time (default: the scenario's)")
+    p.add_argument("--start-s", type=SECONDS, help="metric window start in sample time (default: the scenario's)")
     p.add_argument("--no-figures", action="store_true", help="numbers only")
     add_set_argument(p)
     add_truth_arguments(p)
@@ -31,7 +31,7 @@ def run(args) -> int:
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:
         w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
-    out = args.out or Path(args.recording).with_suffix("")
+    out = output_dir("--out", args.out or Path(args.recording).with_suffix(""))
     if args.no_figures:
         s = report.summary(r, w, cmd)
     else:

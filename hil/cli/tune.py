@@ -10,7 +10,7 @@ from pathlib import Path
 
 from hil import offline, scenario
 from hil.analysis import tune
-from hil.cli.common import add_set_argument, parse_axis
+from hil.cli.common import add_set_argument, number, parse_axis
 from hil.errors import UsageError
 from hil.recording import model as run_mod
 from hil.recording import reader as recording
@@ -23,7 +23,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES", help="parameter axis: v1,v2,... or start:stop:count (repeatable)")
     p.add_argument("--by", default="vel_std", choices=tune.METRICS, help="minimise |this metric| (default vel_std)")
     p.add_argument("--subject-to", action="append", default=[], metavar="METRIC<=VALUE", help="bound on |metric| (repeatable)")
-    p.add_argument("--top", type=int, default=10, help="rows to print")
+    p.add_argument("--top", type=number("a count from 1 to 100000", 1, 100_000, integer=True), default=10, help="rows to print")
     p.add_argument("--out", type=Path, help="write tradeoff.png (and tune.json) here")
     add_set_argument(p)
     p.add_argument("--truth", choices=("frames", "scenario"), default="frames",

@@ -18,6 +18,8 @@ from hil.errors import expect
 PROTOTYPES = ("chebyshev", "butterworth", "bessel")
 
 
+MAX_RIPPLE_DB = 20.0
+
 def prototype_coefficients(prototype: str = "chebyshev", order: int = 3, ripple_db: float = 1.0) -> np.ndarray:
     """Return ``[a_1, ..., a_n]`` of the monic normalised prototype denominator (paper eq. 12).
 
@@ -29,7 +31,9 @@ def prototype_coefficients(prototype: str = "chebyshev", order: int = 3, ripple_
     expect(prototype in PROTOTYPES, "prototype", prototype, f"one of {', '.join(PROTOTYPES)}")
     expect(isinstance(order, (int, np.integer)) and 1 <= order <= 8, "order", order, "an integer from 1 to 8")
     if prototype == "chebyshev":
-        expect(np.isfinite(ripple_db) and ripple_db > 0, "ripple_db", ripple_db, "a pass-band ripple > 0 dB")
+        # beyond a few dB the pass band is no pass band (the paper's Table 1 spans 0.1-3 dB); 1e308 dB overflows
+        expect(np.isfinite(ripple_db) and 0 < ripple_db <= MAX_RIPPLE_DB, "ripple_db", ripple_db,
+               f"a pass-band ripple in (0, {MAX_RIPPLE_DB:g}] dB")
         _, poles, _ = scipy.signal.cheb1ap(order, ripple_db)
     elif prototype == "butterworth":
         _, poles, _ = scipy.signal.buttap(order)

@@ -79,8 +79,11 @@ class Recorder:
         self.path = free_path(Path(path))
         if self.path != Path(path):
             log.warning("%s exists (an earlier run's recording is never overwritten): writing %s", path, self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, "xb")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = open(self.path, "xb")
+        except OSError as e:  # a parent that is a file, a read-only or special directory (/proc)
+            raise UsageError(f"recording: expected a new file to write, but could not create {str(self.path)!r} ({e.strerror})") from None
         # CRCs on: zstd chunks carry no checksum of their own, so without them a damaged file would
         # decode into wrong frames silently. With frames batched per receive, they cost little.
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True)

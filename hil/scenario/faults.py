@@ -103,7 +103,7 @@ def _event(i: int, table) -> Event:
     if not isinstance(table, dict):
         raise UsageError(f"{where}: expected a table {{kind, start_s, duration_s, ...}}, but got {table!r}")
     kind = table.get("kind")
-    if kind not in PARAMS:
+    if not isinstance(kind, str) or kind not in PARAMS:
         raise UsageError(f"{where}.kind: expected one of {', '.join(PARAMS)}, but got {kind!r}")
     spec = PARAMS[kind]
     for key in table:

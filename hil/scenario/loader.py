@@ -21,6 +21,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,6 +136,10 @@ def _trajectory(table: dict, base_dir: Path | None):
         path = Path(table.pop("file"))
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
+        # a regular file of bounded size: a device such as /dev/zero would be read until memory runs out
+        if not path.is_file() or path.stat().st_size > MAX_TRAJECTORY_FILE_BYTES:
+            raise UsageError(f"trajectory.file: expected a regular CSV file of at most {MAX_TRAJECTORY_FILE_BYTES >> 20} MiB, "
+                             f"but got {str(path)!r}")
         try:
             arr = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
         except (OSError, ValueError) as e:
@@ -211,12 +217,36 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
 
 TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "detection")
 
+#: a scenario's name becomes part of file names (recordings, summaries): letters, digits, space,
+#: '.', '_' and '-', starting with a letter or digit, so it can never name another directory
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._-]{0,63}")
+MAX_SAMPLE_RATE_HZ = 1e6  # the envelope is sampled once per excitation period: MHz is far beyond any resolver
+MIN_SAMPLE_RATE_HZ = 1.0
+#: what one envelope sample of an offline run costs in memory, at most: the resolver's samples (index,
+#: time, truth, volts, codes: 8 x 8 B) and each demodulator's estimates and flags (3 x 18 B), with
+#: room for temporaries; a scenario that needs more than MAX_RAM_SHARE of this machine is refused
+BYTES_PER_SAMPLE = 160
+MAX_RAM_SHARE = 0.5
+MAX_TRAJECTORY_FILE_BYTES = 64 << 20
+
+
+def max_samples() -> int:
+    """The longest run (in samples) the memory budget allows on this machine."""
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        ram = 8 << 30
+    return int(MAX_RAM_SHARE * ram / BYTES_PER_SAMPLE)
+
 
 def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
     allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
     for key in data:
         if key not in allowed:
             raise UsageError(f"{key}: unknown section; expected one of {', '.join(allowed)}")
+    for key in allowed:
+        if key in data and not isinstance(data[key], dict):
+            raise UsageError(f"{key}: expected a table ([{key}]), but got {data[key]!r}")
     head = dict(data.get("scenario", {}))
     for key in head:
         if key not in ("name", "description", "duration_s", "sample_rate_hz"):
@@ -225,10 +255,18 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
     description = _coerce("scenario.description", head.get("description", ""), "")
     duration_s = _coerce("scenario.duration_s", head.get("duration_s", 2.0), 0.0)
     rate = _coerce("scenario.sample_rate_hz", head.get("sample_rate_hz", 10e3), 0.0)
+    if not NAME_PATTERN.fullmatch(name):
+        raise UsageError(f"scenario.name: expected 1-64 letters, digits, spaces, '.', '_' or '-' starting with a letter or "
+                         f"digit (it becomes part of file names), but got {name!r}")
     if not duration_s > 0:
         raise UsageError(f"scenario.duration_s: expected a duration > 0 s, but got {duration_s!r}")
-    if not rate > 0:
-        raise UsageError(f"scenario.sample_rate_hz: expected a rate > 0 Hz, but got {rate!r}")
+    if not MIN_SAMPLE_RATE_HZ <= rate <= MAX_SAMPLE_RATE_HZ:
+        raise UsageError(f"scenario.sample_rate_hz: expected a rate from {MIN_SAMPLE_RATE_HZ:g} to {MAX_SAMPLE_RATE_HZ:g} Hz, "
+                         f"but got {rate!r}")
+    limit = max_samples()
+    if not duration_s * rate <= limit:
+        raise UsageError(f"scenario.duration_s: expected at most {limit / rate:.6g} s at {rate:g} Hz ({limit} samples: half this "
+                         f"machine's memory at {BYTES_PER_SAMPLE} bytes a sample), but got {duration_s!r}")
     if "trajectory" not in data:
         raise UsageError("trajectory: expected a [trajectory] table with a kind, but got none")
     traj = _trajectory(data["trajectory"], base_dir)
@@ -261,7 +299,10 @@ def resolve_path(name_or_path: str) -> Path:
 
 def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
     path = resolve_path(name_or_path)
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise UsageError(f"{path}: expected a UTF-8 TOML file, but byte {e.start} is not UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
