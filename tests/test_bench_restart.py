@@ -53,12 +53,12 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
             p.wait(10)
     t.join(10)
     # the run is reported in full, and the bench says what it did not do: exit 1 naming the restart
-    # and the frames the killed instance never demodulated
+    # and the frames the killed instance never demodulated (read from the JSON: communicate() and
+    # the reader thread share stderr, so its last lines may be either's)
     assert p.returncode == 1, "".join(err_lines[-30:])
-    failed = [ln for ln in err_lines if ln.startswith("error: bench:")]
-    assert failed and "never demodulated" in failed[-1] and "demod: restarted mid-run" in failed[-1], "".join(err_lines[-5:])
     r = json.loads(out)
-    assert any("never demodulated" in f for f in r["failed_checks"])
+    assert any("never demodulated" in f for f in r["failed_checks"]), r["failed_checks"]
+    assert any(f.startswith("demod: restarted mid-run") for f in r["failed_checks"]), r["failed_checks"]
     by_bench = [e for e in r["events"] if e["event"] == "restarted by the bench"]
     assert [(e["node"], e["exit_code"]) for e in by_bench] == [("demod", -signal.SIGKILL)]
     assert 1.5 < by_bench[0]["at_s"] < 4.0
