@@ -19,8 +19,8 @@ SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # argparse's usage errors: one line, exit 2
-        self.exit(2, f"error: {message}\n")
+    def error(self, message):  # argparse's usage errors: one line, exit 2, "error: --flag: expected ..." as ours
+        self.exit(2, f"error: {message.removeprefix('argument ')}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
