@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import pytest
 
@@ -30,11 +31,26 @@ PI = math.pi
 def pytest_collection_modifyitems(config, items):
     """vcan-marked tests need SocketCAN's vcan0: where the kernel has none they are skipped here,
     and tests/test_vcan_vm.py runs them inside the vcan VM instead."""
-    from pathlib import Path
-
     if Path("/sys/class/net/vcan0").exists():
         return
     skip = pytest.mark.skip(reason="no SocketCAN vcan0 here: tests/test_vcan_vm.py runs the vcan tests inside the VM")
     for item in items:
         if "vcan" in item.keywords:
             item.add_marker(skip)
+
+
+def run_in_netns(script: str, cwd, timeout_s: float = 300) -> None:
+    """Run a shell script in a new private network namespace whose lo carries multicast
+    (hil.bus.netns.SETUP first): udp_multicast between processes, and nothing on this machine's
+    interfaces. Skips where that needs what is not here (root, unshare, ip)."""
+    import os
+    import shutil
+    import subprocess
+
+    from hil.bus.netns import SETUP
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs root, unshare and ip to create a private network namespace")
+    root = str(Path(__file__).resolve().parent.parent)
+    subprocess.run(["unshare", "-n", "sh", "-c", f"{SETUP}\n{script}"], cwd=cwd, timeout=timeout_s,
+                   env=dict(os.environ, PYTHONPATH=root), start_new_session=True)

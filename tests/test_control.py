@@ -4,13 +4,11 @@ said instead. On simulated time, against the real simulator node; the command li
 stand-in board in another process (udp_multicast in a private network namespace)."""
 
 import json
-import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_in_netns
 
 from hil import scenario
 from hil.bus.interface import Frame
@@ -96,7 +94,6 @@ def test_no_heartbeat_no_command():
 
 
 NETNS = """
-ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo
 {py} -m hil board -i udp_multicast -c 239.74.163.11 > {out}/board.txt 2>&1 &
 B=$!
 trap 'kill -TERM $B 2>/dev/null || true' EXIT
@@ -111,11 +108,7 @@ kill -TERM $B; wait $B
 
 @pytest.mark.netns
 def test_hil_control_runs_the_stand_in_board_in_another_process(tmp_path):
-    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
-        pytest.skip("needs root, unshare and ip to create a private network namespace")
-    script = NETNS.format(py=sys.executable, out=tmp_path)
-    subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120,
-                   start_new_session=True)
+    run_in_netns(NETNS.format(py=sys.executable, out=tmp_path), ROOT, 120)
     assert (tmp_path / "run.rc").read_text().strip() == "0"
     acks = json.loads((tmp_path / "run.json").read_text())["acknowledged"]
     assert [(a["command"], a["state"]) for a in acks] == [("CONFIGURE", "READY"), ("START", "RUNNING"), ("STOP", "STOPPED")]

@@ -5,18 +5,16 @@ is no truth and gives Table 4. udp_multicast inside a private network namespace 
 
 import json
 import math
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_in_netns
 
 ROOT = Path(__file__).resolve().parent.parent
 
 SCRIPT = """
-ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo
 {py} -m hil board real-motor --demodulator type3 -i udp_multicast -c 239.74.163.2 > {out}/board.txt 2>&1 &
 B=$!
 trap 'kill -TERM $B 2>/dev/null || true' EXIT
@@ -29,10 +27,7 @@ kill -TERM $B; wait $B
 
 @pytest.mark.netns
 def test_a_board_run_without_simulator_or_truth_gives_table_4(tmp_path):
-    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
-        pytest.skip("needs root, unshare and ip to create a private network namespace")
-    subprocess.run(["unshare", "-n", "sh", "-c", SCRIPT.format(py=sys.executable, out=tmp_path)], cwd=ROOT, timeout=300,
-                   env=dict(os.environ, PYTHONPATH=str(ROOT)), start_new_session=True)
+    run_in_netns(SCRIPT.format(py=sys.executable, out=tmp_path), ROOT, 300)
     assert (tmp_path / "bench.rc").read_text().strip() == "0", (tmp_path / "bench.err").read_text()[-3000:]
     out = json.loads((tmp_path / "bench.json").read_text())
     assert out["source"] == "board" and "sim" not in out["reports"]
