@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil import offline as offline_mod
-from hil.analysis.report import compare, without_truth
+from hil.analysis.report import compare, velocity_stats
 from hil.errors import UsageError
 from hil.protocol import columns, wire
 from hil.recording.framebatch import Frames
@@ -111,8 +111,8 @@ def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None
     if run.truth is not None:
         live, new = compare(run, window), compare(replayed.run, window)
     else:
-        live = without_truth(run, window, commanded_rad_s)["velocity"]
-        new = without_truth(replayed.run, window, commanded_rad_s)["velocity"]
+        live = velocity_stats(run, window, commanded_rad_s)
+        new = velocity_stats(replayed.run, window, commanded_rad_s)
     rows = {}
     for name in list(dict.fromkeys(list(live) + list(new))):
         rows[name] = {"recorded": live.get(name), "replayed": new.get(name), "identical": replayed.identical.get(name)}

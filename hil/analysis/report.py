@@ -89,13 +89,23 @@ def stream_rate_hz(run: Run, stream: Stream) -> float:
     return run.sample_rate_hz / max(float(step), 1.0)
 
 
+def _windowed_streams(run: Run, window: metrics_mod.Window) -> dict:
+    streams = {n: windowed(run, s, window) for n, s in run.estimates.items()}
+    return {n: s for n, s in streams.items() if s.sample_index.size}
+
+
+def velocity_stats(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, streams=None) -> dict:
+    """The paper's Table 4 per demodulator over the metric window: {name: VelocityStats.as_dict()}."""
+    streams = _windowed_streams(run, window) if streams is None else streams
+    return {n: metrics_mod.velocity_stats(s.omega_rad_s, commanded_rad_s).as_dict() for n, s in streams.items()}
+
+
 def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None) -> dict:
     """What needs no truth, per demodulator over the metric window: the paper's Table 4 (velocity
     AVG and STD; with ``commanded_rad_s``, the offset from it and the RMS about it), velocity noise
     by band, and each pair of demodulators against each other on their common samples."""
-    streams = {n: windowed(run, s, window) for n, s in run.estimates.items()}
-    streams = {n: s for n, s in streams.items() if s.sample_index.size}
-    velocity = {n: metrics_mod.velocity_stats(s.omega_rad_s, commanded_rad_s).as_dict() for n, s in streams.items()}
+    streams = _windowed_streams(run, window)
+    velocity = velocity_stats(run, window, commanded_rad_s, streams)
     noise = {n: metrics_mod.velocity_noise_bands(s.omega_rad_s, stream_rate_hz(run, s)) for n, s in streams.items()
              if s.sample_index.size >= 256}
     pairs = {}

@@ -14,7 +14,7 @@ import subprocess
 import sys
 
 from hil.bus import netns, sockets
-from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, commanded_speed, config_from_args, number, output_dir
+from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, config_from_args, number, output_dir
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     check_poll_us,
@@ -113,7 +113,7 @@ def run(args) -> int:
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
                               demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,
-                              restart=args.restart, source=args.source, commanded_rad_s=commanded_speed(args))
+                              restart=args.restart, source=args.source, commanded_rad_s=args.commanded_speed)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:

@@ -70,10 +70,6 @@ def truth_from_args(args):
     return args.truth
 
 
-def commanded_speed(args) -> float | None:
-    return args.commanded_speed  # checked by its argparse type
-
-
 def output_dir(flag: str, path) -> Path:
     """A directory to write into, checked before any work: a file there is an error, not a crash
     at the end of the run."""

@@ -13,10 +13,9 @@ Exit 0 when every command was acknowledged, 1 naming the one that was not.
 from __future__ import annotations
 
 import json
-import math
 
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, config_from_args
+from hil.cli.common import add_bus_arguments, config_from_args, number
 from hil.errors import UsageError
 from hil.live.control import Controller, RealClock
 from hil.live.runner import stop_on_signals
@@ -29,31 +28,24 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("control", help="drive a board (or any sample source) with acknowledged CONTROL frames")
     p.add_argument("command", choices=COMMANDS, help="run: CONFIGURE, START, wait --seconds, STOP")
     p.add_argument("--target", default="BOARD", choices=["ALL", *wire.NODE_IDS], help="node the commands are for (default BOARD)")
-    p.add_argument("--sample-rate", type=float, default=0.0, metavar="HZ", help="configure/run: envelope sample rate (0: keep)")
-    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="configure: run length the node stops after (0: until STOP)")
-    p.add_argument("--seconds", type=float, metavar="S", help="run: how long to let it run before STOP")
-    p.add_argument("--ack-timeout", type=float, default=2.0, metavar="S", help="how long a node may take to acknowledge (default 2 s)")
-    p.add_argument("--find-timeout", type=float, default=3.0, metavar="S", help="how long to listen for the node's heartbeat first")
+    p.add_argument("--sample-rate", type=number("a number in [0, 1e+06]", 0.0, 1e6), default=0.0, metavar="HZ",
+                   help="configure/run: envelope sample rate (0: keep)")
+    p.add_argument("--duration", type=number("a number in [0, 6553.5]", 0.0, 6553.5), default=0.0, metavar="S",  # CtlDuration: 16 bits of 0.1 s
+                   help="configure: run length the node stops after (0: until STOP)")
+    p.add_argument("--seconds", type=number("a number in (0, 86400]", 0.0, 86400.0, lo_open=True), metavar="S",
+                   help="run: how long to let it run before STOP")
+    p.add_argument("--ack-timeout", type=number("a number in (0, 60]", 0.0, 60.0, lo_open=True), default=2.0, metavar="S",
+                   help="how long a node may take to acknowledge (default 2 s)")
+    p.add_argument("--find-timeout", type=number("a number in (0, 60]", 0.0, 60.0, lo_open=True), default=3.0, metavar="S",
+                   help="how long to listen for the node's heartbeat first")
     add_bus_arguments(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
-def _positive(name: str, v: float, upper: float, zero_ok: bool = False) -> float:
-    if not (math.isfinite(v) and (v >= 0 if zero_ok else v > 0) and v <= upper):
-        raise UsageError(f"{name}: expected a number in {'[0' if zero_ok else '(0'}, {upper:g}], but got {v!r}")
-    return v
-
-
 def run(args) -> int:
-    _positive("--sample-rate", args.sample_rate, 1e6, zero_ok=True)
-    _positive("--duration", args.duration, 6553.5, zero_ok=True)  # CtlDuration: 16 bits of 0.1 s
-    _positive("--ack-timeout", args.ack_timeout, 60.0)
-    _positive("--find-timeout", args.find_timeout, 60.0)
-    if args.command == "run":
-        if args.seconds is None:
-            raise UsageError("--seconds: expected how long to run (run is CONFIGURE, START, --seconds, STOP), but got none")
-        _positive("--seconds", args.seconds, 86400.0)
+    if args.command == "run" and args.seconds is None:
+        raise UsageError("--seconds: expected how long to run (run is CONFIGURE, START, --seconds, STOP), but got none")
     cfg = config_from_args(args)
     steps = {"run": ["CONFIGURE", "START", "STOP"]}.get(args.command, [args.command.upper()])
     done = []

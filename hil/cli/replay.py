@@ -14,7 +14,6 @@ from hil.cli.common import (
     add_bus_arguments,
     add_set_argument,
     add_truth_arguments,
-    commanded_speed,
     config_from_args,
     number,
     truth_from_args,
@@ -46,7 +45,7 @@ def add_subparser(sub) -> None:
 
 
 def _offline(args) -> int:
-    cmd = commanded_speed(args)
+    cmd = args.commanded_speed
     rec, r = recording.load(args.recording, None, truth_from_args(args))
     res = replay.offline(rec, r, args.overrides, force_process=args.process)
     scn = rec.scenario(args.overrides)

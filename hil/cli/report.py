@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from hil.analysis import report
-from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, commanded_speed, metrics_table, output_dir, truth_from_args, velocity_table
+from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, metrics_table, output_dir, truth_from_args, velocity_table
 from hil.core.metrics import Window
 from hil.recording import reader as recording
 
@@ -25,7 +25,7 @@ def add_subparser(sub) -> None:
 
 
 def run(args) -> int:
-    cmd = commanded_speed(args)
+    cmd = args.commanded_speed
     rec, r = recording.load(args.recording, args.overrides, truth_from_args(args))
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
