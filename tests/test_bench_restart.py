@@ -70,3 +70,53 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
     assert all(c["bit_identical"].values())  # live == offline on the samples the new instance received
     w = c["wire"]
     assert sum(w["mismatches"].values()) == 0 and w["unmatched"] == 0 and w["before_first_sample"] > 0
+
+
+@pytest.mark.netns
+def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_path):
+    """The logger is SIGKILLed at 2 s of 6: the bench starts a new one on a file of its own, names
+    both files in the summary, counts the frames in both, reports the time between them as not
+    recorded, and exits 1 saying so."""
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(why)
+    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
+           "--set", "scenario.duration_s=6"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines, pids, started = [], {}, threading.Event()
+
+    def read_err():
+        for line in p.stderr:
+            err_lines.append(line)
+            m = re.search(r"started (\w+) pid (\d+)", line)
+            if m:
+                pids.setdefault(m.group(1), int(m.group(2)))
+            if "START sent" in line:
+                started.set()
+
+    t = threading.Thread(target=read_err, daemon=True)
+    t.start()
+    try:
+        assert started.wait(120), "".join(err_lines[-20:])
+        time.sleep(2.0)
+        os.kill(pids["log"], signal.SIGKILL)
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+    t.join(10)
+    assert p.returncode == 1, "".join(err_lines[-30:])
+    r = json.loads(out)
+    files = r["reports"]["log"]["files"]
+    assert len(files) == 2 and [Path(f["path"]).name for f in files] == [Path(r["recording"]).name,
+                                                                         Path(r["recording"]).stem + "-1.mcap"]
+    assert r["recordings"] == [f["path"] for f in files]
+    assert all(Path(f["path"]).is_file() and f["frames"] > 0 for f in files)
+    # the new logger needs at least a process start (python, imports, the bus) before it records:
+    # the gap is real and positive, and shorter than the run
+    assert 0.0 < files[1]["gap_before_s"] < 6.0
+    assert r["frames"]["recorded"] == files[0]["frames"] + files[1]["frames"]
+    assert any(f.startswith("recording: expected one file covering the run, but the logger restarted: 2 files")
+               for f in r["failed_checks"]), r["failed_checks"]
+    assert any(f.startswith("log: restarted mid-run") for f in r["failed_checks"]), r["failed_checks"]

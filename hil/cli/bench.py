@@ -202,5 +202,6 @@ def _closing_lines(out: dict) -> list[str]:
                      f"{sum(w['mismatches'].values())} mismatches, {w['unmatched']} unmatched"
                      + (f", {w['before_first_sample']} from before the demodulator's first kept sample (restarted)"
                         if w.get("before_first_sample") else ""))
-    lines.append(f"recording: {out['recording']}  (summary {out['summary_file']})")
+    recs = out.get("recordings") or [out["recording"]]
+    lines.append(f"recording{'s' if len(recs) > 1 else ''}: {', '.join(recs)}  (summary {out['summary_file']})")
     return lines

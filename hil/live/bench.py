@@ -34,6 +34,7 @@ from hil.live import accounting, compare
 from hil.live.control import Controller, RealClock
 from hil.live.runner import stop_on_signals
 from hil.protocol import wire
+from hil.recording import mcap_io
 from hil.recording.session import recorder_for, recording_name
 from hil.scenario import faults
 
@@ -122,10 +123,13 @@ class _Children:
         self.cpus = {"demod": {cpus[-1]}, "other": set(cpus[:-1])} if pin and len(cpus) >= 2 else None
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        self.outputs: dict[str, list[Path]] = {}  # every instance's stdout/stderr file, in start order
 
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
-        self.logs[name] = log_path
-        self.cmds[name] = cmd
+        # the first instance's command and log name: a restart's are derived from them
+        self.logs.setdefault(name, log_path)
+        self.cmds.setdefault(name, cmd)
+        self.outputs.setdefault(name, []).append(log_path)
         with open(log_path, "wb") as out:
             nice = self.nice + (LOGGER_NICE_STEP if name == "log" else 0)
             cpus = (self.cpus["demod"] if name == "demod" else self.cpus["other"]) if self.cpus else None
@@ -150,16 +154,24 @@ class _Children:
         rc = self.procs[name].returncode
         if not self.restart or name not in RESTARTABLE or self.restarts.get(name, 0) >= MAX_RESTARTS:
             return False
-        self.restarts[name] = self.restarts.get(name, 0) + 1
-        log_path = self.logs[name].with_name(f"{self.logs[name].stem}-{self.restarts[name]}.out")
-        p = self.start(name, self.cmds[name], log_path)
+        n = self.restarts[name] = self.restarts.get(name, 0) + 1
+        log_path = self.logs[name].with_name(f"{self.logs[name].stem}-{n}.out")
+        cmd = list(self.cmds[name])
+        # each logger instance writes its own file and report: the one it replaces may be half
+        # written (SIGKILL), and the bench accounts for every file and the gap between them
+        if name == "log":
+            for flag in ("-o", "--report"):
+                k = cmd.index(flag) + 1
+                first = Path(self.cmds[name][k])
+                cmd[k] = str(first.with_name(f"{first.stem}-{n}{first.suffix}"))
+        p = self.start(name, cmd, log_path)
         self.events.append({"event": "restarted by the bench", "node": name, "exit_code": rc, "at_s": self.at_s(), "new_pid": p.pid})
         log.warning("%s exited with code %s mid-run; started again (pid %d)", name, rc, p.pid)
         return True
 
     def tail(self, name: str, n: int = 5) -> str:
         try:
-            return " | ".join(self.logs[name].read_text(errors="replace").strip().splitlines()[-n:])
+            return " | ".join(self.outputs[name][-1].read_text(errors="replace").strip().splitlines()[-n:])
         except OSError:
             return ""
 
@@ -320,7 +332,13 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
         if rc_demod != 0 or rc_log != 0:
             raise BenchError(f"demod/log: expected a clean exit on SIGTERM, but got {rc_demod}/{rc_log}: "
                              f"{children.tail('demod')} {children.tail('log')}")
+        n_log = children.restarts.get("log", 0)
+        if n_log:  # the last logger's report; its predecessors' files are accounted for below
+            r["log"] = _restarted(r["log"], n_log)
         reports = {n: json.loads(r[n].read_text()) for n in r} | ({"board": sim_report} if board else {})
+        lg = reports["log"]
+        lg["files"] = (recording_files([rec_path] + [_restarted(rec_path, k) for k in range(1, n_log + 1)]) if n_log else
+                       [{"path": lg["path"], "frames": lg["frames_recorded"], "t_first_ns": lg["t_first_ns"], "t_last_ns": lg["t_last_ns"]}])
         cpu = {} if board else {"sim": sim_report["cpu_s"] / timing["run_s"] if timing["run_s"] else 0.0}
         for n in ("demod", "log"):
             if cpu0.get(n) is not None and cpu1.get(n) is not None:
@@ -364,6 +382,30 @@ def _run_external(bus, scn, children: _Children, status: dict, limit_s: float) -
 
 
 # --- in-process mode ----------------------------------------------------------------------------
+
+def _restarted(path: Path, k: int) -> Path:
+    """The file the k-th restarted logger writes in place of ``path`` (see ``_Children.try_restart``)."""
+    return path.with_name(f"{path.stem}-{k}{path.suffix}")
+
+
+def recording_files(paths: list[Path]) -> list[dict]:
+    """Each recording file of a run, in order: frames, first and last receive time, and the time
+    not recorded since the file before it (a logger restart's gap)."""
+    out, last_ns = [], None
+    for p in paths:
+        if not p.exists():
+            out.append({"path": str(p), "frames": 0, "missing": True})
+            continue
+        fr = mcap_io.read_recording(p).frames
+        t = fr.t_ns
+        row = {"path": str(p), "frames": len(fr), "t_first_ns": int(t[0]) if len(fr) else None,
+               "t_last_ns": int(t[-1]) if len(fr) else None}
+        if last_ns is not None and row["t_first_ns"] is not None:
+            row["gap_before_s"] = (row["t_first_ns"] - last_ns) / 1e9
+        last_ns = row["t_last_ns"] if row["t_last_ns"] is not None else last_ns
+        out.append(row)
+    return out
+
 
 def run_in_process(opts: BenchOptions, scn, rec_path: Path, channel: str | None = None) -> dict:
     from hil.live.demodulator import DemodulatorNode
@@ -417,11 +459,13 @@ def run(opts: BenchOptions) -> dict:
     out = {
         "scenario": scn.name, "sample_rate_hz": scn.sample_rate_hz, "duration_s": scn.duration_s, "note": note,
         "overrides": overrides, "recording": str(rec_path), "started_utc_ns": t0, "slots": slots,
+        "recordings": [f["path"] for f in rep["log"].get("files", [])] or [str(rec_path)],
         "mode": res["mode"], "bus": res["bus"],
         "source": opts.source,
         "frames": {"sent": src["frames_sent"], "expected": src["frames_expected"], "received": d["frames_received"],
                    "lost": d["frames_lost"], "duplicated": d["frames_duplicated"], "out_of_order": d["frames_out_of_order"],
-                   "estimates_sent": d["estimates_sent"], "recorded": rep["log"]["frames_recorded"]},
+                   "estimates_sent": d["estimates_sent"],
+                   "recorded": sum(f["frames"] for f in rep["log"]["files"]) if "files" in rep["log"] else rep["log"]["frames_recorded"]},
         "latency": d["latency"], "pacing_error": src["pacing_error"],
         "cpu_fraction": res["cpu_fraction"], "cpu_basis": res["cpu_basis"], "timing": res["timing"],
         "comparison": cmp_, "reports": rep, "events": res.get("events", []),
@@ -460,6 +504,11 @@ def failed_checks(out: dict, bus_faults_injected: bool) -> list[str]:
     for node, r in out["reports"].items():
         if r.get("rx_dropped"):
             bad.append(f"{node}: expected no kernel receive drops, but its buffer overflowed by {r['rx_dropped']} frames")
+    files = out["reports"].get("log", {}).get("files", [])
+    if len(files) > 1:
+        gap_s = sum(f.get("gap_before_s", 0.0) for f in files)
+        bad.append(f"recording: expected one file covering the run, but the logger restarted: {len(files)} files "
+                   f"({', '.join(Path(f['path']).name for f in files)}), {gap_s:.3f} s between them not recorded")
     for e in out.get("events", []):
         if e.get("event") == "restarted by the bench":
             bad.append(f"{e['node']}: restarted mid-run (exit code {e.get('exit_code')}): what it had not yet handled is lost")

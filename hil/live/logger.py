@@ -19,9 +19,15 @@ class LoggerNode(Node):
         self.received = 0
         self.counts: dict[int, int] = {}
         self._own: list = []
+        self.t_first_ns: int | None = None  # receive times of the first and last frame recorded: a restart's
+        self.t_last_ns: int | None = None   # gap is the time between one instance's last and the next one's first
 
     def update(self, now_ns: int, frames: list) -> list:
         self.recorder.write_batch(frames)
+        if frames:
+            if self.t_first_ns is None:
+                self.t_first_ns = frames[0].t_ns
+            self.t_last_ns = frames[-1].t_ns
         for f in frames:
             self.counts[f.frame_id] = self.counts.get(f.frame_id, 0) + 1
         self.received += len(frames)
@@ -47,4 +53,4 @@ class LoggerNode(Node):
     def report(self) -> dict:
         return {"node": self.node, "frames_received": self.received, "frames_recorded": self.recorder.frames,
                 "unknown_frames": self.recorder.unknown, "by_id": {f"0x{k:03x}": v for k, v in sorted(self.counts.items())},
-                "path": str(self.recorder.path)}
+                "path": str(self.recorder.path), "t_first_ns": self.t_first_ns, "t_last_ns": self.t_last_ns}
