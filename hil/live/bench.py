@@ -31,7 +31,7 @@ from hil import scenario
 from hil.bus import config, pair
 from hil.errors import HilError, UsageError
 from hil.live import accounting, compare
-from hil.live.control import Controller, RealClock
+from hil.live.control import Controller, RealClock, heartbeat_of
 from hil.live.runner import stop_on_signals
 from hil.protocol import wire
 from hil.recording import mcap_io
@@ -215,21 +215,20 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     """Read HEARTBEAT/STATUS frames into ``status`` until ``until(status)`` or the timeout; a child
     that died is an error."""
     end = time.monotonic() + timeout_s
-    hb_ids = {wire.frame_id(wire.heartbeat_name(n)): n for n in wire.NODE_IDS}
     st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
     while time.monotonic() < end:
         # a tick, not a wake-up per frame: this socket hears every ENVELOPE frame too, and each
         # wake-up costs the CPU the nodes need (udp_multicast has no kernel filters)
         time.sleep(WATCH_TICK_S)
         for f in bus.drain(0.0, 4096):
-            if f.frame_id in hb_ids:
-                _, v = wire.decode(f.frame_id, f.data)
-                node = status.setdefault(hb_ids[f.frame_id], {})
-                if "HbUptime" in node and v["HbUptime"] + 0.5 < node["HbUptime"]:  # the node started again
-                    children.events.append({"event": "restart seen on the bus (heartbeat uptime fell)", "node": hb_ids[f.frame_id],
-                                            "uptime_before_s": node["HbUptime"], "uptime_after_s": v["HbUptime"],
+            hb = heartbeat_of(f)
+            if hb is not None:
+                node = status.setdefault(hb.node, {})
+                if "HbUptime" in node and hb.uptime_s + 0.5 < node["HbUptime"]:  # the node started again
+                    children.events.append({"event": "restart seen on the bus (heartbeat uptime fell)", "node": hb.node,
+                                            "uptime_before_s": node["HbUptime"], "uptime_after_s": hb.uptime_s,
                                             "at_s": children.at_s()})
-                node.update(v, state=wire.STATE_NAMES.get(int(v["HbState"]), "?"))
+                node.update(HbUptime=hb.uptime_s, HbCtlSeq=hb.ctl_seq, HbFaults=hb.faults, state=hb.state)
             elif f.frame_id in st_ids:
                 _, v = wire.decode(f.frame_id, f.data)
                 status.setdefault(st_ids[f.frame_id], {}).update(v)

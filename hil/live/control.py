@@ -77,6 +77,20 @@ class Heartbeat:
     t_ns: int
 
 
+_HEARTBEAT_IDS = {wire.frame_id(wire.heartbeat_name(n)): n for n in wire.NODE_IDS}
+
+
+def heartbeat_of(f) -> Heartbeat | None:
+    """The HEARTBEAT a frame carries, or None (another id, or a payload the DBC cannot decode)."""
+    node = _HEARTBEAT_IDS.get(f.frame_id)
+    d = None if node is None else wire.decode(f.frame_id, f.data)
+    if d is None:
+        return None
+    v = d[1]
+    return Heartbeat(node, wire.STATE_NAMES.get(int(v["HbState"]), "?"), int(v["HbFaults"]), int(v["HbCtlSeq"]),
+                     int(v["HbCounter"]), float(v["HbUptime"]), f.t_ns)
+
+
 class Controller:
     """Sends CONTROL to ``target`` (a DBC node name, or ALL) on ``bus`` and waits for it to be applied."""
 
@@ -85,7 +99,6 @@ class Controller:
             raise UsageError(f"target: expected ALL or one of {', '.join(wire.NODE_IDS)}, but got {target!r}")
         self.bus, self.clock, self.target = bus, clock, target
         self.heartbeats: dict[str, Heartbeat] = {}
-        self._hb_ids = {wire.frame_id(wire.heartbeat_name(n)): n for n in wire.NODE_IDS}
         self.seq: int | None = None
         self.frames_seen = 0
 
@@ -99,15 +112,9 @@ class Controller:
     def _take(self, frames) -> None:
         self.frames_seen += len(frames)
         for f in frames:
-            node = self._hb_ids.get(f.frame_id)
-            if node is None:
-                continue
-            d = wire.decode(f.frame_id, f.data)
-            if d is None:
-                continue
-            v = d[1]
-            self.heartbeats[node] = Heartbeat(node, wire.STATE_NAMES.get(int(v["HbState"]), "?"), int(v["HbFaults"]),
-                                              int(v["HbCtlSeq"]), int(v["HbCounter"]), float(v["HbUptime"]), f.t_ns)
+            hb = heartbeat_of(f)
+            if hb is not None:
+                self.heartbeats[hb.node] = hb
 
     def find(self, timeout_s: float) -> Heartbeat:
         """Wait for the target's heartbeat (``target`` ALL: any node's); NoAcknowledgement if none."""
