@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import cantools
+import cantools.autosar.end_to_end
 import numpy as np
 
 from hil import resources
@@ -37,6 +38,7 @@ EST_FAULTS = {"LOS": 1, "DOS_OVERRANGE": 2, "DOS_MISMATCH": 4, "LOT": 8, "CLIP":
 STATUS_PAGES = {"TX": 0, "RX": 1, "LOSS": 2, "LATENCY": 3, "PACING": 4}  # every node's STATUS
 STATUS_PAGE_FAULTS = 5  # STATUS_DEMOD only: fault detector counts
 STATUS_PAGE_RXQ = 6  # bench nodes (SIM, DEMOD, LOGGER): receive-buffer drops
+STATUS_PAGE_INTEGRITY = 7  # STATUS_DEMOD only: ENVELOPE frames corrupt, unconfirmed, reordered
 CTL_FLAG_TRUTH = 1
 
 SAMPLES_PER_ENVELOPE = 2
@@ -272,20 +274,79 @@ def _code(c) -> int:
     return c
 
 
-def envelope_payload(counter: int, code_s, code_c) -> bytes:
-    """ENVELOPE payload for the two samples starting at sample index ``counter`` (ADC codes)."""
-    return pack_fast(ENVELOPE, {"EnvCounter": int(counter) & 0xFFFF, "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]),
-                                "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])})
+# --- ENVELOPE and its end-to-end protection (docs/wire-integrity.md) ----------------------------
+
+#: the DBC attribute holding a message's E2E Data ID (AUTOSAR profile 2: one byte, CRC'd after the payload)
+E2E_DATA_ID_ATTRIBUTE = "E2EDataId"
+
+
+@functools.cache
+def envelope_data_id() -> int:
+    """ENVELOPE's E2E Data ID, from the DBC."""
+    attrs = message(ENVELOPE).dbc.attributes if message(ENVELOPE).dbc is not None else {}
+    if E2E_DATA_ID_ATTRIBUTE not in attrs:
+        raise UsageError(f"dbc: expected ENVELOPE to carry the attribute {E2E_DATA_ID_ATTRIBUTE}, but it has none")
+    return int(attrs[E2E_DATA_ID_ATTRIBUTE].value)
+
+
+@functools.cache
+def envelope_counter_bits() -> int:
+    """Width of EnvCounter (the frame index modulo 2^bits)."""
+    return int(message(ENVELOPE).get_signal_by_name("EnvCounter").length)
+
+
+def envelope_crc(data: bytes) -> int:
+    """The CRC byte 0 of an 8-byte ENVELOPE payload must hold: cantools' AUTOSAR E2E profile 2 CRC
+    over bytes 1..7 and the Data ID (byte 0 itself is not covered)."""
+    if len(data) != message(ENVELOPE).length:
+        raise ValueError(f"ENVELOPE: expected {message(ENVELOPE).length} bytes, but got {len(data)}")
+    return int(cantools.autosar.end_to_end.compute_profile2_crc(bytes(data), envelope_data_id()))
+
+
+def envelope_valid(data: bytes) -> bool:
+    """True for a whole, intact ENVELOPE payload: 8 bytes, and its CRC right."""
+    return len(data) == message(ENVELOPE).length and data[0] == envelope_crc(data)
+
+
+def envelope_payload(first_sample: int, code_s, code_c) -> bytes:
+    """ENVELOPE payload of frame j = ``first_sample`` / 2 (samples 2j and 2j+1, ADC codes): the
+    frame counter j mod 256 and the CRC, both packed by the DBC's layout."""
+    first_sample = int(first_sample)
+    if first_sample % SAMPLES_PER_ENVELOPE:
+        raise UsageError(f"first_sample: expected an even sample index (frame j carries samples 2j, 2j+1), but got {first_sample}")
+    raw = {"EnvCrc": 0, "EnvCounter": (first_sample // SAMPLES_PER_ENVELOPE) & ((1 << envelope_counter_bits()) - 1),
+           "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]), "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])}
+    raw["EnvCrc"] = envelope_crc(pack_fast(ENVELOPE, raw))
+    return pack_fast(ENVELOPE, raw)
 
 
 def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
-    """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw ADC codes of an ENVELOPE payload; raises
-    cantools' DecodeError when the payload is shorter than 8 bytes."""
+    """(EnvCounter, (sin0, sin1), (cos0, cos1)) raw values of an ENVELOPE payload (the CRC is not
+    checked here: :func:`envelope_valid`); raises cantools' DecodeError when the payload is
+    shorter than 8 bytes."""
     try:
         v = unpack_fast(ENVELOPE, bytes(data))
     except ValueError as e:
         raise cantools.database.DecodeError(str(e)) from None
     return v["EnvCounter"], (v["Sin0"], v["Sin1"]), (v["Cos0"], v["Cos1"])
+
+
+def envelope_layout_matches(dbc_text: str) -> bool:
+    """Whether a DBC (e.g. the one a recording carries) lays ENVELOPE out as this one does: same
+    signals at the same bits, same Data ID. False for the old layout (a 16-bit sample counter, no
+    CRC) and for any text that does not load as a DBC."""
+    try:
+        other = cantools.database.load_string(dbc_text, database_format="dbc", strict=False).get_message_by_frame_id(
+            message(ENVELOPE).frame_id)
+    except (cantools.errors.Error, KeyError, ValueError, IndexError, TypeError):  # not a DBC, or no ENVELOPE in it
+        return False
+
+    def sig(m):
+        return sorted((s.name, s.start, s.length, s.is_signed, s.scale, s.offset) for s in m.signals)
+
+    attrs = other.dbc.attributes if other.dbc is not None else {}
+    did = attrs[E2E_DATA_ID_ATTRIBUTE].value if E2E_DATA_ID_ATTRIBUTE in attrs else None
+    return other.length == message(ENVELOPE).length and sig(other) == sig(message(ENVELOPE)) and did == envelope_data_id()
 
 
 def _angle1(theta: float) -> int:

@@ -1,0 +1,301 @@
+"""Which ENVELOPE frames reach the loops, and how every other one is counted.
+
+One implementation for the live demodulator (:class:`hil.live.demodulator.DemodulatorNode`, frame
+by frame) and the recording reader (:mod:`hil.recording.reader`, whole arrays through the same
+state machine with a vectorised fast path for stretches in order), so the counts the node reports
+and the counts ``hil report`` computes from a recording of the same frames agree by construction.
+Pure: no clock, no bus; receive times are handed in (integer ns).
+
+A frame is offered with its receive time, its EnvCounter and whether it is intact (DLC 8 and the
+E2E CRC right: :func:`hil.protocol.wire.envelope_valid`, :func:`hil.protocol.e2e.valid_rows`):
+
+- not intact: **corrupt**. Counted; never reaches a loop and never touches the sequence state (its
+  counter cannot be trusted). Its samples are not there, so the gap it leaves is counted lost.
+- intact, its index (the counter unwrapped by the receive time,
+  :func:`hil.protocol.counters.nearest_by_time`) equal to the one expected: **processed**.
+- intact and behind: **duplicated** when that index was processed, **out of order** otherwise
+  (dropped: the loops have moved on; if it had been counted lost it is taken off the lost count,
+  so "lost" counts frames that never arrived and can never go negative).
+- intact and ahead: **held**, not acted on, until the next intact frame says what it was:
+  - the held frame's successor: the jump is confirmed; the frames in between are **lost**, the
+    loops coast through them, and both frames are processed;
+  - the expected frame: processed; if the held frame is its successor (two frames swapped on
+    the way) it is processed next, in order, and counted **reordered**; otherwise it is
+    **unconfirmed** and discarded;
+  - the held frame again: duplicated; a frame behind: as above, the held frame still waits;
+  - another frame ahead: the held frame is unconfirmed, and the new one is held instead.
+  A frame that passes the CRC by chance (a random payload does with probability 1/256) can so
+  never move the sequence by itself: it would need its successor to pass too, with the next
+  counter. What it can still do is be taken as the expected frame or as the held frame's
+  successor, when its counter happens to be that one (1/256 of the CRC-passing ones).
+- A sender's own count of the frames it produced (STATUS page 0 StFramesSent plus page 2
+  StFramesLost, which the simulator and the board send) confirms a held frame it covers (the
+  stream's last frame after a gap has no successor to confirm it), and, in :meth:`summary`, counts
+  the frames it sent after the last one received as lost (a recording that misses its last
+  frames). A held frame nothing has confirmed counts as unconfirmed in :meth:`summary`; it stays
+  held (a stream that resumes resolves it), so a summary changes nothing.
+
+Without START there is nothing to expect: the first intact frame is held like any jump ahead, and
+its successor confirms it. START expects frame 0; RESET forgets the sequence.
+
+Every intact frame ends in exactly one of processed, duplicated, out of order, unconfirmed or
+(for the one waiting) held: ``received == corrupt + processed + duplicated + out_of_order +
+unconfirmed + held``; reordered frames are among the processed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from hil.protocol import counters
+
+#: frames whose fate (processed or lost) is remembered, for telling duplicates from late frames;
+#: more than the +-128 frames a counter of 8 bits reaches around its expected index
+WINDOW = 1024
+_SEEN, _LOST, _LATE = 1, 2, 3
+BULK_MIN = 256  # frames the fast path looks at first; doubles while the stream stays in order
+BULK_MAX = 1 << 16
+
+
+@dataclass
+class Counts:
+    """ENVELOPE frames by what became of them, since START (or RESET, or the start)."""
+
+    received: int = 0  # every frame offered, intact or not
+    processed: int = 0  # demodulated (reordered ones included)
+    lost: int = 0  # never received: the gaps before processed frames, less late arrivals
+    duplicated: int = 0
+    out_of_order: int = 0
+    corrupt: int = 0  # DLC != 8 or CRC wrong
+    unconfirmed: int = 0  # intact, ahead, not confirmed by the frame after it: discarded
+    reordered: int = 0  # arrived after their successor, processed in order
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: the keys of :meth:`Sequence.summary`, in the order reports print them
+COUNT_KEYS = tuple(f.name for f in dataclasses.fields(Counts))
+
+
+class Release(NamedTuple):
+    """A frame to demodulate now, in this order."""
+
+    item: object  # what the caller offered with it
+    frame: int  # its full frame index
+    missing: int  # frames missing just before it: the gap to coast through first
+
+
+class Held(NamedTuple):
+    frame: int
+    t_ns: int
+    item: object
+
+
+class Sequence:
+    """The acceptance state machine of one ENVELOPE stream (see the module's description).
+
+    ``frame_period_ns``: the sender's frame period (2 / sample rate), for unwrapping the counter by
+    the receive time; None unwraps by the counter alone (nearest to the expected index).
+    ``counter_bits``: EnvCounter's width. ``anchor``: a frame index to unwrap the first counter
+    near when nothing else says where the stream is (a recording's first TRUTH frame)."""
+
+    def __init__(self, frame_period_ns: float | None, counter_bits: int, expected: int | None = None,
+                 anchor: int | None = None):
+        if frame_period_ns is not None and not frame_period_ns > 0:
+            raise ValueError(f"frame_period_ns: expected a period > 0 ns or None, but got {frame_period_ns!r}")
+        self.period_ns = frame_period_ns
+        self.bits = int(counter_bits)
+        self.anchor = anchor
+        self.restart(expected)
+
+    # --- control ------------------------------------------------------------------------------
+    def restart(self, expected: int | None) -> None:
+        """A new run: START expects frame 0 (``expected=0``), RESET nothing (None). Counts cleared."""
+        self.counts = Counts()
+        self.expected = expected  # the next frame index to process; None: no reference yet
+        self.ref: tuple[int, int] | None = None  # (frame, receive ns) of the last frame processed
+        self.held: Held | None = None
+        self.sender_frames: int | None = None  # frames the sender says it produced
+        self._senders: dict = {}
+        self.stopped = False
+        self._mark_frame = np.full(WINDOW, -1 << 62, np.int64)
+        self._mark = np.zeros(WINDOW, np.int8)
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def configure_allowed(self) -> bool:
+        """A CONFIGURE may change the rate: nothing processed since START, or the run stopped."""
+        return self.counts.processed == 0 or self.stopped
+
+    # --- frames -------------------------------------------------------------------------------
+    def index(self, counter: int, t_ns: int) -> int:
+        """The full frame index of a counter received at ``t_ns``, against what the stream has shown."""
+        if self.ref is not None:
+            ref, ref_t = self.ref
+        elif self.held is not None:
+            ref, ref_t = self.held.frame, self.held.t_ns
+        elif self.expected is not None:
+            return counters.nearest(counter, self.expected, self.bits)
+        elif self.anchor is not None:
+            return counters.nearest(counter, self.anchor, self.bits)
+        else:
+            return int(counter)
+        if self.period_ns is None:
+            return counters.nearest(counter, ref + 1, self.bits)
+        return counters.nearest_by_time(counter, ref, ref_t, t_ns, self.period_ns, self.bits)
+
+    def offer(self, t_ns: int, counter: int, valid: bool, item=None) -> list[Release]:
+        """One ENVELOPE frame, in arrival order: what to demodulate now (possibly frames held earlier)."""
+        c = self.counts
+        c.received += 1
+        if not valid:
+            c.corrupt += 1
+            return []
+        f = self.index(counter, t_ns)
+        e, h = self.expected, self.held
+        if h is None:
+            if e is not None and f == e:
+                return [self._process(f, t_ns, item, 0)]
+            if e is not None and f < e:
+                self._behind(f)
+            else:
+                self.held = Held(f, t_ns, item)
+            return []
+        if f == h.frame + 1:  # the jump is confirmed
+            self.held = None
+            return [self._process(h.frame, h.t_ns, h.item, 0 if e is None else h.frame - e), self._process(f, t_ns, item, 0)]
+        if e is not None and f == e:
+            out = [self._process(f, t_ns, item, 0)]
+            self.held = None
+            if h.frame == self.expected:  # the two were swapped on the way: back in order
+                c.reordered += 1
+                out.append(self._process(h.frame, h.t_ns, h.item, 0))
+            else:
+                c.unconfirmed += 1
+            return out
+        if f == h.frame:
+            c.duplicated += 1
+        elif e is not None and f < e:
+            self._behind(f)
+        else:
+            c.unconfirmed += 1
+            self.held = Held(f, t_ns, item)
+        return []
+
+    def sender_report(self, node: str, sent: int | None = None, lost: int | None = None) -> list[Release]:
+        """A sender's STATUS: StFramesSent (page 0) or StFramesLost (page 2) of ``node``. Frames it
+        produced = sent + lost; a held frame below that is confirmed (and released)."""
+        s = self._senders.setdefault(node, [0, 0])
+        if sent is not None:
+            s[0] = int(sent)
+        if lost is not None:
+            s[1] = int(lost)
+        self.sender_frames = max(a + b for a, b in self._senders.values())
+        h = self.held
+        if h is None or h.frame >= self.sender_frames:
+            return []
+        self.held = None
+        return [self._process(h.frame, h.t_ns, h.item, 0 if self.expected is None else h.frame - self.expected)]
+
+    def offer_many(self, t_ns, counter, valid, first_item: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Many frames in arrival order, exactly as :meth:`offer` one by one, with ``first_item +
+        position`` as each one's item: the releases as arrays (items, frames, missing). Stretches
+        of frames in order (corrupt ones among them) are taken whole, with numpy."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        cn = np.asarray(counter, dtype=np.int64)
+        v = np.asarray(valid, dtype=bool)
+        n = int(cn.size)
+        items, frames, missing = [], [], []
+        i, window = 0, BULK_MIN
+        while i < n:
+            if self._can_bulk():
+                j = min(n, i + window)
+                vi = np.flatnonzero(v[i:j]) + i
+                ref, ref_t = self.ref
+                u = counters.unwrap_by_time(cn[vi], t[vi], self.period_ns, self.bits, ref, ref_t)
+                bad = np.flatnonzero(u != self.expected + np.arange(vi.size))
+                k = int(bad[0]) if bad.size else int(vi.size)  # intact frames in order
+                stop = int(vi[k]) if k < vi.size else j  # frames [i, stop) taken whole
+                if stop > i:
+                    self.counts.received += stop - i
+                    self.counts.corrupt += stop - i - k
+                    if k:
+                        self._process_run(u[:k], int(t[vi[k - 1]]))
+                        items.append(first_item + vi[:k])
+                        frames.append(u[:k])
+                        missing.append(np.zeros(k, np.int64))
+                    i = stop
+                    window = min(2 * window, BULK_MAX) if stop == j else BULK_MIN
+                    if stop == j:
+                        continue
+            for r in self.offer(int(t[i]), int(cn[i]), bool(v[i]), first_item + i):
+                items.append(np.array([r.item], np.int64))
+                frames.append(np.array([r.frame], np.int64))
+                missing.append(np.array([r.missing], np.int64))
+            i += 1
+        if not items:
+            z = np.zeros(0, np.int64)
+            return z, z.copy(), z.copy()
+        return np.concatenate(items), np.concatenate(frames), np.concatenate(missing)
+
+    def summary(self) -> dict:
+        """The counts as a receiver reports them now: a frame still held counts as unconfirmed,
+        and frames the sender says it produced after the last one expected count as lost. Changes
+        nothing (the held frame goes on waiting)."""
+        c = dataclasses.replace(self.counts)
+        if self.held is not None:
+            c.unconfirmed += 1
+        if self.sender_frames is not None and self.expected is not None:
+            c.lost += max(0, self.sender_frames - self.expected)
+        return c.as_dict()
+
+    # --- internals ----------------------------------------------------------------------------
+    def _can_bulk(self) -> bool:
+        return (self.held is None and self.ref is not None and self.period_ns is not None
+                and self.expected == self.ref[0] + 1)
+
+    def _mark_lost(self, first: int, stop: int) -> None:
+        lo = max(first, stop - WINDOW)
+        if stop > lo:
+            k = np.arange(lo, stop, dtype=np.int64)
+            self._mark_frame[k % WINDOW] = k
+            self._mark[k % WINDOW] = _LOST
+
+    def _process(self, f: int, t_ns: int, item, gap: int) -> Release:
+        c = self.counts
+        if gap > 0:
+            c.lost += gap
+            self._mark_lost(f - gap, f)
+        self._mark_frame[f % WINDOW] = f
+        self._mark[f % WINDOW] = _SEEN
+        self.expected = f + 1
+        self.ref = (f, t_ns)
+        c.processed += 1
+        return Release(item, f, gap)
+
+    def _process_run(self, u: np.ndarray, t_last_ns: int) -> None:
+        tail = u[-WINDOW:]
+        self._mark_frame[tail % WINDOW] = tail
+        self._mark[tail % WINDOW] = _SEEN
+        self.expected = int(u[-1]) + 1
+        self.ref = (int(u[-1]), t_last_ns)
+        self.counts.processed += int(u.size)
+
+    def _behind(self, f: int) -> None:
+        c = self.counts
+        known = self._mark_frame[f % WINDOW] == f
+        mark = int(self._mark[f % WINDOW]) if known else 0
+        if mark in (_SEEN, _LATE):
+            c.duplicated += 1
+        elif mark == _LOST:
+            c.out_of_order += 1
+            c.lost -= 1
+            self._mark[f % WINDOW] = _LATE
+        else:  # before the stream's first frame, or beyond what is remembered: late, never counted lost
+            c.out_of_order += 1
