@@ -53,20 +53,6 @@ def test_bench_in_one_process_on_the_virtual_bus(tmp_path):
     assert Path(out["recording"]).name.endswith("_bench-default.mcap")
 
 
-def test_bench_cli_falls_back_to_the_virtual_bus_without_socketcan(tmp_path):
-    from hil.bus import sockets
-
-    if sockets.socketcan_available("vcan0")[0]:
-        pytest.skip("vcan0 exists here: there is nothing to fall back from")
-    r = subprocess.run([sys.executable, "-m", "hil", "bench", "--set", "scenario.duration_s=0.6", "--out-dir", str(tmp_path), "--json"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    notes = [line for line in r.stderr.splitlines() if "SocketCAN unavailable" in line]
-    assert len(notes) == 1 and "virtual bus" in notes[0]
-    out = json.loads(r.stdout)
-    assert out["mode"] == "in-process" and out["frames"]["lost"] == 0
-
-
 def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 

@@ -40,7 +40,7 @@ def test_a_signal_mid_run_stops_everything_and_keeps_the_recording(tmp_path, net
     out, tmp = tmp_path / "rec", tmp_path / "tmp"
     tmp.mkdir()
     env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp))
-    cmd = [sys.executable, "-m", "hil", "bench", "--set", "scenario.duration_s=30", "--out-dir", str(out)] + (["--netns"] if netns else [])
+    cmd = [sys.executable, "-m", "hil", "bench", "--set", "scenario.duration_s=30", "--out-dir", str(out)] + (["--netns"] if netns else ["-i", "virtual"])
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         end = time.monotonic() + 90

@@ -2,18 +2,23 @@
 
 ``only_loopback()`` tells whether this process sees no network interface but ``lo`` (it is inside
 ``unshare -n``); ``netns_command(cmd)`` wraps a command so it runs in a fresh namespace with ``lo``
-up, multicast on and 224.0.0.0/4 routed to it. Needs root (``unshare -n``).
+up, multicast on and 224.0.0.0/4 routed to it. As root that is ``unshare -n``; an unprivileged
+user gets the same from a user namespace too (``unshare -rn``: this uid mapped to root inside,
+which may configure the namespace's own ``lo`` and nothing else), where the kernel allows one.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import shlex
 import shutil
 import socket
+import subprocess
 
 from hil.errors import UsageError
 
+PROBE_TIMEOUT_S = 10.0
 SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
 
 
@@ -36,17 +41,34 @@ def check_udp_multicast_allowed() -> None:
                          f"but got interfaces {', '.join(interfaces())}")
 
 
+@functools.lru_cache(maxsize=1)
 def netns_available() -> tuple[bool, str]:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False, "needs unshare (util-linux) and ip (iproute2)"
-    if os.geteuid() != 0:
-        return False, f"needs root, but uid is {os.geteuid()}"
+    """(True, "") when this process may make a private network namespace, else (False, why)."""
+    missing = [t for t in ("unshare", "ip") if shutil.which(t) is None]
+    if missing:
+        return False, f"needs unshare (util-linux) and ip (iproute2), but {' and '.join(missing)} not found"
+    if os.geteuid() == 0:
+        return True, ""
+    # an unprivileged user namespace: only trying tells (a sysctl, a seccomp filter, a container
+    # runtime or an AppArmor rule may each refuse it)
+    try:
+        r = subprocess.run(["unshare", "-rn", "sh", "-c", SETUP], capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return False, f"unprivileged user namespaces: expected `unshare -rn` to work, but got {e}"
+    if r.returncode != 0:
+        why = (r.stderr.strip().splitlines() or [f"exit code {r.returncode}"])[-1]
+        return False, f"unprivileged user namespaces refused ({why})"
     return True, ""
+
+
+def unshare_flags() -> list[str]:
+    """The unshare flags for a private network namespace: a user namespace too unless root."""
+    return ["-n"] if os.geteuid() == 0 else ["-r", "-n"]
 
 
 def netns_command(cmd: list[str]) -> list[str]:
     """``cmd`` run inside a new network namespace whose lo carries multicast."""
     ok, why = netns_available()
     if not ok:
-        raise UsageError(f"netns: expected root with unshare and ip, but got: {why}")
-    return ["unshare", "-n", "sh", "-c", f"{SETUP} && exec {shlex.join(cmd)}"]
+        raise UsageError(f"netns: expected to make a private network namespace (root, or unprivileged user namespaces), but {why}")
+    return ["unshare", *unshare_flags(), "sh", "-c", f"{SETUP} && exec {shlex.join(cmd)}"]

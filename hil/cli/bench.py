@@ -1,9 +1,11 @@
 """``hil bench [SCENARIO]``: logger, demodulator and simulator on one bus, one run, then a
 Table-2-style comparison of the live run beside the offline result of the same samples.
 
-Without SocketCAN the nodes run in this process on python-can's virtual bus (said in one line);
-``-i udp_multicast`` runs them as processes across udp_multicast, allowed only inside a private
-network namespace; ``--netns`` creates one (root) and runs the bench inside it."""
+Without SocketCAN the nodes run as processes on udp_multicast in a private network namespace the
+bench makes (root, or an unprivileged user namespace), and only where none can be made in this
+process on python-can's virtual bus (each said in one line). ``-i udp_multicast`` is allowed only
+inside a private namespace; ``--netns`` makes one and runs the bench inside it; ``-i virtual``
+asks for one process."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import signal
 import subprocess
 import sys
 
+from hil.bus import config as bus_config
 from hil.bus import netns, sockets
 from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, config_from_args, number, output_dir
 from hil.cli.live_common import (
@@ -61,10 +64,28 @@ def add_subparser(sub) -> None:
     p.set_defaults(func=run)
 
 
+_BUS_FLAGS = ("-i", "--interface", "-c", "--channel")
+
+
+def _udp_argv(argv: list[str]) -> list[str]:
+    """``argv`` without --netns and the bus it named, on udp_multicast with its default groups."""
+    rest, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--netns":
+            continue
+        elif a in _BUS_FLAGS:
+            skip = True
+        elif not a.startswith(tuple(f + "=" for f in _BUS_FLAGS if f.startswith("--"))):
+            rest.append(a)
+    return rest + ["-i", "udp_multicast", "-c", bus_config.DEFAULT_CHANNELS["udp_multicast"]]
+
+
 def _reexec_in_netns(argv: list[str]) -> int:
-    """The bench again inside a new network namespace. A signal to this process goes on to the
-    inner bench, which stops its nodes, lets the logger finish the recording and removes its
-    temporary files; this one waits for it and exits with its code."""
+    """The bench again inside a new network namespace, on udp_multicast. A signal to this process
+    goes on to the inner bench, which stops its nodes, lets the logger finish the recording and
+    removes its temporary files; this one waits for it and exits with its code."""
     rest = [a for a in argv if a != "--netns"]
     if "-i" not in rest and "--interface" not in rest:
         rest += ["-i", "udp_multicast"]
@@ -80,8 +101,17 @@ def _reexec_in_netns(argv: list[str]) -> int:
                     forwarded = stop.count
 
 
+#: choose_bus's answer when the bench should run again in a private network namespace
+IN_NETNS = "netns"
+
+
 def choose_bus(args):
-    """(bus config or None for in-process virtual, one-line note)."""
+    """(bus config, None for the in-process virtual bus, or IN_NETNS; one-line note).
+
+    Without SocketCAN the three nodes still run as separate processes where they can: on
+    udp_multicast in a private network namespace (root, or an unprivileged user namespace), so
+    the run has what a real bus has (processes that compete for the CPU, a kernel between them).
+    Only where no namespace can be made do they share one process on the virtual bus."""
     cfg = config_from_args(args)
     if cfg.interface == "virtual":
         return None, ""
@@ -95,7 +125,13 @@ def choose_bus(args):
         if not ok:
             if args.source == "board":
                 raise UsageError(f"--source board: expected the board's bus {cfg.describe()}, but {why}")
-            return None, f"SocketCAN unavailable ({why}): running the nodes in one process on python-can's virtual bus"
+            ns_ok, ns_why = (False, "already in one") if netns.only_loopback() else netns.netns_available()
+            if ns_ok:
+                how = " ".join(["unshare", *netns.unshare_flags()])
+                return IN_NETNS, (f"SocketCAN unavailable ({why}): running the three nodes as processes on udp_multicast in a "
+                                  f"private network namespace ({how}; no traffic leaves it)")
+            return None, (f"SocketCAN unavailable ({why}) and no private network namespace ({ns_why}): running the nodes in "
+                          "one process on python-can's virtual bus")
     return cfg, ""
 
 
@@ -106,9 +142,12 @@ def run(args) -> int:
     check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
     if args.demod_poll_us is not None:
         check_poll_us(args.demod_poll_us, "--demod-poll-us")
+    bench.load_bench_scenario(args.scenario, args.overrides)  # a bad scenario is refused here, not in a namespace
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)
+    if cfg == IN_NETNS:
+        return _reexec_in_netns(_udp_argv(sys.argv[1:]))
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=out_dir,
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
