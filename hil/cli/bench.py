@@ -27,6 +27,7 @@ from hil.cli.live_common import (
 from hil.errors import UsageError
 from hil.live import bench
 from hil.live.runner import stop_on_signals
+from hil.protocol import wire
 
 #: udp_multicast group of the bench-internal streams when --internal-channel is not given
 UDP_INTERNAL_GROUP = "239.74.163.3"
@@ -179,8 +180,10 @@ def render(out: dict) -> str:
                  f"p99.9 {fmt_s(lat['p999_s'])}, max {fmt_s(lat['max_s'])}")
     if pac is not None:
         lines.append(f"pacing error (sim): p50 {fmt_s(pac['p50_s'])}, p99 {fmt_s(pac['p99_s'])}, max {fmt_s(pac['max_s'])}")
-    if pac is not None and pac["p99_s"] > 2.0 / out["sample_rate_hz"]:
-        lines.append("note: the simulator did not keep real time (p99 pacing error above one frame period): frames left late "
+    if pac is not None and pac["p99_s"] > wire.SAMPLES_PER_ENVELOPE / out["sample_rate_hz"]:
+        period_s = wire.SAMPLES_PER_ENVELOPE / out["sample_rate_hz"]
+        lines.append(f"note: the simulator did not keep real time: p99 pacing error {fmt_s(pac['p99_s'])}, "
+                     f"{pac['p99_s'] / period_s:.1f} frame periods of {fmt_s(period_s)} (it should stay under one): frames left late "
                      f"({'one process runs every node' if out['mode'] == 'in-process' else 'the machine is short of CPU'}); "
                      "the comparison below is unaffected (sample time is counter x period)")
     lines.append("cpu: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in out["cpu_fraction"].items()) + f" of a core ({out['cpu_basis']})")
