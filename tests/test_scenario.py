@@ -5,6 +5,7 @@ import pytest
 from hil import scenario
 from hil.analysis import paper
 from hil.errors import UsageError
+from hil.scenario import loader
 
 
 def test_shipped_paper_scenarios_are_the_paper_cases():
@@ -67,3 +68,31 @@ def test_table_trajectory_from_csv(tmp_path):
     f.write_text('[scenario]\nduration_s = 2.0\n[trajectory]\nkind = "table"\nfile = "traj.csv"\n[demodulators.type3]\n')
     s = scenario.load(str(f))
     assert s.trajectory.t_s == (0.0, 1.0, 2.0) and s.trajectory.theta_rad == (0.0, 2.0, 3.0)
+
+
+def test_loads_takes_text_or_bytes_and_names_its_origin(tmp_path):
+    text = scenario.resolve_path("paper-case1").read_text()
+    s = loader.loads(text.encode(), ["scenario.duration_s=2.5"])
+    assert s.duration_s == 2.5 and s.name == "paper-case1" and s.source_text == text
+    # the first non-UTF-8 byte is the e acute (0xe9) at offset 22 of '[scenario]\nname = "caf\xe9"'
+    with pytest.raises(UsageError, match=r"^x\.toml: expected a UTF-8 TOML file, but byte 22 is not UTF-8$"):
+        loader.loads('[scenario]\nname = "caf\xe9"\n'.encode("latin-1"), origin="x.toml")
+    with pytest.raises(UsageError, match=r"^x\.toml: expected valid TOML"):
+        loader.loads("[scenario", origin="x.toml")
+
+
+def test_a_name_the_system_refuses_is_no_file():
+    # found by tests/fuzz_cli.py (tests/fuzz_corpus/cli/regression-1): a 300-character scenario
+    # name made os.stat raise ENAMETOOLONG, a traceback instead of the one-line error
+    with pytest.raises(UsageError, match=r"^scenario: expected a TOML file or one of .*, but got 'aaaa"):
+        scenario.load("a" * 300)
+    with pytest.raises(UsageError, match=r"^trajectory\.file: expected a regular CSV file"):
+        scenario.load("paper-case1", ['trajectory.kind="table"', f'trajectory.file="{"b" * 300}"'])
+
+
+def test_a_scenario_file_is_bounded_before_it_is_read(tmp_path):
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as f:  # sparse: no disk taken, but its size is what the check reads
+        f.truncate(loader.MAX_SCENARIO_FILE_BYTES + 1)
+    with pytest.raises(UsageError, match=rf"expected a scenario TOML file of at most 16 MiB, but it has {loader.MAX_SCENARIO_FILE_BYTES + 1} bytes"):
+        scenario.load(str(big))

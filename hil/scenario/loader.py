@@ -137,7 +137,7 @@ def _trajectory(table: dict, base_dir: Path | None):
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
         # a regular file of bounded size: a device such as /dev/zero would be read until memory runs out
-        if not path.is_file() or path.stat().st_size > MAX_TRAJECTORY_FILE_BYTES:
+        if not _is_file(path) or path.stat().st_size > MAX_TRAJECTORY_FILE_BYTES:
             raise UsageError(f"trajectory.file: expected a regular CSV file of at most {MAX_TRAJECTORY_FILE_BYTES >> 20} MiB, "
                              f"but got {str(path)!r}")
         try:
@@ -228,6 +228,7 @@ MIN_SAMPLE_RATE_HZ = 1.0
 BYTES_PER_SAMPLE = 160
 MAX_RAM_SHARE = 0.5
 MAX_TRAJECTORY_FILE_BYTES = 64 << 20
+MAX_SCENARIO_FILE_BYTES = 16 << 20  # the shipped ones are 2 kB; a table trajectory of 10^5 points is ~4 MB
 
 
 def max_samples() -> int:
@@ -285,29 +286,48 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
     return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text, detection)
 
 
+def _is_file(path: Path) -> bool:
+    """Whether ``path`` is a regular file; a name the system refuses (too long, say) is none."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def resolve_path(name_or_path: str) -> Path:
     """A scenario file path, or the name of a shipped scenario (``paper-case1``)."""
     p = Path(name_or_path)
-    if p.is_file():
+    if _is_file(p):
         return p
     shipped = SCENARIO_DIR / f"{name_or_path}.toml"
-    if shipped.is_file():
+    if _is_file(shipped):
         return shipped
     names = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
     raise UsageError(f"scenario: expected a TOML file or one of {names}, but got {name_or_path!r}")
 
 
-def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
-    path = resolve_path(name_or_path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise UsageError(f"{path}: expected a UTF-8 TOML file, but byte {e.start} is not UTF-8") from None
+def loads(text: str | bytes, overrides: list[str] | None = None, base_dir: Path | None = None, origin: str = "scenario") -> Scenario:
+    """A scenario from its TOML text (``bytes`` are decoded as UTF-8); ``origin`` names it in errors
+    and ``base_dir`` is where a relative ``trajectory.file`` is found. Only checks and builds the
+    configuration: nothing is simulated, so this costs what the text costs, whatever the duration."""
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise UsageError(f"{origin}: expected a UTF-8 TOML file, but byte {e.start} is not UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"{path}: expected valid TOML, but got an error: {e}") from None
-    return from_dict(apply_overrides(data, overrides or []), path.parent, text)
+        raise UsageError(f"{origin}: expected valid TOML, but got an error: {e}") from None
+    return from_dict(apply_overrides(data, overrides or []), base_dir, text)
+
+
+def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
+    path = resolve_path(name_or_path)
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_FILE_BYTES:  # a recording named by mistake is refused before it is read
+        raise UsageError(f"{path}: expected a scenario TOML file of at most {MAX_SCENARIO_FILE_BYTES >> 20} MiB, but it has {size} bytes")
+    return loads(path.read_bytes(), overrides, path.parent, str(path))
 
 
 def shipped() -> list[str]:
