@@ -50,8 +50,14 @@ def signal_arrays(run: Run):
     return run.y_s, run.y_c, run.truth.theta_rad[pos], run.truth.omega_rad_s[pos]
 
 
-def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=(), detection: Detection = Detection()) -> dict:
-    """Sweep ``axes`` over ``base`` (a loop config); rank feasible configurations by |by|."""
+SLICE_CONFIGS = 32  # configurations per vectorised pass: big enough to keep the pass efficient, small enough to report progress
+
+
+def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=(), detection: Detection = Detection(),
+         progress=None) -> dict:
+    """Sweep ``axes`` over ``base`` (a loop config); rank feasible configurations by |by|.
+    ``progress(done, total)`` is called after each slice of configurations (each configuration's
+    result does not depend on the others it is swept with, so slicing changes no number)."""
     if isinstance(base, AtanConfig):
         raise UsageError("--demod: expected a tracking loop (type2 or type3), but got an atan demodulator")
     if by not in METRICS:
@@ -63,7 +69,11 @@ def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constr
     axes = {n: [int(v) if n == "order" else float(v) for v in vals] for n, vals in axes.items()}
     configs = grid(base, **axes)
     y_s, y_c, th, om = signal_arrays(run)
-    results = sweep(configs, y_s, y_c, th, om, run.sample_rate_hz, window, detection)
+    results = []
+    for i in range(0, len(configs), SLICE_CONFIGS):
+        results += sweep(configs[i:i + SLICE_CONFIGS], y_s, y_c, th, om, run.sample_rate_hz, window, detection)
+        if progress is not None:
+            progress(len(results), len(configs))
     rows = []
     for c, r in zip(configs, results):
         ok = all(_OPS[op](abs(r[m]), v) for m, op, v in constraints)

@@ -11,6 +11,7 @@ from pathlib import Path
 from hil import offline, scenario
 from hil.analysis import tune
 from hil.cli.common import add_set_argument, number, parse_axis
+from hil.cli.progress import progress_bar
 from hil.errors import UsageError
 from hil.recording import model as run_mod
 from hil.recording import reader as recording
@@ -53,7 +54,8 @@ def run(args) -> int:
     if not axes:
         raise UsageError("--grid: expected at least one axis, e.g. --grid omega0_rad_s=200:600:41, but got none")
     constraints = [tune.parse_constraint(c) for c in args.subject_to]
-    res = tune.tune(r, base, axes, scn.window, args.by, constraints, scn.detection)
+    with progress_bar("tune", args.json, unit="config") as progress:
+        res = tune.tune(r, base, axes, scn.window, args.by, constraints, scn.detection, progress)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         res["plot"] = str(tune.plot_tradeoff(res, args.out / "tradeoff.png"))
