@@ -45,3 +45,12 @@ def test_tune_reports_each_slice_and_slicing_changes_no_number(short_run, monkey
     sliced = tune.tune(run, scn.demodulators["type3"], axes, scn.window, progress=lambda d, t: calls.append((d, t)))
     assert calls == [(4, 14), (8, 14), (12, 14), (14, 14)]
     assert sliced["rows"] == whole["rows"]
+
+
+def test_paper_reports_each_run_and_the_inference():
+    from hil.analysis import paper
+
+    calls = []
+    r = paper.reproduce(lambda d, t: calls.append((d, t)))
+    n = paper.REPRODUCE_STEPS
+    assert calls == [(k, n) for k in range(1, n + 1)] and r["table2"]

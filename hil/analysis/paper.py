@@ -134,13 +134,26 @@ def _noise_free(scn: scenario.Scenario) -> scenario.Scenario:
     return dataclasses.replace(scn, resolver=dataclasses.replace(scn.resolver, noise_std_v=0.0))
 
 
-def reproduce() -> dict:
-    """Every number of the reproduction, as plain data (the ``--json`` output)."""
+REPRODUCE_STEPS = 2 * len(CASES) + 1  # each case with and without noise, then the inference
+
+
+def reproduce(progress=None) -> dict:
+    """Every number of the reproduction, as plain data (the ``--json`` output); ``progress(done,
+    total)`` after each offline run and the inference."""
+    done = 0
+
+    def step(result):
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, REPRODUCE_STEPS)
+        return result
+
     scns = {case: scenario.load(name) for case, name in CASES.items()}
     type2 = scns["case1"].demodulators["type2"].tracking_loop()
     bw = bandwidth_match(type2, scns["case1"].demodulators["type3"].ripple_db, scns["case1"].sample_rate_hz)
-    runs = {case: offline.run(s) for case, s in scns.items()}
-    clean = {case: offline.run(_noise_free(s)) for case, s in scns.items()}
+    runs = {case: step(offline.run(s)) for case, s in scns.items()}
+    clean = {case: step(offline.run(_noise_free(s))) for case, s in scns.items()}
     table2 = {case: {name: {k: r.metrics[name].as_dict()[k] for k in TABLE2_KEYS} for name in ("type2", "type3")} for case, r in runs.items()}
     extra = {case: {name: m.as_dict() for name, m in r.metrics.items()} for case, r in runs.items()}
     # Final-value predictions at the scenario's amplitude (normalisation "none": gain A).
@@ -174,7 +187,7 @@ def reproduce() -> dict:
         "noise_free": {case: {name: m.as_dict() for name, m in r.metrics.items()} for case, r in clean.items()},
         "final_value_case2": fv,
         "vel_std_reduction": {"ours": reduction, "paper": paper_reduction},
-        "inference": infer(scns["case1"], scns["case2"]),
+        "inference": step(infer(scns["case1"], scns["case2"])),
         "scenarios": {case: s.data for case, s in scns.items()},
         "_runs": runs,  # not JSON; dropped by the CLI, used by the figures
     }

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from hil.analysis import paper
+from hil.cli.progress import progress_bar
 
 
 def add_subparser(sub) -> None:
@@ -38,9 +39,13 @@ def public(r: dict) -> dict:
 
 
 def run(args) -> int:
-    r = paper.reproduce()
-    args.out.mkdir(parents=True, exist_ok=True)
-    figs = write(args.out, r)
+    with progress_bar("paper", args.json) as progress:
+        total = paper.REPRODUCE_STEPS + 1  # and the figures
+        r = paper.reproduce(None if progress is None else lambda d, _t: progress(d, total))
+        args.out.mkdir(parents=True, exist_ok=True)
+        figs = write(args.out, r)
+        if progress is not None:
+            progress(total, total)
     if args.json:
         print(json.dumps(public(r) | {"files": {k: str(v) for k, v in figs.items()} | {"report": str(args.out / "report.md")}}, indent=2, default=float))
         return 0
