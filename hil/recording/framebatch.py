@@ -25,6 +25,9 @@ from hil.bus.interface import Frame
 MAGIC = b"HILF"
 VERSION = 1
 HEADER = 12
+#: the bytes of one frame's columns (t_ns, id, flags, length), before its payload
+FIXED_BYTES_PER_FRAME = 14
+MAX_PAYLOAD = 64
 FLAG_EXTENDED, FLAG_FD, FLAG_BRS, FLAG_ERROR = 1, 2, 4, 8
 
 
@@ -85,9 +88,10 @@ def unpack_columns(buf: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     if buf[4] != VERSION:
         raise BatchError(f"hil.frames version {buf[4]} is not supported (expected {VERSION})")
     n = int(np.frombuffer(buf, "<u4", 1, 8)[0])
-    fixed = HEADER + n * 14
+    # the count is checked against the bytes before anything is sized by it
+    fixed = HEADER + n * FIXED_BYTES_PER_FRAME
     if len(buf) < fixed:
-        raise BatchError(f"batch of {n} frames truncated at {len(buf)} bytes")
+        raise BatchError(f"batch of {n} frames needs at least {fixed} bytes, but has {len(buf)} (truncated or damaged)")
     o = HEADER
     t = np.frombuffer(buf, "<i8", n, o)
     o += 8 * n
@@ -98,17 +102,24 @@ def unpack_columns(buf: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     length = np.frombuffer(buf, np.uint8, n, o)
     o += n
     total = int(length.sum(dtype=np.int64))
-    if len(buf) != o + total or (length > 64).any():
+    if len(buf) != o + total or (length > MAX_PAYLOAD).any():
         raise BatchError(f"batch of {n} frames: payload bytes {len(buf) - o} do not match the lengths ({total})")
     return t, ids, flags, length, np.frombuffer(buf, np.uint8, total, o)
+
+
+def frames_nbytes(n: int, width: int) -> int:
+    """What :func:`from_columns` allocates for ``n`` frames whose longest payload is ``width``
+    bytes: the four columns and the zero-padded (n, width) payload array."""
+    return n * (FIXED_BYTES_PER_FRAME + max(width, 1))
 
 
 def from_columns(parts: list) -> Frames:
     """One :class:`Frames` from many batches' columns (one masked assignment for all payloads)."""
     if not parts:
         return Frames.concat([])
-    t = np.concatenate([p[0] for p in parts]).astype(np.int64)
-    ids = np.concatenate([p[1] for p in parts]).astype(np.uint32)
+    # the concatenation is the copy: no second one to convert the (already little-endian) dtypes
+    t = np.concatenate([p[0] for p in parts]).astype(np.int64, copy=False)
+    ids = np.concatenate([p[1] for p in parts]).astype(np.uint32, copy=False)
     flags = np.concatenate([p[2] for p in parts])
     length = np.concatenate([p[3] for p in parts])
     flat = np.concatenate([p[4] for p in parts])

@@ -16,25 +16,34 @@
 
 It is a context manager: leaving the ``with`` block by any exit, KeyboardInterrupt included,
 writes the summary, so the file is complete. While finishing, SIGINT/SIGTERM are held off so a
-second Ctrl-C cannot truncate it. Reading (:func:`read_recording`) accepts truncated files: it
-returns what was complete with a warning, never a traceback.
+second Ctrl-C cannot truncate it. Reading (:func:`read_recording`, :func:`stream_recording`)
+accepts truncated and damaged files: it returns what is intact with warnings, never a traceback,
+and checks every size the file declares before allocating it (a compression bomb is skipped, a
+recording too large for this machine's memory is a one-line error or is streamed).
 
 All times are integer nanoseconds (wall clock, Unix epoch).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
+import math
+import os
+import re
 import signal
+import struct
 import threading
 import time
+import tomllib
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 from mcap.writer import CompressionType, Writer
 
 from hil.errors import UsageError
@@ -215,6 +224,49 @@ def _release_signals(held) -> None:
 
 
 # --- reading ---------------------------------------------------------------------------------
+#
+# A recording is read in one pass over its records, one chunk at a time, and no size a file
+# declares is allocated before it is checked: a record's length against the bytes left in the
+# file, a chunk's uncompressed size against what its compression can produce and against the
+# ratio real recordings reach, a batch's frame count against its bytes (framebatch), and what a
+# whole read would hold against the machine's memory budget. A damaged record is skipped with a
+# warning, so whatever is intact is still read.
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: how far each chunk compression can expand by its format: a zstd RLE block (a 3-byte header and
+#: one byte) stands for at most 128 KiB, 32768 times its size; an LZ4 sequence at most about 255
+#: times (each 0xFF length byte adds 255 bytes); an uncompressed chunk is its own size
+FORMAT_MAX_RATIO = {"zstd": 32768, "lz4": 256, "": 1}
+#: the most a chunk may expand (uncompressed / compressed bytes). Measured per chunk:
+#: recordings/reference/paper-case2.mcap 3.5 at most, a real-motor bench recording 6.9, the
+#: benchmark's synthetic 10 kHz recording 1.9, identical 8-byte frames exactly 100 us apart 7.9,
+#: constant ENVELOPE frames each decoded to JSON 11.9. 100 is 8 times the most measured; a chunk
+#: declaring more is damage or a compression bomb (a 43 KB file of zstd'd zeros declares 1.4 GB,
+#: a ratio of 32600) and is skipped with a warning.
+MAX_CHUNK_RATIO = 100
+#: the share of this machine's memory one recording may take to read whole (as an offline run's
+#: samples may, hil.scenario.loader.MAX_RAM_SHARE)
+MAX_RAM_SHARE = 0.5
+#: warnings kept per read; the rest are counted (a file damaged throughout would print thousands)
+MAX_WARNINGS = 20
+
+
+def memory_budget_bytes() -> int:
+    """What reading one recording may hold: half of this machine's memory, or of the memory limit
+    of its control group (a container) where that is lower."""
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        ram = 8 << 30
+    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(limit_file).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():  # cgroup v2 says "max" when there is no limit
+            ram = min(ram, int(text))
+    return int(MAX_RAM_SHARE * ram)
+
 
 @dataclass
 class RecordingFile:
@@ -227,81 +279,332 @@ class RecordingFile:
     topics: dict = field(default_factory=dict)  # topic -> message count
     warnings: list = field(default_factory=list)
     complete: bool = False  # a footer was read: the logger finished the file
+    compression: set = field(default_factory=set)  # of the chunks read ("" for uncompressed ones)
+    frame_count: int = 0  # frames in the valid /can/frames batches read so far
+    warnings_dropped: int = 0  # past MAX_WARNINGS
+
+    def warn(self, text: str) -> None:
+        if len(self.warnings) < MAX_WARNINGS:
+            self.warnings.append(text)
+        else:
+            self.warnings_dropped += 1
 
 
-def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile:
-    """Every frame of a recording, its metadata and attachments, reading records in order.
+class ReadTally:
+    """What reading frames whole holds at its peak, batch by batch: the batches as read (views of
+    their bytes) and the :class:`framebatch.Frames` built from them."""
 
-    A truncated or partly corrupt file is read up to the last complete record; what follows is
-    reported in ``warnings``. A file that is not MCAP at all is a :class:`UsageError`.
-    """
+    def __init__(self):
+        self.frames = self.payload_bytes = self.batch_bytes = self.width = 0
+
+    def add(self, cols) -> None:
+        n, payload = int(cols[0].size), int(cols[4].size)
+        self.frames += n
+        self.payload_bytes += payload
+        self.batch_bytes += framebatch.HEADER + n * framebatch.FIXED_BYTES_PER_FRAME + payload
+        if n:
+            self.width = max(self.width, int(cols[3].max()))
+
+    @property
+    def bytes(self) -> int:
+        return self.batch_bytes + framebatch.frames_nbytes(self.frames, self.width) + self.payload_bytes
+
+
+def _open(path) -> tuple:
     p = Path(path)
     try:
         f = open(p, "rb")
     except OSError as e:
         raise UsageError(f"recording: expected a readable MCAP file, but got {str(p)!r} ({e.strerror})") from None
-    out = RecordingFile(str(p), framebatch.Frames.concat([]))
-    parts = []
-    channels: dict[int, Channel] = {}
-    with f:
+    try:
         head = f.read(8)
-        f.seek(0)
-        if head != b"\x89MCAP0\r\n":
-            raise UsageError(f"recording: expected an MCAP file, but got {str(p)!r} (no MCAP magic)")
+        size = os.fstat(f.fileno()).st_size
+    except OSError as e:  # a directory, a FIFO that fails
+        f.close()
+        raise UsageError(f"recording: expected a readable MCAP file, but got {str(p)!r} ({e.strerror})") from None
+    if head != MCAP_MAGIC:
+        f.close()
+        raise UsageError(f"recording: expected an MCAP file, but got {str(p)!r} (no MCAP magic)")
+    return f, size, RecordingFile(str(p), framebatch.Frames.concat([]))
+
+
+def _body_stream(body) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(body))
+
+
+def _framed(buf, start: int = 0):
+    """(offset, opcode, body) of the records in ``buf`` from ``start``; a length past the end of
+    ``buf`` raises (the records after it cannot be found)."""
+    pos, end = start, len(buf)
+    while pos < end:
+        if end - pos < 9:
+            raise ValueError(f"{end - pos} stray bytes at the end")
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        if length > end - pos - 9:
+            raise ValueError(f"record at offset {pos} declares {length} bytes, but {end - pos - 9} are left")
+        yield pos, op, buf[pos + 9:pos + 9 + length]
+        pos += 9 + length
+
+
+def _decompress(compression: str, data: bytes, limit: int) -> bytes:
+    """At most ``limit + 1`` bytes of a chunk's data: one more than declared shows the declaration
+    false without decompressing the rest (zstandard's one-shot decompress allocates whatever the
+    zstd frame header claims, whatever limit it is given)."""
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        parts, left = [], limit + 1
+        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+            while left > 0 and (piece := r.read(left)):
+                parts.append(piece)
+                left -= len(piece)
+        return b"".join(parts)
+    try:
+        import lz4.frame
+    except ImportError:
+        raise ValueError("lz4 chunks need the lz4 package") from None
+    return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+
+
+def _chunk_records(body, where: str, out: RecordingFile, budget: int):
+    """(opcode, body) of the records in a chunk, decompressed within the bounds (an over-budget
+    chunk is a UsageError; a chunk that breaks a bound is skipped with a warning)."""
+    ch = Chunk.read(_body_stream(body))
+    comp, packed, declared = ch.compression, len(ch.data), ch.uncompressed_size
+    if comp not in FORMAT_MAX_RATIO:
+        out.warn(f"{where}: compression {comp!r} is not zstd, lz4 or none: skipped")
+        return
+    if (declared != packed) if comp == "" else (declared > packed * FORMAT_MAX_RATIO[comp]):
+        out.warn(f"{where}: declares {declared} bytes uncompressed from {packed} {comp or 'uncompressed'} bytes, "
+                 f"which {comp or 'an uncompressed chunk'} cannot hold: damaged, skipped")
+        return
+    if declared > packed * MAX_CHUNK_RATIO:
+        out.warn(f"{where}: declares {declared} bytes uncompressed from {packed} bytes, a ratio of {declared / packed:.0f} where "
+                 f"recordings reach about 12 (at most {MAX_CHUNK_RATIO} is read): skipped as damaged or a compression bomb")
+        return
+    if declared > budget:
+        raise UsageError(f"recording: expected chunks that fit the memory budget of {budget} bytes (half this machine's "
+                         f"memory), but {where} declares {declared} bytes uncompressed")
+    data = _decompress(comp, ch.data, declared)
+    if len(data) != declared:
+        out.warn(f"{where}: decompresses to {'more than ' if len(data) > declared else ''}{len(data)} bytes, not the "
+                 f"{declared} it declares: damaged, skipped")
+        return
+    if ch.uncompressed_crc and zlib.crc32(data) != ch.uncompressed_crc:
+        out.warn(f"{where}: fails its CRC (damaged): skipped")
+        return
+    out.compression.add(comp)
+    for _pos, op, rec in _framed(data):
+        yield op, rec
+
+
+def _checked_metadata(name: str, values: dict, where: str, out: RecordingFile) -> dict:
+    """The metadata record ``name`` with its JSON and number fields checked (the ones readers
+    parse, protocols/README.md); a damaged one is dropped with a warning: the frames do not need it."""
+    if name != "scenario":
+        return values
+    checks = {"data_json": lambda v: isinstance(json.loads(v), dict),
+              "overrides": lambda v: isinstance(o := json.loads(v), list) and all(isinstance(x, str) for x in o),
+              "demodulator_slots": lambda v: v == "" or re.fullmatch(r"\d+=[^,=]+(,\d+=[^,=]+)*", v) is not None,
+              "sample_rate_hz": lambda v: math.isfinite(float(v)) and float(v) > 0}
+    for key, ok in checks.items():
+        if key not in values:
+            continue
         try:
-            for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    topic = ch.topic if ch else f"channel {rec.channel_id}"
-                    out.topics[topic] = out.topics.get(topic, 0) + 1
-                    if topics_only or ch is None:
-                        continue
-                    if ch.message_encoding == FRAMES_ENCODING:
-                        try:
-                            parts.append(framebatch.unpack_columns(rec.data))
-                        except framebatch.BatchError as e:
-                            out.warnings.append(f"{topic} message at {rec.log_time} ns skipped: {e}")
-                elif isinstance(rec, Metadata):
-                    out.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    out.attachments[rec.name] = bytes(rec.data)
-                elif isinstance(rec, Footer):
-                    out.complete = True
-        except Exception as e:  # noqa: BLE001 - any damage (truncation, bad record, bad chunk) ends the read
-            out.warnings.append(f"{p.name}: read stopped at damaged or truncated data ({type(e).__name__}: {e}); what came before is kept")
-    out.frames = framebatch.from_columns(parts)
+            good = ok(values[key])
+        except (ValueError, RecursionError):  # JSONDecodeError is a ValueError
+            good = False
+        if not good:
+            del values[key]
+            out.warn(f"{where}: metadata scenario.{key} is damaged (not its documented form): ignored; the frames are read "
+                     "all the same")
+    return values
+
+
+def _attachment(body, where: str, out: RecordingFile) -> None:
+    s = _body_stream(body)
+    att = Attachment.read(s)
+    covered = s.count - 4  # the CRC covers every field before it
+    (stored,) = struct.unpack_from("<I", body, covered)
+    if stored and zlib.crc32(body[:covered]) != stored:
+        out.warn(f"{where}: attachment {att.name!r} fails its CRC (damaged): dropped")
+        return
+    if att.name.endswith(".toml"):
+        try:
+            tomllib.loads(bytes(att.data).decode("utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            out.warn(f"{where}: attachment {att.name!r} is not valid TOML ({e}): dropped")
+            return
+    out.attachments[att.name] = bytes(att.data)
+
+
+def _kind(op: int) -> str:
+    try:
+        return Opcode(op).name.lower()
+    except ValueError:
+        return f"opcode 0x{op:02x}"
+
+
+def _messages(f, size: int, out: RecordingFile, budget: int):
+    """(topic, channel, message) of every message on a known channel, in file order, filling
+    ``out`` (topics, metadata, attachments, warnings, complete) as it goes; no chunk over
+    ``budget`` bytes is decompressed."""
+    name = Path(out.path).name
+    channels: dict[int, Channel] = {}
+    crc = zlib.crc32(MCAP_MAGIC)  # of the data section, for DataEnd
+    pos = len(MCAP_MAGIC)
+    in_data = True
+
+    def on_record(op, body, where):
+        if op == Opcode.CHANNEL:
+            c = Channel.read(_body_stream(body))
+            channels[c.id] = c
+        elif op == Opcode.MESSAGE:
+            m = Message.read(_body_stream(body), len(body))
+            c = channels.get(m.channel_id)
+            topic = c.topic if c else f"channel {m.channel_id}"
+            out.topics[topic] = out.topics.get(topic, 0) + 1
+            if c is not None:
+                yield topic, c, m
+
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            if head:
+                out.warn(f"{name}: {len(head)} bytes of a record header at byte {pos}, then the file ends (truncated)")
+            return
+        op, length = struct.unpack("<BQ", head)
+        left = size - pos - 9
+        if length > left:
+            out.warn(f"{name}: record at byte {pos} declares {length} bytes but {max(left, 0)} are left: read stopped there "
+                     "(truncated or damaged); what came before is kept")
+            return
+        body = f.read(length)
+        where = f"{name}: {_kind(op)} record at byte {pos}"
+        if op == Opcode.DATA_END:
+            in_data = False
+            stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
+            if stored and stored != crc:
+                out.warn(f"{name}: the data section fails its CRC: some record in it is damaged")
+        elif in_data:
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+        pos += 9 + length
+        try:
+            if op == Opcode.CHUNK:
+                for inner_op, inner in _chunk_records(body, where, out, budget):
+                    yield from on_record(inner_op, inner, where)
+            elif op in (Opcode.CHANNEL, Opcode.MESSAGE):
+                yield from on_record(op, body, where)
+            elif op == Opcode.METADATA:
+                md = Metadata.read(_body_stream(body))
+                out.metadata[md.name] = _checked_metadata(md.name, dict(md.metadata), where, out)
+            elif op == Opcode.ATTACHMENT:
+                _attachment(body, where, out)
+            elif op == Opcode.FOOTER:
+                out.complete = True
+                return
+        except UsageError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any damage inside one record skips that record
+            out.warn(f"{where} is damaged ({type(e).__name__}: {e}): skipped")
+
+
+def _finish(out: RecordingFile) -> None:
+    if out.warnings_dropped:
+        out.warnings.append(f"and {out.warnings_dropped} more warnings")
+        out.warnings_dropped = 0
     if not out.complete:
-        out.warnings.append(f"{p.name}: no summary (the logger did not finish the file): read as a truncated recording")
+        out.warnings.append(f"{Path(out.path).name}: no summary (the logger did not finish the file): read as a truncated recording")
+
+
+def stream_recording(path: str | Path):
+    """``(file, batches)``: the recording's ``/can/frames`` batches as
+    :func:`framebatch.unpack_columns` columns, one at a time, holding one chunk at a time.
+    ``file`` (a :class:`RecordingFile` without frames) fills in as ``batches`` is consumed:
+    metadata, attachments, topics, warnings; ``complete`` once it is exhausted. A file that is not
+    MCAP is a :class:`UsageError` here, before anything is read."""
+    f, size, out = _open(path)
+    budget = memory_budget_bytes()
+
+    def batches():
+        with f:
+            for topic, ch, msg in _messages(f, size, out, budget):
+                if ch.message_encoding != FRAMES_ENCODING:
+                    continue
+                try:
+                    cols = framebatch.unpack_columns(msg.data)
+                except framebatch.BatchError as e:
+                    out.warn(f"{topic} message at {msg.log_time} ns skipped: {e}")
+                    continue
+                out.frame_count += int(cols[0].size)
+                yield cols
+        _finish(out)
+
+    return out, batches()
+
+
+def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile:
+    """Every frame of a recording, its metadata and attachments, reading records in order.
+
+    A truncated or partly corrupt file is read as far as it is intact; what was skipped is
+    reported in ``warnings``. A file that is not MCAP at all, or whose frames would take more than
+    :func:`memory_budget_bytes` to hold, is a :class:`UsageError` (:func:`stream_recording` reads
+    any size).
+    """
+    out, batches = stream_recording(path)
+    budget = memory_budget_bytes()
+    tally, parts = ReadTally(), []
+    try:
+        for cols in batches:
+            if topics_only:
+                continue
+            tally.add(cols)
+            need = tally.bytes + sum(len(v) for v in out.attachments.values())
+            if need > budget:
+                raise UsageError(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
+                                 f"machine's memory), but reading {str(path)!r} whole needs more than {need / 1e6:.0f} MB "
+                                 f"({tally.frames} frames so far); hil info and hil export stream it")
+            parts.append(cols)
+    finally:
+        batches.close()
+    out.frames = framebatch.from_columns(parts)
     return out
 
 
 def read_summary(path: str | Path) -> dict:
-    """Counts per topic, metadata and attachments of a recording (complete or truncated)."""
-    r = read_recording(path, topics_only=True)
-    with open(path, "rb") as f:
-        comp = set()
-        if r.complete:
-            try:
-                comp = {c.compression for c in make_reader(f).get_summary().chunk_indexes}
-            except Exception:  # noqa: BLE001 - a summary we cannot read just leaves this empty
-                comp = set()
-    frames = read_recording(path).frames
-    return {"topics": r.topics, "metadata": r.metadata, "attachments": r.attachments, "compression": comp,
-            "message_count": sum(r.topics.values()), "frames": len(frames), "complete": r.complete, "warnings": r.warnings}
+    """Counts per topic, metadata and attachments of a recording (complete or truncated), in one
+    streamed pass."""
+    r, batches = stream_recording(path)
+    for _ in batches:
+        pass
+    return {"topics": r.topics, "metadata": r.metadata, "attachments": r.attachments, "compression": r.compression,
+            "message_count": sum(r.topics.values()), "frames": r.frame_count, "complete": r.complete, "warnings": r.warnings}
 
 
 def iter_raw_frames(path: str | Path):
-    """(receive time ns, frame dict) of every frame, in recording order (for small files and tests)."""
-    fr = read_recording(path).frames
-    for k in range(len(fr)):
-        f = fr.frame(k)
-        yield f.t_ns, {"t_ns": f.t_ns, "id": f.frame_id, "extended": f.extended, "fd": f.fd, "brs": f.brs, "dlc": len(f.data),
-                       "data": f.data.hex()}
+    """(receive time ns, frame dict) of every frame, in recording order, a batch at a time."""
+    _, batches = stream_recording(path)
+    for cols in batches:
+        fr = framebatch.from_columns([cols])
+        for k in range(len(fr)):
+            f = fr.frame(k)
+            yield f.t_ns, {"t_ns": f.t_ns, "id": f.frame_id, "extended": f.extended, "fd": f.fd, "brs": f.brs, "dlc": len(f.data),
+                           "data": f.data.hex()}
 
 
 def iter_decoded(path: str | Path, topic: str):
-    with open(path, "rb") as f:
-        for _schema, _channel, message in make_reader(f).iter_messages(topics=[topic], log_time_order=False):
-            yield message.log_time, json.loads(message.data)
+    """(log time ns, values) of the decoded JSON messages on ``topic``, in file order; a message
+    that is not JSON is skipped with a logged warning."""
+    f, size, out = _open(path)
+    with f:
+        for t, _ch, msg in _messages(f, size, out, memory_budget_bytes()):
+            if t != topic:
+                continue
+            try:
+                yield msg.log_time, json.loads(msg.data)
+            except (ValueError, RecursionError) as e:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+                log.warning("%s: %s message at %d ns is not JSON (%s): skipped", out.path, topic, msg.log_time, e)
+    for w in out.warnings:
+        log.warning("%s", w)
