@@ -1,5 +1,7 @@
 """``hil info REC.mcap [--json]``: what a recording holds: duration, channels, message counts,
-metadata, attachments, sequence gaps, and whether the logger finished the file."""
+metadata, attachments, sequence gaps, and whether the logger finished the file. It streams the
+file: a recording of any size is described, one too large to hold is not decoded (a warning says
+so), and a damaged one is described as far as it is intact."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import numpy as np
 
 from hil.cli.common import number
 from hil.protocol import wire
-from hil.recording import mcap_io
+from hil.recording import framebatch, mcap_io
 from hil.recording import reader as recording
 
 
@@ -22,34 +24,84 @@ def add_subparser(sub) -> None:
     p.set_defaults(func=run)
 
 
+#: arrival gaps listed, at most (the first ones)
+MAX_GAPS = 20
+
+
 def info(path: str, gap_ms: float = 50.0) -> dict:
-    f = mcap_io.read_recording(path)
-    fr = f.frames
-    out = {"path": str(path), "complete": f.complete, "warnings": list(f.warnings), "frames": len(fr),
+    """What the recording holds. Counts, times and gaps are taken batch by batch as the file is
+    read, so any size is described; the envelope is decoded where holding every frame fits the
+    memory budget (:func:`hil.recording.mcap_io.memory_budget_bytes`)."""
+    f, batches = mcap_io.stream_recording(path)
+    budget = mcap_io.memory_budget_bytes()
+    tally, parts = mcap_io.ReadTally(), []
+    counts: dict[int, int] = {}
+    t_min = t_max = None
+    gaps = []  # (time of the frame before the gap, gap ns), in arrival order
+    for cols in batches:
+        t = cols[0]
+        if t.size == 0:
+            continue
+        ids, n = np.unique(cols[1], return_counts=True)
+        for i, k in zip(ids.tolist(), n.tolist()):
+            counts[i] = counts.get(i, 0) + k
+        ts = np.sort(t)
+        if len(gaps) < MAX_GAPS:  # gaps from the newest frame so far: a batch in time order continues the last
+            seq = ts if t_max is None else np.concatenate([np.array([t_max], np.int64), ts])
+            dt = np.diff(seq)
+            gaps.extend((int(seq[k]), int(dt[k])) for k in np.flatnonzero(dt > gap_ms * 1e6)[:MAX_GAPS - len(gaps)])
+        t_min = int(ts[0]) if t_min is None else min(t_min, int(ts[0]))
+        t_max = int(ts[-1]) if t_max is None else max(t_max, int(ts[-1]))
+        if parts is not None:
+            tally.add(cols)
+            if tally.bytes > budget:  # from here on only counted; what was kept is let go
+                parts = None
+            else:
+                parts.append(cols)
+    warnings = list(f.warnings)
+    out = {"path": str(path), "complete": f.complete, "warnings": warnings, "frames": f.frame_count,
            "topics": dict(sorted(f.topics.items())), "metadata": f.metadata,
            "attachments": {k: len(v) for k, v in f.attachments.items()}}
-    if len(fr):
-        t = fr.t_ns
-        out["start_ns"], out["end_ns"] = int(t.min()), int(t.max())
-        out["duration_s"] = (int(t.max()) - int(t.min())) / 1e9
-        ids, counts = np.unique(fr.id, return_counts=True)
-        by = {}
-        for i, n in zip(ids.tolist(), counts.tolist()):
-            m = wire.lookup(i)
-            by[m.name if m else f"0x{i:03x} (not in the DBC)"] = n
-        out["messages"] = by
-        dt = np.diff(np.sort(t))
-        big = np.flatnonzero(dt > gap_ms * 1e6)
-        out["arrival_gaps"] = [{"after_s": (int(np.sort(t)[k]) - int(t.min())) / 1e9, "gap_ms": float(dt[k] / 1e6)} for k in big[:20]]
-        rec = recording.Recording(f.path, fr, f.metadata, f.attachments, f.warnings, f.complete)
-        try:
-            run = recording.decode(rec)
-            out["envelope"] = {k: v for k, v in run.frame_stats.items()} | {"samples": run.n_samples, "sample_rate_hz": run.sample_rate_hz,
-                                                                          "contiguous": run.contiguous()}
-            out["demodulators"] = list(run.estimates)
-        except Exception as e:  # noqa: BLE001 - info describes what is there, it does not judge
-            out["envelope"] = {"error": str(e)}
+    if t_min is None:
+        return out
+    out["start_ns"], out["end_ns"] = t_min, t_max
+    out["duration_s"] = (t_max - t_min) / 1e9
+    by = {}
+    for i in sorted(counts):
+        m = wire.lookup(i)
+        by[m.name if m else f"0x{i:03x} (not in the DBC)"] = counts[i]
+    out["messages"] = by
+    out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in gaps]
+    if parts is None:
+        why = (f"not decoded: holding all {f.frame_count} frames needs more than {tally.bytes / 1e6:.0f} MB, over the memory "
+               f"budget of {budget / 1e6:.0f} MB (half this machine's memory); counts and gaps were streamed")
+        warnings.append(f"envelope {why}")
+        out["envelope"] = {"error": why}
+        return out
+    out.update(_decoded(f, framebatch.from_columns(parts), warnings))
     return out
+
+
+def _decoded(f, frames, warnings: list) -> dict:
+    """The envelope's statistics and the demodulators; a scenario the recording carries that does
+    not decode is left out (with a warning) rather than losing the frames' description."""
+    rec = recording.Recording(f.path, frames, f.metadata, f.attachments, f.warnings, f.complete)
+    has_scenario = "scenario" in f.metadata or rec.scenario_text() is not None
+    try:
+        run = recording.decode(rec)
+    except Exception as e:  # noqa: BLE001 - info describes what is there, it does not judge
+        if not has_scenario:
+            return {"envelope": {"error": str(e)}}
+        bare = recording.Recording(f.path, frames, {k: v for k, v in f.metadata.items() if k != "scenario"},
+                                   {k: v for k, v in f.attachments.items() if not k.endswith(".toml")}, f.warnings, f.complete)
+        try:
+            run = recording.decode(bare)
+        except Exception:  # noqa: BLE001 - the first error is the one that says what is wrong
+            return {"envelope": {"error": str(e)}}
+        warnings.append(f"the recording's scenario is not usable ({type(e).__name__}: {e}): decoded without it")
+    return {"envelope": dict(run.frame_stats) | {"samples": run.n_samples, "sample_rate_hz": run.sample_rate_hz,
+                                                 "contiguous": run.contiguous()},
+            "demodulators": list(run.estimates)}
 
 
 def run(args) -> int:
@@ -72,6 +124,8 @@ def run(args) -> int:
     if "samples" in env:
         print(f"envelope: {env['samples']} samples at {env['sample_rate_hz']:g} Hz; lost {env['lost']}, duplicated {env['duplicated']}, "
               f"out of order {env['out_of_order']} frames")
+    elif "error" in env:
+        print(f"envelope: {env['error']}")
     if r.get("demodulators"):
         print(f"demodulators: {', '.join(r['demodulators'])}")
     for g in r.get("arrival_gaps", []):
