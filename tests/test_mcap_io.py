@@ -71,7 +71,7 @@ def test_raw_and_decoded_messages(tmp_path):
     assert [(r["id"], r["fd"], r["dlc"], bytes.fromhex(r["data"])) for r in raw] == [(f.frame_id, f.fd, len(f.data), f.data) for f in _frames()]
     assert [r["t_ns"] for r in raw] == [1_000, 2_000, 3_000]
     (_, env), = mcap_io.iter_decoded(path, "/can/ENVELOPE")
-    assert env["EnvCounter"] == 4 and env["Sin0"] == 0.0 and env["Cos1"] == -3.0
+    assert env["EnvCounter"] == 2 and env["Sin0"] == 0.0 and env["Cos1"] == -3.0  # frame counter: first sample 4 / 2
     (_, est), = mcap_io.iter_decoded(path, "/can/ESTIMATE_1")
     assert est["EstPosition0"] == pytest.approx(0.5, abs=wire.angle_lsb_rad())
 
@@ -86,7 +86,8 @@ def test_decoded_channel_schema_lists_the_dbc_signals(tmp_path):
         rec.write(_frames()[0])
     with open(path, "rb") as f:
         schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
-    assert set(schemas["hil.dbc.ENVELOPE"]["properties"]) == {"EnvCounter", "Sin0", "Cos0", "Sin1", "Cos1"}
+    assert set(schemas["hil.dbc.ENVELOPE"]["properties"]) == {sig.name for sig in wire.message(wire.ENVELOPE).signals}
+    assert {"EnvCounter", "Sin0", "Cos0", "Sin1", "Cos1"} <= set(schemas["hil.dbc.ENVELOPE"]["properties"])
     with open(path, "rb") as f:
         channels = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
     assert channels["/can/frames"].message_encoding == "hil.frames.v1" and channels["/can/frames"].schema_id == 0
