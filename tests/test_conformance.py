@@ -143,13 +143,15 @@ def test_stand_in_board_passes_every_check():
 @pytest.mark.parametrize("faults, check, needles, untouched", [
     (BoardFaults(rate_factor=0.9), "sample_rate", ["against a configured 10000 Hz", "-10."],
      {"heartbeat", "dbc_decode", "counter", "control_start", "control_stop", "recovery"}),
-    (BoardFaults(skip_every=40), "counter", ["EnvCounter jumped by 4", "2 samples missing"],
+    (BoardFaults(skip_every=40), "counter", ["EnvCounter jumped by 2", "2 samples missing"],
      {"heartbeat", "dbc_decode", "sample_rate", "control_start", "control_stop", "control_configure"}),
     (BoardFaults(envelope_dlc=6), "dbc_decode", ["ENVELOPE frames with DLC 6, expected 8"],
      {"heartbeat", "counter", "sample_rate", "control_start", "control_stop", "control_configure", "recovery"}),
     (BoardFaults(ignore_stop=True), "control_stop", ["ENVELOPE frames arrived more than 0.1 s after STOP"],
      {"heartbeat", "dbc_decode", "counter", "sample_rate", "control_start"}),
-], ids=["wrong-rate", "skipped-counters", "bad-dlc", "ignores-stop"])
+    (BoardFaults(bad_crc=True), "dbc_decode", ["ENVELOPE frames with a wrong E2E CRC"],
+     {"heartbeat", "counter", "sample_rate", "control_start", "control_stop", "control_configure", "recovery"}),
+], ids=["wrong-rate", "skipped-counters", "bad-dlc", "ignores-stop", "bad-crc"])
 def test_broken_board_fails_the_right_check_for_the_right_reason(faults, check, needles, untouched):
     report = run_suite(faults)
     c = report.checks[check]

@@ -87,7 +87,7 @@ def test_start_stop_configure_reset_semantics(fw):
     assert fw.sample_rate_hz == 8000
     fw.run_samples([2048] * 4, [2048] * 4)
     counters = [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV]
-    assert counters == [0, 2]
+    assert counters == [0, 1]  # EnvCounter: frame index mod 256
 
 
 def test_duration_stops_the_run_after_exactly_that_many_samples(fw):
@@ -124,7 +124,7 @@ def test_tx_overflow_counts_lost_frames_and_sets_the_fault(fw):
     loss = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["LOSS"])
     assert loss["StFramesLost"] == 10
     fw.run_samples(np.full(2, 2048), np.full(2, 2048))  # the bus is back: the stream goes on
-    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [20]
+    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [10]  # frame 10: samples 20, 21
 
 
 def test_the_sample_interrupt_only_queues_and_the_main_loop_sends(fw):
@@ -139,14 +139,14 @@ def test_the_sample_interrupt_only_queues_and_the_main_loop_sends(fw):
     fw.set_time_us(100_000)
     fw.poll()
     frames = fw.sent()
-    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(0, 2 * ring, 2))
+    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(ring))
     assert frames[0][0] == ENV  # queued before the poll, so sent before its heartbeat
     assert heartbeats(frames)[-1]["HbFaults"] == wire.FAULTS["TX_OVERFLOW"]
     loss = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["LOSS"])
     tx = next(wire.decode(i, d)[1] for i, d in frames if i == ST and d[0] == wire.STATUS_PAGES["TX"])
     assert loss["StFramesLost"] == 10 and tx["StFramesSent"] == ring
     fw.run_samples(np.full(2, 2048), np.full(2, 2048))  # the main loop is back: the stream goes on
-    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [2 * (ring + 10)]
+    assert [wire.envelope_codes(d)[0] for i, d in fw.sent() if i == ENV] == [ring + 10]
     control(fw, "RESET", 2)  # RESET forgets the drops with the other counters
     fw.set_time_us(200_000)
     fw.poll()
@@ -166,7 +166,7 @@ def test_a_timed_run_is_ended_by_the_main_loop(fw):
     fw.poll()
     frames = fw.sent()
     assert not fw.sampling and heartbeats(frames)[-1]["HbState"] == wire.STATES["STOPPED"]
-    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(0, 100, 2))  # the run's 100 samples only
+    assert [wire.envelope_codes(d)[0] for i, d in frames if i == ENV] == list(range(50))  # the run's 100 samples only
 
 
 def test_on_board_loop_equals_the_standalone_float32_loop(fw):
@@ -242,7 +242,8 @@ def test_stand_in_paces_samples_by_its_clock_and_streams_the_scenario():
         frames = _run_stand_in(board, 0.5)
     env = [wire.envelope_codes(d) for i, d, fd in frames if i == ENV]
     # at t = 0.5 s samples 0 .. 5000 are due (sample 0 at t = 0); whole frames only: 0 .. 4999
-    assert [c for c, _, _ in env] == list(range(0, 5000, 2))
+    assert [c for c, _, _ in env] == [j % 256 for j in range(2500)]
+    assert all(wire.envelope_valid(d) for i, d, fd in frames if i == ENV)
     adc = dataclasses.replace(scn.resolver, adc=dataclasses.replace(scn.resolver.adc, enabled=True))
     truth = sample(adc, scn.trajectory, 0, 5000, scn.sample_rate_hz)
     assert [s for _, s, _ in env] == [tuple(truth.code_s[k:k + 2]) for k in range(0, 5000, 2)]
@@ -255,9 +256,10 @@ def test_stand_in_faults_act_on_the_stream():
         frames = _run_stand_in(board, 0.2)
     env = [d for i, d, fd in frames if i == ENV]
     assert all(len(d) == 5 for d in env)
-    counters = [int.from_bytes(d[:2], "little") for d in env]
+    counters = [d[1] for d in env]  # EnvCounter, byte 1: still there in the first 5 bytes
     # the timer at 5 kHz instead of 10: 1000 samples by t = 0.2 s, 500 frames, every 10th dropped
-    assert counters == [2 * j for j in range(500) if (j + 1) % 10 != 0]
+    assert counters == [j % 256 for j in range(500) if (j + 1) % 10 != 0]
+    assert not any(wire.envelope_valid(d) for d in env)  # a 5-byte ENVELOPE is never intact
 
 
 def test_stand_in_publishes_on_board_estimates():

@@ -1,13 +1,14 @@
 """The C28x-model build: the same firmware with the 8-bit types 16 bits wide, as on the TMS320C28x.
 
 The same scripted session (boot, CONTROL with CtlSeq wrapping, ~30 s of sampling at 10 and 5 kHz
-with the on-board type III loop, EnvCounter wrapping four times, HbCounter wrapping once, a bus
-without acknowledgement, a starved main loop that overflows the ring, a timed run, unknown and
-malformed frames) runs through the normal build and the C28x-model build in lockstep. Asserted
-exactly, no tolerance (both builds do the same integer and float32 operations in the same order,
-with -ffp-contract=off): every frame is byte-identical between the builds and is cantools'
-encoding of the values it carries (ENVELOPE: of the ADC codes fed in, at the right counter); the
-float32 loop outputs are bitwise identical; no payload "byte" ever held more than 8 bits.
+with the on-board type III loop, EnvCounter (8 bits) wrapping hundreds of times, HbCounter
+wrapping once, a bus without acknowledgement, a starved main loop that overflows the ring, a timed
+run, unknown and malformed frames) runs through the normal build and the C28x-model build in
+lockstep. Asserted exactly, no tolerance (both builds do the same integer and float32 operations in
+the same order, with -ffp-contract=off): every frame is byte-identical between the builds and is
+cantools' encoding of the values it carries (ENVELOPE: of the ADC codes fed in, at the right
+counter, with cantools' E2E CRC); the float32 loop outputs are bitwise identical; no payload "byte"
+ever held more than 8 bits.
 """
 
 import numpy as np
@@ -69,9 +70,9 @@ class Session:
             for j, k in enumerate(frames_done):
                 lost = not connected or (not main_loop and j >= RING)
                 if not lost:
-                    self.expected_env.append(wire.encode("ENVELOPE", {
-                        "EnvCounter": (self.run_index + k - 1) & 0xFFFF, "Sin0": int(s[k - 1]), "Cos0": int(c[k - 1]),
-                        "Sin1": int(s[k]), "Cos1": int(c[k])}, scaling=False))
+                    # cantools' packing of the codes at the frame counter, with cantools' E2E CRC
+                    self.expected_env.append(wire.envelope_payload(self.run_index + k - 1, (int(s[k - 1]), int(s[k])),
+                                                                   (int(c[k - 1]), int(c[k]))))
             self.fed += n
             self.run_index += n
         self.frames += [(self.t_us, i, d) for i, d in fw.sent()]
@@ -153,6 +154,7 @@ def test_every_frame_is_cantools_encoding_of_its_values(sessions, build):
     s = sessions[build]
     env = [d for _, i, d in s.frames if i == ENV]
     assert env == s.expected_env  # the codes fed in, at their counters, minus exactly the frames lost
+    assert all(wire.envelope_valid(d) for d in env)  # the board's CRC (C) is cantools'
     for _, i, d in s.frames:
         name, raw = wire.decode(i, d, scaling=False)
         assert wire.encode(name, raw, scaling=False) == d, (name, d.hex())

@@ -109,7 +109,7 @@ def test_conformance_fails_against_a_skipping_board_process(tmp_path):
     rc, report, board = _in_netns(tmp_path, "--fault-skip-every 25")
     checks = {c["name"]: c for c in report["checks"]}
     assert rc == 1 and not report["passed"]
-    assert checks["counter"]["passed"] is False and "EnvCounter jumped by 4" in checks["counter"]["reason"]
+    assert checks["counter"]["passed"] is False and "EnvCounter jumped by 2" in checks["counter"]["reason"]
     assert checks["sample_rate"]["passed"] and checks["heartbeat"]["passed"]
     assert board["dropped_by_fault"] > 0
 

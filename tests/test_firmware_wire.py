@@ -124,3 +124,11 @@ def test_control_frames_encoded_by_cantools_are_unpacked_by_the_c_as_sent(board)
         taken, _, _ = board.run_samples(np.full(want + 10, 2048), np.full(want + 10, 2048))
         assert taken == want and not board.sampling
         board.sent()
+
+
+def test_the_board_s_e2e_data_id_is_the_dbc_s():
+    """cantools generates no attributes: board.h carries ENVELOPE's Data ID, held here to the DBC's."""
+    import re
+
+    board_h = (firmware.FIRMWARE_DIR / "include" / "board.h").read_text()
+    assert int(re.search(r"#define HIL_ENVELOPE_E2E_DATA_ID (\d+)u", board_h).group(1)) == wire.envelope_data_id()

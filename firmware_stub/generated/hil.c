@@ -219,8 +219,8 @@ int hil_envelope_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u16(src_p->env_counter, 0u, 0xffu);
-    dst_p[1] |= pack_right_shift_u16(src_p->env_counter, 8u, 0xffu);
+    dst_p[0] |= pack_left_shift_u8(src_p->env_crc, 0u, 0xffu);
+    dst_p[1] |= pack_left_shift_u8(src_p->env_counter, 0u, 0xffu);
     dst_p[2] |= pack_left_shift_u16(src_p->sin0, 0u, 0xffu);
     dst_p[3] |= pack_right_shift_u16(src_p->sin0, 8u, 0x0fu);
     dst_p[3] |= pack_left_shift_u16(src_p->cos0, 4u, 0xf0u);
@@ -242,7 +242,19 @@ int hil_envelope_init(struct hil_envelope_t *msg_p)
     return 0;
 }
 
-bool hil_envelope_env_counter_is_in_range(uint16_t value)
+bool hil_envelope_env_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool hil_envelope_env_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+bool hil_envelope_env_counter_is_in_range(uint8_t value)
 {
     (void)value;
 
@@ -251,7 +263,7 @@ bool hil_envelope_env_counter_is_in_range(uint16_t value)
 
 bool hil_envelope_env_counter_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 65535.0));
+    return ((value >= 0.0) && (value <= 255.0));
 }
 
 bool hil_envelope_sin0_is_in_range(uint16_t value)

@@ -110,6 +110,7 @@ extern "C" {
 #define HIL_CONTROL_CTL_SAMPLE_RATE_HZ_NAME "CtlSampleRateHz"
 #define HIL_CONTROL_CTL_FLAGS_NAME "CtlFlags"
 #define HIL_CONTROL_CTL_DURATION_NAME "CtlDuration"
+#define HIL_ENVELOPE_ENV_CRC_NAME "EnvCrc"
 #define HIL_ENVELOPE_ENV_COUNTER_NAME "EnvCounter"
 #define HIL_ENVELOPE_SIN0_NAME "Sin0"
 #define HIL_ENVELOPE_COS0_NAME "Cos0"
@@ -203,22 +204,31 @@ struct hil_control_t {
 /**
  * Signals in message ENVELOPE.
  *
- * Envelope samples, two per frame (5000 frames/s at 10 kHz). Sample time is counter x period, not arrival time.
+ * Envelope samples, two per frame (5000 frames/s at 10 kHz), end-to-end protected as AUTOSAR E2E profile 2 lays it out: CRC in byte 0, counter in byte 1 (docs/wire-integrity.md). Frame j carries samples 2j and 2j+1; sample time is index x period, not arrival time.
  *
  * All signal values are as on the CAN bus.
  */
 struct hil_envelope_t {
     /**
-     * Sample index of the frame's first sample, mod 65536.
+     * CRC-8H2F (AUTOSAR E2E profile 2: poly 0x2F, init 0xFF, xor-out 0xFF) over bytes 1..7 then the Data ID (attribute E2EDataId). A frame whose CRC or DLC is wrong is corrupt: counted, never demodulated.
      *
-     * Range: 0..65535 (0..65535 -)
+     * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint16_t env_counter;
+    uint8_t env_crc;
 
     /**
-     * sin envelope of sample EnvCounter, ADC code 0..4095 (raw 2048 = 0 V).
+     * Frame index mod 256 (frame j carries samples 2j, 2j+1). Receivers unwrap it with the receive time (hil.protocol.counters.nearest_by_time).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t env_counter;
+
+    /**
+     * sin envelope of sample 2j, ADC code 0..4095 (raw 2048 = 0 V).
      *
      * Range: 0..4095 (-3..2.99854 V)
      * Scale: 0.00146484375
@@ -227,7 +237,7 @@ struct hil_envelope_t {
     uint16_t sin0;
 
     /**
-     * cos envelope of sample EnvCounter.
+     * cos envelope of sample 2j.
      *
      * Range: 0..4095 (-3..2.99854 V)
      * Scale: 0.00146484375
@@ -236,7 +246,7 @@ struct hil_envelope_t {
     uint16_t cos0;
 
     /**
-     * sin envelope of sample EnvCounter+1.
+     * sin envelope of sample 2j+1.
      *
      * Range: 0..4095 (-3..2.99854 V)
      * Scale: 0.00146484375
@@ -245,7 +255,7 @@ struct hil_envelope_t {
     uint16_t sin1;
 
     /**
-     * cos envelope of sample EnvCounter+1.
+     * cos envelope of sample 2j+1.
      *
      * Range: 0..4095 (-3..2.99854 V)
      * Scale: 0.00146484375
@@ -639,7 +649,29 @@ int hil_envelope_init(struct hil_envelope_t *msg_p);
  *
  * @return true if in range, false otherwise.
  */
-bool hil_envelope_env_counter_is_in_range(uint16_t value);
+bool hil_envelope_env_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_envelope_env_crc_is_in_phys_range(double value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool hil_envelope_env_counter_is_in_range(uint8_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.

@@ -75,6 +75,16 @@ int32_t host_can_rx_push(uint16_t id, const host_octet_t *data, uint32_t dlc)
     return 0;
 }
 
+uint32_t host_envelope_crc(const host_octet_t *data)
+{
+    uint8_t buf[HAL_CAN_MAX_DLC]; /* an ENVELOPE payload: 8 bytes */
+    uint32_t i;
+    for (i = 0u; i < HAL_CAN_MAX_DLC; ++i) {
+        buf[i] = (uint8_t)data[i];
+    }
+    return (uint32_t)hil_envelope_crc(buf);
+}
+
 uint32_t host_can_tx_pop(uint16_t *ids, host_octet_t *dlcs, host_octet_t *data, uint32_t max_frames)
 {
     uint32_t n = 0u, i;

@@ -46,6 +46,8 @@ int32_t host_timer_running(void);
  * part, since time stands still inside this call (no heartbeat falls due) and frames for the
  * board are applied at the next hil_board_poll as before. main_loop == 0: the interrupts come
  * back to back with the main loop starved, to fill the ring. */
+/* hil_envelope_crc of 8 octets (for the tests: the board's CRC against cantools') */
+uint32_t host_envelope_crc(const host_octet_t *data);
 uint32_t host_board_run(hil_board_t *b, const uint16_t *code_sin, const uint16_t *code_cos, uint32_t n,
                         int32_t main_loop, float *theta_rad, float *omega_rad_s);
 

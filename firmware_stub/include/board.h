@@ -2,7 +2,8 @@
  * board.h - the board side of the hil wire contract (protocols/hil.dbc, protocols/README.md).
  *
  * The board samples the resolver envelopes at each excitation peak and streams them, two samples
- * per classic CAN frame (ENVELOPE, 0x100), with a 16-bit sample counter; it sends HEARTBEAT_BOARD
+ * per classic CAN frame (ENVELOPE, 0x100), end-to-end protected as AUTOSAR E2E profile 2 lays it
+ * out: a CRC-8 in byte 0 and the frame counter (mod 256) in byte 1; it sends HEARTBEAT_BOARD
  * and the STATUS_BOARD pages at 10 Hz and obeys CONTROL (START, STOP, CONFIGURE, RESET).
  * Optionally it runs a float32 tracking loop (tracking_loop.h) on every sample.
  *
@@ -38,6 +39,11 @@ extern "C" {
  * budget (hil protocol; hil.protocol.wire.BOARD_ESTIMATE_EVERY says the same, by test). */
 #define HIL_BOARD_ESTIMATE_EVERY 50u
 
+/* ENVELOPE's E2E Data ID: the DBC's attribute E2EDataId of ENVELOPE (cantools generates no
+ * attributes; hil.protocol.wire.envelope_data_id says the same, by test). The CRC covers payload
+ * bytes 1..7 and then this byte, so a frame of another message with the same bytes fails it. */
+#define HIL_ENVELOPE_E2E_DATA_ID 107u
+
 /* EbFlags: VALID, and the fault supervisor's flags (fault_supervisor.h) ORed over the samples
  * since the previous ESTIMATE_BOARD, so a fault between two estimates is not lost */
 #define HIL_EB_FLAG_VALID 0x1u /* the loop has acquired (it has seen a sample of this run) */
@@ -62,7 +68,7 @@ extern "C" {
 /* One ENVELOPE frame's worth of samples, as the sample interrupt queues it for the main loop, and,
  * on the frames that carry one, the loop's estimate of its second sample for ESTIMATE_BOARD. */
 typedef struct {
-    uint16_t counter; /* EnvCounter: index of the frame's first sample, mod 2^16 */
+    uint16_t counter; /* index of the frame's first sample, mod 2^16 (EnvCounter is counter / 2 mod 2^8) */
     uint16_t sin0, cos0, sin1, cos1;
     uint16_t estimate; /* 1: send ESTIMATE_BOARD after this frame */
     uint16_t est_flags; /* EbFlags */
@@ -143,6 +149,11 @@ void hil_board_drain(hil_board_t *b);
 
 /* Apply one received frame (hil_board_poll calls this for each frame from hal_can_receive). */
 void hil_board_on_frame(hil_board_t *b, uint16_t id, const uint8_t *data, uint8_t dlc);
+
+/* ENVELOPE's CRC (byte 0) for a packed payload of HIL_ENVELOPE_LENGTH bytes: CRC-8H2F (AUTOSAR E2E
+ * profile 2: polynomial 0x2F, initial value 0xFF, final XOR 0xFF) over bytes 1..7, then
+ * HIL_ENVELOPE_E2E_DATA_ID. Bytes are taken as their low 8 bits (a uint8_t is 16 bits on the C28x). */
+uint16_t hil_envelope_crc(const uint8_t *data);
 
 /* sizeof(hil_board_t), for hosts that allocate the state themselves (ctypes). */
 uint32_t hil_board_sizeof(void);

@@ -176,19 +176,60 @@ int hil_board_on_sample(hil_board_t *b)
     return done;
 }
 
-/* Main-loop side: pack and send one frame from the ring. */
+/*
+ * CRC-8H2F, MSB first, one bit at a time. A bitwise loop rather than a 256-entry table: 64 shift
+ * steps a frame, 5000 frames/s at 10 kHz, are a few hundred thousand cycles a second (well under
+ * 1 % of the C28x's 150 MHz), spent in the main loop, never in the sample interrupt; and there is no
+ * table to get wrong or to hold in flash (on the C28x a table of "bytes" is 256 16-bit words). Only
+ * 16-bit arithmetic on values below 0x200, so the C28x's 16-bit int never overflows.
+ */
+#define E2E_CRC_POLY 0x2fu
+#define E2E_CRC_INIT 0xffu
+#define E2E_CRC_XOR_OUT 0xffu
+
+static uint16_t crc8_h2f_byte(uint16_t crc, uint16_t byte)
+{
+    uint16_t bit;
+
+    crc = (uint16_t)((crc ^ (byte & 0xffu)) & 0xffu);
+    for (bit = 0u; bit < 8u; ++bit) {
+        crc = (uint16_t)((crc & 0x80u) != 0u ? (((uint16_t)(crc << 1) ^ E2E_CRC_POLY) & 0xffu) : ((uint16_t)(crc << 1) & 0xffu));
+    }
+    return crc;
+}
+
+uint16_t hil_envelope_crc(const uint8_t *data)
+{
+    uint16_t crc = E2E_CRC_INIT;
+    uint16_t i;
+
+    for (i = 1u; i < HIL_ENVELOPE_LENGTH; ++i) {
+        crc = crc8_h2f_byte(crc, (uint16_t)data[i]);
+    }
+    crc = crc8_h2f_byte(crc, HIL_ENVELOPE_E2E_DATA_ID);
+    return (uint16_t)(crc ^ E2E_CRC_XOR_OUT);
+}
+
+/* Main-loop side: pack and send one frame from the ring. The generated packer places every signal,
+ * the CRC included: packed once with EnvCrc 0 to compute the CRC over bytes 1..7 (the CRC does not
+ * cover byte 0), then again with it. */
 static void send_envelope(hil_board_t *b, const volatile hil_board_envelope_t *e)
 {
     struct hil_envelope_t m;
     uint8_t data[HIL_ENVELOPE_LENGTH] = {0};
     int len;
 
-    m.env_counter = e->counter;
+    m.env_crc = 0u;
+    m.env_counter = (uint8_t)((e->counter >> 1) & 0xffu); /* frame index mod 256: counter / 2, as 2^16 / 2 is a multiple of 256 */
     m.sin0 = e->sin0;
     m.cos0 = e->cos0;
     m.sin1 = e->sin1;
     m.cos1 = e->cos1;
     len = hil_envelope_pack(data, &m, HIL_ENVELOPE_LENGTH);
+    if (len >= 0) {
+        m.env_crc = (uint8_t)hil_envelope_crc(data);
+        len = hil_envelope_pack(data, &m, HIL_ENVELOPE_LENGTH);
+    }
     if (len >= 0 && hal_can_send(HIL_ENVELOPE_FRAME_ID, data, (uint8_t)len) == 0) {
         b->frames_sent++;
     } else {

@@ -4,9 +4,11 @@ It runs against whatever node sends ENVELOPE (the board, the stand-in board, or 
 through :mod:`hil.bus`, drives it with CONTROL and checks, each with a pass/fail and a reason:
 
   heartbeat          HEARTBEAT_<node> present, at its DBC cycle time, HbCounter +1 each beat
-  dbc_decode         every frame seen is in the DBC, has the DBC's length and decodes
+  dbc_decode         every frame seen is in the DBC, has the DBC's length and decodes; every
+                     ENVELOPE carries the right E2E CRC (docs/wire-integrity.md)
   control_start      START starts a run at sample 0 (state RUNNING, HbCtlSeq echoed)
-  counter            EnvCounter advances by 2 per frame: monotonic, no gaps, no repeats
+  counter            EnvCounter (the frame index mod 256) advances by 1 per frame, unwrapped by
+                     the receive time: monotonic, no gaps, no repeats
   sample_rate        samples per second (counter against time) within tolerance of the configured rate
   control_stop       STOP stops the stream (nothing after a grace time) and the state says STOPPED
   control_configure  a CONFIGURE to another rate takes effect (measured rate and StSampleRateHz)
@@ -42,7 +44,7 @@ from hil.protocol import counters, wire
 
 log = logging.getLogger(__name__)
 
-COUNTER_MOD = 1 << 16
+COUNTER_MOD = 1 << 16  # EbCounter: a sample index mod 2^16
 SAMPLES_PER_FRAME = wire.SAMPLES_PER_ENVELOPE
 
 
@@ -201,6 +203,7 @@ class _Listener:
 
 
 def _envelopes(frames, env_id):
+    """(receive ns, EnvCounter) of the ENVELOPE frames that carry a counter (a short one may not)."""
     out = []
     for f in frames:
         if f.frame_id == env_id and not f.fd and len(f.data) >= 2:
@@ -208,6 +211,16 @@ def _envelopes(frames, env_id):
             if v is not None and "EnvCounter" in v:
                 out.append((f.t_ns, v["EnvCounter"]))
     return out
+
+
+def _frame_indices(env, rate_hz: float) -> np.ndarray:
+    """Full frame indices of (receive ns, EnvCounter) pairs: the 8-bit counter unwrapped against
+    the frame before by the receive time at ``rate_hz`` (the first taken as it is)."""
+    t = np.array([t for t, _ in env], dtype=np.int64)
+    c = np.array([c for _, c in env], dtype=np.int64)
+    if c.size == 0:
+        return c
+    return counters.unwrap_by_time(c, t, SAMPLES_PER_FRAME * 1e9 / rate_hz, wire.envelope_counter_bits(), int(c[0]), int(t[0]))
 
 
 def _check_board_estimate(check: Check, frames, env) -> None:
@@ -225,7 +238,7 @@ def _check_board_estimate(check: Check, frames, env) -> None:
         check.fail("board_estimate: expected ESTIMATE_BOARD as classic CAN (the eCAN has no FD), but got CAN FD frames")
         return
     every = wire.BOARD_ESTIMATE_EVERY
-    env_counters = {c for _, c in env}
+    env_counters = {c for _, c in env}  # frame index mod 256
     got = [(_decode(eid, f.data, scaling=False) or {}) for f in est]
     counters_ = [v.get("EbCounter") for v in got]
     if None in counters_ or counters_[0] != 1:
@@ -239,7 +252,7 @@ def _check_board_estimate(check: Check, frames, env) -> None:
         check.fail(f"board_estimate: expected EbCounter to advance by {2 * every} samples ({every} frames), but it went from "
                    f"{counters_[i]} to {counters_[i + 1]}", bad_steps=len(bad))
         return
-    if any((c - 1) % COUNTER_MOD not in env_counters for c in counters_):
+    if any(((c - 1) // SAMPLES_PER_FRAME) % (1 << wire.envelope_counter_bits()) not in env_counters for c in counters_):
         check.fail("board_estimate: expected each ESTIMATE_BOARD to follow an ENVELOPE frame it estimates, but one has none")
         return
     want = -(-len(env) // every)  # frames 0, every, 2 every, ... of those sent
@@ -252,27 +265,27 @@ def _check_board_estimate(check: Check, frames, env) -> None:
     check.ok(f"board_estimate: {len(est)} ESTIMATE_BOARD frames for {len(env)} ENVELOPE frames, one per {every}, VALID")
 
 
-def _check_counter(check: Check, env, label: str) -> None:
+def _check_counter(check: Check, env, label: str, rate_hz: float) -> None:
     seen = [c for _, c in env]
     if len(seen) < 2:
         check.fail(f"{label}: expected a stream of ENVELOPE frames, but got {len(seen)}")
         return
-    steps = (np.diff(np.asarray(seen, dtype=np.int64)) % COUNTER_MOD)
-    bad = np.flatnonzero(steps != SAMPLES_PER_FRAME)
+    steps = np.diff(_frame_indices(env, rate_hz))
+    bad = np.flatnonzero(steps != 1)
     if bad.size:
         i = int(bad[0])
         step = int(steps[i])
         if step == 0:
             what = "repeated"
-        elif step >= COUNTER_MOD // 2:
-            what = f"went back by {COUNTER_MOD - step}"
+        elif step < 0:
+            what = f"went back by {-step}"
         else:
-            what = f"jumped by {step} ({step - SAMPLES_PER_FRAME} samples missing)"
+            what = f"jumped by {step} ({step - 1} frames, {SAMPLES_PER_FRAME * (step - 1)} samples missing)"
         check.fail(f"{label}: EnvCounter {what} from {seen[i]} to {seen[i + 1]} "
-                   f"(expected +{SAMPLES_PER_FRAME} per frame); {bad.size} bad steps in {len(seen)} frames",
+                   f"(expected +1 per frame); {bad.size} bad steps in {len(seen)} frames",
                    bad_steps=int(bad.size))
         return
-    check.ok(f"{label}: {len(seen)} frames, EnvCounter +{SAMPLES_PER_FRAME} each, no gaps")
+    check.ok(f"{label}: {len(seen)} frames, EnvCounter +1 each, no gaps")
 
 
 def _check_rate(check: Check, env, want_hz: float, tol: float, label: str) -> float | None:
@@ -280,7 +293,7 @@ def _check_rate(check: Check, env, want_hz: float, tol: float, label: str) -> fl
         check.fail(f"{label}: expected ENVELOPE frames to measure the rate, but got {len(env)}")
         return None
     t = [t for t, _ in env]
-    k = counters.unwrap([c for _, c in env], 16)
+    k = SAMPLES_PER_FRAME * _frame_indices(env, want_hz)
     got = fit_rate_hz(t, k)
     err = got / want_hz - 1.0
     d = {f"{label}_measured_hz": got, f"{label}_configured_hz": want_hz}
@@ -321,6 +334,7 @@ def _check_heartbeat(check: Check, lis: _Listener, period_s: float, tol: float) 
 
 def _check_decode(check: Check, frames) -> None:
     bad_len, unknown, undecodable, n = {}, {}, {}, 0
+    env_id, bad_crc, envelopes = wire.frame_id(wire.ENVELOPE), 0, 0
     for f in frames:
         if f.error or f.remote:
             continue
@@ -338,6 +352,9 @@ def _check_decode(check: Check, frames) -> None:
             m.decode(bytes(f.data), decode_choices=False, scaling=False)
         except Exception as e:  # cantools raises several types; any of them means "does not decode"
             undecodable[m.name] = str(e)
+        if f.frame_id == env_id:
+            envelopes += 1
+            bad_crc += not wire.envelope_valid(f.data)
     if n == 0:
         check.fail("dbc_decode: expected frames from the node to decode, but got none")
     elif bad_len:
@@ -350,8 +367,11 @@ def _check_decode(check: Check, frames) -> None:
     elif undecodable:
         name, e = next(iter(undecodable.items()))
         check.fail(f"dbc_decode: a {name} frame does not decode by the DBC: {e}")
+    elif bad_crc:
+        check.fail(f"dbc_decode: {bad_crc} of {envelopes} ENVELOPE frames with a wrong E2E CRC (byte 0: CRC-8H2F over bytes 1..7 "
+                   f"and Data ID {wire.envelope_data_id()})", bad_crc=bad_crc)
     else:
-        check.ok(f"dbc_decode: all {n} frames are in the DBC, with its lengths, and decode", frames=n)
+        check.ok(f"dbc_decode: all {n} frames are in the DBC, with its lengths, and decode; every ENVELOPE's CRC is right", frames=n)
 
 
 class _Suite:
@@ -424,7 +444,7 @@ class _Suite:
         t_measure = self.clock.wall_ns()
         lis.pump(o.measure_s)
         env = self.envelopes_since(t_start)
-        _check_counter(self.checks["counter"], env, "first run")
+        _check_counter(self.checks["counter"], env, "first run", o.sample_rate_hz)
         _check_board_estimate(self.checks["board_estimate"], [f for f in lis.frames if f.t_ns >= t_start], env)
         _check_rate(self.checks["sample_rate"], [e for e in env if e[0] >= t_measure], o.sample_rate_hz, o.rate_tolerance, "first_run")
 
@@ -449,7 +469,7 @@ class _Suite:
         t_measure = self.clock.wall_ns()
         lis.pump(o.measure_s)
         env = self.envelopes_since(t_start)
-        _check_counter(self.checks["counter"], env, "second run")
+        _check_counter(self.checks["counter"], env, "second run", r2)
         got = _check_rate(cf, [e for e in env if e[0] >= t_measure], r2, o.rate_tolerance, "second_run")
         pages = [_decode(f.frame_id, f.data) or {} for f in lis.frames
                  if f.frame_id == lis.st_id and f.t_ns >= t_measure and len(f.data) == 8]
@@ -487,7 +507,8 @@ class _Suite:
             # schedule is the lower edge of (time - index / rate): frames leave late, never early.
             # The least-late frame after coming back must sit on the schedule kept before.
             rate = measured_hz if measured_hz else o.second_rate_hz
-            k = counters.unwrap([c for _, c in before] + [c for _, c in after], 16)
+            # the counter across the gap by the receive time: frames are due on the schedule kept before
+            k = SAMPLES_PER_FRAME * _frame_indices(before + after, rate)
             t = np.array([t for t, _ in before] + [t for t, _ in after], dtype=np.int64)
             offset_s = (t - t[0]) / 1e9 - (k - k[0]) / rate
             drift_s = float(np.min(offset_s[len(before):]) - np.min(offset_s[:len(before)]))
@@ -508,7 +529,7 @@ class _Suite:
             else:
                 rc.ok(f"recovery: back after {dt_s:.2f} s, the counter on the schedule it kept before "
                       f"({1e3 * drift_s:+.1f} ms, {d['samples_across']} samples across the gap)", **d)
-        _check_counter(self.checks["counter"], after, "after the interruption")
+        _check_counter(self.checks["counter"], after, "after the interruption", measured_hz or o.second_rate_hz)
         stopped, late = self.stop_obeyed()
         if not stopped or late:
             rc.fail(f"recovery: STOP after the interruption not obeyed ({late} ENVELOPE frames later than {o.stop_grace_s:g} s)")

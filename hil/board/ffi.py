@@ -50,6 +50,7 @@ def _typed(lib: ctypes.CDLL) -> ctypes.CDLL:
         "host_sizeof_uint8": ([], ctypes.c_uint32),
         "host_timer_rate_hz": ([], ctypes.c_uint32),
         "host_timer_running": ([], ctypes.c_int32),
+        "host_envelope_crc": ([_U8P], ctypes.c_uint32),
         "host_board_run": ([P, _U16P, _U16P, ctypes.c_uint32, ctypes.c_int32, _F32P, _F32P], ctypes.c_uint32),
     }
     for name, (args, res) in sig.items():
@@ -160,6 +161,12 @@ class BoardFirmware:
         om = np.zeros(s.size, dtype=np.float32)
         n = int(self._lib.host_board_run(self._ptr, s, c, s.size, 1 if main_loop else 0, th, om))
         return n, th[:n], om[:n]
+
+    def envelope_crc(self, data: bytes) -> int:
+        """The firmware's ENVELOPE CRC (hil_envelope_crc) of an 8-byte payload: what it puts in byte 0."""
+        if len(data) != MAX_DLC:
+            raise ValueError(f"ENVELOPE payload: expected {MAX_DLC} bytes, but got {len(data)}")
+        return int(self._lib.host_envelope_crc(np.frombuffer(bytes(data), dtype=np.uint8).copy()))
 
     def sent(self) -> list[tuple[int, bytes]]:
         """The frames the firmware has sent since the last call, as (id, payload of dlc bytes)."""

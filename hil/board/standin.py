@@ -58,12 +58,14 @@ class BoardFaults:
     skip_every:  every Nth ENVELOPE frame is dropped after packing (counter gaps); 0 = off.
     envelope_dlc: ENVELOPE frames are sent truncated/padded to this DLC (bad DLC); None = off.
     ignore_stop: STOP frames never reach the firmware (control not obeyed).
+    bad_crc:     every ENVELOPE's CRC byte is inverted (a board with the wrong CRC or Data ID).
     """
 
     rate_factor: float = 1.0
     skip_every: int = 0
     envelope_dlc: int | None = None
     ignore_stop: bool = False
+    bad_crc: bool = False
 
     def __post_init__(self):
         expect(isinstance(self.rate_factor, (int, float)) and math.isfinite(self.rate_factor) and self.rate_factor > 0,
@@ -71,6 +73,7 @@ class BoardFaults:
         expect(isinstance(self.skip_every, int) and self.skip_every >= 0, "skip_every", self.skip_every, "an integer >= 0")
         expect(self.envelope_dlc is None or (isinstance(self.envelope_dlc, int) and 0 <= self.envelope_dlc <= 8),
                "envelope_dlc", self.envelope_dlc, "a classic CAN DLC 0..8")
+        expect(isinstance(self.bad_crc, bool), "bad_crc", self.bad_crc, "true or false")
 
     @property
     def any(self) -> bool:
@@ -197,6 +200,8 @@ class StandInBoard(Node):
                 if f.skip_every and self._envelope_index % f.skip_every == 0:
                     self.counters.dropped_by_fault += 1
                     continue
+                if f.bad_crc and data:
+                    data = bytes([data[0] ^ 0xFF]) + data[1:]
                 if f.envelope_dlc is not None:
                     data = (data + bytes(8))[: f.envelope_dlc]
                 self.counters.envelopes_out += 1
