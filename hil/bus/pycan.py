@@ -10,14 +10,18 @@ default ~200 KiB holds a few hundred frames, tens of milliseconds.
 
 from __future__ import annotations
 
+import io
 import logging
+import math
+import re
 import socket
-import struct
 import time
+import zlib
 from pathlib import Path
 
 import can
 import can.util
+from can.io import blf as _blf
 
 from hil.bus import interface, sockets
 from hil.bus.interface import BusConfig, Frame
@@ -171,9 +175,29 @@ class Bus:
 
 
 # --- python-can log files ------------------------------------------------------------------------
+#
+# python-can's readers trust their input: a size read from a BLF file is allocated as it stands, a
+# text "line" is as long as the file, a timestamp is any float, an id or a payload any length. So a
+# log is read here through a guard (_TextLines, _BlfSource) that bounds what one record can make us
+# hold, and each frame python-can gives back is checked before anyone sees it (LogFile). Whatever
+# python-can raises on damaged input becomes one UsageError naming the frame (and line).
 
 #: file suffixes python-can's Logger and LogReader handle that we test and document
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc")
+#: formats python-can reads and writes without CAN FD
+CLASSIC_ONLY_SUFFIXES = (".csv", ".trc")
+#: receive times are int64 ns from the Unix epoch: 0 up to 2**63 - 1 ns, 2262-04-11T23:47:16Z
+T_NS_LIMIT = 2**63
+T_RANGE = "a receive time from 0 to 9223372036.854775807 s after 1970 (int64 ns: up to 2262-04-11)"
+#: a text log line at most (characters): a CAN FD frame's line is under 1 KiB in every format here
+MAX_LINE_CHARS = 64 * 1024
+#: a BLF object at most (container, inflated container, object inside): Vector's and python-can's
+#: writers fill containers to 128 KiB, so this is 128 times that and what one object can cost
+MAX_BLF_OBJECT_BYTES = 16 * 1024 * 1024
+#: an ASC line that is meant to be a frame: timestamp, channel (or CANFD), then Rx or Tx somewhere
+_ASC_FRAMELIKE = re.compile(r"\s*\S+\s+(\d+|CANFD)\s.*\b(Rx|Tx)\b", re.IGNORECASE)
+#: payload lengths a CAN FD frame can have (a classic frame: 0 to 8)
+FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 
 
 def check_log_suffix(path) -> None:
@@ -186,27 +210,410 @@ def write_log(path, frames, channel: str = "can0") -> int:
     """Write frames (objects with frame_id, data, fd, brs, extended, t_ns) to a python-can log
     file whose format follows the suffix. Returns the number written."""
     check_log_suffix(path)
+    suffix = Path(path).suffix.lower()
     n = 0
     with can.Logger(str(path)) as w:
         for f in frames:
+            if f.fd and suffix in CLASSIC_ONLY_SUFFIXES:
+                # python-can's TRC writer drops CAN FD frames with a log line, its CSV has no FD
+                # column (the frame would read back as a classic frame of up to 64 bytes)
+                w.stop()
+                Path(path).unlink(missing_ok=True)
+                raise UsageError(f"log file: expected classic CAN frames only for a {suffix} file (python-can has no CAN FD in it), "
+                                 f"but frame {n + 1} (id 0x{f.frame_id:x}) is CAN FD")
             w.on_message_received(can.Message(timestamp=f.t_ns / 1e9, arbitration_id=f.frame_id, is_extended_id=f.extended,
                                               is_fd=f.fd, bitrate_switch=f.brs, data=bytes(f.data), channel=channel))
             n += 1
     return n
 
 
-def read_log(path):
-    """Frames of a python-can log file, in file order (receive time rounded to integer ns)."""
-    check_log_suffix(path)
-    if not Path(path).is_file():
-        raise UsageError(f"log file: expected an existing file, but got {str(path)!r}")
-    # ASC files hold times relative to a start written in the header (to the millisecond):
-    # read them as absolute times, like the other formats
-    extra = {"relative_timestamp": False} if Path(path).suffix.lower() == ".asc" else {}
-    try:
-        for m in can.LogReader(str(path), **extra):
-            if m.is_error_frame or m.is_remote_frame:
+def read_log(path) -> LogFile:
+    """The frames of a python-can log file (:class:`LogFile`: iterate it once, in file order)."""
+    return LogFile(path)
+
+
+def _one_line(text: str, limit: int = 200) -> str:
+    """An exception's text as part of a one-line message: whitespace runs as one space, no control
+    characters (a garbage file's bytes end up in python-can's messages), at most ``limit`` characters."""
+    text = " ".join("".join(c if c.isprintable() else " " for c in str(text)).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Damaged(Exception):
+    """What a guard found wrong before python-can saw it: LogFile makes it a UsageError with the
+    file and the position (an Exception none of python-can's readers catches)."""
+
+    def __init__(self, expected: str, got: str):
+        super().__init__(expected, got)
+        self.expected, self.got = expected, got
+
+
+class _TextLines:
+    """The lines of a text log, for python-can's text readers (which iterate their file): counted
+    (errors name the line), at most MAX_LINE_CHARS each (a file without newlines would otherwise be
+    one line of its whole size), UTF-8 with a byte that is not read as U+FFFD (no number parses it,
+    and a Windows-1252 comment in a Vector file does not stop the import).
+
+    With ``framelike`` (a pattern) and ``records`` (how many messages the reader gave so far), a
+    line that matches but gave no message is counted in ``unread``: python-can's ASC reader passes
+    over any line it does not recognise (events, comments, statistics), a damaged frame line too."""
+
+    def __init__(self, f, framelike: re.Pattern | None = None, records=None):
+        # universal newlines, as python-can opens a text log itself
+        self._f = io.TextIOWrapper(f, encoding="utf-8", errors="replace")
+        self.line = 0
+        self._framelike = framelike
+        self._records = records
+        self._pending: tuple[int, int] | None = None  # (line, records then) of the last frame-like line
+        self.unread = 0
+        self.first_unread = 0
+
+    def __iter__(self):
+        return self
+
+    def _settle(self) -> None:
+        if self._pending is not None and self._records() == self._pending[1]:
+            self.unread += 1
+            self.first_unread = self.first_unread or self._pending[0]
+        self._pending = None
+
+    def __next__(self) -> str:
+        self._settle()
+        text = self._f.readline(MAX_LINE_CHARS + 1)
+        if not text:
+            raise StopIteration
+        self.line += 1
+        if len(text) > MAX_LINE_CHARS:
+            raise _Damaged(f"lines of at most {MAX_LINE_CHARS} characters", "got a longer one")
+        if self._framelike is not None and self._framelike.match(text):
+            self._pending = (self.line, self._records())
+        return text
+
+    def close(self) -> None:
+        self._f.close()
+
+
+_BASE = _blf.OBJ_HEADER_BASE_STRUCT  # signature, header size, header version, object size, object type
+_CONTAINER = _blf.LOG_CONTAINER_STRUCT  # compression method, uncompressed size
+_HEADER_REST = {1: _blf.OBJ_HEADER_V1_STRUCT.size, 2: _blf.OBJ_HEADER_V2_STRUCT.size}
+#: the bytes python-can unpacks after the object header, by object type
+_BODY = {_blf.CAN_MESSAGE: _blf.CAN_MSG_STRUCT.size, _blf.CAN_MESSAGE2: _blf.CAN_MSG_STRUCT.size,
+         _blf.CAN_ERROR_EXT: _blf.CAN_ERROR_EXT_STRUCT.size, _blf.CAN_FD_MESSAGE: _blf.CAN_FD_MSG_STRUCT.size,
+         _blf.CAN_FD_MESSAGE_64: _blf.CAN_FD_MSG_64_STRUCT.size}
+
+#: the least size of an object python-can parses, by (header version, type): base header, the rest
+#: of the header, the body it unpacks (an object of another version it skips: the base header only)
+_LEAST = {(v, t): _BASE.size + rest + body for v, rest in _HEADER_REST.items() for t, body in _BODY.items()}
+
+
+class _BlfSource:
+    """A BLF file as python-can's BLFReader reads it (``read(n)``), checked object by object first.
+
+    python-can allocates what a size field says (a flipped bit: gigabytes; a size below the header:
+    the rest of the file), inflates a container without a bound (deflate expands up to ~1000-fold),
+    yields the same frame forever from an object of size 0, and drops half an object at the end
+    of a cut file without a word. Here every object's size must cover its layout and be at most
+    MAX_BLF_OBJECT_BYTES; containers are inflated here, to at most that, and handed over
+    uncompressed; the objects inside them (which may span containers) are walked as python-can
+    walks them, with the same checks. A file that ends inside an object sets ``truncated``.
+    """
+
+    def __init__(self, f, file_size: int):
+        self._f = f
+        self._size = file_size
+        self._buf = b""
+        self._off = 0
+        self._carry = b""  # bytes of the inner object stream after its last complete object
+        self._eof = False
+        self.truncated: str | None = None
+        self.warnings: list[str] = []
+        head = f.read(_blf.FILE_HEADER_STRUCT.size)
+        if len(head) < _blf.FILE_HEADER_STRUCT.size or head[:4] != b"LOGG":
+            raise _Damaged(f"a BLF file (a header of {_blf.FILE_HEADER_STRUCT.size}+ bytes starting with LOGG)",
+                           f"got {file_size} bytes starting with {head[:4]!r}")
+        fields = _blf.FILE_HEADER_STRUCT.unpack(head)
+        header_size, declared_size = fields[1], fields[10]
+        if not len(head) <= header_size <= min(file_size, 65536):
+            raise _Damaged(f"a BLF header size from {len(head)} to {min(file_size, 65536)} bytes", f"got {header_size}")
+        if declared_size > file_size:
+            self.truncated = f"its header says {declared_size} bytes but it has {file_size}"
+        self._buf = head + f.read(header_size - len(head))
+        self._pos = header_size
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or n < 0:
+            raise _Damaged("python-can to read a bounded number of bytes", "it asked for the rest of the file")
+        parts = []
+        while n > 0:
+            if self._off == len(self._buf) and not self._next_container():
+                break
+            piece = self._buf[self._off:self._off + n]
+            self._off += len(piece)
+            n -= len(piece)
+            parts.append(piece)
+        return b"".join(parts)
+
+    def close(self) -> None:
+        self._f.close()
+
+    def _next_container(self) -> bool:
+        """Load the next log container (uncompressed) into the buffer; False at the end of the file."""
+        while not self._eof:
+            start = self._pos
+            head = self._f.read(_BASE.size)
+            if len(head) < _BASE.size:
+                if head:
+                    self.truncated = f"it ends inside the object header at byte {start}"
+                return self._finish()
+            sig, _, _, obj_size, obj_type = _BASE.unpack(head)
+            if sig != b"LOBJ":
+                raise _Damaged(f"a BLF object (LOBJ) at byte {start}", f"got {sig!r}")
+            least = _BASE.size + (_CONTAINER.size if obj_type == _blf.LOG_CONTAINER else 0)
+            if not least <= obj_size <= MAX_BLF_OBJECT_BYTES:
+                raise _Damaged(f"an object size from {least} to {MAX_BLF_OBJECT_BYTES} bytes at byte {start}", f"got {obj_size}")
+            want = obj_size - _BASE.size
+            body = self._f.read(min(want, max(self._size - start - _BASE.size, 0)))
+            short = len(body) < want
+            self._pos = start + obj_size + (0 if short else len(self._f.read(obj_size % 4)))  # python-can's padding rule
+            if short:
+                self.truncated = f"it ends inside the object at byte {start} ({obj_size} bytes declared, {len(body) + _BASE.size} there)"
+            if obj_type != _blf.LOG_CONTAINER:
+                if short:
+                    return self._finish()
+                continue  # python-can reads only containers at the top level
+            if len(body) < _CONTAINER.size:
+                self.truncated = f"it ends inside the container header at byte {start}"
+                return self._finish()
+            method, _ = _CONTAINER.unpack_from(body)
+            packed = body[_CONTAINER.size:]
+            if method == _blf.ZLIB_DEFLATE:
+                z = zlib.decompressobj()
+                data = z.decompress(packed, MAX_BLF_OBJECT_BYTES + 1)
+                if len(data) > MAX_BLF_OBJECT_BYTES:
+                    raise _Damaged(f"a container that inflates to at most {MAX_BLF_OBJECT_BYTES} bytes at byte {start}", "it inflates to more")
+                if short and z.eof and z.unused_data:
+                    # the size points past the end of the file, but the stream ended well before: a damaged size, not a cut file
+                    raise _Damaged(f"the container at byte {start} to end where its size ({obj_size}) says",
+                                   f"its zlib stream ends {len(z.unused_data)} bytes before the file does")
+                if not short and not z.eof:
+                    raise _Damaged(f"the container at byte {start} to hold a whole zlib stream", "it ends inside one")
+            elif method == _blf.NO_COMPRESSION:
+                data = packed
+            else:
+                self.warnings.append(f"container at byte {start} skipped: compression method {method} is neither 0 nor zlib (2)")
                 continue
-            yield Frame(m.arbitration_id, bytes(m.data), bool(m.is_fd), int(round(m.timestamp * 1e9)), bool(m.is_extended_id), bool(m.bitrate_switch))
-    except (ValueError, OSError, struct.error, can.CanError) as e:
-        raise UsageError(f"log file: expected a readable {Path(path).suffix} file, but got an error in {str(path)!r}: {e}") from None
+            if short:
+                self._eof = True
+            self._walk(data, start)
+            size = _BASE.size + _CONTAINER.size + len(data)
+            self._buf = _BASE.pack(b"LOBJ", _BASE.size, 1, size, _blf.LOG_CONTAINER) + _CONTAINER.pack(_blf.NO_COMPRESSION, len(data)) \
+                + data + bytes(size % 4)
+            self._off = 0
+            return True
+        return self._finish()
+
+    def _walk(self, data: bytes, container_at: int) -> None:
+        """Check the objects in a container as python-can's ``_parse_data`` will meet them: an
+        object starts within 8 bytes (padding) of the last one's end; its size covers the header
+        its version has and the body its type has, and is at most MAX_BLF_OBJECT_BYTES. What is left
+        (the start of an object the next container continues) is carried, as python-can carries it."""
+        buf = self._carry + data if self._carry else data
+        pos, n = 0, len(buf)
+        find, unpack, least_of, base = buf.find, _BASE.unpack_from, _LEAST, _BASE.size
+        while True:
+            at = find(b"LOBJ", pos, pos + 8)
+            if at < 0:
+                if pos + 8 > n:
+                    break
+                raise _Damaged(f"a BLF object within 8 bytes of the last one's end in the container at byte {container_at}", "found none")
+            if at + base > n:
+                break
+            _, header_size, version, obj_size, obj_type = unpack(buf, at)
+            least = least_of.get((version, obj_type)) or (base + _HEADER_REST.get(version, 0))
+            if not least <= obj_size <= MAX_BLF_OBJECT_BYTES:
+                raise _Damaged(f"a size from {least} to {MAX_BLF_OBJECT_BYTES} bytes for an object of type {obj_type} "
+                               f"in the container at byte {container_at}", f"got {obj_size}")
+            if obj_type == _blf.CAN_FD_MESSAGE_64 and version in _HEADER_REST and header_size != base + _HEADER_REST[version]:
+                # python-can finds this object's payload from the header size
+                raise _Damaged(f"a header size of {base + _HEADER_REST[version]} for a CAN FD object "
+                               f"in the container at byte {container_at}", f"got {header_size}")
+            if at + obj_size > n:
+                break
+            pos = at + obj_size
+        self._carry = buf[pos:]
+
+    def _finish(self) -> bool:
+        self._eof = True
+        if b"LOBJ" in self._carry and self.truncated is None:
+            self.truncated = f"its last object is cut ({len(self._carry)} bytes of it there)"
+        return False
+
+
+class LogFile:
+    """The frames of a python-can log file (candump .log, Vector .asc and .blf, python-can's .csv,
+    PEAK .trc), as :class:`~hil.bus.interface.Frame` with receive times in integer ns, streamed:
+    one text line, or one BLF container, in memory at a time.
+
+    Iterate once. Every frame is checked (receive time 0 to 2**63 - 1 ns, an 11- or 29-bit id, a
+    payload length classic CAN or CAN FD can have, agreeing with the DLC); one that is not, or
+    anything python-can raises on damaged input, is a :class:`UsageError` naming the frame (the
+    n-th record python-can gave, error and remote frames counted) and, in a text file, the line.
+    Error and remote frames are counted in ``skipped``, not yielded. After the iteration,
+    ``warnings`` says what was read but is not whole: a file that ends inside an object (read up
+    to there, as ``hil info`` reads a truncated MCAP), records python-can skipped with a log line.
+    """
+
+    def __init__(self, path):
+        check_log_suffix(path)
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise UsageError(f"log file: expected an existing regular file, but got {str(path)!r}")
+        self.suffix = self.path.suffix.lower()
+        self.frames = 0  # data frames yielded
+        self.records = 0  # messages python-can gave (frames, error frames, remote frames)
+        self.skipped = {"error_frames": 0, "remote_frames": 0}
+        self.warnings: list[str] = []
+        self.truncated = False
+        self._lines: _TextLines | None = None
+
+    def _where(self, frame: int) -> str:
+        line = f" (line {self._lines.line})" if self._lines is not None else ""
+        return f"frame {frame}{line} of {str(self.path)!r}"
+
+    def _reader(self, f):
+        if self.suffix == ".blf":
+            return can.BLFReader(f)
+        if self.suffix == ".asc":
+            self._lines = _TextLines(f, _ASC_FRAMELIKE, lambda: self.records)
+            # ASC files hold times relative to a start written in the header (to the millisecond):
+            # read them as absolute times, like the other formats
+            return can.ASCReader(self._lines, relative_timestamp=False)
+        self._lines = _TextLines(f)
+        return {".log": can.CanutilsLogReader, ".csv": can.CSVReader, ".trc": can.TRCReader}[self.suffix](self._lines)
+
+    def __iter__(self):
+        try:
+            f = open(self.path, "rb")
+            size = self.path.stat().st_size
+        except OSError as e:
+            raise UsageError(f"log file: expected a readable file, but got {str(self.path)!r} ({e.strerror})") from None
+        noted = _PythonCanLog(self)
+        source = None
+        try:
+            with noted:
+                try:
+                    if self.suffix == ".blf":
+                        f = source = _BlfSource(f, size)
+                    messages = iter(self._reader(f))
+                    while True:
+                        try:
+                            m = next(messages)
+                        except StopIteration:
+                            break
+                        self.records += 1
+                        frame = self._frame(m)
+                        if frame is not None:
+                            self.frames += 1
+                            yield frame
+                except _Damaged as e:
+                    # the BLF guard runs between containers: the frames before were all read
+                    at = f"of {str(self.path)!r} (after frame {self.records})" if source is not None else f"at {self._where(self.records + 1)}"
+                    raise UsageError(f"log file: expected {e.expected} {at}, but {e.got}") from None
+                except HilError:
+                    raise
+                except Exception as e:  # noqa: BLE001 - see below
+                    # python-can's readers raise, on damaged input, what the parsing at hand raised
+                    # (mutated files give ValueError, IndexError, KeyError, AttributeError,
+                    # TypeError, OverflowError, struct.error, zlib.error, BLFParseError, ...): all
+                    # are one message, at the frame being read
+                    raise UsageError(f"log file: expected a readable {self.suffix} file, but got {type(e).__name__} "
+                                     f"at {self._where(self.records + 1)}: {_one_line(e)}") from None
+        finally:
+            f.close()
+        if self._lines is not None and self._lines.unread:
+            self.warnings.append(f"{self.path}: {self._lines.unread} line(s) look like frames (a channel, Rx or Tx) but python-can "
+                                 f"read no frame from them (first: line {self._lines.first_unread}): damaged, or events it does not read")
+        if source is not None:
+            self.warnings.extend(f"{self.path}: {w}" for w in source.warnings)
+            if source.truncated:
+                self.truncated = True
+                self.warnings.append(f"{self.path}: truncated: {source.truncated}; read {self.frames} frames, the rest is missing")
+        self.warnings.extend(noted.summary())
+
+    def _frame(self, m) -> Frame | None:
+        if m.is_error_frame or m.is_remote_frame:
+            self.skipped["error_frames" if m.is_error_frame else "remote_frames"] += 1
+            return None
+        ts, fid, fd, dlc = m.timestamp, m.arbitration_id, m.is_fd, m.dlc
+        data = bytes(m.data) if m.data is not None else b""
+        n = len(data)
+        # the common frame in one test; anything else is judged (and named) by _checked
+        if (type(ts) is float and 0.0 <= ts * 1e9 < T_NS_LIMIT and type(fid) is int and 0 <= fid <= (0x1FFFFFFF if m.is_extended_id else 0x7FF)
+                and dlc == n and (n in FD_LENGTHS if fd else n <= 8) and (fd or not m.bitrate_switch)):
+            return Frame(fid, data, bool(fd), int(round(ts * 1e9)), bool(m.is_extended_id), bool(m.bitrate_switch))
+        return self._checked(m, data)
+
+    def _checked(self, m, data: bytes) -> Frame:
+        """The frame ``m`` after every check, each failure its own message."""
+        where = self._where(self.records)
+        ts = m.timestamp
+        t_ns = float(ts) * 1e9 if isinstance(ts, float | int) else math.nan
+        if not (math.isfinite(t_ns) and 0 <= t_ns < T_NS_LIMIT):
+            raise UsageError(f"log file: expected {T_RANGE} at {where}, but got {ts!r} s")
+        fid, ext, fd = m.arbitration_id, bool(m.is_extended_id), bool(m.is_fd)
+        if not (isinstance(fid, int) and 0 <= fid <= (0x1FFFFFFF if ext else 0x7FF)):
+            bits = "a 29-bit extended id (0 to 0x1fffffff)" if ext else "an 11-bit standard id (0 to 0x7ff)"
+            raise UsageError(f"log file: expected {bits} at {where}, but got {f'{fid:#x}' if isinstance(fid, int) else repr(fid)}")
+        n, dlc = len(data), m.dlc
+        dlc_len = can.util.dlc2len(dlc) if isinstance(dlc, int) and 0 <= dlc <= 15 else None
+        if fd:
+            # python-can gives an FD frame's DLC as the length, or (TRC) as the DLC code
+            ok = n in FD_LENGTHS and (dlc == n or dlc_len == n)
+            expected = "a CAN FD payload (0-8, 12, 16, 20, 24, 32, 48 or 64 bytes) agreeing with its DLC"
+        else:
+            # a classic DLC of 9 to 15 means 8 bytes; python-can's ASC reader gives it as 12 to 64
+            ok = n <= 8 and (dlc == n or (n == 8 and (dlc_len is not None and dlc_len >= 8 or dlc in FD_LENGTHS)))
+            expected = "a classic CAN payload (0 to 8 bytes) agreeing with its DLC"
+            if self.suffix in CLASSIC_ONLY_SUFFIXES:
+                expected += f" (python-can's {self.suffix} has no CAN FD)"
+        if not ok:
+            raise UsageError(f"log file: expected {expected} at {where}, but got {n} bytes with DLC {dlc!r}")
+        if m.bitrate_switch and not fd:
+            raise UsageError(f"log file: expected a bit-rate switch only on a CAN FD frame at {where}, but got it on a classic frame")
+        return Frame(fid, data, fd, int(round(t_ns)), ext, bool(m.bitrate_switch))
+
+
+class _PythonCanLog(logging.Filter):
+    """While a log is read: what python-can's readers log at WARNING and up (a TRC line it could not
+    parse and skipped, an ASC DLC that disagrees with the length, a BLF object of an unknown header
+    version) is counted, with the first one and where it was, instead of printed line by line."""
+
+    LOGGERS = ("can", "can.io.asc", "can.io.blf", "can.io.canutils", "can.io.csv", "can.io.trc")
+
+    def __init__(self, log_file: LogFile):
+        super().__init__()
+        self._log_file = log_file
+        self.count = 0
+        self.first = ""
+
+    def filter(self, record) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        if not self.count:
+            self.first = f"at {self._log_file._where(self._log_file.records + 1)}: {_one_line(record.getMessage())}"
+        self.count += 1
+        return False
+
+    def __enter__(self):
+        for name in self.LOGGERS:
+            logging.getLogger(name).addFilter(self)
+        return self
+
+    def __exit__(self, *exc):
+        for name in self.LOGGERS:
+            logging.getLogger(name).removeFilter(self)
+
+    def summary(self) -> list[str]:
+        if not self.count:
+            return []
+        return [f"{self._log_file.path}: python-can skipped or questioned {self.count} record(s) (first {self.first})"]

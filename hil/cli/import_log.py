@@ -1,34 +1,82 @@
 """``hil import FILE.log -o REC.mcap [--scenario S]``: a python-can log (for example a candump log
-taken from a real board) into an MCAP recording that replay and report accept."""
+taken from a real board) into an MCAP recording that replay and report accept.
+
+The log is streamed into the recording (:class:`hil.bus.pycan.LogFile`: one text line or one BLF
+container in memory at a time, then batches of ``BATCH_FRAMES``), so a bad frame is found only when
+it is reached: then the partial recording is removed and nothing is left behind. The output is
+checked before any of that. A log that ends inside an object (a cut BLF file) is imported up to
+there with a warning and exit 0, as ``hil info`` reads a truncated MCAP; docs/import.md."""
 
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 
 from hil import scenario
 from hil.bus import config, pycan
 from hil.cli.common import add_set_argument
+from hil.errors import UsageError
 from hil.recording.session import recorder_for
+
+#: frames handed to the recorder at once (it gathers them into /can/frames records itself)
+BATCH_FRAMES = 256
 
 
 def add_subparser(sub) -> None:
-    p = sub.add_parser("import", help="a candump .log / .asc / .blf file into an MCAP recording")
+    p = sub.add_parser("import", help="a candump .log / .asc / .blf / .csv / .trc file into an MCAP recording")
     p.add_argument("log", help=f"python-can log file ({', '.join(pycan.LOG_SUFFIXES)})")
-    p.add_argument("-o", "--output", required=True, help="MCAP file to write")
+    p.add_argument("-o", "--output", required=True, help="MCAP file to write (a name that is taken gets -1, -2, ...: the real one is printed)")
     p.add_argument("--scenario", help="the scenario the log was taken with (gives truth and the demodulator slots)")
     add_set_argument(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
+def output_file(path) -> Path:
+    """The output checked before the log is read: not a directory, in a directory that exists and
+    is writable (a name that is taken is not an error: the recorder writes NAME-1.mcap beside it)."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"--output: expected an MCAP file name, but {str(p)!r} is a directory")
+    parent = p.parent
+    if not parent.is_dir():
+        why = "is not a directory" if parent.exists() else "does not exist"
+        raise UsageError(f"--output: expected a file in an existing directory, but {str(parent)!r} {why}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--output: expected a file in a writable directory, but {str(parent)!r} is not writable")
+    return p
+
+
 def run(args) -> int:
+    log = pycan.read_log(args.log)  # the file exists and has a log suffix
+    path = output_file(args.output)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
-    frames = list(pycan.read_log(args.log))  # read it all first: a bad file writes nothing
     cfg = config.BusConfig("import", Path(args.log).name, source="file")
-    with recorder_for(Path(args.output), cfg, scn, overrides=args.overrides) as rec:
-        for i in range(0, len(frames), 256):
-            rec.write_batch(frames[i:i + 256])
-    out = {"log": args.log, "output": args.output, "frames": len(frames), "scenario": scn.name if scn else None}
-    print(json.dumps(out, indent=2) if args.json else f"{len(frames)} frames from {args.log} to {args.output}")
+    rec = recorder_for(path, cfg, scn, overrides=args.overrides)
+    try:
+        with rec:
+            batch = []
+            for frame in log:
+                batch.append(frame)
+                if len(batch) == BATCH_FRAMES:
+                    rec.write_batch(batch)
+                    batch = []
+            rec.write_batch(batch)
+        if rec.frames == 0:
+            skipped = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in log.skipped.items() if n)
+            raise UsageError(f"log file: expected at least one CAN data frame, but {args.log!r} has none"
+                             + (f" (skipped {skipped})" if skipped else ""))
+    except BaseException:
+        rec.path.unlink(missing_ok=True)  # a partial or empty import is no recording
+        raise
+    for w in log.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    out = {"log": args.log, "output": str(rec.path), "frames": rec.frames, "skipped": log.skipped,
+           "truncated": log.truncated, "warnings": log.warnings, "scenario": scn.name if scn else None}
+    skipped = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in log.skipped.items() if n)
+    human = f"{rec.frames} frames from {args.log} to {rec.path}" + (f" (skipped {skipped})" if skipped else "") \
+        + (" (TRUNCATED log: see the warning)" if log.truncated else "")
+    print(json.dumps(out, indent=2) if args.json else human)
     return 0
