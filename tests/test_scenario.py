@@ -96,3 +96,28 @@ def test_a_scenario_file_is_bounded_before_it_is_read(tmp_path):
         f.truncate(loader.MAX_SCENARIO_FILE_BYTES + 1)
     with pytest.raises(UsageError, match=rf"expected a scenario TOML file of at most 16 MiB, but it has {loader.MAX_SCENARIO_FILE_BYTES + 1} bytes"):
         scenario.load(str(big))
+
+
+@pytest.mark.parametrize("override", ["demodulators.type2.t1_s=1e308", "demodulators.type2.ka_per_s2=1e308"])
+def test_loop_parameters_that_overflow_are_named(override):
+    # found by tests/fuzz_cli.py (tests/fuzz_corpus/cli/regression-3): each value passes its own
+    # range check, but the discretised loop is NaN and numpy raised LinAlgError (a traceback)
+    with pytest.raises(UsageError, match=r"^demodulators\.type2: expected parameters that give a finite loop"):
+        scenario.load("paper-case1", [override])
+
+
+@pytest.mark.parametrize("text, message", [
+    # found by tests/fuzz_scenario.py (tests/fuzz_corpus/scenario/regression-4): Path(5e-324), a TypeError
+    ('[trajectory]\nkind = "table"\nfile = 5e-324\n', r"^trajectory\.file: expected the name of a CSV file \(a string\), but got 5e-324$"),
+    # regression-5: finite points whose spline overflows; scipy warned, then raised ValueError
+    ('[trajectory]\nkind = "table"\nt_s = [0.0, 0.5, 1]\ntheta_rad = [0, 1, -1e308]\n',
+     r"^trajectory: expected values it can be built from, but got t_s=\(0\.0, 0\.5, 1\.0\), theta_rad=\(0\.0, 1\.0, -1e\+308\) \(FloatingPointError: overflow"),
+    # keys are shown on the message's one line: a TOML key may hold a newline
+    ('"a\\nb" = 1\n', r"^'a\\nb': expected a key of printable characters, but got 'a\\nb'$"),
+    ('[trajectory]\nkind = "constant_speed"\n[[faults.events]]\nkind = "drop"\nstart_s = 0\nduration_s = 1\n"k\\tk" = 1\n',
+     r"^faults\.events\[0\]\.'k\\tk': expected a key of printable characters"),
+])
+def test_fuzzed_scenarios_are_one_line_errors(text, message):
+    with pytest.raises(UsageError, match=message) as e:
+        loader.loads(text)
+    assert "\n" not in str(e.value)

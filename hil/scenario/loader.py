@@ -18,12 +18,14 @@ Every key is checked: an unknown key, a wrong type or an out-of-range value is a
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
 import os
 import re
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,6 +103,15 @@ def _coerce(key: str, value, default):
     return value
 
 
+@contextlib.contextmanager
+def _arithmetic_raises():
+    """Overflow and invalid arithmetic while a configuration is built are errors (numpy's
+    FloatingPointError, scipy's RuntimeWarning), not warnings printed beside the one-line message."""
+    with np.errstate(over="raise", invalid="raise", divide="raise"), warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        yield
+
+
 def _build(cls, table: dict, prefix: str, skip: tuple = ("kind",), extra: dict | None = None):
     """Instantiate dataclass ``cls`` from a TOML table, checking every key."""
     if not isinstance(table, dict):
@@ -119,10 +130,16 @@ def _build(cls, table: dict, prefix: str, skip: tuple = ("kind",), extra: dict |
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         kwargs[key] = _coerce(f"{prefix}.{key}", value, default)
     try:
-        return cls(**kwargs)
+        with _arithmetic_raises():
+            return cls(**kwargs)
     except UsageError as e:
         msg = str(e)
         raise UsageError(msg if msg.startswith(prefix) else f"{prefix}.{msg}") from None
+    except (ArithmeticError, ValueError, RuntimeWarning) as e:
+        # values each of the right type that the object cannot be built from (a table trajectory
+        # of +-1e308 overflows its spline): the library says why in its own words
+        given = ", ".join(f"{k}={v!r}" for k, v in kwargs.items())
+        raise UsageError(f"{prefix}: expected values it can be built from, but got {given} ({type(e).__name__}: {e})") from None
 
 
 def _trajectory(table: dict, base_dir: Path | None):
@@ -133,7 +150,10 @@ def _trajectory(table: dict, base_dir: Path | None):
         raise UsageError(f"trajectory.kind: expected one of {', '.join(trajectories.TRAJECTORIES)}, but got {kind!r}")
     table = dict(table)
     if kind == "table" and "file" in table:
-        path = Path(table.pop("file"))
+        name = table.pop("file")
+        if not isinstance(name, str) or not name:
+            raise UsageError(f"trajectory.file: expected the name of a CSV file (a string), but got {name!r}")
+        path = Path(name)
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
         # a regular file of bounded size: a device such as /dev/zero would be read until memory runs out
@@ -172,9 +192,12 @@ def _demodulator(name: str, table: dict):
     loop = _build(LoopOptions, opts, prefix)
     cfg = _build(cls, rest, prefix, skip=("kind", "loop"), extra=dict.fromkeys(LOOP_OPTION_KEYS))
     try:
-        cfg.tracking_loop()  # validate the loop parameters now, with the key names
+        with _arithmetic_raises():
+            cfg.tracking_loop()  # validate the loop parameters now, with the key names
     except UsageError as e:
         raise UsageError(f"{prefix}.{e}") from None
+    except (ArithmeticError, ValueError, RuntimeWarning) as e:
+        raise UsageError(f"{prefix}: expected parameters that give a finite loop, but got {_parameters(cfg)} ({type(e).__name__}: {e})") from None
     return dataclasses.replace(cfg, loop=loop)
 
 
@@ -183,9 +206,19 @@ def _check_runnable(name: str, config, sample_rate_hz: float) -> None:
     from hil.core.demodulators import build_demodulator
 
     try:
-        build_demodulator(config, sample_rate_hz)
+        with _arithmetic_raises():
+            build_demodulator(config, sample_rate_hz)
     except UsageError as e:
         raise UsageError(f"demodulators.{name}: {e}") from None
+    except (ArithmeticError, ValueError, RuntimeWarning) as e:
+        # parameters each in range whose loop is not a number at this rate (t1_s = 1e308 overflows
+        # the discretisation into NaN): numpy says so with an error of its own (LinAlgError)
+        raise UsageError(f"demodulators.{name}: expected parameters that give a finite loop at {sample_rate_hz:g} Hz, but got "
+                         f"{_parameters(config)} ({type(e).__name__}: {e})") from None
+
+
+def _parameters(config) -> str:
+    return ", ".join(f"{f.name}={getattr(config, f.name)!r}" for f in dataclasses.fields(config) if f.name not in ("loop", "kind"))
 
 
 def parse_value(text: str):
@@ -210,7 +243,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         for p in parts[:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
-                raise UsageError(f"override {key}: {p!r} is not a table")
+                raise UsageError(f"override {_shown(key)}: {p!r} is not a table")
         node[parts[-1]] = parse_value(text.strip())
     return data
 
@@ -240,8 +273,25 @@ def max_samples() -> int:
     return int(MAX_RAM_SHARE * ram / BYTES_PER_SAMPLE)
 
 
+def _shown(text: str) -> str:
+    """``text`` as an error message can show it on its one line: as it is when printable, else
+    quoted with its control characters escaped (a TOML key or a file name may hold a newline)."""
+    return text if text.isprintable() else repr(text)
+
+
+def _check_keys(node, where: str = "") -> None:
+    """Every key at every depth is printable, so any message that names one stays on one line."""
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for key, value in items:
+        here = f"{where}[{key}]" if isinstance(node, list) else f"{where}.{_shown(key)}" if where else _shown(key)
+        if isinstance(key, str) and not key.isprintable():
+            raise UsageError(f"{here}: expected a key of printable characters, but got {key!r}")
+        _check_keys(value, here)
+
+
 def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
     allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
+    _check_keys(data)
     for key in data:
         if key not in allowed:
             raise UsageError(f"{key}: unknown section; expected one of {', '.join(allowed)}")
@@ -310,6 +360,7 @@ def loads(text: str | bytes, overrides: list[str] | None = None, base_dir: Path 
     """A scenario from its TOML text (``bytes`` are decoded as UTF-8); ``origin`` names it in errors
     and ``base_dir`` is where a relative ``trajectory.file`` is found. Only checks and builds the
     configuration: nothing is simulated, so this costs what the text costs, whatever the duration."""
+    origin = _shown(origin)
     if isinstance(text, bytes):
         try:
             text = text.decode("utf-8")
@@ -326,7 +377,7 @@ def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
     path = resolve_path(name_or_path)
     size = path.stat().st_size
     if size > MAX_SCENARIO_FILE_BYTES:  # a recording named by mistake is refused before it is read
-        raise UsageError(f"{path}: expected a scenario TOML file of at most {MAX_SCENARIO_FILE_BYTES >> 20} MiB, but it has {size} bytes")
+        raise UsageError(f"{_shown(str(path))}: expected a scenario TOML file of at most {MAX_SCENARIO_FILE_BYTES >> 20} MiB, but it has {size} bytes")
     return loads(path.read_bytes(), overrides, path.parent, str(path))
 
 
