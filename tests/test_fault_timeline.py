@@ -138,7 +138,7 @@ def test_corrupting_a_frame_truncated_to_nothing_is_harmless():
     scn = _scn({"seed": 1, "events": [{"kind": "wrong_dlc", "start_s": 0.1, "duration_s": 0.01, "dlc": 0},
                                       {"kind": "corrupt", "start_s": 0.1, "duration_s": 0.01}]})
     sim, dem, env = _run(scn)
-    assert sim.injector.counts.truncated == 50 and dem.unknown_frames == 50
+    assert sim.injector.counts.truncated == 50 and dem.corrupt == 50  # a wrong-DLC ENVELOPE is corrupt, not unknown
 
 
 def test_each_injected_event_is_listed_beside_what_was_detected_and_when():

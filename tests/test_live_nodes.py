@@ -1,6 +1,7 @@
 """The live nodes driven with made-up time (no clock, no bus): pacing schedule, CONTROL,
-sequence checks (loss, duplicates, reordering, counter wrap), STATUS contents, and the
-demodulator's estimates equal to the offline path on the same samples, bit for bit."""
+sequence checks (loss, duplicates, reordering, unconfirmed jumps, the 8-bit counter unwrapped by
+receive time), STATUS contents, and the demodulator's estimates equal to the offline path on the
+same samples, bit for bit."""
 
 import numpy as np
 import pytest
@@ -33,7 +34,8 @@ def test_simulator_sends_each_frame_when_its_second_sample_is_taken():
     sim = SimulatorNode(scn, truth_every=0)
     assert _env(sim.update(T0, [])) == []  # started at T0; frame 0 is due at T0 + 1 period (100 us)
     out = _env(sim.update(T0 + 1 * MS, []))  # frames due at 0.1, 0.3, 0.5, 0.7, 0.9 ms
-    assert [wire.envelope_codes(d)[0] for _, d in out] == [0, 2, 4, 6, 8]
+    assert [wire.envelope_codes(d)[0] for _, d in out] == [0, 1, 2, 3, 4]  # EnvCounter: the frame index mod 256
+    assert all(wire.envelope_valid(d) for _, d in out)
     ref = offline.simulate(scn, 0, 10)
     codes = [wire.envelope_codes(d) for _, d in out]
     assert [c for _, s, _ in codes for c in s] == ref.code_s.tolist()
@@ -81,42 +83,81 @@ def test_simulator_refuses_a_scenario_without_the_adc():
         SimulatorNode(_scn(extra=["resolver.adc.enabled=false"]))
 
 
-def _frames_for(scn, counters, t_ns=0):
-    """ENVELOPE frames for the given sample indices (counter = index mod 65536)."""
+PERIOD_NS = 200_000  # a frame period at bench-default's 10 kHz (2 samples)
+
+
+def _frames_for(scn, counters, t_ns=None):
+    """ENVELOPE frames for the given first-sample indices, received on the sender's schedule
+    (frame j at T0 + j periods) or all at ``t_ns``."""
     n = max(counters) + 2
     s = offline.simulate(scn, 0, n)
-    return [Frame(wire.frame_id("ENVELOPE"), wire.envelope_payload(k, s.code_s[k:k + 2], s.code_c[k:k + 2]), False, t_ns)
-            for k in counters]
+    return [Frame(wire.frame_id("ENVELOPE"), wire.envelope_payload(k, s.code_s[k:k + 2], s.code_c[k:k + 2]), False,
+                  T0 + k // 2 * PERIOD_NS if t_ns is None else t_ns) for k in counters]
 
 
-def test_demodulator_counts_loss_duplicates_and_reordering():
+def _counts(dem):
+    c = dem.counts()
+    return {k: v for k, v in c.items() if v}
+
+
+def test_demodulator_counts_loss_duplicates_and_late_frames():
     scn = _scn()
     dem = DemodulatorNode(scn, warm_up=False)
-    # 0, 2 in order; 6 (4 lost); 6 again (duplicate); 4 late (was counted lost: now out of order)
-    dem.update(T0, _frames_for(scn, [0, 2, 6, 6, 4]))
-    assert (dem.received, dem.processed, dem.duplicated, dem.out_of_order, dem.lost) == (5, 3, 1, 1, 0)
-    dem.update(T0 + MS, _frames_for(scn, [12]))  # 8 and 10 lost
-    assert dem.lost == 2 and dem.faults & wire.FAULTS["RX_LOSS"]
-    assert dem.store.index[:dem.store.n].tolist() == [0, 1, 2, 3, 6, 7, 12, 13]
+    dem.update(T0, [_control("START")])
+    # frames 0, 1 in order; 3 is a jump ahead, held until 4 confirms it (frame 2 lost); 3 again
+    # (duplicate); 2 late (it had been counted lost: now out of order, and lost no more)
+    dem.update(T0, _frames_for(scn, [0, 2, 6, 8, 6, 4]))
+    assert _counts(dem) == {"received": 6, "processed": 4, "duplicated": 1, "out_of_order": 1}
+    dem.update(T0 + MS, _frames_for(scn, [18, 20]))  # frames 5..8 lost
+    assert dem.lost == 4 and dem.faults & wire.FAULTS["RX_LOSS"]
+    assert dem.store.index[:dem.store.n].tolist() == [0, 1, 2, 3, 6, 7, 8, 9, 18, 19, 20, 21]
+
+
+def test_two_swapped_frames_are_put_back_in_order():
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    dem.update(T0, [_control("START")] + _frames_for(scn, [0, 4, 2, 6]))
+    assert _counts(dem) == {"received": 4, "processed": 4, "reordered": 1}
+    assert dem.store.index[:dem.store.n].tolist() == list(range(8))
+
+
+def test_an_intact_frame_that_jumps_ahead_alone_is_not_believed():
+    """A frame with a good CRC and a counter 40 frames ahead, between two genuine ones: held, the
+    next frame is the expected one, so it is discarded as unconfirmed; nothing is lost."""
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    f = _frames_for(scn, [0, 2, 80, 4, 6])
+    f[2] = Frame(f[2].frame_id, f[2].data, False, f[1].t_ns)  # arrives right after frame 1
+    dem.update(T0, [_control("START")] + f)
+    assert _counts(dem) == {"received": 5, "processed": 4, "unconfirmed": 1}
+    assert dem.store.index[:dem.store.n].tolist() == list(range(8))
 
 
 def test_demodulator_flags_the_gap_in_its_estimate():
     scn = _scn()
     dem = DemodulatorNode(scn, warm_up=False)
-    out = dem.update(T0, _frames_for(scn, [0, 2, 8]))
+    out = dem.update(T0, [_control("START")] + _frames_for(scn, [0, 2, 8, 10]))
     est = [wire.decode(i, d)[1] for i, d, _ in out if i == wire.frame_id("ESTIMATE_0")]
-    assert [e["EstCounter"] for e in est] == [0, 2, 8]
-    assert [int(e["EstStatus"]) & wire.EST_FLAGS["GAP"] for e in est] == [0, 0, wire.EST_FLAGS["GAP"]]
+    assert [e["EstCounter"] for e in est] == [0, 2, 8, 10]
+    assert [int(e["EstStatus"]) & wire.EST_FLAGS["GAP"] for e in est] == [0, 0, wire.EST_FLAGS["GAP"], 0]
     assert all(int(e["EstStatus"]) & wire.EST_FLAGS["VALID"] for e in est)
     assert int(est[0]["EstStatus"]) & wire.EST_FLAGS["REINIT"] and not int(est[1]["EstStatus"]) & wire.EST_FLAGS["REINIT"]
 
 
-def test_demodulator_unwraps_the_16_bit_counter():
-    scn = _scn(duration_s=7.0)  # 70000 samples: the counter wraps at 65536
+def test_demodulator_unwraps_the_8_bit_counter_by_receive_time():
+    """EnvCounter wraps every 256 frames: across a wrap the counter alone says where a frame is;
+    across a gap of 300 frames (longer than the counter's range) the receive time does."""
+    scn = _scn(duration_s=1.0)
     dem = DemodulatorNode(scn, warm_up=False)
-    dem.update(T0, _frames_for(scn, [65532, 65534, 65536, 65538]))
-    assert dem.lost == 0 and dem.processed == 4
-    assert dem.store.index[:8].tolist() == list(range(65532, 65540))
+    wrap = [2 * j for j in range(250, 262)]  # frames 250..261: the counter goes 250 .. 255, 0 .. 5
+    gap = [2 * j for j in range(562, 566)]  # then frames 262..561 lost: 300 frames, 60 ms
+    dem.update(T0, [_control("START")] + _frames_for(scn, list(range(0, 500, 2)) + wrap + gap))
+    assert _counts(dem) == {"received": 266, "processed": 266, "lost": 300}
+    assert dem.store.index[:dem.store.n].tolist() == list(range(524)) + list(range(1124, 1132))
+    # the same gap with no time to go by (every frame received at once) is 300 - 256 = 44 frames
+    blind = DemodulatorNode(scn, warm_up=False)
+    blind.update(T0, [_control("START")] + _frames_for(scn, list(range(0, 524, 2)) + gap, t_ns=T0))
+    assert blind.lost == 44
 
 
 def test_start_resets_the_demodulator():
@@ -125,7 +166,7 @@ def test_start_resets_the_demodulator():
     dem.update(T0, _frames_for(scn, [0, 2, 4]))
     dem.update(T0 + MS, [_control("START")])
     assert dem.processed == 0 and dem.expected == 0 and dem.state == "RUNNING"
-    dem.update(T0 + 2 * MS, _frames_for(scn, [2]))  # first frame of the new run missing
+    dem.update(T0 + 2 * MS, _frames_for(scn, [2, 4]))  # first frame of the new run missing
     assert dem.lost == 1
 
 
@@ -152,14 +193,15 @@ def test_demodulator_estimates_equal_offline_bit_for_bit_whatever_the_arrival_pa
 def test_demodulator_status_frames_carry_counts_and_latency():
     scn = _scn()
     dem = DemodulatorNode(scn, warm_up=False)
-    dem.update(T0, _frames_for(scn, [0, 2, 6], t_ns=1_000_000_000))
+    bad = Frame(wire.frame_id("ENVELOPE"), bytes(8), False, 1_000_000_000)  # CRC wrong
+    dem.update(T0, _frames_for(scn, [0, 2, 6, 8], t_ns=1_000_000_000) + [bad])
     dem.after_send(T0, 1_000_000_000 + 250_000)  # 250 us after arrival
     out = dem.final_status(T0 + MS)
     v = {}
     for i, d, _ in out:
         if i == wire.frame_id("STATUS_DEMOD"):
             v.update(wire.decode(i, d)[1])
-    assert v["StFramesReceived"] == 3 and v["StFramesLost"] == 1
+    assert v["StFramesReceived"] == 5 and v["StFramesLost"] == 1 and v["StFramesCorrupt"] == 1
     assert v["StLatencyP50"] == pytest.approx(250e-6, abs=1e-6)
     hb = next(wire.decode(i, d)[1] for i, d, _ in out if i == wire.frame_id("HEARTBEAT_DEMOD"))
     assert wire.STATE_NAMES[int(hb["HbState"])] == "RUNNING"
@@ -185,7 +227,8 @@ def test_a_short_envelope_frame_is_counted_not_fatal():
     dem = DemodulatorNode(scn, warm_up=False)
     good = _frames_for(scn, [0, 2])
     dem.update(T0, [good[0], Frame(wire.frame_id("ENVELOPE"), b"\x02\x00\x01", False, 0), good[1]])
-    assert (dem.received, dem.processed, dem.unknown_frames, dem.lost) == (3, 2, 1, 0)
+    # a short ENVELOPE is corrupt (a known id with the wrong DLC), not unknown; it moves nothing
+    assert (dem.received, dem.processed, dem.corrupt, dem.unknown_frames, dem.lost) == (3, 2, 1, 0, 0)
 
 
 US = 1_000

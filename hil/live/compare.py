@@ -153,9 +153,9 @@ DETECTION_HORIZON_S = 0.1  # flags up to this long after an event's end are cred
 
 
 #: the demodulator's counters that show each bus fault (whole run: counters are not per window)
-COUNTED_BY = {"drop": ("frames_lost",), "duplicate": ("frames_duplicated",), "reorder": ("frames_out_of_order",),
-              "delay": ("frames_out_of_order",), "corrupt": ("frames_lost", "frames_duplicated", "frames_out_of_order"),
-              "wrong_dlc": ("unknown_frames", "frames_lost"), "unknown_id": ("unknown_frames",), "flood": ("unknown_frames",)}
+COUNTED_BY = {"drop": ("frames_lost",), "duplicate": ("frames_duplicated",), "reorder": ("frames_reordered", "frames_out_of_order"),
+              "delay": ("frames_out_of_order",), "corrupt": ("frames_corrupt", "frames_lost"),
+              "wrong_dlc": ("frames_corrupt", "frames_lost"), "unknown_id": ("unknown_frames",), "flood": ("unknown_frames",)}
 
 
 def detections(scn, dump: dict, demod_report: dict | None = None) -> list[dict]:

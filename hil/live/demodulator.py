@@ -2,15 +2,16 @@
 (:func:`hil.core.demodulators.build_demodulator`, unchanged) on each frame as it arrives;
 publishes one ESTIMATE_k frame per demodulator per envelope frame (every ``estimate_every``-th).
 
-Sequence checks, by the 16-bit sample counter unwrapped against the next expected sample index:
-  - counter == expected: in order, processed;
-  - counter ahead: the frames in between are lost (counted); every demodulator coasts through the
-    missing samples (``demod.coast(n)``: the loop model propagated with no input, at most
-    ``detection.coast_max_samples``, beyond which it holds and re-acquires from atan2), then this
-    frame is processed (GAP flag, and COAST when the loop model was propagated);
-  - counter behind and already processed: duplicated (counted, dropped);
-  - counter behind and never seen: out of order (counted, dropped: the loops have moved on; it
-    had been counted as lost, so it is taken off the lost count).
+Acceptance: :class:`hil.protocol.sequence.Sequence`, the state machine the recording reader
+runs too, so this node's counts and ``hil report``'s agree. A frame with a wrong DLC or E2E CRC is
+corrupt (counted, never demodulated); an intact one in order is processed; one behind is a
+duplicate or out of order (dropped); one ahead is held until the next frame confirms the jump,
+then the frames in between are lost: every demodulator coasts through the missing samples
+(``demod.coast(n)``: the loop model propagated with no input, at most
+``detection.coast_max_samples``, beyond which it holds and re-acquires from atan2), and the frame
+is processed (GAP flag, and COAST when the loop model was propagated). The sender's STATUS
+(StFramesSent, StFramesLost of STATUS_SIM / STATUS_BOARD), where this node hears it, confirms a
+held last frame and counts the frames it sent after the last one received as lost.
 Faults: each demodulator runs the scenario's ``[detection]`` table; the detector's per-sample
 flags go out in EstFaults (OR of the frame's two samples, bits ``wire.EST_FAULTS``) and are
 counted per demodulator (samples flagged, and onsets: samples where a flag rises) in the report.
@@ -41,19 +42,32 @@ from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
 from hil.live.node import Node, Out
 from hil.live.stats import Durations
-from hil.protocol import counters, wire
+from hil.protocol import e2e, sequence, wire
 
 log = logging.getLogger(__name__)
 
-SEEN_WINDOW = 4096  # frames remembered for duplicate / out-of-order classification
 IDLE_NS = 100_000_000  # periodic waking stops this long after the last ENVELOPE frame
+#: from this many ENVELOPE frames in one update on, their CRCs are checked together with numpy
+#: (~20 us a call whatever the count; cantools' scalar CRC costs ~6 us a frame)
+BATCH_CRC_FRAMES = 4
+#: the senders whose STATUS counts the ENVELOPE frames they produced
+SENDERS = ("SIM", "BOARD")
+
+
+class Received(NamedTuple):
+    """An intact ENVELOPE frame as offered to the sequence check (its decoded contents)."""
+
+    counter: int  # EnvCounter
+    code_s: tuple  # its two ADC codes per channel
+    code_c: tuple
+    t_ns: int  # receive time
 
 
 class Accepted(NamedTuple):
     """An ENVELOPE frame that passed the sequence check, waiting to be demodulated."""
 
     index: int  # full sample index of its first sample
-    counter: int  # EnvCounter as received
+    counter: int  # EstCounter of its ESTIMATE frames: the sample index (the packer keeps its low 16 bits)
     code_s: tuple  # its two ADC codes per channel
     code_c: tuple
     status: int  # EstStatus bits for its ESTIMATE frames
@@ -126,18 +140,19 @@ class DemodulatorNode(Node):
                 d.process(z + 0.1, z + 1.0)
         self._est_ids = [wire.frame_id(wire.estimate_name(k)) for k in range(len(self.slots))]
         self._env_id = wire.frame_id(wire.ENVELOPE)
+        self._sender_ids = {wire.frame_id(wire.status_name(n)): n for n in SENDERS}
         self.keep = keep
         self._capacity = max(scn.n_samples, 1024)
         self._reset_run()
 
-    def _reset_run(self) -> None:
+    def _reset_run(self, expected_sample: int | None = None) -> None:
         for d in self.demods:
             d.reset()
-        self.expected: int | None = None  # next expected sample index
-        self.received = self.lost = self.duplicated = self.out_of_order = self.processed = 0
+        self.seq = sequence.Sequence(wire.SAMPLES_PER_ENVELOPE * 1e9 / self.scn.sample_rate_hz, wire.envelope_counter_bits(),
+                                     None if expected_sample is None else expected_sample // wire.SAMPLES_PER_ENVELOPE)
+        self.processed = 0  # frames demodulated
         self.estimates_sent = 0
         self.batches = 0
-        self._seen: dict[int, None] = {}
         self._flags = wire.EST_FLAGS["REINIT"]
         self.latency = Durations()
         self._pending: list[int] = []
@@ -151,16 +166,40 @@ class DemodulatorNode(Node):
         self.fault_samples_any = 0  # samples with any detector flag, summed over the demodulators
         self.fault_flags_seen = 0  # OR of every flag seen
 
+    # --- the sequence check's counts (hil.protocol.sequence.Counts), as this node reports them ---
+    @property
+    def expected(self) -> int | None:
+        """The next sample index expected (None: none yet); set it to join a stream mid-run."""
+        e = self.seq.expected
+        return None if e is None else e * wire.SAMPLES_PER_ENVELOPE
+
+    @expected.setter
+    def expected(self, sample_index: int | None) -> None:
+        self.seq.expected = None if sample_index is None else int(sample_index) // wire.SAMPLES_PER_ENVELOPE
+
+    def counts(self) -> dict:
+        """ENVELOPE frames received, processed, lost, duplicated, out of order, corrupt,
+        unconfirmed, reordered (:meth:`hil.protocol.sequence.Sequence.summary`)."""
+        return self.seq.summary()
+
+    received = property(lambda self: self.counts()["received"])
+    lost = property(lambda self: self.counts()["lost"])
+    duplicated = property(lambda self: self.counts()["duplicated"])
+    out_of_order = property(lambda self: self.counts()["out_of_order"])
+    corrupt = property(lambda self: self.counts()["corrupt"])
+    unconfirmed = property(lambda self: self.counts()["unconfirmed"])
+    reordered = property(lambda self: self.counts()["reordered"])
+
     def on_control(self, command: str, v: dict, now_ns: int) -> None:
         if command in ("START", "RESET"):  # a new run: sample indices start again at 0
-            self._reset_run()
-            self.expected = 0 if command == "START" else None
+            self._reset_run(0 if command == "START" else None)
             self.state = "RUNNING" if command == "START" else "READY"
         elif command == "STOP":
             self.state = "STOPPED"
+            self.seq.stop()
         elif command == "CONFIGURE":
             rate = float(v["CtlSampleRateHz"])
-            if self.state == "RUNNING" and self.processed:
+            if not self.seq.configure_allowed():  # RUNNING with frames processed (the reader applies the same rule)
                 self.faults |= wire.FAULTS["CONFIG_ERROR"]
             elif rate and rate != self.scn.sample_rate_hz:
                 try:
@@ -173,9 +212,6 @@ class DemodulatorNode(Node):
                 self.demods = demods
                 self._reset_run()
 
-    def _unwrap(self, counter: int) -> int:
-        return counter if self.expected is None else counters.nearest(counter, self.expected, 16)
-
     def polling(self) -> bool:
         """Tick only while RUNNING and fed: before START, after STOP or IDLE_NS after the last
         ENVELOPE frame, wake on the next frame."""
@@ -184,65 +220,83 @@ class DemodulatorNode(Node):
 
     def update(self, now_ns: int, frames: list) -> list:
         out = []
-        had_envelope = False
+        envelope = [f.frame_id == self._env_id and not f.extended for f in frames]
+        valid = iter(self._intact([f for f, e in zip(frames, envelope) if e]))
         batch = []  # accepted ENVELOPE frames, processed together (bit-identical to one at a time)
-        for f in frames:
-            if f.frame_id != self._env_id:
-                if f.frame_id == self._control_id:
-                    self._process(batch, out)
-                    batch = []
-                    self.handle_control(f, now_ns)
-                elif wire.lookup(f.frame_id) is None:  # foreign traffic: counted (StUnknownFrames)
-                    self.unknown_frames += 1
-                continue
-            had_envelope = True
-            accepted = self._classify(f)
-            if accepted is not None:
-                batch.append(accepted)
+        for f, is_env in zip(frames, envelope):
+            if is_env:
+                self._offer(f, next(valid), batch)
+            elif f.frame_id == self._control_id and not f.extended:
+                self._process(batch, out)
+                batch = []
+                self.handle_control(f, now_ns)
+            elif f.frame_id in self._sender_ids and not f.extended:
+                self._sender_status(f, batch)
+            elif not f.error and wire.unknown_id(f.frame_id, f.extended):  # foreign traffic (StUnknownFrames)
+                self.unknown_frames += 1
         self._process(batch, out)
-        if had_envelope:
+        if any(envelope):
             self._last_envelope_ns = now_ns
         self.advance_poll(now_ns)
         out += self.housekeeping(now_ns)
         return out
 
-    def _classify(self, f) -> Accepted | None:
-        """Sequence check of one ENVELOPE frame; what is to be processed, or None."""
-        self.received += 1
-        try:
+    @staticmethod
+    def _intact(frames: list) -> list:
+        """Per ENVELOPE frame: DLC 8, classic, and its E2E CRC right."""
+        if len(frames) < BATCH_CRC_FRAMES:
+            return [not f.fd and wire.envelope_valid(f.data) for f in frames]
+        whole = [i for i, f in enumerate(frames) if len(f.data) == e2e.PAYLOAD_BYTES and not f.fd]
+        ok = [False] * len(frames)
+        if whole:
+            rows = np.frombuffer(b"".join(frames[i].data for i in whole), dtype=np.uint8).reshape(-1, e2e.PAYLOAD_BYTES)
+            for i, v in zip(whole, e2e.valid_rows(rows, np.full(len(whole), e2e.PAYLOAD_BYTES), wire.envelope_data_id()).tolist()):
+                ok[i] = v
+        return ok
+
+    def _offer(self, f, valid: bool, batch: list) -> None:
+        """One ENVELOPE frame through the sequence check; what it releases joins the batch."""
+        item = None
+        counter = 0
+        if valid:
             counter, cs, cc = wire.envelope_codes(f.data)
-        except wire.DecodeError:  # a short ENVELOPE: counted, not processed
-            self.unknown_frames += 1
-            return None
-        idx = self._unwrap(counter)
+            item = Received(counter, cs, cc, f.t_ns)
+        late = self.seq.counts.out_of_order
+        releases = self.seq.offer(f.t_ns, counter, valid, item)
+        if self.seq.counts.out_of_order != late:
+            self._flags |= wire.EST_FLAGS["OUT_OF_ORDER"]
+        batch += [self._accepted(r) for r in releases]
+
+    def _sender_status(self, f, batch: list) -> None:
+        """A STATUS page of the sender: its count of frames produced, for the sequence check."""
+        got = wire.decode(f.frame_id, f.data)
+        if got is None:
+            return
+        v = got[1]
+        page = int(v.get("StPage", -1))
+        node = self._sender_ids[f.frame_id]
+        if page == wire.STATUS_PAGES["TX"] and "StFramesSent" in v:
+            batch += [self._accepted(r) for r in self.seq.sender_report(node, sent=int(v["StFramesSent"]))]
+        elif page == wire.STATUS_PAGES["LOSS"] and "StFramesLost" in v:
+            batch += [self._accepted(r) for r in self.seq.sender_report(node, lost=int(v["StFramesLost"]))]
+
+    def _accepted(self, r: sequence.Release) -> Accepted:
+        """A frame the sequence check released, as the demodulators take it."""
+        e: Received = r.item
+        idx = r.frame * wire.SAMPLES_PER_ENVELOPE
         flags = self._flags
-        missing = 0
-        if self.expected is not None and idx != self.expected:
-            if idx > self.expected:
-                missing = idx - self.expected
-                self.lost += (idx - self.expected) // wire.SAMPLES_PER_ENVELOPE
-                flags |= wire.EST_FLAGS["GAP"]
-                self.faults |= wire.FAULTS["RX_LOSS"]
-            elif idx in self._seen:
-                self.duplicated += 1
-                return None
-            else:
-                self.out_of_order += 1
-                self.lost -= 1
-                self._flags |= wire.EST_FLAGS["OUT_OF_ORDER"]
-                return None
+        if r.missing:
+            flags |= wire.EST_FLAGS["GAP"]
+            self.faults |= wire.FAULTS["RX_LOSS"]
         if self.state == "READY":
             self.state = "RUNNING"
         if self.first_index is None:
             self.first_index = idx
-        self.expected = idx + wire.SAMPLES_PER_ENVELOPE
-        self._seen[idx] = None
-        if len(self._seen) > SEEN_WINDOW:
-            del self._seen[next(iter(self._seen))]
+        cs, cc = e.code_s, e.code_c
         if 0 in cs or 0 in cc or 4095 in cs or 4095 in cc:
             flags |= wire.EST_FLAGS["ADC_CLIP"]
         self._flags = 0
-        return Accepted(idx, counter, cs, cc, flags | wire.EST_FLAGS["VALID"], f.t_ns, missing)
+        return Accepted(idx, idx, cs, cc, flags | wire.EST_FLAGS["VALID"], e.t_ns, r.missing * wire.SAMPLES_PER_ENVELOPE)
 
     def _process(self, batch: list, out: list) -> None:
         """Demodulate the accepted frames, in runs without gaps; coast through each gap first."""
@@ -328,18 +382,20 @@ class DemodulatorNode(Node):
 
     def status_values(self) -> dict:
         p50, p99, p999 = self.latency.percentiles_s(recent_only=True)
+        c = self.counts()
         return {"StFramesSent": self.estimates_sent, "StSampleRateHz": self.scn.sample_rate_hz,
-                "StFramesReceived": self.received, "StUnknownFrames": self.unknown_frames,
-                "StFramesLost": max(self.lost, 0), "StFramesDuplicated": self.duplicated,
-                "StFramesOutOfOrder": self.out_of_order,
+                "StFramesReceived": c["received"], "StUnknownFrames": self.unknown_frames,
+                "StFramesLost": c["lost"], "StFramesDuplicated": c["duplicated"],
+                "StFramesOutOfOrder": c["out_of_order"], "StFramesCorrupt": c["corrupt"],
+                "StFramesUnconfirmed": c["unconfirmed"], "StFramesReordered": c["reordered"],
                 "StLatencyP50": p50, "StLatencyP99": p99, "StLatencyP999": p999,
                 "StFaultSamples": self.fault_samples_any, "StFaultFlags": self.fault_flags_seen,
                 "StFaultOnsets": sum(sum(d.values()) for d in self.fault_onsets.values())}
 
     def report(self) -> dict:
-        return {"node": self.node, "state": self.state, "slots": self.slots, "frames_received": self.received,
-                "frames_processed": self.processed, "batches": self.batches, "frames_lost": max(self.lost, 0), "frames_duplicated": self.duplicated,
-                "frames_out_of_order": self.out_of_order, "unknown_frames": self.unknown_frames, "estimates_sent": self.estimates_sent,
+        counts = {f"frames_{k}": v for k, v in self.counts().items()}  # frames_received, frames_lost, ...
+        return {"node": self.node, "state": self.state, "slots": self.slots, **counts, "batches": self.batches,
+                "unknown_frames": self.unknown_frames, "estimates_sent": self.estimates_sent,
                 "first_sample_index": self.first_index, "estimate_every": self.estimate_every,
                 "coasted_samples": self.coasted_samples, "held_samples": self.held_samples,
                 "fault_samples": {n: {f: c for f, c in d.items() if c} for n, d in self.fault_samples.items()},

@@ -16,18 +16,25 @@ E2E CRC right: :func:`hil.protocol.wire.envelope_valid`, :func:`hil.protocol.e2e
 - intact and behind: **duplicated** when that index was processed, **out of order** otherwise
   (dropped: the loops have moved on; if it had been counted lost it is taken off the lost count,
   so "lost" counts frames that never arrived and can never go negative).
-- intact and ahead: **held**, not acted on, until the next intact frame says what it was:
-  - the held frame's successor: the jump is confirmed; the frames in between are **lost**, the
-    loops coast through them, and both frames are processed;
-  - the expected frame: processed; if the held frame is its successor (two frames swapped on
-    the way) it is processed next, in order, and counted **reordered**; otherwise it is
-    **unconfirmed** and discarded;
+- intact and ahead: **held**, not acted on, until the frames after it say what it was:
+  - a frame further ahead (its successor, or a later one when that was lost too): the jump is
+    confirmed; the frames in between are **lost**, the loops coast through them, and both frames
+    are processed;
+  - the expected frame, the first since the held one: processed; if the held frame is now the
+    expected one (two frames swapped on the way) it is processed next, in order, and counted
+    **reordered**; if it is still ahead, it waits for one more frame (a stream of late frames
+    interleaved with the on-time one: a delay fault);
+  - the expected frame, a second time: processed, and the held frame is **unconfirmed**: discarded;
   - the held frame again: duplicated; a frame behind: as above, the held frame still waits;
   - another frame ahead: the held frame is unconfirmed, and the new one is held instead.
   A frame that passes the CRC by chance (a random payload does with probability 1/256) can so
-  never move the sequence by itself: it would need its successor to pass too, with the next
-  counter. What it can still do is be taken as the expected frame or as the held frame's
-  successor, when its counter happens to be that one (1/256 of the CRC-passing ones).
+  never move the sequence by itself: the genuine frame after it is behind it, not ahead. What it
+  can still do is be taken for a frame the stream expects anyway: the expected one, or the
+  successor of the frame after it (a swap), when its counter happens to be that one, 1/256 of the
+  CRC-passing ones each (about 2 in 65 536 random frames); or fill a gap of lost frames it
+  happens to land in, which the genuine frame after the gap then confirms.
+  (Confirming by the immediate successor only would discard every genuine frame after a gap
+  whose successor was lost too: under random loss at rate p, a fraction p of them.)
 - A sender's own count of the frames it produced (STATUS page 0 StFramesSent plus page 2
   StFramesLost, which the simulator and the board send) confirms a held frame it covers (the
   stream's last frame after a gap has no successor to confirm it), and, in :meth:`summary`, counts
@@ -94,6 +101,7 @@ class Held(NamedTuple):
     frame: int
     t_ns: int
     item: object
+    waited: bool = False  # an expected frame was processed since it came
 
 
 class Sequence:
@@ -167,15 +175,18 @@ class Sequence:
             else:
                 self.held = Held(f, t_ns, item)
             return []
-        if f == h.frame + 1:  # the jump is confirmed
+        if f > h.frame:  # the jump is confirmed (and any frames between the two are lost too)
             self.held = None
-            return [self._process(h.frame, h.t_ns, h.item, 0 if e is None else h.frame - e), self._process(f, t_ns, item, 0)]
+            return [self._process(h.frame, h.t_ns, h.item, 0 if e is None else h.frame - e),
+                    self._process(f, t_ns, item, f - h.frame - 1)]
         if e is not None and f == e:
             out = [self._process(f, t_ns, item, 0)]
             self.held = None
-            if h.frame == self.expected:  # the two were swapped on the way: back in order
+            if not h.waited and h.frame == self.expected:  # the two were swapped on the way: back in order
                 c.reordered += 1
                 out.append(self._process(h.frame, h.t_ns, h.item, 0))
+            elif not h.waited:  # still ahead: its successor may come next
+                self.held = h._replace(waited=True)
             else:
                 c.unconfirmed += 1
             return out

@@ -105,6 +105,12 @@ def lookup(frame_id_: int):
     return _by_id().get(frame_id_)
 
 
+def unknown_id(frame_id_: int, extended: bool = False) -> bool:
+    """True for a frame that is no message of the DBC: an id it does not define, or any 29-bit id
+    (the DBC's are all 11-bit). What every receiver counts as "unknown", live and in a recording."""
+    return bool(extended) or frame_id_ not in _by_id()
+
+
 def decode(frame_id_: int, data: bytes, scaling: bool = True) -> tuple[str, dict] | None:
     """(message name, signal values) of a frame, or None when the id is not in the DBC or the
     payload does not decode (e.g. a STATUS page number the DBC does not define). Values are
