@@ -78,7 +78,9 @@ def info(path: str, gap_ms: float = 50.0) -> dict:
         warnings.append(f"envelope {why}")
         out["envelope"] = {"error": why}
         return out
-    out.update(_decoded(f, framebatch.from_columns(parts), warnings))
+    frames = framebatch.from_columns(parts)
+    del parts  # the batches are copied into frames: let them go before decoding
+    out.update(_decoded(f, frames, warnings))
     return out
 
 
