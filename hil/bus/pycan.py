@@ -337,6 +337,9 @@ class _BlfSource:
             raise _Damaged(f"a BLF header size from {len(head)} to {min(file_size, 65536)} bytes", f"got {header_size}")
         if declared_size > file_size:
             self.truncated = f"its header says {declared_size} bytes but it has {file_size}"
+        # the writer puts the file's size in the header when it finishes: then the file is whole,
+        # and an object that runs past its end has a damaged size (not a file cut short)
+        self._whole = declared_size == file_size
         self._buf = head + f.read(header_size - len(head))
         self._pos = header_size
 
@@ -374,6 +377,9 @@ class _BlfSource:
             want = obj_size - _BASE.size
             body = self._f.read(min(want, max(self._size - start - _BASE.size, 0)))
             short = len(body) < want
+            if short and self._whole:
+                raise _Damaged(f"an object inside the file at byte {start} (the header says the file is whole, {self._size} bytes)",
+                               f"its size says {obj_size} bytes and {len(body) + _BASE.size} are there")
             self._pos = start + obj_size + (0 if short else len(self._f.read(obj_size % 4)))  # python-can's padding rule
             if short:
                 self.truncated = f"it ends inside the object at byte {start} ({obj_size} bytes declared, {len(body) + _BASE.size} there)"
