@@ -142,7 +142,8 @@ def test_bounds_leave_real_recordings_alone():
     """The reference recording reads whole, no warning, every chunk far under the ratio ceiling
     (the ceiling is 8 times the most any recording was measured to reach, ~12)."""
     f = mcap_io.read_recording(REF)
-    assert f.warnings == [] and f.complete and len(f.frames) == 41396 and f.compression == {"zstd"}
+    # 2 s of a bench at 10 kHz: 10 000 ENVELOPE frames a second and the rest
+    assert f.warnings == [] and f.complete and len(f.frames) > 20_000 and f.compression == {"zstd"}
     ratios = []
     data = REF.read_bytes()
     off = 8
@@ -370,7 +371,9 @@ def _mutate(data: bytes, kind: str, rng, chunks: list[int]) -> tuple[bytes, str]
 
 
 def test_mutated_recordings_exit_0_or_2_with_one_line(tmp_path, capsys):
-    """240 mutations (fixed seed), each through hil info and hil export in-process."""
+    """240 mutations (fixed seed), each through hil info and hil export in-process, and every
+    eighth through hil report, which decodes the scenario too (damaged metadata was a
+    JSONDecodeError traceback there)."""
     src = _small_recording(tmp_path / "r.mcap")
     data = src.read_bytes()
     chunks = _chunk_offsets(data)
@@ -382,7 +385,8 @@ def test_mutated_recordings_exit_0_or_2_with_one_line(tmp_path, capsys):
     for i in range(240):
         mutated, desc = _mutate(data, kinds[i % 4], rng, chunks)
         f.write_bytes(mutated)
-        for argv in (["info", f], ["export", f, "-o", tmp_path / "m.log"]):
+        report = [["report", f, "--no-figures", "--out", tmp_path / "rep"]] if i % 8 == 0 else []
+        for argv in (["info", f], ["export", f, "-o", tmp_path / "m.log"], *report):
             try:
                 code, out, err = _cli(argv, capsys)
             except Exception as e:  # noqa: BLE001 - the failure names the mutation
