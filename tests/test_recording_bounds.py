@@ -247,6 +247,12 @@ def test_the_budget_is_half_this_machines_memory():
     ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     b = mcap_io.memory_budget_bytes()
     assert 0 < b <= ram // 2 and b > 64 << 20  # any machine that runs the suite has more than 128 MB
+    # a process limit (ulimit -v) counts too: half of a 4 GiB address space at most
+    code = ("import resource; resource.setrlimit(resource.RLIMIT_AS, (4 << 30, resource.RLIM_INFINITY)); "
+            "from hil.recording import mcap_io; print(mcap_io.memory_budget_bytes())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert 0 < int(r.stdout) <= 2 << 30
 
 
 def test_info_streams_the_same_description_it_computed_whole():

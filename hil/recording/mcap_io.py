@@ -253,11 +253,20 @@ MAX_WARNINGS = 20
 
 def memory_budget_bytes() -> int:
     """What reading one recording may hold: half of this machine's memory, or of the memory limit
-    of its control group (a container) where that is lower."""
+    of its control group (a container) or of this process (ulimit -v, -d) where that is lower."""
     try:
         ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
         ram = 8 << 30
+    try:
+        import resource  # POSIX only
+
+        for which in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+            soft = resource.getrlimit(which)[0]
+            if soft != resource.RLIM_INFINITY:
+                ram = min(ram, soft)
+    except (ImportError, ValueError, OSError):
+        pass
     for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
         try:
             text = Path(limit_file).read_text().strip()
@@ -285,7 +294,7 @@ class RecordingFile:
 
     def warn(self, text: str) -> None:
         if len(self.warnings) < MAX_WARNINGS:
-            self.warnings.append(text)
+            self.warnings.append(" ".join(text.split()))  # one line, whatever an error's text held
         else:
             self.warnings_dropped += 1
 
