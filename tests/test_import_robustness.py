@@ -82,11 +82,13 @@ def blf_file(*containers: bytes, declared_size: int | None = None) -> bytes:
     return header.ljust(144, b"\0") + body
 
 
-def blf_spanning(n: int, piece_bytes: int = 1000) -> bytes:
+def blf_spanning(n: int, piece_bytes: int = 1000, drop_last: bool = False) -> bytes:
     """``n`` frames in uncompressed containers of ``piece_bytes``: objects run from one container
-    into the next, as python-can's and Vector's writers leave them."""
+    into the next, as python-can's and Vector's writers leave them. ``drop_last``: the file a
+    writer killed before its last container leaves (its header still says 144 bytes)."""
     inner = b"".join(blf_can(0x100 + k % 7, bytes([k & 255]) * 8, 1_000_000 + 1000 * k) for k in range(n))
-    return blf_file(*(blf_container(inner[i:i + piece_bytes], method=0) for i in range(0, len(inner), piece_bytes)))
+    containers = [blf_container(inner[i:i + piece_bytes], method=0) for i in range(0, len(inner), piece_bytes)]
+    return blf_file(*containers[:-1], declared_size=144) if drop_last else blf_file(*containers)
 
 
 def test_the_hand_built_blf_is_what_python_can_reads(tmp_path, capsys):
@@ -317,6 +319,16 @@ def test_a_blf_cut_between_containers_is_still_seen_as_cut(tmp_path, capsys):
     rc, out, err = hil(capsys, "import", p, "-o", tmp_path / "cut.mcap")
     assert rc == 0 and out.startswith("10 frames") and len(err) == 1, err
     assert f"its header says {144 + len(c1) + len(c2)} bytes but it has {144 + len(c1)}" in err[0]
+
+
+def test_a_blf_whose_writer_was_killed_ends_in_half_an_object_and_says_so(tmp_path, capsys):
+    # 200 objects of 48 bytes in 1000-byte containers, the last container never written: the one
+    # before ends inside object 188 (9 * 1000 // 48 = 187 whole): python-can drops the half silently
+    p = tmp_path / "killed.blf"
+    p.write_bytes(blf_spanning(200, drop_last=True))
+    rc, out, err = hil(capsys, "import", p, "-o", tmp_path / "killed.mcap")
+    assert rc == 0 and out.startswith("187 frames") and len(err) == 1, (out, err)
+    assert "truncated: its last object is cut (24 bytes of it there); read 187 frames, the rest is missing" in err[0]
 
 
 # --- reproduction 5: the output

@@ -450,7 +450,8 @@ class _BlfSource:
 
     def _finish(self) -> bool:
         self._eof = True
-        if b"LOBJ" in self._carry and self.truncated is None:
+        # what python-can leaves after the last object is padding (zeros) or the start of a cut one
+        if self._carry.strip(b"\0") and self.truncated is None:
             self.truncated = f"its last object is cut ({len(self._carry)} bytes of it there)"
         return False
 
