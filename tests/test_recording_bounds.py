@@ -236,9 +236,18 @@ def test_a_recording_over_the_budget_is_refused_whole_and_streamed_by_info_and_e
     assert len(log.read_text().splitlines()) == 2050
     code, out, err = _cli(["report", path, "--no-figures"], capsys)  # a command that needs it whole: one line
     assert code == 2 and len(err.strip().splitlines()) == 1 and "memory budget" in err
-    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 1000)  # now a single chunk is over it
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 1500)  # now a single chunk is over it
     code, out, err = _cli(["info", path], capsys)
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "declares" in err and "budget of 1000 bytes" in err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "budget of 1500 bytes" in err and "chunk record" in err
+
+
+def test_an_attachment_over_the_budget_is_passed_over_unread(tmp_path, monkeypatch):
+    path = _small_recording(tmp_path / "r.mcap")
+    assert len(wire.dbc_text()) > 20_000  # the DBC attachment; the frames and the other records are smaller
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 20_000)
+    f = mcap_io.read_recording(path)
+    assert len(f.frames) == 205 and "hil.dbc" not in f.attachments and "paper-case1.toml" in f.attachments
+    assert any("over the memory budget of 20000 bytes" in w and "attachment record" in w for w in f.warnings)
 
 
 def test_the_budget_is_half_this_machines_memory():

@@ -490,14 +490,23 @@ def _messages(f, size: int, out: RecordingFile, budget: int):
             out.warn(f"{name}: record at byte {pos} declares {length} bytes but {max(left, 0)} are left: read stopped there "
                      "(truncated or damaged); what came before is kept")
             return
-        body = f.read(length)
         where = f"{name}: {_kind(op)} record at byte {pos}"
+        if length > budget and op in (Opcode.CHUNK, Opcode.MESSAGE):
+            raise UsageError(f"recording: expected records that fit the memory budget of {budget} bytes (half this machine's "
+                             f"memory), but {where} has {length} bytes")
+        if length > budget:  # real bytes, but more than may be held (an attachment, say): passed over unread
+            out.warn(f"{where}: {length} bytes, over the memory budget of {budget} bytes (half this machine's memory): skipped")
+            f.seek(length, io.SEEK_CUR)
+            pos += 9 + length
+            crc = None  # the data section's CRC can no longer be checked
+            continue
+        body = f.read(length)
         if op == Opcode.DATA_END:
             in_data = False
             stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
-            if stored and stored != crc:
+            if stored and crc is not None and stored != crc:
                 out.warn(f"{name}: the data section fails its CRC: some record in it is damaged")
-        elif in_data:
+        elif in_data and crc is not None:
             crc = zlib.crc32(body, zlib.crc32(head, crc))
         pos += 9 + length
         try:
