@@ -361,9 +361,11 @@ def test_the_output_is_checked_before_the_log_is_read(tmp_path, capsys, output, 
 
 def test_an_output_directory_nobody_can_write_is_one_line(tmp_path, capsys, monkeypatch):
     log = written(tmp_path, ".log", 10)
-    # a directory no file can be created in, whoever runs the test (root passes permission bits)
+    # a directory no file can be created in, whoever runs the test: root passes the permission
+    # check and the recorder's create fails; anyone else fails the check
     rc, _, err = hil(capsys, "import", log, "-o", "/proc/hil-import.mcap")
-    assert_one_line_error(rc, err, "/proc/hil-import.mcap")
+    assert_one_line_error(rc, err, "'/proc")
+    assert not Path("/proc/hil-import.mcap").exists()
     # and the message for a directory whose permission bits say no
     monkeypatch.setattr(os, "access", lambda path, mode: False)
     rc, _, err = hil(capsys, "import", log, "-o", tmp_path / "x.mcap")
