@@ -74,19 +74,23 @@ def test_overrides_change_only_what_they_name(fresh):
 
 
 def _anomalous_recording(src: Path, dst: Path):
-    """The envelope frames of ``src`` with drops, a duplicate and a late frame, demodulated by a
-    live DemodulatorNode as they arrive and recorded with its ESTIMATE frames."""
+    """The envelope frames of ``src`` with drops, a duplicate, two frames swapped, a late frame and
+    a corrupt one, demodulated by a live DemodulatorNode as they arrive and recorded with its
+    ESTIMATE frames."""
     rec, _ = recording.load(src)
     scn = rec.scenario()
     env = [f for f in _frames_of(rec.frames) if f.frame_id == wire.frame_id(wire.ENVELOPE)]
     order = list(range(len(env)))
     del order[100:103]  # three frames lost
     order.insert(200, order[199])  # one duplicate
-    order[300], order[301] = order[301], order[300]  # one pair swapped: one late frame
+    order[300], order[301] = order[301], order[300]  # one pair swapped: put back in order (reordered)
+    order.insert(411, order.pop(400))  # one frame 10 frames late: out of order
     node = DemodulatorNode(scn, warm_up=False)
     with recorder_for(dst, config.BusConfig("virtual", "x"), scn) as out:
-        for k in order:
+        for i, k in enumerate(order):
             f = env[k]
+            if i == 500:  # one bit flipped: the CRC catches it
+                f = Frame(f.frame_id, bytes([f.data[0]]) + bytes([f.data[1] ^ 0x10]) + f.data[2:], f.fd, f.t_ns)
             out.write(f)
             for fid, data, fd in node.update(f.t_ns, [f]):
                 if fid >= 0x200 and fid < 0x208:
@@ -99,8 +103,10 @@ def test_process_replay_reproduces_a_run_with_loss_duplicates_and_reordering(fre
     node = _anomalous_recording(path, tmp_path / "bad.mcap")
     rec, run = recording.load(tmp_path / "bad.mcap")
     f = run.frame_stats
-    assert (f["lost"], f["duplicated"], f["out_of_order"]) == (node.lost, node.duplicated, node.out_of_order)
-    assert node.duplicated == 1 and node.out_of_order == 1 and node.lost == 3
+    assert {k: f[k] for k in node.counts()} == node.counts()  # the reader's counts are the node's
+    c = node.counts()
+    # 3 lost, plus the corrupt frame's (its gap): 4; the late frame was lost until it came
+    assert (c["duplicated"], c["reordered"], c["out_of_order"], c["corrupt"], c["lost"]) == (1, 1, 1, 1, 4)
     res = replay.offline(rec, run)
     assert res.path == "process" and all(res.identical.values())
 

@@ -17,6 +17,7 @@ import numpy as np
 from hil import resources
 from hil.analysis import replay
 from hil.analysis.report import compare
+from hil.protocol import sequence
 from hil.recording import reader as recording
 
 #: the repository's reference recordings (a developer tool: a wheel does not ship them; an installed
@@ -46,7 +47,7 @@ def outputs(path: Path) -> dict:
 def diff(expected: dict, got: dict) -> list[str]:
     """Human-readable differences beyond the tolerances (empty: the outputs match)."""
     problems = []
-    for k in ("lost", "duplicated", "out_of_order", "received"):
+    for k in sequence.COUNT_KEYS:  # received, processed, lost, duplicated, out_of_order, corrupt, unconfirmed, reordered
         if expected["frame_stats"].get(k) != got["frame_stats"].get(k):
             problems.append(f"frame_stats.{k}: expected {expected['frame_stats'].get(k)}, got {got['frame_stats'].get(k)}")
     for name, m in expected["metrics"].items():

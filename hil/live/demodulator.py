@@ -268,8 +268,9 @@ class DemodulatorNode(Node):
         batch += [self._accepted(r) for r in releases]
 
     def _sender_status(self, f, batch: list) -> None:
-        """A STATUS page of the sender: its count of frames produced, for the sequence check."""
-        got = wire.decode(f.frame_id, f.data)
+        """A STATUS page of the sender: its count of frames produced, for the sequence check (whole
+        pages only, as the reader takes them)."""
+        got = wire.decode(f.frame_id, f.data) if len(f.data) == wire.message(wire.status_name(self._sender_ids[f.frame_id])).length else None
         if got is None:
             return
         v = got[1]

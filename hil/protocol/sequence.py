@@ -11,8 +11,13 @@ E2E CRC right: :func:`hil.protocol.wire.envelope_valid`, :func:`hil.protocol.e2e
 
 - not intact: **corrupt**. Counted; never reaches a loop and never touches the sequence state (its
   counter cannot be trusted). Its samples are not there, so the gap it leaves is counted lost.
-- intact, its index (the counter unwrapped by the receive time,
-  :func:`hil.protocol.counters.nearest_by_time`) equal to the one expected: **processed**.
+- intact, its index equal to the one expected: **processed**. The index: a counter congruent to
+  the expected frame's is the expected frame, however long the silence before it (a sender that
+  stalled resumes with its backlog: on this machine the Python simulator falls up to ~80 ms behind
+  under load, 400 frame periods); any other counter is unwrapped by the receive time
+  (:func:`hil.protocol.counters.nearest_by_time`), which reads a gap of any length right. What
+  this misreads: a gap of lost frames of exactly a multiple of 256 (taken as no gap), and a sender
+  that stalls more than 128 frame periods *and* loses frames just then.
 - intact and behind: **duplicated** when that index was processed, **out of order** otherwise
   (dropped: the loops have moved on; if it had been counted lost it is taken off the lost count,
   so "lost" counts frames that never arrived and can never go negative).
@@ -144,6 +149,8 @@ class Sequence:
     # --- frames -------------------------------------------------------------------------------
     def index(self, counter: int, t_ns: int) -> int:
         """The full frame index of a counter received at ``t_ns``, against what the stream has shown."""
+        if self.expected is not None and (int(counter) - self.expected) % (1 << self.bits) == 0:
+            return self.expected  # the next frame, whatever the time since the last one
         if self.ref is not None:
             ref, ref_t = self.ref
         elif self.held is not None:
@@ -217,7 +224,9 @@ class Sequence:
     def offer_many(self, t_ns, counter, valid, first_item: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many frames in arrival order, exactly as :meth:`offer` one by one, with ``first_item +
         position`` as each one's item: the releases as arrays (items, frames, missing). Stretches
-        of frames in order (corrupt ones among them) are taken whole, with numpy."""
+        of frames in order (corrupt ones among them) are taken whole, with numpy: an intact frame
+        whose counter is the expected one's is the expected frame (:meth:`index`), so a stretch is
+        the intact frames counting on from the expected one, whatever their times."""
         t = np.asarray(t_ns, dtype=np.int64)
         cn = np.asarray(counter, dtype=np.int64)
         v = np.asarray(valid, dtype=bool)
@@ -228,9 +237,8 @@ class Sequence:
             if self._can_bulk():
                 j = min(n, i + window)
                 vi = np.flatnonzero(v[i:j]) + i
-                ref, ref_t = self.ref
-                u = counters.unwrap_by_time(cn[vi], t[vi], self.period_ns, self.bits, ref, ref_t)
-                bad = np.flatnonzero(u != self.expected + np.arange(vi.size))
+                u = self.expected + np.arange(vi.size, dtype=np.int64)
+                bad = np.flatnonzero((cn[vi] - u) % (1 << self.bits) != 0)
                 k = int(bad[0]) if bad.size else int(vi.size)  # intact frames in order
                 stop = int(vi[k]) if k < vi.size else j  # frames [i, stop) taken whole
                 if stop > i:
@@ -268,8 +276,7 @@ class Sequence:
 
     # --- internals ----------------------------------------------------------------------------
     def _can_bulk(self) -> bool:
-        return (self.held is None and self.ref is not None and self.period_ns is not None
-                and self.expected == self.ref[0] + 1)
+        return self.held is None and self.expected is not None
 
     def _mark_lost(self, first: int, stop: int) -> None:
         lo = max(first, stop - WINDOW)
