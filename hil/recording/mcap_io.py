@@ -242,7 +242,7 @@ FORMAT_MAX_RATIO = {"zstd": 32768, "lz4": 256, "": 1}
 #: benchmark's synthetic 10 kHz recording 1.9, identical 8-byte frames exactly 100 us apart 7.9,
 #: constant ENVELOPE frames each decoded to JSON 11.9. 100 is 8 times the most measured; a chunk
 #: declaring more is damage or a compression bomb (a 43 KB file of zstd'd zeros declares 1.4 GB,
-#: a ratio of 32600) and is skipped with a warning.
+#: a ratio of 32700) and is skipped with a warning.
 MAX_CHUNK_RATIO = 100
 #: the share of this machine's memory one recording may take to read whole (as an offline run's
 #: samples may, hil.scenario.loader.MAX_RAM_SHARE)
@@ -301,7 +301,8 @@ class RecordingFile:
 
 class ReadTally:
     """What reading frames whole holds at its peak, batch by batch: the batches as read (views of
-    their bytes) and the :class:`framebatch.Frames` built from them."""
+    their bytes) and the :class:`framebatch.Frames` built from them. On the benchmark's 3.69 M-frame
+    recording it counts 303 MB where read_recording's peak RSS grows by 296 MB."""
 
     def __init__(self):
         self.frames = self.payload_bytes = self.batch_bytes = self.width = 0
