@@ -1,7 +1,7 @@
 """Every row of docs/fault-matrix.md, checked: the matrix is regenerated in-process (deterministic:
 made-up time, seeded faults) and each fault kind must be detected the documented way, within the
-documented latency, with the documented counts and no data lost; the checked-in file must equal
-what the command generates."""
+documented latency, with the documented counts, the same counts in the recording as in the node,
+and no data lost; the checked-in file must equal what the command generates."""
 
 from pathlib import Path
 
@@ -31,6 +31,12 @@ def test_nothing_sent_is_ever_missing_from_the_recording(rows):
 def test_every_fault_is_detected(rows):
     assert set(rows) == set(faultmatrix.CASE_NAMES)
     assert all(r["detected"] for r in rows.values())
+
+
+def test_the_recording_counts_what_the_node_counted(rows):
+    for name, r in rows.items():
+        assert r["counts_agree"], (name, r["recording_counts"], r["counters"])
+        assert all(v >= 0 for v in r["recording_counts"].values()), name  # a count never goes negative
 
 
 def _t3(r):
@@ -76,20 +82,23 @@ def test_duplicates_reordering_and_delays_are_counted(rows):
     dup = rows["duplicate"]
     assert dup["counters"]["frames_duplicated"] == dup["injected"]["duplicated"] == 50
     assert dup["counters"]["frames_lost"] == 0 and _t3(dup)["max_err_after_rad"] < 1e-3
-    ro = rows["reorder"]
-    assert ro["counters"]["frames_out_of_order"] == ro["injected"]["reordered"] == 25
-    assert ro["counters"]["frames_lost"] == 0
+    ro = rows["reorder"]  # a frame held back behind its successor: put back in order, nothing dropped
+    assert ro["counters"]["frames_reordered"] == ro["injected"]["reordered"] == 25
+    assert ro["counters"]["frames_out_of_order"] == ro["counters"]["frames_lost"] == ro["counters"]["coasted_samples"] == 0
     de = rows["delay"]  # a frame 2 ms late arrives after its successors: dropped as out of order
     assert de["injected"]["delayed"] == 50 and de["counters"]["frames_out_of_order"] > 0
     assert de["counters"]["frames_lost"] == 0
 
 
 def test_bad_payloads_and_foreign_frames_are_counted_not_fatal(rows):
-    w = rows["wrong_dlc"]  # a 6-byte ENVELOPE does not decode: counted unknown, and its samples lost
-    assert w["counters"]["unknown_frames"] == w["injected"]["truncated"] == 50
-    assert w["counters"]["frames_lost"] == 50
-    cor = rows["corrupt"]  # 8-byte payloads always decode: corruption shows as sequence and detector faults
-    assert cor["injected"]["corrupted"] == 50 and cor["detected"]
+    w = rows["wrong_dlc"]  # a 6-byte ENVELOPE is corrupt (a known id, the wrong DLC), and its samples lost
+    assert w["counters"]["frames_corrupt"] == w["injected"]["truncated"] == 50
+    assert w["counters"]["frames_lost"] == 50 and w["counters"]["unknown_frames"] == 0
+    cor = rows["corrupt"]  # one bit flipped in each of 50 frames: the CRC-8 catches every single-bit error
+    assert cor["injected"]["corrupted"] == cor["counters"]["frames_corrupt"] == cor["counters"]["frames_lost"] == 50
+    assert cor["counters"]["frames_duplicated"] == cor["counters"]["frames_out_of_order"] == 0  # the sequence never moved
+    # no corrupt sample reached a loop: only the coasting and re-acquisition of a 10 ms gap, no LOT
+    assert "LOT" not in cor["detected_flags"] and _t3(cor)["max_err_after_rad"] < 1e-3
     u = rows["unknown_id"]
     assert u["counters"]["unknown_frames"] == u["injected"]["foreign"] == 50
     f = rows["flood"]  # 20 foreign frames per envelope frame for 100 ms: no envelope frame lost

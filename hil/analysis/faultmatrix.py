@@ -7,7 +7,8 @@ writing a real MCAP file, which is read back to compare the frames sent on the "
 frames recorded. Deterministic: the same case gives the same row.
 
 Per case: what detected it (detector flags with their first sample, and the node's counters),
-the detection latency (samples and ms from the injection start to the first flag or the first
+whether the counts ``hil report`` computes from the recording are the node's (the same sequence
+check, :mod:`hil.protocol.sequence`, over the recorded frames), the detection latency (samples and ms from the injection start to the first flag or the first
 ESTIMATE frame marked GAP / OUT_OF_ORDER / COAST), the estimates (max |position error| during the
 fault and after it, and the re-acquire time: from the end of the fault to the last sample whose
 error exceeds ``settle_rad``), frames lost, and data lost (frames sent minus frames recorded).
@@ -28,7 +29,7 @@ from hil.live.demodulator import DemodulatorNode
 from hil.live.logger import LoggerNode
 from hil.live.simulator import SimulatorNode
 from hil.protocol import counters, wire
-from hil.recording import mcap_io
+from hil.recording import mcap_io, reader
 
 BASE = "bench-default"
 START_S = 0.3
@@ -99,10 +100,21 @@ def run_case(name: str, event: dict, duration_s: float, workdir: Path) -> dict:
     for i in np.asarray(recorded.id).tolist():
         rec_ids[i] = rec_ids.get(i, 0) + 1
     path.unlink()
-    return _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, len(recorded), rec_ids)
+    return _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, len(recorded), rec_ids, recording_counts(recorded, scn))
 
 
-def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec_ids) -> dict:
+def recording_counts(frames, scn) -> dict:
+    """What ``hil report`` counts in a recording of these frames, in the node's report's names."""
+    c = reader.envelope_sequence(frames, scn.sample_rate_hz).counts
+    return {f"frames_{k}": v for k, v in c.items()} | {"unknown_frames": reader.id_counts(frames)["unknown_frames"]}
+
+
+#: the node's counters a row shows (the demodulator's report), in this order
+COUNTERS = ("frames_lost", "frames_duplicated", "frames_out_of_order", "frames_reordered", "frames_corrupt", "frames_unconfirmed",
+            "unknown_frames", "coasted_samples", "held_samples")
+
+
+def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec_ids, rec_counts) -> dict:
     fs = scn.sample_rate_hz
     i0 = int(round(START_S * fs))
     i1 = int(round((START_S + event["duration_s"]) * fs))
@@ -143,13 +155,14 @@ def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec
     t3 = demods.get("type3", next(iter(demods.values())))
     det_flags = sorted(t3["first_flag_samples"], key=t3["first_flag_samples"].get)
     lat = min([*t3["first_flag_samples"].values(), *([wire_latency] if wire_latency is not None else [])], default=None)
-    counted = {k: r[k] for k in ("frames_lost", "frames_duplicated", "frames_out_of_order", "unknown_frames",
-                                  "coasted_samples", "held_samples")}
+    counted = {k: r[k] for k in COUNTERS}
+    node_counts = {k: r[k] for k in rec_counts}
     return {
         "case": name, "event": {**event, "start_s": START_S}, "duration_s": scn.duration_s,
         "injected": sim.injector.counts.as_dict() if sim.injector is not None else None,
         "detected_flags": det_flags, "counters": counted,
         "detected": bool(det_flags) or any(counted[k] for k in counted),
+        "recording_counts": rec_counts, "counts_agree": rec_counts == node_counts,
         "latency_samples": lat, "latency_ms": None if lat is None else lat / fs * 1e3,
         "wire_latency_samples": wire_latency,
         "demodulators": demods,
@@ -179,14 +192,17 @@ def markdown(rows: list[dict]) -> str:
            "1 ms steps of made-up time. Estimates are the type III PLL's (all three in `--json`).",
            "",
            "- detected by: detector flags (EstFaults, in order of first appearance) and the demodulator's",
-           "  counters (lost / duplicated / out of order / unknown frames, samples coasted / held).",
+           "  counters (frames lost / duplicated / out of order / reordered / corrupt (DLC or E2E CRC) /",
+           "  unconfirmed / unknown, samples coasted / held).",
+           "- node = report: every count `hil report` computes from the recording equals the node's.",
            "- latency: samples (ms) from the injection start to the first flag, or to the first ESTIMATE frame",
            "  marked GAP / OUT_OF_ORDER / COAST; `-` = counted on arrival only (no estimate is affected).",
            f"- re-acquire: from the end of the fault to the last sample with |position error| > {SETTLE_RAD} rad.",
            "- data lost: frames put on the bus minus frames in the MCAP recording.",
            "",
-           "| fault | event | detected by | latency | max err during (rad) | max err after (rad) | re-acquire (ms) | frames lost | data lost |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "| fault | event | detected by | latency | max err during (rad) | max err after (rad) | re-acquire (ms) | frames lost "
+           "| corrupt | data lost | node = report |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ev = ", ".join(f"{k}={v}" for k, v in r["event"].items() if k not in ("kind", "start_s"))
         c = r["counters"]
@@ -195,7 +211,7 @@ def markdown(rows: list[dict]) -> str:
         lat = "-" if r["latency_samples"] is None else f"{r['latency_samples']} ({r['latency_ms']:.2f} ms)"
         out.append(f"| {r['case']} | {r['event']['kind']}: {ev} | {', '.join(by) or 'not detected'} | {lat} | "
                    f"{_fmt(t3['max_err_during_rad'])} | {_fmt(t3['max_err_after_rad'])} | {_fmt(t3['reacquire_ms'], '.1f')} | "
-                   f"{c['frames_lost']} | {r['data_lost']} |")
+                   f"{c['frames_lost']} | {c['frames_corrupt']} | {r['data_lost']} | {'yes' if r['counts_agree'] else 'NO'} |")
     out.append("")
     return "\n".join(out)
 

@@ -289,7 +289,13 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
                   "|---|" + "---|" * len(bands)]
         lines += [f"| {n} | " + " | ".join(f"{v[b]:.3g}" if b in v else "-" for b in bands) + " |" for n, v in nt["noise_bands"].items()]
     if s["frame_stats"]:
-        lines += ["", "## Frames", "", "| statistic | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in s["frame_stats"].items()]
+        fs = s["frame_stats"]
+        lines += ["", "## Frames", "",
+                  "ENVELOPE frames by what the demodulator's sequence check made of them (the same check a live demodulator "
+                  "runs: docs/wire-integrity.md); corrupt = wrong DLC or E2E CRC, never demodulated.", "",
+                  "| statistic | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in fs.items() if not isinstance(v, dict)]
+        if fs.get("frames_by_id"):
+            lines += ["", "| id | frames |", "|---|---|"] + [f"| {k} | {v} |" for k, v in fs["frames_by_id"].items()]
     lat = s["latency"]
     if lat.get("count"):
         lines += ["", "## Latency (envelope arrival to estimate sent)", "",

@@ -340,7 +340,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         order = np.argsort(ek, kind="stable")
         estimates["board" if "board" not in estimates else "ESTIMATE_BOARD"] = Stream(ek[order], ph["EbPosition"][order], ph["EbVelocity"][order],
                                     r["EbFlags"][order].astype(np.uint8), frames.t_ns[m][order])
-    stats.update(_id_counts(frames))
+    stats.update(id_counts(frames))
     return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, np.asarray(lat, dtype=np.int64) if len(lat) else None,
                rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
 
@@ -367,7 +367,7 @@ def _known_ids():
     return {m.frame_id for m in wire.database().messages}
 
 
-def _id_counts(frames: Frames) -> dict:
+def id_counts(frames: Frames) -> dict:
     """Frames in all, those that are no DBC message (:func:`hil.protocol.wire.unknown_id`: an id
     the DBC does not define, or a 29-bit one; error frames are neither), and frames per id."""
     err = (frames.flags & framebatch.FLAG_ERROR) != 0
