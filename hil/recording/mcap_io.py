@@ -49,6 +49,7 @@ from mcap.writer import CompressionType, Writer
 from hil.errors import UsageError
 from hil.protocol import wire
 from hil.recording import framebatch
+from hil.resources import memory_budget_bytes
 
 log = logging.getLogger(__name__)
 
@@ -244,37 +245,8 @@ FORMAT_MAX_RATIO = {"zstd": 32768, "lz4": 256, "": 1}
 #: declaring more is damage or a compression bomb (a 43 KB file of zstd'd zeros declares 1.4 GB,
 #: a ratio of 32700) and is skipped with a warning.
 MAX_CHUNK_RATIO = 100
-#: the share of this machine's memory one recording may take to read whole (as an offline run's
-#: samples may, hil.scenario.loader.MAX_RAM_SHARE)
-MAX_RAM_SHARE = 0.5
 #: warnings kept per read; the rest are counted (a file damaged throughout would print thousands)
 MAX_WARNINGS = 20
-
-
-def memory_budget_bytes() -> int:
-    """What reading one recording may hold: half of this machine's memory, or of the memory limit
-    of its control group (a container) or of this process (ulimit -v, -d) where that is lower."""
-    try:
-        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        ram = 8 << 30
-    try:
-        import resource  # POSIX only
-
-        for which in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
-            soft = resource.getrlimit(which)[0]
-            if soft != resource.RLIM_INFINITY:
-                ram = min(ram, soft)
-    except (ImportError, ValueError, OSError):
-        pass
-    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            text = Path(limit_file).read_text().strip()
-        except OSError:
-            continue
-        if text.isdigit():  # cgroup v2 says "max" when there is no limit
-            ram = min(ram, int(text))
-    return int(MAX_RAM_SHARE * ram)
 
 
 @dataclass
