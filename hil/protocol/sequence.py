@@ -48,7 +48,8 @@ E2E CRC right: :func:`hil.protocol.wire.envelope_valid`, :func:`hil.protocol.e2e
   held (a stream that resumes resolves it), so a summary changes nothing.
 
 Without START there is nothing to expect: the first intact frame is held like any jump ahead, and
-its successor confirms it. START expects frame 0; RESET forgets the sequence.
+only its immediate successor confirms it (with no sequence yet, two consecutive counters are the
+only evidence that a frame is not a stray one). START expects frame 0; RESET forgets the sequence.
 
 Every intact frame ends in exactly one of processed, duplicated, out of order, unconfirmed or
 (for the one waiting) held: ``received == corrupt + processed + duplicated + out_of_order +
@@ -182,7 +183,7 @@ class Sequence:
             else:
                 self.held = Held(f, t_ns, item)
             return []
-        if f > h.frame:  # the jump is confirmed (and any frames between the two are lost too)
+        if f > h.frame and (e is not None or f == h.frame + 1):  # the jump is confirmed (frames between the two lost too)
             self.held = None
             return [self._process(h.frame, h.t_ns, h.item, 0 if e is None else h.frame - e),
                     self._process(f, t_ns, item, f - h.frame - 1)]
