@@ -18,7 +18,8 @@ There is no seam between a command's checks and its work (each run() checks, the
 target runs the command's own run() with the work cut off: the functions that simulate, open a
 bus, build firmware, write a file or start a process raise ReachedWork (a BaseException, so no
 `except Exception` in a command swallows it). What must hold:
-  - parsing exits 2 with one line "error: ..." on stderr, or gives a namespace;
+  - parsing exits 2 with one line "error: ..." on stderr, or gives a namespace in which every
+    single-valued option holds one value;
   - the command then ends in ReachedWork (its checks passed), a HilError with a one-line message
     (a UsageError for bad input), or returns an exit code (commands with no work to cut off, such
     as `hil protocol` and `hil info`); any other exception is a crash;
@@ -287,6 +288,17 @@ def work_cut_off():
 
 # --- the target ----------------------------------------------------------------------------------
 
+def _actions(argv: list[str]) -> list[argparse.Action]:
+    """The actions of the command path that ``argv`` names (the top level's and each subparser's)."""
+    out, parser = list(PARSER._actions), PARSER
+    for token in argv:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if subs and token in subs[0].choices:
+            parser = subs[0].choices[token]
+            out += parser._actions
+    return out
+
+
 def _numbers(args: argparse.Namespace):
     for k, v in vars(args).items():
         for x in v if isinstance(v, list) else [v]:
@@ -295,7 +307,11 @@ def _numbers(args: argparse.Namespace):
 
 
 def check(data: bytes) -> None:
-    argv = argv_of(data)
+    check_argv(argv_of(data))
+
+
+def check_argv(argv: list[str]) -> None:
+    """The invariants above for one argv (tests/test_fuzz_properties.py builds its own)."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
@@ -312,6 +328,13 @@ def check(data: bytes) -> None:
         if not fuzz_common.known("argparse-newline"):  # argparse prints unrecognized arguments as they are
             fuzz_common.one_line(msg, f"argparse error for {argv!r}")
         return
+    # Python 3.11's argparse gives --flag=-- as [] (it drops the '--' and keeps a list of no values)
+    # whatever the flag's type: a number flag holding a list
+    wrong = [a.dest for a in _actions(argv) if a.nargs is None and isinstance(a, argparse._StoreAction)
+             and isinstance(getattr(args, a.dest, None), list)]
+    if wrong and fuzz_common.known("argparse-dashdash"):
+        return
+    assert not wrong, f"{argv!r}: single-valued options holding lists: {wrong} = {[getattr(args, w) for w in wrong]}"
     here = os.getcwd()
     os.chdir(SCRATCH)
     try:

@@ -48,10 +48,10 @@ def _frames(seconds: float):
     sim, dem = SimulatorNode(scn, truth_every=10), DemodulatorNode(scn, warm_up=False)
     t_ns, step_ns, frames = 1_797_130_682_000_000_000, 500_000, []
     while not sim.finished and t_ns < 1_797_130_682_000_000_000 + 2 * int(seconds * 1e9):
-        sent = [Frame(o.frame_id, bytes(o.data), o.fd, t_ns) for o in sim.update(t_ns, [])]
+        # a tick's frames received 20 us apart, as a bus delivers them; the demodulator answers 100 us on
+        sent = [Frame(o.frame_id, bytes(o.data), o.fd, t_ns + 20_000 * i) for i, o in enumerate(sim.update(t_ns, []))]
         sim.after_send(t_ns, 0)
-        # the demodulator answers within the tick, 100 us later
-        answers = [Frame(o.frame_id, bytes(o.data), o.fd, t_ns + 100_000) for o in dem.update(t_ns + 100_000, sent)]
+        answers = [Frame(o.frame_id, bytes(o.data), o.fd, t_ns + 100_000 + 20_000 * i) for i, o in enumerate(dem.update(t_ns + 100_000, sent))]
         dem.after_send(t_ns + 100_000, 0)
         frames += sent + answers
         t_ns += step_ns
