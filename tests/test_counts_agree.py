@@ -142,3 +142,52 @@ def test_a_flood_of_a_known_id_is_counted_by_id_not_as_unknown(tmp_path):
     assert c["unknown"] == 0
     _, run = reader.load(path)
     assert run.frame_stats["frames_by_id"][f"0x{hb:03x}"] >= 3 * 200  # 3 per 1 ms step for 0.2 s, and the real ones
+
+
+def _stream(rng, n=3000, period_ns=200_000):
+    """A stream a sequence check may meet: drops and drop bursts (some longer than 256 frames),
+    duplicates, swaps, corrupt frames and CRC-passing strays with random counters; jittered times."""
+    out, t, j = [], T0, 0
+    while j < n:
+        r = rng.random()
+        t += int(period_ns + rng.normal(0, period_ns / 10))
+        if r < 0.02:
+            j += int(rng.integers(1, 400))
+            continue
+        if r < 0.04:
+            out.append((t, j % 256, True))
+        if r < 0.06 and j + 1 < n:
+            out += [(t, (j + 1) % 256, True), (t, j % 256, True)]
+            j += 2
+            continue
+        if r < 0.10:
+            out.append((t, int(rng.integers(0, 256)), bool(rng.random() < 0.2)))
+        if r < 0.12:
+            out.append((t, j % 256, False))
+            j += 1
+            continue
+        out.append((t, j % 256, True))
+        j += 1
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_reader_s_vectorised_path_is_the_node_s_frame_by_frame_path(seed):
+    """offer_many (the reader: numpy over stretches in order) releases exactly what offer (the
+    node: one frame at a time) does, with the same counts, cut into pieces anywhere."""
+    rng = np.random.default_rng(seed)
+    s = _stream(rng)
+    t, c, v = (np.array([x[i] for x in s]) for i in range(3))
+    expected = 0 if seed % 2 else None  # with START, and joining with none
+    one = sequence.Sequence(200_000.0, 8, expected)
+    rel = [(r.item, r.frame, r.missing) for i, x in enumerate(s) for r in one.offer(int(x[0]), int(x[1]), bool(x[2]), i)]
+    many = sequence.Sequence(200_000.0, 8, expected)
+    cuts = sorted({0, len(s), *rng.integers(0, len(s), 6).tolist()})
+    got = []
+    for lo, hi in zip(cuts, cuts[1:]):
+        items, frames, missing = many.offer_many(t[lo:hi], c[lo:hi], v[lo:hi], lo)
+        got += list(zip(items.tolist(), frames.tolist(), missing.tolist()))
+    assert got == rel and many.summary() == one.summary()
+    k = one.counts  # every frame ends in exactly one class; lost is never negative
+    assert k.received == k.corrupt + k.processed + k.duplicated + k.out_of_order + k.unconfirmed + (one.held is not None)
+    assert k.lost >= 0 and all(np.diff([f for _, f, _ in rel]) > 0)

@@ -259,3 +259,21 @@ kill -TERM $SIM; wait $SIM
     rec = recording.Recording(f.path, f.frames, f.metadata, f.attachments, f.warnings, f.complete)
     run = recording.decode(rec)  # every command reads it
     assert run.n_samples > 0
+
+
+def test_a_recording_of_the_old_envelope_layout_is_refused_in_one_line(tmp_path):
+    """Recorded before the E2E protection: a 16-bit sample counter in bytes 0-1 and no CRC. Its
+    attached hil.dbc says so; decoding it by today's layout would read counters as CRCs."""
+    old_dbc = wire.dbc_text().replace(
+        ' SG_ EnvCrc : 0|8@1+ (1,0) [0|255] "" DEMOD,LOGGER\n SG_ EnvCounter : 8|8@1+ (1,0) [0|255] "" DEMOD,LOGGER\n',
+        ' SG_ EnvCounter : 0|16@1+ (1,0) [0|65535] "" DEMOD,LOGGER\n')
+    assert old_dbc != wire.dbc_text()
+    path = tmp_path / "old.mcap"
+    with mcap_io.Recorder(path, attachments={"hil.dbc": ("text/plain", old_dbc)}) as rec:
+        for j in range(100):  # what the old simulator sent: the sample index in bytes 0-1
+            rec.write(Frame(wire.frame_id(wire.ENVELOPE), (2 * j).to_bytes(2, "little") + bytes(6), False, 10**9 + j * 200_000))
+    for cmd in (["report", "--no-figures", "--out", str(tmp_path / "r")], ["replay", "--offline"]):
+        r = subprocess.run([sys.executable, "-m", "hil", cmd[0], str(path), *cmd[1:]], capture_output=True, text=True, cwd=ROOT)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+        assert str(path) in lines[0] and "old ENVELOPE layout" in lines[0]

@@ -1,5 +1,6 @@
-"""The wire contract: the DBC loads, its fixed board-facing part is as specified, payloads
-round-trip, the quantisation is what the DBC says, and the default bus load fits its budget."""
+"""The wire contract: the DBC loads, its fixed board-facing part is as specified (ENVELOPE's E2E
+layout included), payloads round-trip, counters unwrap, the quantisation is what the DBC says, and
+the default bus load fits its budget."""
 
 import argparse
 import math
@@ -11,14 +12,18 @@ import pytest
 
 from hil.cli import protocol
 from hil.core.resolver import Adc
-from hil.protocol import busload, wire
+from hil.errors import UsageError
+from hil.protocol import busload, counters, e2e, wire
 
 
 def test_envelope_is_the_fixed_board_contract():
     m = wire.message("ENVELOPE")
     assert (m.frame_id, m.length, m.is_fd, m.is_extended_frame) == (0x100, 8, False, False)
     layout = {s.name: (s.start, s.length, s.is_signed, s.byte_order, s.scale, s.offset) for s in m.signals}
-    assert layout["EnvCounter"][:4] == (0, 16, False, "little_endian")
+    # AUTOSAR E2E profile 2's layout: the CRC in byte 0, the counter (here 8 bits) in byte 1
+    assert layout["EnvCrc"][:4] == (0, 8, False, "little_endian")
+    assert layout["EnvCounter"][:4] == (8, 8, False, "little_endian")
+    assert wire.envelope_data_id() == 107 and wire.envelope_counter_bits() == 8
     for name, start in (("Sin0", 16), ("Cos0", 28), ("Sin1", 40), ("Cos1", 52)):
         assert layout[name] == (start, 12, False, "little_endian", 0.00146484375, -3.0)
     assert set(m.senders) == {"SIM", "BOARD"}
@@ -32,14 +37,62 @@ def test_board_facing_messages_are_classic():
 
 def test_envelope_codes_round_trip_and_match_the_adc_model():
     codes_s, codes_c = (0, 4095), (2048, 1234)
-    data = wire.envelope_payload(70000, codes_s, codes_c)  # counter wraps mod 65536
+    data = wire.envelope_payload(70000, codes_s, codes_c)  # frame 35000: the counter wraps mod 256
     counter, s, c = wire.envelope_codes(data)
-    assert (counter, s, c) == (70000 - 65536, codes_s, codes_c)
+    assert (counter, s, c) == (35000 % 256, codes_s, codes_c)
+    assert wire.envelope_valid(data) and data[0] == wire.envelope_crc(data)
+    # cantools packs the same bytes from the same values (the CRC a plain signal of the DBC)
+    _, raw = wire.decode(wire.frame_id("ENVELOPE"), data, scaling=False)
+    assert wire.encode("ENVELOPE", raw, scaling=False) == data
+    with pytest.raises(UsageError, match="first_sample: expected an even sample index"):
+        wire.envelope_payload(3, codes_s, codes_c)
     scale, offset = wire.envelope_lsb_v()
     adc = Adc(bits=12, full_scale_v=3.0, enabled=True)
     codes = np.arange(4096)
     # the DBC's physical value and the core ADC model give the same volts, bit for bit
     assert np.array_equal(codes * scale + offset, adc.to_volts(codes))
+
+
+def test_an_envelope_is_valid_only_whole_classic_and_with_its_crc():
+    good = wire.envelope_payload(10, (1, 2), (3, 4))
+    assert wire.envelope_valid(good)
+    assert not wire.envelope_valid(good[:7]) and not wire.envelope_valid(good + b"\0")
+    assert not wire.envelope_valid(bytes([good[0] ^ 1]) + good[1:])
+    rows = np.frombuffer(good * 4, np.uint8).reshape(4, 8)
+    assert e2e.valid_rows(rows, np.array([8, 7, 8, 0]), wire.envelope_data_id()).tolist() == [True, False, True, False]
+    assert e2e.valid_rows(np.zeros((3, 5), np.uint8), np.full(3, 5), 0).tolist() == [False] * 3  # no frame of 8 bytes at all
+
+
+def test_the_old_envelope_layout_is_told_apart():
+    text = wire.dbc_text()
+    assert wire.envelope_layout_matches(text)
+    old = text.replace(' SG_ EnvCrc : 0|8@1+ (1,0) [0|255] "" DEMOD,LOGGER\n SG_ EnvCounter : 8|8@1+ (1,0) [0|255] "" DEMOD,LOGGER\n',
+                       ' SG_ EnvCounter : 0|16@1+ (1,0) [0|65535] "" DEMOD,LOGGER\n')
+    assert old != text and not wire.envelope_layout_matches(old)
+    assert not wire.envelope_layout_matches(text.replace('BO_ 256 107;', 'BO_ 256 7;'))  # another Data ID
+    assert not wire.envelope_layout_matches("not a DBC")
+
+
+def test_counters_unwrap_by_receive_time_as_the_scalar_recursion_does():
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        idx = 1000 + np.cumsum(rng.integers(-3, 300, 64))
+        t = np.cumsum(rng.integers(0, 30_000_000, 64))  # up to 150 frame periods between two frames
+        period = 200_000.0
+        got = counters.unwrap_by_time(idx % 256, t, period, 8, 1000, 0)
+        ref, ref_t, want = 1000, 0, []
+        for c, tt in zip(idx % 256, t):
+            ref = counters.nearest_by_time(int(c), ref, ref_t, int(tt), period, 8)
+            ref_t = int(tt)
+            want.append(ref)
+        assert got.tolist() == want
+    # exact while the arrival is within 128 frame periods of the prediction: a 300-frame gap by time
+    assert counters.nearest_by_time(300 % 256, 0, 0, 300 * 200_000 + 90_000, 200_000.0, 8) == 300
+
+
+def test_unknown_means_not_a_dbc_message():
+    assert wire.unknown_id(0x555) and not wire.unknown_id(wire.frame_id("HEARTBEAT_SIM"))
+    assert wire.unknown_id(wire.frame_id("ENVELOPE"), extended=True)  # every DBC id is 11-bit
 
 
 def test_angle_quantisation_resolves_1e_7_rad_and_wraps():
@@ -64,12 +117,15 @@ def test_estimate_payload_round_trips_through_the_dbc():
 
 def test_status_pages_carry_their_counters():
     pages = wire.status_payloads("DEMOD", {"StFramesReceived": 12345, "StFramesLost": 7, "StLatencyP99": 0.00123,
-                                           "StLatencyP999": 1.0})  # saturates at 65.535 ms
+                                           "StLatencyP999": 1.0, "StFramesCorrupt": 5, "StFramesUnconfirmed": 2,
+                                           "StFramesReordered": 3})  # latency saturates at 65.535 ms
+    assert wire.status_pages("DEMOD") == [0, 1, 2, 3, 4, 5, 6, wire.STATUS_PAGE_INTEGRITY]
     seen = {}
     for data in pages:
         _, v = wire.decode(wire.frame_id("STATUS_DEMOD"), data)
         seen.update(v)
     assert seen["StFramesReceived"] == 12345 and seen["StFramesLost"] == 7
+    assert (seen["StFramesCorrupt"], seen["StFramesUnconfirmed"], seen["StFramesReordered"]) == (5, 2, 3)
     assert seen["StLatencyP99"] == pytest.approx(0.00123, abs=1e-6)
     assert seen["StLatencyP999"] == pytest.approx(0.065535)
 
