@@ -288,3 +288,20 @@ def test_logger_ticks_on_its_grid_and_records_every_frame():
     assert log.paced and log.next_wakeup_ns() == min(T0 + 10 * MS, log.next_status_ns)
     log.update(T0 + 10 * MS, _frames_for(_scn(), [6]))
     assert log.recorder.frames == 4 and log._next_poll_ns == T0 + 20 * MS
+
+
+def test_a_demodulator_joining_mid_run_is_placed_by_the_sender_s_count():
+    """Started after the stream (no START): the 8-bit counter places a frame only modulo 256
+    frames; the simulator's STATUS page 0 (StFramesSent) places the stream, and what was stored
+    moves with it."""
+    scn = _scn()
+    dem = DemodulatorNode(scn, warm_up=False)
+    first = 1000  # frame 1000 (samples 2000, 2001) is the first heard
+    frames = _frames_for(scn, [2 * j for j in range(first, first + 10)])
+    dem.update(frames[-1].t_ns, frames)
+    assert dem.store.index[0] == 2 * (first % 256)  # not yet placed: the counter alone
+    st = wire.status_payloads("SIM", {"StFramesSent": first + 10})[0]  # sent right after frame 1009
+    dem.update(frames[-1].t_ns, [Frame(wire.frame_id("STATUS_SIM"), st, False, frames[-1].t_ns)])
+    assert dem.store.index[:dem.store.n].tolist() == list(range(2 * first, 2 * first + 20)) and dem.first_index == 2 * first
+    dem.update(frames[-1].t_ns + PERIOD_NS, _frames_for(scn, [2 * (first + 10)]))
+    assert dem.store.index[dem.store.n - 2] == 2 * (first + 10) and dem.lost == 0

@@ -156,7 +156,7 @@ class DemodulatorNode(Node):
         self._flags = wire.EST_FLAGS["REINIT"]
         self.latency = Durations()
         self._pending: list[int] = []
-        self.store = _Store(self.slots, self._capacity) if self.keep else None
+        self.store = _Store(self.slots, self._capacity) if self.keep else None  # this run's samples only
         self.first_index: int | None = None
         self.coasted_samples = 0  # missing samples the loops were propagated through
         self.held_samples = 0  # missing samples beyond coast_max_samples (held, then re-acquired)
@@ -276,10 +276,20 @@ class DemodulatorNode(Node):
         v = got[1]
         page = int(v.get("StPage", -1))
         node = self._sender_ids[f.frame_id]
+        before = self.seq.realigned
         if page == wire.STATUS_PAGES["TX"] and "StFramesSent" in v:
-            batch += [self._accepted(r) for r in self.seq.sender_report(node, sent=int(v["StFramesSent"]))]
+            released = self.seq.sender_report(node, sent=int(v["StFramesSent"]), t_ns=f.t_ns)
         elif page == wire.STATUS_PAGES["LOSS"] and "StFramesLost" in v:
-            batch += [self._accepted(r) for r in self.seq.sender_report(node, lost=int(v["StFramesLost"]))]
+            released = self.seq.sender_report(node, lost=int(v["StFramesLost"]), t_ns=f.t_ns)
+        else:
+            return
+        moved = (self.seq.realigned - before) * wire.SAMPLES_PER_ENVELOPE
+        if moved:  # joined mid-run: the sender's count placed the stream; what this run stored moves with it
+            if self.store is not None:
+                self.store.index[:self.store.n] += moved
+            self.first_index = None if self.first_index is None else self.first_index + moved
+            batch[:] = [b._replace(index=b.index + moved, counter=b.counter + moved) for b in batch]
+        batch += [self._accepted(r) for r in released]
 
     def _accepted(self, r: sequence.Release) -> Accepted:
         """A frame the sequence check released, as the demodulators take it."""

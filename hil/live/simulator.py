@@ -49,6 +49,7 @@ class SimulatorNode(Node):
         self._truth_id = wire.frame_id(wire.TRUTH)
         self._configure(scn.sample_rate_hz, scn.duration_s)
         self.frames_sent = 0
+        self.next_frame = 0  # frames of this run produced so far (the next one's index)
         self.truth_sent = 0
         self.pacing = Durations()
         self._pending: list[int] = []
@@ -98,6 +99,7 @@ class SimulatorNode(Node):
             self.state = "READY"
             self.faults = 0
             self.frames_sent = 0
+            self.next_frame = 0
             self.pacing = Durations()
 
     def _samples(self, j: int):
@@ -165,7 +167,9 @@ class SimulatorNode(Node):
 
     def status_values(self) -> dict:
         p50, p99 = self.pacing.percentiles_s((50, 99), recent_only=True)
-        return {"StFramesSent": self.frames_sent, "StSampleRateHz": self.rate_hz,
+        # StFramesSent: the frames of this update included, which leave before this STATUS page (a
+        # receiver joining mid-run takes its place in the stream from it: docs/wire-integrity.md)
+        return {"StFramesSent": self.next_frame, "StSampleRateHz": self.rate_hz,
                 "StFramesReceived": self.control_frames, "StUnknownFrames": self.unknown_frames,
                 "StPacingErrP50": max(p50, 0.0), "StPacingErrP99": max(p99, 0.0),
                 "StPacingErrMax": max(self.pacing.max_s(recent_only=True), 0.0)}

@@ -50,6 +50,10 @@ E2E CRC right: :func:`hil.protocol.wire.envelope_valid`, :func:`hil.protocol.e2e
 Without START there is nothing to expect: the first intact frame is held like any jump ahead, and
 only its immediate successor confirms it (with no sequence yet, two consecutive counters are the
 only evidence that a frame is not a stray one). START expects frame 0; RESET forgets the sequence.
+Joining a stream mid-run (a restarted demodulator), the counter says where it is only modulo 256
+frames: the first counts from the sender's STATUS (or, in a recording, its first TRUTH frame)
+place it, and if frames were processed before, the whole sequence moves by the multiple of 256
+frames the sender's count says (:attr:`Sequence.realigned`; the callers move what they stored).
 
 Every intact frame ends in exactly one of processed, duplicated, out of order, unconfirmed or
 (for the one waiting) held: ``received == corrupt + processed + duplicated + out_of_order +
@@ -124,7 +128,7 @@ class Sequence:
             raise ValueError(f"frame_period_ns: expected a period > 0 ns or None, but got {frame_period_ns!r}")
         self.period_ns = frame_period_ns
         self.bits = int(counter_bits)
-        self.anchor = anchor
+        self.given_anchor = anchor
         self.restart(expected)
 
     # --- control ------------------------------------------------------------------------------
@@ -137,6 +141,9 @@ class Sequence:
         self.sender_frames: int | None = None  # frames the sender says it produced
         self._senders: dict = {}
         self.stopped = False
+        self.anchor: tuple[int, int | None] | None = None if self.given_anchor is None else (self.given_anchor, None)
+        self.placed = expected is not None or self.anchor is not None  # the full index known, not only mod 2^bits
+        self.realigned = 0  # frames the sequence was moved by when a sender's count placed it
         self._mark_frame = np.full(WINDOW, -1 << 62, np.int64)
         self._mark = np.zeros(WINDOW, np.int8)
 
@@ -159,7 +166,10 @@ class Sequence:
         elif self.expected is not None:
             return counters.nearest(counter, self.expected, self.bits)
         elif self.anchor is not None:
-            return counters.nearest(counter, self.anchor, self.bits)
+            a, a_t = self.anchor
+            if a_t is None or self.period_ns is None:
+                return counters.nearest(counter, a, self.bits)
+            return counters.nearest_by_time(counter, a, a_t, t_ns, self.period_ns, self.bits)
         else:
             return int(counter)
         if self.period_ns is None:
@@ -207,15 +217,18 @@ class Sequence:
             self.held = Held(f, t_ns, item)
         return []
 
-    def sender_report(self, node: str, sent: int | None = None, lost: int | None = None) -> list[Release]:
-        """A sender's STATUS: StFramesSent (page 0) or StFramesLost (page 2) of ``node``. Frames it
-        produced = sent + lost; a held frame below that is confirmed (and released)."""
+    def sender_report(self, node: str, sent: int | None = None, lost: int | None = None, t_ns: int | None = None) -> list[Release]:
+        """A sender's STATUS, received at ``t_ns``: StFramesSent (page 0) or StFramesLost (page 2)
+        of ``node``. Frames it produced = sent + lost; a held frame below that is confirmed (and
+        released). A sequence not yet placed is placed by it (see the module's description)."""
         s = self._senders.setdefault(node, [0, 0])
         if sent is not None:
             s[0] = int(sent)
         if lost is not None:
             s[1] = int(lost)
         self.sender_frames = max(a + b for a, b in self._senders.values())
+        if not self.placed and sent is not None and t_ns is not None and self.period_ns is not None:
+            self._place(self.sender_frames, t_ns)
         h = self.held
         if h is None or h.frame >= self.sender_frames:
             return []
@@ -276,6 +289,34 @@ class Sequence:
         return c.as_dict()
 
     # --- internals ----------------------------------------------------------------------------
+    def _place(self, produced: int, t_ns: int) -> None:
+        """The sender has produced frames 0 .. produced - 1 by ``t_ns``: the frame last seen, received
+        ``dt`` before, is about produced - 1 - dt / period; move the sequence by the multiple of
+        2^bits frames that puts it there."""
+        seen = self.ref if self.ref is not None else (self.held[:2] if self.held is not None else None)
+        if seen is None:
+            self.anchor = (produced, t_ns)
+            self.placed = True
+            return
+        where = produced - 1 - counters.frames_elapsed(t_ns - seen[1], self.period_ns)
+        if where < 0:  # a count that cannot be right (fewer frames than the one seen): wait for another
+            return
+        self.placed = True
+        m = 1 << self.bits
+        d = m * int(round((where - seen[0]) / m))
+        if d == 0:
+            return
+        self.realigned += d
+        self.expected = None if self.expected is None else self.expected + d
+        self.ref = None if self.ref is None else (self.ref[0] + d, self.ref[1])
+        self.held = None if self.held is None else self.held._replace(frame=self.held.frame + d)
+        known = self._mark_frame > -(1 << 61)
+        frames, marks = self._mark_frame[known] + d, self._mark[known]
+        self._mark_frame = np.full(WINDOW, -1 << 62, np.int64)
+        self._mark = np.zeros(WINDOW, np.int8)
+        self._mark_frame[frames % WINDOW] = frames
+        self._mark[frames % WINDOW] = marks
+
     def _can_bulk(self) -> bool:
         return self.held is None and self.expected is not None
 

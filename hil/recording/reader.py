@@ -193,7 +193,10 @@ def envelope_sequence(frames: Frames, sample_rate_hz: float | None, anchor_frame
             k = j
         if kind == "sender":
             node, sent, lost = arg
-            rel = seq.sender_report(node, sent=sent, lost=lost)
+            before = seq.realigned
+            rel = seq.sender_report(node, sent=sent, lost=lost, t_ns=int(frames.t_ns[g]))
+            if seq.realigned != before:  # the sender's count placed a stream joined mid-run: this run's frames move
+                parts = [(p[0], p[1] + (seq.realigned - before)) for p in parts]
             if rel:
                 parts.append((np.array([r.item for r in rel], np.int64), np.array([r.frame for r in rel], np.int64)))
             continue
