@@ -9,7 +9,8 @@ or oom-*: the test fails naming it, with the traceback. A target that outlives i
 wide margin is killed with its whole process group.
 
 Budgets (wall time on a 2-core machine, shared): the frame decoders 100 000 inputs or 20 s
-(~3 s), the other four 12 s of fuzzing each after their corpus: about 70 s for the file.
+(~3 s), the other four 12 s of fuzzing each after their corpus (13-15 s each): about 65 s for
+the file.
 
 Until the findings listed in docs/fuzzing.md are fixed in the code they are in, the cli and mcap
 targets fail here on their regression-* inputs: that is what those inputs are for.
