@@ -280,7 +280,7 @@ def _check_counter(check: Check, env, label: str, rate_hz: float) -> None:
         elif step < 0:
             what = f"went back by {-step}"
         else:
-            what = f"jumped by {step} ({step - 1} frames, {SAMPLES_PER_FRAME * (step - 1)} samples missing)"
+            what = f"jumped by {step} ({step - 1} frame{'s' if step > 2 else ''}, {SAMPLES_PER_FRAME * (step - 1)} samples missing)"
         check.fail(f"{label}: EnvCounter {what} from {seen[i]} to {seen[i + 1]} "
                    f"(expected +1 per frame); {bad.size} bad steps in {len(seen)} frames",
                    bad_steps=int(bad.size))
