@@ -85,7 +85,7 @@ def _files() -> dict[str, str]:
 
 FILES = _files()
 PATHS = [*FILES.values(), str(SCRATCH / "missing.mcap"), str(SCRATCH / "new.asc"), str(SCRATCH / "new.blf"), str(SCRATCH / "dir" / "x"),
-         *scenario.shipped()]
+         str(SCRATCH / ("n" * 300)), str(SCRATCH / "FILE" / "x"), *scenario.shipped()]  # a name too long; a path through a file
 
 
 def _safe(token: str) -> str:

@@ -24,6 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil import scenario
+from hil.cli.common import output_dir
 from hil.errors import UsageError
 from hil.protocol import wire
 from hil.scenario import loader
@@ -184,3 +185,13 @@ def test_a_damaged_recording_reads_and_decodes_or_is_one_error(seed, rng, depth)
         out = fuzz_mutate_recording.mutate_content(seed, rng, fuzz_mcap.SCRATCH)
         data = out[0] if out else seed
     fuzz_mcap.check(data)
+
+
+@pytest.mark.parametrize("flag, argv", [("--out", ["report", "REC", "--no-figures", "--out"]), ("--out-dir", ["bench", "--out-dir"])])
+def test_an_output_directory_the_system_refuses_is_one_line(flag, argv):
+    # tests/fuzz_corpus/cli/regression-10 and -11: a 300-character directory name made
+    # Path.exists raise ENAMETOOLONG in hil.cli.common.output_dir, a traceback before any work
+    with pytest.raises(UsageError, match=rf"^{flag}: expected a directory to write into, but 'a{{300}}' cannot be one \(File name too long\)$"):
+        output_dir(flag, "a" * 300)
+    rec = str(fuzz_common.CORPUS / "mcap" / "seed-scenario")
+    fuzz_cli.check_argv([rec if a == "REC" else a for a in argv] + ["a" * 300])  # one line through the command itself

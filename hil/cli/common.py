@@ -74,7 +74,11 @@ def output_dir(flag: str, path) -> Path:
     """A directory to write into, checked before any work: a file there is an error, not a crash
     at the end of the run."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
+    try:
+        is_file = p.exists() and not p.is_dir()
+    except OSError as e:  # a name the system refuses (too long, say) can be no directory either
+        raise UsageError(f"{flag}: expected a directory to write into, but {str(p)!r} cannot be one ({e.strerror})") from None
+    if is_file:
         raise UsageError(f"{flag}: expected a directory to write into, but {str(p)!r} is a file")
     return p
 
