@@ -17,7 +17,9 @@ target works in that directory.
 There is no seam between a command's checks and its work (each run() checks, then works), so the
 target runs the command's own run() with the work cut off: the functions that simulate, open a
 bus, build firmware, write a file or start a process raise ReachedWork (a BaseException, so no
-`except Exception` in a command swallows it). What must hold:
+`except Exception` in a command swallows it). Creating an output file or directory is where work
+starts too, but a creation the system would refuse (a name too long, a missing directory) raises
+the OSError it would have raised: a command must check its outputs or say so in one line. What must hold:
   - parsing exits 2 with one line "error: ..." on stderr, or gives a namespace in which every
     single-valued option holds one value;
   - the command then ends in ReachedWork (its checks passed), a HilError with a one-line message
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import builtins
 import contextlib
+import errno
 import io
 import math
 import os
@@ -85,7 +88,8 @@ def _files() -> dict[str, str]:
 
 FILES = _files()
 PATHS = [*FILES.values(), str(SCRATCH / "missing.mcap"), str(SCRATCH / "new.asc"), str(SCRATCH / "new.blf"), str(SCRATCH / "dir" / "x"),
-         str(SCRATCH / ("n" * 300)), str(SCRATCH / "FILE" / "x"), *scenario.shipped()]  # a name too long; a path through a file
+         *(str(SCRATCH / ("n" * 300 + suffix)) for suffix in ("", ".log", ".mcap", ".toml")),  # names too long
+         str(SCRATCH / "FILE" / "x.log"), str(SCRATCH / "missing" / "x.mcap"), *scenario.shipped()]  # no such directory
 
 
 def _safe(token: str) -> str:
@@ -235,13 +239,28 @@ WORK = ["hil.offline.run", "hil.analysis.paper.reproduce", "hil.analysis.tune.tu
         "hil.analysis.regress.check", "hil.analysis.regress.update", "hil.live.bench.run", "hil.bus.pair.open_bus",
         "hil.board.conformance.run", "hil.board.firmware.generate", "hil.board.firmware.build", "hil.board.firmware.stale_files",
         "hil.board.float32.agreement", "hil.board.float32.coefficients_header", "hil.bus.vcan.up", "hil.bus.vcan.down",
-        "hil.bus.pycan.write_log", "hil.cli.bench._reexec_in_netns"]
+        "hil.cli.bench._reexec_in_netns"]
 #: names the command modules import directly (from x import Name): replaced in each hil.cli module
-WORK_NAMES = ["SimulatorNode", "DemodulatorNode", "LoggerNode", "StandInBoard", "run_node", "recorder_for", "Controller"]
+WORK_NAMES = ["SimulatorNode", "DemodulatorNode", "LoggerNode", "StandInBoard", "run_node", "Controller"]
 
 
 def _writes(mode) -> bool:
     return any(c in str(mode) for c in "wax+")
+
+
+def _refused(path, mode: str = "w") -> OSError | None:
+    """The error creating ``path`` would raise (a name too long, a directory missing or a file on
+    the way, a directory there, an existing file for mode x), found without creating anything."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        parent = os.path.dirname(os.path.abspath(path))
+        return None if os.path.isdir(parent) else FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
+    except OSError as e:
+        return e
+    if os.path.isdir(path):
+        return IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
+    return FileExistsError(errno.EEXIST, "File exists", str(path)) if "x" in mode else None
 
 
 @contextlib.contextmanager
@@ -259,12 +278,19 @@ def work_cut_off():
 
     def guarded_open(file, mode="r", *args, **kwargs):
         if _writes(mode):
+            # the work starts with the file's creation; a creation that would fail fails as it would
+            refused = _refused(file, str(mode)) if not isinstance(file, int) else None
+            if refused is not None:
+                raise refused
             raise ReachedWork(f"open({file!r}, {mode!r})")
         return real_open(file, mode, *args, **kwargs)
 
     def guarded_mkdir(path, *args, **kwargs):
         if os.path.exists(path):
             return real_mkdir(path, *args, **kwargs)  # raises FileExistsError: what the command does with that is its own
+        refused = _refused(path)
+        if refused is not None:
+            raise refused
         raise ReachedWork(f"mkdir({path!r})")
 
     try:
