@@ -22,7 +22,6 @@ import contextlib
 import copy
 import dataclasses
 import math
-import os
 import re
 import tomllib
 import warnings
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil import resources
 from hil.core import trajectories
 from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config
 from hil.core.faults import Detection
@@ -257,20 +257,17 @@ MAX_SAMPLE_RATE_HZ = 1e6  # the envelope is sampled once per excitation period: 
 MIN_SAMPLE_RATE_HZ = 1.0
 #: what one envelope sample of an offline run costs in memory, at most: the resolver's samples (index,
 #: time, truth, volts, codes: 8 x 8 B) and each demodulator's estimates and flags (3 x 18 B), with
-#: room for temporaries; a scenario that needs more than MAX_RAM_SHARE of this machine is refused
+#: room for temporaries; a scenario that needs more than the memory budget is refused
 BYTES_PER_SAMPLE = 160
-MAX_RAM_SHARE = 0.5
 MAX_TRAJECTORY_FILE_BYTES = 64 << 20
 MAX_SCENARIO_FILE_BYTES = 16 << 20  # the shipped ones are 2 kB; a table trajectory of 10^5 points is ~4 MB
 
 
 def max_samples() -> int:
-    """The longest run (in samples) the memory budget allows on this machine."""
-    try:
-        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        ram = 8 << 30
-    return int(MAX_RAM_SHARE * ram / BYTES_PER_SAMPLE)
+    """The longest run (in samples) the memory budget allows (hil.resources.memory_budget_bytes:
+    half this machine's memory, or of a cgroup's or ulimit's limit where that is lower), the one
+    budget reading a recording keeps to as well."""
+    return int(resources.memory_budget_bytes() / BYTES_PER_SAMPLE)
 
 
 def _shown(text: str) -> str:
@@ -316,8 +313,8 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
                          f"but got {rate!r}")
     limit = max_samples()
     if not duration_s * rate <= limit:
-        raise UsageError(f"scenario.duration_s: expected at most {limit / rate:.6g} s at {rate:g} Hz ({limit} samples: half this "
-                         f"machine's memory at {BYTES_PER_SAMPLE} bytes a sample), but got {duration_s!r}")
+        raise UsageError(f"scenario.duration_s: expected at most {limit / rate:.6g} s at {rate:g} Hz ({limit} samples: the memory "
+                         f"budget, half this machine's memory or limit, at {BYTES_PER_SAMPLE} bytes a sample), but got {duration_s!r}")
     if "trajectory" not in data:
         raise UsageError("trajectory: expected a [trajectory] table with a kind, but got none")
     traj = _trajectory(data["trajectory"], base_dir)
