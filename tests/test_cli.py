@@ -1,6 +1,8 @@
 """Bad input at the command line: one line naming the value, exit code 2, no traceback."""
 
+import errno
 import json
+import os
 import subprocess
 import sys
 
@@ -74,3 +76,24 @@ def test_tune_ranks_feasible_settings_and_json(tmp_path):
     assert 0 < len(feasible) < 9  # the bound really cuts
     assert res["best"] == min(feasible, key=lambda x: abs(x["vel_std"]))
     assert (tmp_path / "tradeoff.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("err, code", [(errno.ENAMETOOLONG, 2), (errno.EACCES, 2), (errno.ENOSPC, 1)])
+def test_an_os_error_on_a_path_is_one_line_naming_it(monkeypatch, capsys, err, code):
+    """What no command's own check caught: a path error is the user's (exit 2), a full disk the machine's (exit 1)."""
+    from hil.cli import main as main_mod
+
+    def boom(args):
+        raise OSError(err, os.strerror(err), "/some/where\nelse")
+
+    parser = main_mod.build_parser
+    monkeypatch.setattr(main_mod, "build_parser", lambda: _with_func(parser(), "protocol", boom))
+    assert main_mod.main(["protocol"]) == code
+    err_text = capsys.readouterr().err
+    assert err_text.count("\n") == 1 and "/some/where\\nelse" in err_text and os.strerror(err) in err_text
+
+
+def _with_func(parser, command, func):
+    for action in parser._subparsers._group_actions:
+        action.choices[command].set_defaults(func=func)
+    return parser

@@ -473,7 +473,11 @@ class LogFile:
     def __init__(self, path):
         check_log_suffix(path)
         self.path = Path(path)
-        if not self.path.is_file():
+        try:
+            is_file = self.path.is_file()
+        except OSError as e:  # a name the system refuses (too long, say) names no file
+            raise UsageError(f"log file: expected an existing regular file, but got {str(path)!r} ({e.strerror})") from None
+        if not is_file:
             raise UsageError(f"log file: expected an existing regular file, but got {str(path)!r}")
         self.suffix = self.path.suffix.lower()
         self.frames = 0  # data frames yielded

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 from pathlib import Path
 
@@ -80,6 +81,27 @@ def output_dir(flag: str, path) -> Path:
         raise UsageError(f"{flag}: expected a directory to write into, but {str(p)!r} cannot be one ({e.strerror})") from None
     if is_file:
         raise UsageError(f"{flag}: expected a directory to write into, but {str(p)!r} is a file")
+    return p
+
+
+def output_file(flag: str, path, what: str = "a file name") -> Path:
+    """An output file checked before any work: not a directory, in a directory that exists and is
+    writable, a name the system accepts (a name that is taken is not an error here: recorders
+    write NAME-1 beside it)."""
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise UsageError(f"{flag}: expected {what}, but {str(p)!r} is a directory")
+        parent = p.parent
+        if not parent.is_dir():
+            why = "is not a directory" if parent.exists() else "does not exist"
+            raise UsageError(f"{flag}: expected a file in an existing directory, but {str(parent)!r} {why}")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise UsageError(f"{flag}: expected a file in a writable directory, but {str(parent)!r} is not writable")
+        if len(p.name.encode(errors="surrogateescape")) > os.pathconf(parent, "PC_NAME_MAX"):
+            raise UsageError(f"{flag}: expected a file name this file system accepts, but {p.name[:40]!r}... is too long")
+    except OSError as e:
+        raise UsageError(f"{flag}: expected {what}, but {str(p)!r} cannot be one ({e.strerror})") from None
     return p
 
 

@@ -12,9 +12,12 @@ import json
 
 from hil.board import conformance
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, config_from_args, flag_errors
+from hil.cli.common import add_bus_arguments, config_from_args, flag_errors, number
 from hil.live.control import RealClock
 from hil.protocol import wire
+from hil.scenario.loader import MAX_SAMPLE_RATE_HZ
+
+RATE = number(f"a rate > 0 Hz and at most {MAX_SAMPLE_RATE_HZ:g}", 0.0, MAX_SAMPLE_RATE_HZ, lo_open=True)
 
 #: ConformanceOptions' fields -> the flags that set them, for error messages
 OPTION_FLAGS = {"node": "--node", "sample_rate_hz": "--sample-rate-hz", "rate_tolerance": "--rate-tolerance",
@@ -27,11 +30,14 @@ def add_subparser(sub) -> None:
     d = conformance.ConformanceOptions()
     p.add_argument("--node", default=d.node, choices=[n for n in wire.NODE_IDS if n in ("BOARD", "SIM")],
                    help="the node under test (default BOARD; SIM checks the simulator)")
-    p.add_argument("--sample-rate-hz", type=float, default=d.sample_rate_hz, help=f"rate to configure and expect (default {d.sample_rate_hz:g})")
-    p.add_argument("--changed-rate-hz", type=float, help="rate for the configuration-change check (default half the rate)")
-    p.add_argument("--rate-tolerance", type=float, default=d.rate_tolerance, help=f"relative rate tolerance (default {d.rate_tolerance:g})")
-    p.add_argument("--measure-s", type=float, default=d.measure_s, help=f"measurement time per run, s (default {d.measure_s:g})")
-    p.add_argument("--interruption-s", type=float, default=d.interruption_s, help=f"time off the bus in the recovery check, s (default {d.interruption_s:g})")
+    p.add_argument("--sample-rate-hz", type=RATE, default=d.sample_rate_hz, help=f"rate to configure and expect (default {d.sample_rate_hz:g})")
+    p.add_argument("--changed-rate-hz", type=RATE, help="rate for the configuration-change check (default half the rate)")
+    p.add_argument("--rate-tolerance", type=number("a fraction > 0 and < 1", 0.0, 0.999999, lo_open=True),
+                   default=d.rate_tolerance, help=f"relative rate tolerance (default {d.rate_tolerance:g})")
+    p.add_argument("--measure-s", type=number("a number of seconds from 0.3 (three heartbeats) to 3600", 0.3, 3600.0),
+                   default=d.measure_s, help=f"measurement time per run, s (default {d.measure_s:g})")
+    p.add_argument("--interruption-s", type=number("a number of seconds from 0 to 60", 0.0, 60.0),
+                   default=d.interruption_s, help=f"time off the bus in the recovery check, s (default {d.interruption_s:g})")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 

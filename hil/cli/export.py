@@ -12,7 +12,7 @@ import numpy as np
 
 from hil.analysis import replay
 from hil.bus import pycan
-from hil.cli.common import POSITIVE_SECONDS, SECONDS
+from hil.cli.common import POSITIVE_SECONDS, SECONDS, output_file
 from hil.recording import framebatch, mcap_io
 
 
@@ -54,6 +54,7 @@ def selected_frames(batches, start_s: float = 0.0, duration_s: float | None = No
 
 def run(args) -> int:
     pycan.check_log_suffix(args.output)  # before reading a long recording
+    output_file("--output", args.output)
     ids = replay.parse_ids(args.ids, args.messages)
     f, batches = mcap_io.stream_recording(args.recording)  # not MCAP: an error before the output is made
     n = pycan.write_log(args.output, selected_frames(batches, args.start, args.duration, ids), args.log_channel)

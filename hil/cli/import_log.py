@@ -10,13 +10,12 @@ there with a warning and exit 0, as ``hil info`` reads a truncated MCAP; docs/im
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
 from hil import scenario
 from hil.bus import config, pycan
-from hil.cli.common import add_set_argument
+from hil.cli.common import add_set_argument, output_file
 from hil.errors import UsageError
 from hil.recording.session import recorder_for
 
@@ -34,24 +33,9 @@ def add_subparser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def output_file(path) -> Path:
-    """The output checked before the log is read: not a directory, in a directory that exists and
-    is writable (a name that is taken is not an error: the recorder writes NAME-1.mcap beside it)."""
-    p = Path(path)
-    if p.is_dir():
-        raise UsageError(f"--output: expected an MCAP file name, but {str(p)!r} is a directory")
-    parent = p.parent
-    if not parent.is_dir():
-        why = "is not a directory" if parent.exists() else "does not exist"
-        raise UsageError(f"--output: expected a file in an existing directory, but {str(parent)!r} {why}")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"--output: expected a file in a writable directory, but {str(parent)!r} is not writable")
-    return p
-
-
 def run(args) -> int:
     log = pycan.read_log(args.log)  # the file exists and has a log suffix
-    path = output_file(args.output)
+    path = output_file("--output", args.output, "an MCAP file name")
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     cfg = config.BusConfig("import", Path(args.log).name, source="file")
     rec = recorder_for(path, cfg, scn, overrides=args.overrides)

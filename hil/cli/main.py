@@ -4,6 +4,7 @@ usage errors; ``--debug`` shows the traceback instead."""
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
 import signal
@@ -18,9 +19,26 @@ SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "
                "replay", "report", "info", "export", "import_log", "faults", "regress", "control"]
 
 
+#: errors of a path the user gave, as opposed to faults of the machine
+_PATH_ERRNOS = frozenset({errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES, errno.EPERM,
+                          errno.EEXIST, errno.EROFS, errno.ELOOP, errno.EINVAL})
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (a newline in an argument would split the line)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's usage errors: one line, exit 2, "error: --flag: expected ..." as ours
-        self.exit(2, f"error: {message.removeprefix('argument ')}\n")
+        self.exit(2, f"error: {_printable(message.removeprefix('argument '))}\n")
+
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse drops a "--" given as an option's value (--flag=--) and then
+        # stores [] for a single-valued option whatever its type: refuse it here instead
+        if action.option_strings and action.nargs is None and arg_strings == ["--"]:
+            self.error(f"{'/'.join(action.option_strings)}: expected a value, but got '--'")
+        return super()._get_values(action, arg_strings)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +76,13 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 141
+    except OSError as e:
+        # a path the system refuses (too long, missing, not allowed) that no command check named
+        # first: still one line naming the path; a fault of the machine (disk full, I/O) exits 1
+        if args.debug or e.filename is None:
+            raise
+        print(f"error: {_printable(str(e.filename))}: expected a path this system accepts, but got: {e.strerror}", file=sys.stderr)
+        return 2 if e.errno in _PATH_ERRNOS else 1
 
 
 if __name__ == "__main__":
