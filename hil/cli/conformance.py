@@ -12,6 +12,7 @@ import json
 
 from hil.board import conformance
 from hil.bus import pair
+from hil.cli import junit
 from hil.cli.common import add_bus_arguments, config_from_args, flag_errors, number
 from hil.live.control import RealClock
 from hil.protocol import wire
@@ -38,6 +39,7 @@ def add_subparser(sub) -> None:
                    default=d.measure_s, help=f"measurement time per run, s (default {d.measure_s:g})")
     p.add_argument("--interruption-s", type=number("a number of seconds from 0 to 60", 0.0, 60.0),
                    default=d.interruption_s, help=f"time off the bus in the recovery check, s (default {d.interruption_s:g})")
+    p.add_argument("--junit", metavar="FILE.xml", help="also write JUnit XML: one test case per check, its reason on failure")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -48,7 +50,11 @@ def run(args) -> int:
                                               rate_tolerance=args.rate_tolerance, measure_s=args.measure_s,
                                               interruption_s=args.interruption_s)
     config = config_from_args(args)
+    if args.junit:
+        junit.check_output(args.junit)
     report = conformance.run(lambda: pair.open_bus(config), RealClock(), opts)
+    if args.junit:
+        junit.write(args.junit, f"hil conformance {opts.node}", junit_cases(report, opts.node))
     if args.json:
         print(json.dumps(report.as_dict() | {"bus": config.as_dict()}, indent=2))
     else:
@@ -58,3 +64,12 @@ def run(args) -> int:
             print(f"{mark}  {c.name:18} {c.reason}")
         print("all checks passed" if report.passed else f"{sum(1 for c in report.checks.values() if not c.passed)} checks failed")
     return 0 if report.passed else 1
+
+
+def junit_cases(report, node: str) -> list:
+    """One JUnit case per conformance check; a check the suite never reached is skipped."""
+    return [junit.Case(f"hil.conformance.{node}", c.name,
+                       failure=None if c.passed else c.reason,
+                       skipped=c.reason if c.passed is None else None,
+                       output=c.reason if c.passed else "")
+            for c in report.checks.values()]
