@@ -277,3 +277,22 @@ def test_a_recording_of_the_old_envelope_layout_is_refused_in_one_line(tmp_path)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
         assert str(path) in lines[0] and "old ENVELOPE layout" in lines[0]
+
+
+def test_damaged_times_and_rates_in_a_recording_are_one_line_errors_or_warnings():
+    """Receive times from a damaged file (all equal, or 2^62 ns apart) and a metadata rate that is
+    not a number: a one-line UsageError or a warning, never an overflow or an infinite rate."""
+    from hil.errors import UsageError
+    from hil.recording import framebatch
+
+    def frames(t_ns):
+        data = [wire.envelope_payload(2 * j, (j, j), (j, j)) for j in range(len(t_ns))]
+        return framebatch.unpack(framebatch.pack(list(t_ns), [wire.frame_id(wire.ENVELOPE)] * len(t_ns), [0] * len(t_ns), data))
+
+    same = recording.Recording("same.mcap", frames([10**9] * 5))
+    with pytest.raises(UsageError, match="spread over time to estimate the sample rate"):
+        recording.decode(same)
+    far = recording.Recording("far.mcap", frames([0, 1 << 62, 1, (1 << 62) + 7, 3]), {"scenario": {"sample_rate_hz": "fast"}})
+    run = recording.decode(far)  # the counter is all it can go by: no overflow
+    assert run.n_samples > 0 and np.isfinite(run.sample_rate_hz) and run.sample_rate_hz > 0
+    assert any("sample_rate_hz is not a rate" in w for w in run.warnings)

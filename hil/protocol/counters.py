@@ -38,9 +38,15 @@ def unwrap(counters, bits: int, start: int | None = None) -> np.ndarray:
     return np.concatenate([[first], first + np.cumsum(d)])
 
 
+#: the most frame periods a gap is taken to span (2^40 frames: years at any rate), so that the
+#: receive times of a damaged recording cannot push an index past int64
+MAX_ELAPSED_FRAMES = 1 << 40
+
+
 def frames_elapsed(dt_ns: int, period_ns: float) -> int:
-    """round(dt_ns / period_ns), half to even: the frames a paced sender sends in ``dt_ns``."""
-    return int(round(float(dt_ns) / period_ns))
+    """round(dt_ns / period_ns), half to even: the frames a paced sender sends in ``dt_ns``
+    (within +-MAX_ELAPSED_FRAMES)."""
+    return int(round(min(max(float(dt_ns) / period_ns, -MAX_ELAPSED_FRAMES), MAX_ELAPSED_FRAMES)))
 
 
 def nearest_by_time(counter: int, ref_index: int, ref_t_ns: int, t_ns: int, period_ns: float, bits: int) -> int:
@@ -61,7 +67,7 @@ def unwrap_by_time(counters, t_ns, period_ns: float, bits: int, ref_index: int, 
     half = m >> 1
     t_prev = np.concatenate([[ref_t_ns], t[:-1]]).astype(np.int64)
     # np.rint is round half to even, as frames_elapsed's round(); the same float64 division
-    d = np.rint((t - t_prev).astype(np.float64) / period_ns).astype(np.int64)
+    d = np.rint(np.clip((t - t_prev).astype(np.float64) / period_ns, -MAX_ELAPSED_FRAMES, MAX_ELAPSED_FRAMES)).astype(np.int64)
     c_prev = np.concatenate([[ref_index], c[:-1]])
     # idx_i = idx_(i-1) + d_i + wrap(c_i - c_(i-1) - d_i), idx_(i-1) being congruent to c_(i-1)
     step = d + ((c - c_prev - d + half) % m) - half

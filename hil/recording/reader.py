@@ -271,8 +271,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         truth_rec = (np.concatenate([tk_full, tk_full + 1]), np.concatenate([phys["TruthTheta0"], phys["TruthTheta1"]]),
                      np.concatenate([phys["TruthOmega0"], phys["TruthOmega1"]]))
     anchor = _anchor_frame(frames, truth_rec)
-    meta_rate = rec.metadata.get("scenario", {}).get("sample_rate_hz")
-    rate = scn.sample_rate_hz if scn is not None else (float(meta_rate) if meta_rate else None)
+    rate = scn.sample_rate_hz if scn is not None else _metadata_rate(rec, warnings)
     es = envelope_sequence(frames, rate, anchor)
     if es.runs > 1:
         warnings.append(f"the recording holds {es.runs} runs (START / RESET): the last one with envelope frames is decoded")
@@ -383,7 +382,29 @@ def id_counts(frames: Frames) -> dict:
     return {"frames_total": int(len(frames)), "unknown_frames": int(np.count_nonzero(unknown)), "frames_by_id": by_id}
 
 
+def _metadata_rate(rec: Recording, warnings: list) -> float | None:
+    """The sample rate the recording's metadata states, when it is a rate (> 0, finite); else None
+    (a damaged value is a warning: the rate is then estimated from the frames)."""
+    meta = rec.metadata.get("scenario", {})
+    text = meta.get("sample_rate_hz") if isinstance(meta, dict) else None
+    if not text:
+        return None
+    try:
+        rate = float(text)
+    except (TypeError, ValueError):
+        rate = float("nan")
+    if math.isfinite(rate) and rate > 0:
+        return rate
+    warnings.append(f"metadata scenario.sample_rate_hz is not a rate ({str(text)[:40]!r}): ignored")
+    return None
+
+
 def _rate_from_times(k0: np.ndarray, t_ns: np.ndarray) -> float:
     if k0.size < 2:
         raise UsageError("recording: expected at least two ENVELOPE frames to estimate the sample rate, but got fewer")
-    return float((k0[-1] - k0[0]) / ((t_ns[-1] - t_ns[0]) / 1e9))
+    dt_s = (int(t_ns[-1]) - int(t_ns[0])) / 1e9
+    rate = float(int(k0[-1]) - int(k0[0])) / dt_s if dt_s > 0 else float("nan")
+    if not (math.isfinite(rate) and rate > 0):
+        raise UsageError(f"recording: expected ENVELOPE frames spread over time to estimate the sample rate (no scenario in it), "
+                         f"but got {k0.size} frames over {dt_s:.6g} s")
+    return rate
