@@ -19,6 +19,9 @@ import pytest
 from hil.bus.netns import netns_available
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the run's length: a restarted process needs its start-up (python, imports, the bus; up to ~6 s on
+#: this 2-core machine when it is busy) to hear the rest of the run
+RUN_S = 10
 
 
 @pytest.mark.netns
@@ -27,7 +30,7 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
     if not ok:
         pytest.skip(why)
     cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
-           "--set", "scenario.duration_s=6"]
+           "--set", f"scenario.duration_s={RUN_S}"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines, pids, started = [], {}, threading.Event()
 
@@ -44,7 +47,7 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
     t.start()
     try:
         assert started.wait(120), "".join(err_lines[-20:])
-        time.sleep(2.0)  # mid-run: 2 s of the 6 s
+        time.sleep(2.0)  # mid-run: 2 s into it
         os.kill(pids["demod"], signal.SIGKILL)  # the first demodulator this bench started
         out, _ = p.communicate(timeout=300)
     finally:
@@ -74,14 +77,14 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
 
 @pytest.mark.netns
 def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_path):
-    """The logger is SIGKILLed at 2 s of 6: the bench starts a new one on a file of its own, names
+    """The logger is SIGKILLed 2 s into the run: the bench starts a new one on a file of its own, names
     both files in the summary, counts the frames in both, reports the time between them as not
     recorded, and exits 1 saying so."""
     ok, why = netns_available()
     if not ok:
         pytest.skip(why)
     cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
-           "--set", "scenario.duration_s=6"]
+           "--set", f"scenario.duration_s={RUN_S}"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines, pids, started = [], {}, threading.Event()
 
@@ -115,7 +118,7 @@ def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_p
     assert all(Path(f["path"]).is_file() and f["frames"] > 0 for f in files)
     # the new logger needs at least a process start (python, imports, the bus) before it records:
     # the gap is real and positive, and shorter than the run
-    assert 0.0 < files[1]["gap_before_s"] < 6.0
+    assert 0.0 < files[1]["gap_before_s"] < RUN_S
     assert r["frames"]["recorded"] == files[0]["frames"] + files[1]["frames"]
     assert any(f.startswith("recording: expected one file covering the run, but the logger restarted: 2 files")
                for f in r["failed_checks"]), r["failed_checks"]

@@ -173,7 +173,8 @@ def render(out: dict) -> str:
     if out["note"]:
         lines.append(f"note: {out['note']}")
     lines.append(f"frames: {f['sent']}/{f['expected']} ENVELOPE sent, {f['received']} received, {f['lost']} lost, "
-                 f"{f['duplicated']} duplicated, {f['out_of_order']} out of order; {f['estimates_sent']} ESTIMATE sent; "
+                 f"{f['duplicated']} duplicated, {f['out_of_order']} out of order, {f['corrupt']} corrupt, {f['unconfirmed']} unconfirmed, "
+                 f"{f['reordered']} reordered; {f['estimates_sent']} ESTIMATE sent; "
                  f"{f['recorded']} frames recorded")
     lat, pac = out["latency"], out["pacing_error"]
     lines.append(f"latency (ENVELOPE arrival -> ESTIMATE sent): p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "

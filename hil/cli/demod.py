@@ -58,7 +58,10 @@ def run(args) -> int:
         log.warning("ESTIMATE frames need CAN FD (--fd): estimates are computed and counted but not sent")
     node = DemodulatorNode(scn, estimate_every=args.estimate_every, fd=cfg.fd, poll_period_ns=poll_period_ns(args))
     with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
-        with pair.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)],
+        # the sender's STATUS too: its frames-sent count places a demodulator that joins mid-run
+        # in the stream (the 8-bit counter knows a frame only modulo 256) and shows a lost tail
+        senders = [wire.frame_id(wire.status_name(n)) for n in ("SIM", "BOARD")]
+        with pair.open_bus(cfg, filters=[wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL), *senders],
                            internal_ids=wire.bench_internal_ids()) as bus:
             report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio, stop=stop)
         if args.dump:
@@ -66,7 +69,8 @@ def run(args) -> int:
         report.update({"scenario": scn.name, "bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes, "dump": args.dump})
         lat = report["latency"]
         human = (f"demod {scn.name} on {cfg.describe()}: {report['frames_received']} ENVELOPE frames received, "
-                 f"{report['frames_lost']} lost, {report['frames_duplicated']} duplicated, {report['frames_out_of_order']} out of order; "
+                 f"{report['frames_lost']} lost, {report['frames_duplicated']} duplicated, {report['frames_out_of_order']} out of order, "
+                 f"{report['frames_corrupt']} corrupt, {report['frames_unconfirmed']} unconfirmed, {report['frames_reordered']} reordered; "
                  f"{report['estimates_sent']} ESTIMATE frames; latency p50 {fmt_s(lat['p50_s'])}, p99 {fmt_s(lat['p99_s'])}, "
                  f"p99.9 {fmt_s(lat['p999_s'])}; cpu {100 * report['cpu_fraction']:.1f}% of a core")
         emit_report(args, report, human)

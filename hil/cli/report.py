@@ -50,7 +50,8 @@ def run(args) -> int:
         print(velocity_table(s["without_truth"]["velocity"], cmd))
     f = s["frame_stats"]
     print(f"frames: {f.get('received')} envelope received, lost {f.get('lost')}, duplicated {f.get('duplicated')}, "
-          f"out of order {f.get('out_of_order')}; {f.get('frames_total')} frames in all, {f.get('unknown_frames')} not in the DBC")
+          f"out of order {f.get('out_of_order')}, corrupt {f.get('corrupt')}, unconfirmed {f.get('unconfirmed')}, "
+          f"reordered {f.get('reordered')}; {f.get('frames_total')} frames in all, {f.get('unknown_frames')} not in the DBC")
     lat = s["latency"]
     if lat.get("count"):
         print(f"latency (envelope on the bus to estimate on the bus): p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "

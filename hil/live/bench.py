@@ -463,6 +463,8 @@ def run(opts: BenchOptions) -> dict:
         "source": opts.source,
         "frames": {"sent": src["frames_sent"], "expected": src["frames_expected"], "received": d["frames_received"],
                    "lost": d["frames_lost"], "duplicated": d["frames_duplicated"], "out_of_order": d["frames_out_of_order"],
+                   "corrupt": d["frames_corrupt"], "unconfirmed": d["frames_unconfirmed"],
+                   "reordered": d["frames_reordered"],
                    "estimates_sent": d["estimates_sent"],
                    "recorded": sum(f["frames"] for f in rep["log"]["files"]) if "files" in rep["log"] else rep["log"]["frames_recorded"]},
         "latency": d["latency"], "pacing_error": src["pacing_error"],
@@ -488,7 +490,7 @@ def failed_checks(out: dict, bus_faults_injected: bool) -> list[str]:
         if f["received"] != f["sent"]:
             bad.append(f"ENVELOPE frames demodulated: expected all {f['sent']} sent, but got {f['received']} "
                        f"({f['sent'] - f['received']} never demodulated)")
-        for key in ("lost", "duplicated", "out_of_order"):
+        for key in ("lost", "duplicated", "out_of_order", "corrupt", "unconfirmed", "reordered"):
             if f[key]:
                 bad.append(f"frames {key.replace('_', ' ')}: expected 0, but got {f[key]}")
         if "metrics_equal" in c and not c["metrics_equal"]:
