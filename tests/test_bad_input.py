@@ -17,6 +17,13 @@ def hil(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("args, needle", [
+    # stream decimations and niceness: named by their flag, bounded
+    (["bench", "--truth-every", "-1"], "--truth-every: expected an integer from 0 (no TRUTH) to 1000000"),
+    (["bench", "--estimate-every", "99999999999"], "--estimate-every: expected an integer from 1 to 1000000"),
+    (["demod", "--estimate-every", "0"], "--estimate-every: expected an integer from 1 to 1000000"),
+    (["bench", "--nice", "100"], "--nice: expected an integer from -20 to 19"),
+    (["conformance", "--measure-s=--"], "--measure-s: expected a value, but got '--'"),
+    (["conformance", "--sample-rate-hz", "inf"], "--sample-rate-hz: expected a rate > 0 Hz"),
     # scenario values that used to allocate without a bound or raise inside numpy/scipy
     (["offline", "paper-case1", "--set", "scenario.duration_s=1e6"], "scenario.duration_s: expected at most"),
     (["offline", "paper-case1", "--set", "scenario.duration_s=1e308"], "scenario.duration_s: expected at most"),

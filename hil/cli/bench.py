@@ -17,7 +17,7 @@ import sys
 
 from hil.bus import config as bus_config
 from hil.bus import netns, sockets
-from hil.cli.common import TABLE2_COLUMNS, add_bus_arguments, add_scenario_argument, config_from_args, number, output_dir
+from hil.cli.common import ESTIMATE_EVERY, TABLE2_COLUMNS, TRUTH_EVERY, add_bus_arguments, add_scenario_argument, config_from_args, number, output_dir
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     check_poll_us,
@@ -38,14 +38,15 @@ def add_subparser(sub) -> None:
     add_scenario_argument(p, DEFAULT_SCENARIO)
     add_bus_arguments(p, fd_default=True)
     p.add_argument("--netns", action="store_true", help="run inside a new private network namespace on udp_multicast (root)")
-    p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame (default 10)")
-    p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
+    p.add_argument("--truth-every", type=TRUTH_EVERY, default=10, help="TRUTH for every Nth envelope frame (default 10)")
+    p.add_argument("--estimate-every", type=ESTIMATE_EVERY, default=1, help="ESTIMATE for every Nth envelope frame (default 1)")
     p.add_argument("--out-dir", default="recordings", help="where the recording goes (default recordings/)")
     p.add_argument("--no-verify-wire", dest="verify_wire", action="store_false", help="skip checking the recorded ESTIMATE frames")
     p.add_argument("--ready-timeout", type=number("a number of seconds > 0 and at most 3600", 0.0, 3600.0, lo_open=True),
                    default=bench.READY_TIMEOUT_S,
                    help=f"seconds to wait for the nodes' first HEARTBEATs (default {bench.READY_TIMEOUT_S:g})")
-    p.add_argument("--nice", type=int, default=0, help="niceness of the node processes, e.g. -10 to run ahead of other work (root)")
+    p.add_argument("--nice", type=number("an integer from -20 to 19", -20, 19, integer=True), default=0,
+                   help="niceness of the node processes, e.g. -10 to run ahead of other work (root)")
     p.add_argument("--pin", action="store_true", help="pin the demodulator to the last CPU and the other nodes to the rest")
     p.add_argument("--demod-poll-us", type=float, metavar="US",
                    help="the demodulator's tick (hil demod --poll-period-us; default its default; 0: wake on every frame)")

@@ -46,6 +46,10 @@ def number(what: str, lo: float | None = None, hi: float | None = None, lo_open:
     return parse
 
 
+#: decimation of the TRUTH and ESTIMATE streams: every Nth envelope frame (TRUTH: 0 = none)
+TRUTH_EVERY = number("an integer from 0 (no TRUTH) to 1000000", 0, 1_000_000, integer=True)
+ESTIMATE_EVERY = number("an integer from 1 to 1000000", 1, 1_000_000, integer=True)
+
 #: a duration in seconds an option may name: a year is more than any bench run
 SECONDS = number("a number of seconds from 0 to 3.2e7", 0.0, 3.2e7)
 POSITIVE_SECONDS = number("a number of seconds > 0 and at most 3.2e7", 0.0, 3.2e7, lo_open=True)

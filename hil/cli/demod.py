@@ -10,7 +10,7 @@ import numpy as np
 
 from hil import scenario
 from hil.bus import pair
-from hil.cli.common import POSITIVE_SECONDS, add_bus_arguments, add_scenario_argument, config_from_args
+from hil.cli.common import ESTIMATE_EVERY, POSITIVE_SECONDS, add_bus_arguments, add_scenario_argument, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     add_poll_argument,
@@ -36,7 +36,7 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("demod", help="demodulators on the live ENVELOPE stream; ESTIMATE frames, loss and latency")
     add_scenario_argument(p, DEFAULT_SCENARIO)
     add_bus_arguments(p)
-    p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
+    p.add_argument("--estimate-every", type=ESTIMATE_EVERY, default=1, help="ESTIMATE for every Nth envelope frame (default 1: full rate)")
     add_poll_argument(p, POLL_PERIOD_US, "while streaming")
     p.add_argument("--duration", type=POSITIVE_SECONDS, help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dump", metavar="PATH.npz", help="at exit, save received sample indices, ADC codes and the in-process estimates")

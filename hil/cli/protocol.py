@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from hil.cli.common import number
+from hil.cli.common import ESTIMATE_EVERY, TRUTH_EVERY, number
 from hil.errors import UsageError
 from hil.protocol import busload, wire
 
@@ -21,8 +21,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--sample-rate", type=number("a rate > 0 and at most 1e6 Hz", 0.0, 1e6, lo_open=True), default=10e3,
                    help="envelope sample rate, Hz (default 10000)")
     p.add_argument("--demodulators", type=int, default=3, help="number of ESTIMATE streams (default 3)")
-    p.add_argument("--truth-every", type=int, default=10, help="TRUTH sent for every Nth envelope frame (default 10)")
-    p.add_argument("--estimate-every", type=int, default=1, help="ESTIMATE sent for every Nth envelope frame (default 1)")
+    p.add_argument("--truth-every", type=TRUTH_EVERY, default=10, help="TRUTH sent for every Nth envelope frame (default 10)")
+    p.add_argument("--estimate-every", type=ESTIMATE_EVERY, default=1, help="ESTIMATE sent for every Nth envelope frame (default 1)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from hil import scenario
 from hil.bus import pair
-from hil.cli.common import add_bus_arguments, add_scenario_argument, config_from_args
+from hil.cli.common import TRUTH_EVERY, add_bus_arguments, add_scenario_argument, config_from_args
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     add_report_arguments,
@@ -24,7 +24,7 @@ def add_subparser(sub) -> None:
     add_scenario_argument(p, DEFAULT_SCENARIO)
     add_bus_arguments(p)
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
-    p.add_argument("--truth-every", type=int, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
+    p.add_argument("--truth-every", type=TRUTH_EVERY, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
     p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
     add_rt_argument(p)
     add_report_arguments(p)
