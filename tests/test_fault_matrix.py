@@ -105,3 +105,8 @@ def test_bad_payloads_and_foreign_frames_are_counted_not_fatal(rows):
     assert f["counters"]["unknown_frames"] == f["injected"]["foreign"] == 10_000
     assert f["counters"]["frames_lost"] == 0 and f["envelope_received"] == f["envelope_sent"]
     assert _t3(f)["max_err_during_rad"] < 1e-3
+
+
+def test_every_row_passes_the_checks_hil_faults_matrix_exits_on(rows):
+    failed = {(name, check): why for name, r in rows.items() for check, why in faultmatrix.checks(r) if why is not None}
+    assert failed == {}

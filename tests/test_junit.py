@@ -110,3 +110,29 @@ def test_hil_conformance_junit_flag_writes_the_suites_checks(tmp_path, monkeypat
     assert root.find("testsuite").get("name") == "hil conformance BOARD"
     assert "EnvCounter jumped by 2" in cases["counter"].find("failure").get("message")
     capsys.readouterr()
+
+
+def test_faults_matrix_junit_has_a_case_per_fault_and_check(tmp_path, monkeypatch, capsys):
+    from hil.analysis import faultmatrix
+
+    out = tmp_path / "f.xml"
+    assert main(["faults", "matrix", "--case", "duplicate", "--case", "signal_loss", "--junit", str(out), "--json"]) == 0
+    SCHEMA.validate(str(out))
+    cases = {(tc.get("classname"), tc.get("name")): tc for tc in ET.parse(out).getroot().iter("testcase")}
+    assert set(cases) == {(f"hil.faults.{c}", n) for c in ("duplicate", "signal_loss")
+                          for n in ("detected", "recording complete", "node = report")}
+    assert all(tc.find("failure") is None for tc in cases.values())
+    capsys.readouterr()
+    # a row that lost frames: its check fails with the reason, and the command exits 1
+    real = faultmatrix.run_case
+
+    def leaky(*a, **k):
+        row = real(*a, **k)
+        return row | {"data_lost": 3, "ids_not_recorded": {"0x100": 3}}
+
+    monkeypatch.setattr(faultmatrix, "run_case", leaky)
+    assert main(["faults", "matrix", "--case", "duplicate", "--junit", str(out)]) == 1
+    SCHEMA.validate(str(out))
+    tc = {tc.get("name"): tc for tc in ET.parse(out).getroot().iter("testcase")}
+    assert "3 of" in tc["recording complete"].find("failure").get("message") and tc["detected"].find("failure") is None
+    assert "error: faults matrix: duplicate: recording complete: 3 of" in capsys.readouterr().err

@@ -172,11 +172,17 @@ def _row(name, scn, event, sim, dem, est_frames, sent, sent_ids, n_recorded, rec
     }
 
 
-def matrix(cases: list | None = None) -> list[dict]:
-    """Rows of the fault matrix (every case by default, or the named ones)."""
+def matrix(cases: list | None = None, progress=None) -> list[dict]:
+    """Rows of the fault matrix (every case by default, or the named ones); ``progress(done,
+    total)`` after each."""
     chosen = [c for c in CASES if cases is None or c[0] in cases]
+    rows = []
     with tempfile.TemporaryDirectory(prefix="hil-faults-") as d:
-        return [run_case(n, e, dur, Path(d)) for n, e, dur in chosen]
+        for n, e, dur in chosen:
+            rows.append(run_case(n, e, dur, Path(d)))
+            if progress is not None:
+                progress(len(rows), len(chosen))
+    return rows
 
 
 def _fmt(x, spec=".3g"):
@@ -214,6 +220,20 @@ def markdown(rows: list[dict]) -> str:
                    f"{c['frames_lost']} | {c['frames_corrupt']} | {r['data_lost']} | {'yes' if r['counts_agree'] else 'NO'} |")
     out.append("")
     return "\n".join(out)
+
+
+def checks(row: dict) -> list[tuple[str, str | None]]:
+    """What every row must show, as (check, None when it holds or the reason it does not): the
+    fault is detected, nothing put on the bus is missing from the recording, and ``hil report``
+    counts from the recording what the node counted."""
+    c = row["counters"]
+    return [
+        ("detected", None if row["detected"] else f"no detector flag and no counter moved (counters {c})"),
+        ("recording complete", None if row["data_lost"] == 0 and not row["ids_not_recorded"] else
+         f"{row['data_lost']} of {row['frames_sent']} frames sent are not in the recording (by id: {row['ids_not_recorded']})"),
+        ("node = report", None if row["counts_agree"] else
+         f"the recording counts {row['recording_counts']}, the node {({k: c.get(k) for k in row['recording_counts']})}"),
+    ]
 
 
 def as_json(rows: list[dict]) -> dict:
