@@ -234,7 +234,7 @@ def _stop(name: str):
 
 #: module attribute -> what it starts: simulating, decoding into figures, a bus, a firmware build,
 #: files written, processes (the command modules reach them as module.attribute)
-WORK = ["hil.offline.run", "hil.analysis.paper.reproduce", "hil.analysis.tune.tune", "hil.analysis.report.write",
+WORK = ["hil.offline.run", "hil.analysis.paper.reproduce", "hil.analysis.tune.tune", "hil.analysis.tune.tune_many", "hil.analysis.report.write",
         "hil.analysis.report.summary", "hil.analysis.replay.offline", "hil.analysis.replay.to_bus", "hil.analysis.faultmatrix.matrix",
         "hil.analysis.regress.check", "hil.analysis.regress.update", "hil.live.bench.run", "hil.bus.pair.open_bus",
         "hil.board.conformance.run", "hil.board.firmware.generate", "hil.board.firmware.build", "hil.board.firmware.stale_files",

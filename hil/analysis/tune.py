@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import operator
 import re
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -53,35 +55,98 @@ def signal_arrays(run: Run):
 SLICE_CONFIGS = 32  # configurations per vectorised pass: big enough to keep the pass efficient, small enough to report progress
 
 
+class Source(NamedTuple):
+    """One signal to sweep over: a recording or a simulated scenario, with truth on every sample."""
+
+    name: str
+    arrays: tuple  # (y_s, y_c, theta_true, omega_true), contiguous float64
+    sample_rate_hz: float
+    window: Window
+    detection: Detection
+
+
+def source_of(name: str, run: Run, window: Window, detection: Detection = Detection()) -> Source:
+    return Source(name, tuple(np.ascontiguousarray(a, dtype=float) for a in signal_arrays(run)), run.sample_rate_hz, window, detection)
+
+
+def sweep_task(arrays: tuple, sample_rate_hz: float, configs: list, window: Window, detection: Detection) -> list[dict]:
+    """One task: a slice of the grid over one source. Pure (its result depends on its arguments
+    only), so it runs the same in this process or on any cluster worker."""
+    return sweep(configs, *arrays, sample_rate_hz, window, detection)
+
+
+class TaskRunner(Protocol):
+    """Runs tasks ``(fn, args)``; yields ``(task index, result)`` as each finishes."""
+
+    def run(self, fn, tasks: list[tuple]) -> Iterator[tuple[int, object]]: ...
+
+
+class LocalRunner:
+    """Every task in this process, one after the other (numba's threads share the cores)."""
+
+    def run(self, fn, tasks: list[tuple]) -> Iterator[tuple[int, object]]:
+        for i, args in enumerate(tasks):
+            yield i, fn(*args)
+
+
 def tune(run: Run, base, axes: dict, window: Window, by: str = "vel_std", constraints=(), detection: Detection = Detection(),
          progress=None) -> dict:
-    """Sweep ``axes`` over ``base`` (a loop config); rank feasible configurations by |by|.
-    ``progress(done, total)`` is called after each slice of configurations (each configuration's
-    result does not depend on the others it is swept with, so slicing changes no number)."""
+    """Sweep ``axes`` over ``base`` (a loop config) on one run; rank feasible configurations by |by|."""
+    return tune_many([source_of("run", run, window, detection)], base, axes, by, constraints, progress=progress)
+
+
+def tune_many(sources: list[Source], base, axes: dict, by: str = "vel_std", constraints=(), runner: TaskRunner | None = None,
+              progress=None) -> dict:
+    """Sweep ``axes`` over ``base`` on every source; rank configurations by their worst |by|.
+
+    A configuration is feasible when the constraints hold on every source, and is ranked by the
+    largest |by| it gives on any of them (the settings that work on all the recordings). With one
+    source the rows are that source's metrics. The work is one task per (source, slice of
+    ``SLICE_CONFIGS`` configurations), run by ``runner`` (this process by default, or a cluster:
+    :mod:`hil.analysis.cluster`); ``progress(done, total)`` in configurations swept, after each task. Each configuration's
+    result depends on nothing else in its task, so the answer is the same however it is cut.
+    """
     if isinstance(base, AtanConfig):
         raise UsageError("--demod: expected a tracking loop (type2 or type3), but got an atan demodulator")
     if by not in METRICS:
         raise UsageError(f"--by: expected one of {', '.join(METRICS)}, but got {by!r}")
+    if not sources:
+        raise UsageError("source: expected at least one recording or scenario, but got none")
     fields = {f.name for f in dataclasses.fields(base)} - {"kind", "loop"}
     for name in axes:
         if name not in fields:
             raise UsageError(f"--grid: expected a parameter of {base.kind} ({', '.join(sorted(fields))}), but got {name!r}")
     axes = {n: [int(v) if n == "order" else float(v) for v in vals] for n, vals in axes.items()}
     configs = grid(base, **axes)
-    y_s, y_c, th, om = signal_arrays(run)
-    results = []
-    for i in range(0, len(configs), SLICE_CONFIGS):
-        results += sweep(configs[i:i + SLICE_CONFIGS], y_s, y_c, th, om, run.sample_rate_hz, window, detection)
+    slices = [(i, configs[i:i + SLICE_CONFIGS]) for i in range(0, len(configs), SLICE_CONFIGS)]
+    tasks, where = [], []
+    for s, src in enumerate(sources):
+        for start, part in slices:
+            tasks.append((src.arrays, src.sample_rate_hz, part, src.window, src.detection))
+            where.append((s, start))
+    per_source: list[list] = [[None] * len(configs) for _ in sources]
+    done = 0
+    for k, result in (runner or LocalRunner()).run(sweep_task, tasks):
+        s, start = where[k]
+        per_source[s][start:start + len(result)] = result
+        done += len(result)
         if progress is not None:
-            progress(len(results), len(configs))
+            progress(done, len(configs) * len(sources))
     rows = []
-    for c, r in zip(configs, results):
-        ok = all(_OPS[op](abs(r[m]), v) for m, op, v in constraints)
-        rows.append({**{n: getattr(c, n) for n in axes}, **r, "feasible": ok})
+    for i, c in enumerate(configs):
+        each = [per_source[s][i] for s in range(len(sources))]
+        # the worst case over the sources, signed as it was measured
+        worst = {m: max((r[m] for r in each), key=abs) for m in METRICS}
+        ok = all(_OPS[op](abs(r[m]), v) for r in each for m, op, v in constraints)
+        row = {**{n: getattr(c, n) for n in axes}, **worst, "feasible": ok}
+        if len(sources) > 1:
+            row["by_source"] = {src.name: r for src, r in zip(sources, each)}
+        rows.append(row)
     feasible = sorted((r for r in rows if r["feasible"]), key=lambda r: abs(r[by]))
     return {"by": by, "constraints": [f"{m}{op}{v:g}" for m, op, v in constraints], "axes": list(axes),
             "configurations": len(rows), "feasible": len(feasible), "best": feasible[0] if feasible else None,
-            "ranked": feasible, "rows": rows, "samples": int(y_s.size)}
+            "ranked": feasible, "rows": rows, "samples": int(sum(src.arrays[0].size for src in sources)),
+            "sources": [src.name for src in sources], "tasks": len(tasks)}
 
 
 def plot_tradeoff(result: dict, path: Path, x_metric: str = "pos_peak") -> Path:

@@ -1,7 +1,9 @@
-"""``hil tune SOURCE [--demod type3] --grid ripple_db=0.5,1,2 --grid omega0_rad_s=200:600:41
-[--by vel_std] [--subject-to pos_peak<=1e-3]``: sweep a loop's parameters over a recording
-(SOURCE.mcap) or a scenario (simulated offline) in one vectorised pass; print the best settings
-and plot the trade-off."""
+"""``hil tune SOURCE [SOURCE ...] [--demod type3] --grid ripple_db=0.5,1,2 --grid
+omega0_rad_s=200:600:41 [--by vel_std] [--subject-to pos_peak<=1e-3] [--workers N | --scheduler
+tcp://host:8786]``: sweep a loop's parameters over recordings (.mcap) and scenarios (simulated
+offline) in vectorised passes; print the best settings (the worst case over the sources when
+there are several) and plot the trade-off. ``--workers``/``--scheduler`` run the passes on Dask
+(the ``hil[dask]`` extra): the same numbers, on more cores or machines."""
 
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ from hil.recording import reader as recording
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("tune", help="sweep loop parameters over a recording or scenario; best settings and trade-off plot")
-    p.add_argument("source", help="recording (.mcap) or scenario (TOML file or shipped name)")
+    p.add_argument("source", nargs="+", help="recordings (.mcap) or scenarios (TOML file or shipped name); the first one's "
+                   "loop settings are the grid's base")
     p.add_argument("--demod", default="type3", help="which configured loop to vary (default type3)")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES", help="parameter axis: v1,v2,... or start:stop:count (repeatable)")
     p.add_argument("--by", default="vel_std", choices=tune.METRICS, help="minimise |this metric| (default vel_std)")
@@ -29,6 +32,10 @@ def add_subparser(sub) -> None:
     add_set_argument(p)
     p.add_argument("--truth", choices=("frames", "scenario"), default="frames",
                    help="a recording's truth: its TRUTH frames (default), or the attached scenario's trajectory")
+    c = p.add_argument_group("cluster (optional extra: pip install 'hil[dask]')")
+    c.add_argument("--workers", type=number("a count from 1 to 256", 1, 256, integer=True), metavar="N",
+                   help="run the sweep on a local Dask cluster of N worker processes")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="run the sweep on the Dask scheduler at ADDRESS (tcp://host:8786)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -46,7 +53,14 @@ def source_run(source: str, overrides: list[str], truth: str = "frames"):
 
 
 def run(args) -> int:
-    scn, r = source_run(args.source, args.overrides, args.truth)
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("--workers/--scheduler: expected one of them, but got both")
+    if args.workers is not None or args.scheduler is not None:
+        from hil.analysis import cluster
+
+        cluster.require()  # the extra is missing: say so before loading anything
+    loaded = [source_run(src, args.overrides, args.truth) for src in args.source]
+    scn = loaded[0][0]
     if args.demod not in scn.demodulators:
         raise UsageError(f"--demod: expected one of {', '.join(scn.demodulators)}, but got {args.demod!r}")
     base = scn.demodulators[args.demod]
@@ -54,8 +68,16 @@ def run(args) -> int:
     if not axes:
         raise UsageError("--grid: expected at least one axis, e.g. --grid omega0_rad_s=200:600:41, but got none")
     constraints = [tune.parse_constraint(c) for c in args.subject_to]
+    sources = [tune.source_of(name, r, s.window, s.detection) for name, (s, r) in zip(args.source, loaded)]
     with progress_bar("tune", args.json, unit="config") as progress:
-        res = tune.tune(r, base, axes, scn.window, args.by, constraints, scn.detection, progress)
+        if args.workers is None and args.scheduler is None:
+            res = tune.tune_many(sources, base, axes, args.by, constraints, progress=progress)
+        else:
+            from hil.analysis import cluster
+
+            with cluster.DaskRunner(args.scheduler, args.workers) as runner:
+                res = tune.tune_many(sources, base, axes, args.by, constraints, runner=runner, progress=progress)
+                res["cluster"] = {"scheduler": args.scheduler, "workers": runner.workers_count()}
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         res["plot"] = str(tune.plot_tradeoff(res, args.out / "tradeoff.png"))
@@ -63,8 +85,10 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({k: v for k, v in res.items() if k != "ranked"}, indent=2, default=float))
         return 0
-    print(f"{args.source}: {res['configurations']} {args.demod} configurations x {res['samples']} samples, "
-          f"{res['feasible']} within {', '.join(res['constraints']) or 'no bounds'}; ranked by |{args.by}|")
+    where = args.source[0] if len(args.source) == 1 else f"{len(args.source)} sources (worst case over them)"
+    print(f"{where}: {res['configurations']} {args.demod} configurations x {res['samples']} samples, "
+          f"{res['feasible']} within {', '.join(res['constraints']) or 'no bounds'}; ranked by |{args.by}|"
+          + (f"; on Dask, {res['cluster']['workers']} workers" if "cluster" in res else ""))
     names = res["axes"]
     metrics = tune.METRICS
     print("".join(f"{n:>16}" for n in names) + "".join(f"{m:>12}" for m in metrics))

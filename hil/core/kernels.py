@@ -15,6 +15,12 @@ import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
+
+def set_threads(n: int) -> None:
+    """Threads the parallel kernels (the sweep) may use in this process: 1 on a cluster worker,
+    where the cluster runs one task per core already."""
+    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+
 #: detector gain modes, shared with :mod:`hil.core.demodulators`
 GAIN_NONE, GAIN_NOMINAL, GAIN_INSTANTANEOUS = 0, 1, 2
 
