@@ -1,18 +1,28 @@
-"""Benchmark: offline replay and report on a long recording (prints figures; not a test).
+"""Benchmark: reading, decoding, replaying and reporting a long recording (prints figures; not a test).
 
-    .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--json]
+    .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--no-cli] [--json]
 
-Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE, three ESTIMATE
-streams and TRUTH every 10th frame, as the live bench writes them: /can/frames records of 50 ms)
-directly through hil.recording.mcap_io.Recorder.write_record (writing it the live way would take the hour),
-then times each step a user runs: read + decode (hil info / report), offline replay with the
-recorded configuration (the batch path), and the report with its figures.
+Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE with its E2E CRC
+and 8-bit counter, three ESTIMATE streams and TRUTH every 10th frame, as the live bench writes
+them: /can/frames records of 50 ms) directly through hil.recording.mcap_io.Recorder.write_record
+(writing it the live way would take the hour). ``--keep PATH`` writes it there, or reuses the file
+when it is already there with the same duration (the 1-hour file takes minutes to make).
+
+Then, in a fresh child process (so its peak RSS is the steps' own, not the synthesis'), times each
+step a user runs: read + decode (what hil report and hil replay read), offline replay with the
+recorded configuration (the batch path), the report with its figures, and their sum (end to end);
+the peak RSS after each step. And, unless ``--no-cli``, the two commands a user types, each its
+own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,15 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from hil import offline, scenario
-from hil.analysis import replay, report
 from hil.bus.config import BusConfig
 from hil.core.demodulators import build_demodulator
-from hil.protocol import columns, wire
+from hil.protocol import columns, e2e, wire
 from hil.recording import framebatch
-from hil.recording import reader as recording
 from hil.recording.session import recorder_for
 
 CHUNK_S = 10.0
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _payloads(name: str, values: dict) -> np.ndarray:
@@ -46,6 +55,7 @@ def synthesise(path: Path, hours: float) -> dict:
     n_total = scn.n_samples
     per = int(CHUNK_S * fs)
     frames = 0
+    counter_mask = (1 << wire.envelope_counter_bits()) - 1
     with recorder_for(path, BusConfig("virtual", "bench"), scn, decoded="none") as rec:
         for start in range(0, n_total, per):
             n = min(per, n_total - start)
@@ -54,8 +64,10 @@ def synthesise(path: Path, hours: float) -> dict:
             k0 = s.sample_index[0::2]
             m = k0.size
             t_env = t0 + (k0 // 2) * period_ns
-            parts = [(t_env, np.full(m, wire.frame_id("ENVELOPE")), 0, _payloads("ENVELOPE", {
-                "EnvCounter": k0 & 0xFFFF, "Sin0": s.code_s[0::2], "Cos0": s.code_c[0::2], "Sin1": s.code_s[1::2], "Cos1": s.code_c[1::2]}))]
+            env = _payloads("ENVELOPE", {"EnvCounter": (k0 // 2) & counter_mask, "Sin0": s.code_s[0::2], "Cos0": s.code_c[0::2],
+                                         "Sin1": s.code_s[1::2], "Cos1": s.code_c[1::2]})
+            env[:, 0] = e2e.crc_rows(env, wire.envelope_data_id())
+            parts = [(t_env, np.full(m, wire.frame_id("ENVELOPE")), 0, env)]
             for k, e in enumerate(est):
                 parts.append((t_env + 300_000 + 10_000 * k, np.full(m, wire.frame_id(wire.estimate_name(k))), framebatch.FLAG_FD,
                               _payloads(wire.estimate_name(k), {"EstCounter": k0 & 0xFFFF, "EstStatus": np.ones(m, np.int64),
@@ -82,43 +94,108 @@ def synthesise(path: Path, hours: float) -> dict:
                 if sl.size:
                     rec.write_record(framebatch.pack_arrays(t[sl], ids[sl], fl[sl], length[sl], data[sl]), int(t[sl[0]]), sl.size)
             frames += t.size
-    return {"samples": n_total, "frames": frames, "bytes": path.stat().st_size}
+    return {"samples": n_total, "frames": frames}
+
+
+def _duration_s(path: Path) -> float | None:
+    """The duration the recording's metadata states (None when it states none)."""
+    from hil.recording import mcap_io
+
+    r, batches = mcap_io.stream_recording(path)
+    for _ in batches:  # metadata comes first: stop at the first batch
+        break
+    batches.close()
+    text = r.metadata.get("scenario", {}).get("duration_s")
+    return float(text) if text else None
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # ru_maxrss is in KiB on Linux
+
+
+def measure(path: Path, out_dir: Path) -> dict:
+    """The steps in this process, each timed, with the peak RSS after it."""
+    from hil.analysis import replay, report
+    from hil.recording import reader as recording
+
+    out: dict = {"rss_start_mb": _peak_rss_mb()}
+    t = time.perf_counter()
+    rec, run = recording.load(path)
+    out["read_decode_s"], out["read_decode_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    t = time.perf_counter()
+    res = replay.offline(rec, run)
+    out["replay_offline_s"], out["replay_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    out["replay_identical"] = res.identical
+    out["replay_path"] = res.path
+    t = time.perf_counter()
+    s = report.write(run, out_dir / "report", rec.scenario().window)
+    out["report_s"], out["report_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    out["end_to_end_s"] = out["read_decode_s"] + out["replay_offline_s"] + out["report_s"]
+    out["frames_read"] = int(run.frame_stats["frames_total"])
+    out["metrics_type3_vel_std"] = s["metrics"]["type3"]["vel_std"]
+    return out
+
+
+def _timed(cmd: list[str]) -> dict:
+    """Wall time and peak RSS of one command (its own process)."""
+    t = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    p.returncode = os.waitstatus_to_exitcode(status)
+    err = p.stderr.read().decode(errors="replace")
+    p.stderr.close()
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}): {err.strip()}")
+    return {"s": wall, "peak_rss_mb": usage.ru_maxrss / 1024}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--keep", type=Path, help="write the recording here (default: a temporary file)")
+    ap.add_argument("--keep", type=Path, help="write the recording here, or reuse it when it is there with this duration")
+    ap.add_argument("--no-cli", action="store_true", help="skip timing the hil report and hil replay commands")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # the child: the steps on this file, JSON out
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
+    if args.measure:
+        print(json.dumps(measure(args.measure, Path(tmp.name))))
+        return
     path = args.keep or Path(tmp.name) / "long.mcap"
     out = {"hours": args.hours}
-    t = time.perf_counter()
-    out.update(synthesise(path, args.hours))
-    out["synthesise_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    rec, run = recording.load(path)
-    out["read_decode_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    res = replay.offline(rec, run)
-    out["replay_offline_s"] = time.perf_counter() - t
-    out["replay_identical"] = res.identical
-    out["replay_path"] = res.path
-    t = time.perf_counter()
-    s = report.write(run, Path(tmp.name) / "report", rec.scenario().window)
-    out["report_s"] = time.perf_counter() - t
-    out["report_and_read_s"] = out["read_decode_s"] + out["report_s"]
-    out["metrics_type3_vel_std"] = s["metrics"]["type3"]["vel_std"]
+    if path.exists() and _duration_s(path) == args.hours * 3600:
+        out["synthesised"] = False
+    else:
+        if path.exists():
+            raise SystemExit(f"{path}: exists with another duration than {args.hours} h; remove it or name another file")
+        t = time.perf_counter()
+        out.update(synthesise(path, args.hours))
+        out["synthesise_s"] = time.perf_counter() - t
+        out["synthesised"] = True
+    out["bytes"] = path.stat().st_size
+    child = subprocess.run([sys.executable, __file__, "--measure", str(path)], capture_output=True, text=True, cwd=ROOT)
+    if child.returncode != 0:
+        raise SystemExit(f"measuring failed: {child.stderr.strip()}")
+    out.update(json.loads(child.stdout.strip().splitlines()[-1]))
+    if not args.no_cli:
+        hil = [sys.executable, "-m", "hil"]
+        out["cli_report"] = _timed(hil + ["report", str(path), "--out", str(Path(tmp.name) / "cli-report")])
+        out["cli_replay"] = _timed(hil + ["replay", str(path), "--offline"])
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"{args.hours:g} h recording: {out['samples']} samples, {out['frames']} frames, {out['bytes'] / 1e6:.0f} MB "
-          f"(synthesised in {out['synthesise_s']:.0f} s)")
-    print(f"  read + decode      {out['read_decode_s']:7.1f} s  ({out['frames'] / out['read_decode_s'] / 1e6:.1f} M frames/s)")
-    print(f"  offline replay     {out['replay_offline_s']:7.1f} s  ({res.path} path; identical to recorded: {all(res.identical.values())})")
-    print(f"  report + figures   {out['report_s']:7.1f} s")
-    print(f"  hil report total   {out['report_and_read_s']:7.1f} s")
+    made = f"synthesised in {out['synthesise_s']:.0f} s" if out["synthesised"] else "reused"
+    print(f"{args.hours:g} h recording: {out['frames_read']} frames, {out['bytes'] / 1e6:.0f} MB ({made})")
+    print(f"  read + decode      {out['read_decode_s']:7.2f} s  ({out['frames_read'] / out['read_decode_s'] / 1e6:.1f} M frames/s)"
+          f"   peak RSS {out['read_decode_rss_mb']:6.0f} MB")
+    print(f"  offline replay     {out['replay_offline_s']:7.2f} s  ({out['replay_path']} path; identical to recorded: "
+          f"{all(out['replay_identical'].values())})   peak RSS {out['replay_rss_mb']:6.0f} MB")
+    print(f"  report + figures   {out['report_s']:7.2f} s   peak RSS {out['report_rss_mb']:6.0f} MB")
+    print(f"  end to end         {out['end_to_end_s']:7.2f} s")
+    for name in ("cli_report", "cli_replay"):
+        if name in out:
+            print(f"  hil {name[4:]:14} {out[name]['s']:7.2f} s   peak RSS {out[name]['peak_rss_mb']:6.0f} MB (own process)")
 
 
 if __name__ == "__main__":
