@@ -14,7 +14,8 @@ LAYERS = {"errors": 1, "resources": 1, "core": 2, "protocol": 3, "bus": 3, "scen
           "live": 7, "board": 8, "analysis": 8, "cli": 9, "__main__": 10, "__init__": 0}
 #: each outside library that touches the world, and the one module allowed to import it
 SOLE_IMPORTERS = {"can": "hil.bus.pycan", "cantools": "hil.protocol.wire", "mcap": "hil.recording.mcap_io",
-                  "numba": "hil.core.kernels", "tqdm": "hil.cli.progress", "distributed": "hil.analysis.cluster"}
+                  "numba": "hil.core.kernels", "tqdm": "hil.cli.progress", "distributed": "hil.analysis.cluster",
+                  "foxglove": "hil.live.view"}
 
 
 def _modules() -> dict[str, Path]:

@@ -11,18 +11,23 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 
 from hil.bus import config as bus_config
 from hil.bus import netns, sockets
 from hil.cli.common import ESTIMATE_EVERY, TABLE2_COLUMNS, TRUTH_EVERY, add_bus_arguments, add_scenario_argument, config_from_args, number, output_dir
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
+    add_view_arguments,
     check_poll_us,
     check_rt_priority,
     fmt_s,
+    view_sink,
 )
 from hil.errors import UsageError
 from hil.live import bench
@@ -62,6 +67,7 @@ def add_subparser(sub) -> None:
                         "reported (the paper's Table 4)")
     p.add_argument("--commanded-speed", type=number("a speed in rad/s with |speed| <= 1e5", -1e5, 1e5), metavar="RAD_S",
                    help="--source board: the speed the motor was commanded to")
+    add_view_arguments(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
@@ -137,24 +143,84 @@ def choose_bus(args):
     return cfg, ""
 
 
+def _without_view_flags(argv: list[str]) -> list[str]:
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in ("--view-host", "--view-port"):
+            skip = True
+        elif a != "--view" and not a.startswith(("--view-host=", "--view-port=")):
+            out.append(a)
+    return out
+
+
+def _reexec(argv: list[str], args) -> int:
+    """The bench again in a private network namespace; with --view the view is served from here
+    (outside, where a browser reaches it) and the logger inside sends it over a Unix socket."""
+    if not args.view:
+        return _reexec_in_netns(argv)
+    from hil.live import view
+
+    lv = view.LiveView(args.view_host, args.view_port)
+    print(f"live view: {lv.url} (Foxglove: open connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+    with tempfile.TemporaryDirectory(prefix="hil-view-") as d:
+        os.chmod(d, 0o755)  # the logger in a user namespace connects as this same user
+        relay = view.Relay(lv, d)
+        try:
+            return _reexec_in_netns(_without_view_flags(argv) + ["--view-relay", relay.path])
+        finally:
+            relay.close()
+            lv.close()
+
+
 def run(args) -> int:
+    if args.view:
+        from hil.live import view
+
+        view.require()  # the extra is missing: say so before anything runs
     if args.netns:
-        return _reexec_in_netns(sys.argv[1:])
+        return _reexec(sys.argv[1:], args)
     out_dir = output_dir("--out-dir", args.out_dir)  # before anything runs or is said
     check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
     if args.demod_poll_us is not None:
         check_poll_us(args.demod_poll_us, "--demod-poll-us")
-    bench.load_bench_scenario(args.scenario, args.overrides)  # a bad scenario is refused here, not in a namespace
+    scn, _, _ = bench.load_bench_scenario(args.scenario, args.overrides)  # a bad scenario is refused here, not in a namespace
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)
     if cfg == IN_NETNS:
-        return _reexec_in_netns(_udp_argv(sys.argv[1:]))
+        return _reexec(_udp_argv(sys.argv[1:]), args)
+    live_view, relay, relay_dir = None, None, None
+    if args.view and cfg is None:  # one process: the logger feeds the view directly
+        from hil.live import view
+
+        live_view = view_sink(args, list(scn.demodulators))
+    elif args.view:  # processes: the logger sends the view here, and this process serves it
+        from hil.live import view
+
+        lv = view.LiveView(args.view_host, args.view_port)
+        print(f"live view: {lv.url} (Foxglove: open connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+        relay_dir = tempfile.mkdtemp(prefix="hil-view-")
+        relay = view.Relay(lv, relay_dir)
+    try:
+        return _run(args, cfg, note, out_dir, live_view, relay.path if relay else args.view_relay)
+    finally:
+        if live_view is not None:
+            live_view.close()
+        if relay is not None:
+            relay.close()
+            relay.view.close()
+            shutil.rmtree(relay_dir, ignore_errors=True)
+
+
+def _run(args, cfg, note, out_dir, live_view, view_relay) -> int:
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=out_dir,
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
                               demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,
-                              restart=args.restart, source=args.source, commanded_rad_s=args.commanded_speed)
+                              restart=args.restart, source=args.source, commanded_rad_s=args.commanded_speed,
+                              view=live_view, view_relay=view_relay)
     out = bench.run(opts)
     out["bus_note"] = note
     if args.json:

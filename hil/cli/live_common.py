@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from pathlib import Path
 
+from hil.cli.common import number
 from hil.errors import UsageError
 
 DEFAULT_SCENARIO = "bench-default"
@@ -62,3 +65,32 @@ def emit_report(args, report: dict, human: str) -> None:
 
 def fmt_s(x: float) -> str:
     return f"{x * 1e3:.3f} ms"
+
+
+VIEW_EXTRA = "pip install 'hil[view]'"
+
+
+# --- the live view (hil log --view, hil bench --view) ------------------------------------------
+
+def add_view_arguments(p, relay: bool = True) -> None:
+    g = p.add_argument_group(f"live view in Foxglove (optional extra: {VIEW_EXTRA})")
+    g.add_argument("--view", action="store_true", help="serve the run live to Foxglove (WebSocket, foxglove-sdk); off by default")
+    g.add_argument("--view-host", default="127.0.0.1", help="address the view binds (default 127.0.0.1: this machine only)")
+    g.add_argument("--view-port", type=number("a port from 0 (any free one) to 65535", 0, 65535, integer=True), default=8765,
+                   help="its port (default 8765, Foxglove's; 0: any free port)")
+    if relay:  # set by hil bench for the logger it starts: the view is served by the bench
+        g.add_argument("--view-relay", metavar="SOCKET", help=argparse.SUPPRESS)
+
+
+def view_sink(args, slots: list[str]):
+    """The logger's view sink for these flags, or None; says where the view is, on stderr."""
+    from hil.live import view
+
+    relay = getattr(args, "view_relay", None)
+    if relay:
+        return view.ViewSink(view.ViewMessages(slots), view.RelayClient(relay))
+    if not args.view:
+        return None
+    lv = view.LiveView(args.view_host, args.view_port)
+    print(f"live view: {lv.url} (Foxglove: open connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return view.ViewSink(view.ViewMessages(slots), lv)

@@ -12,9 +12,11 @@ from hil.cli.live_common import (
     add_poll_argument,
     add_report_arguments,
     add_rt_argument,
+    add_view_arguments,
     emit_report,
     poll_period_ns,
     rt_priority,
+    view_sink,
 )
 from hil.live.logger import LoggerNode
 from hil.live.runner import run_node, stop_on_signals
@@ -40,6 +42,7 @@ def add_subparser(sub) -> None:
     add_poll_argument(p, POLL_PERIOD_US, "always")
     add_rt_argument(p)
     add_report_arguments(p)
+    add_view_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -49,11 +52,20 @@ def run(args) -> int:
     poll_ns = poll_period_ns(args)
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     path = Path(args.output) if args.output else RECORDINGS / recording_name(scn.name if scn else "bus")
+    sink = view_sink(args, list(scn.demodulators) if scn else [])
+    try:
+        return _record(args, cfg, scn, path, prio, poll_ns, sink)
+    finally:
+        if sink is not None:
+            sink.close()
+
+
+def _record(args, cfg, scn, path, prio, poll_ns, sink) -> int:
     with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
         with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids(), receive_internal=True) as bus:
             with recorder_for(path, cfg, scn, overrides=args.overrides, decoded=args.decoded) as rec:
                 # udp_multicast echoes a node's own frames: the logger records them as heard
-                node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns)
+                node = LoggerNode(rec, records_own=cfg.interface != "udp_multicast", fd=cfg.fd, poll_period_ns=poll_ns, view=sink)
                 report = run_node(node, bus, stop_after_s=args.duration, rt_priority=prio, stop=stop)
         report.update({"bus": cfg.as_dict(), "rcvbuf_bytes": bus.rcvbuf_bytes})
         human = (f"log on {cfg.describe()}: {report['frames_recorded']} frames to {report['path']} "

@@ -79,6 +79,8 @@ class BenchOptions:
     restart: bool = False  # a demodulator or logger that dies mid-run is started again (else the run fails)
     source: str = "sim"  # the sample source: "sim" (started here, with truth) or "board" (on the bus already, found by its heartbeat)
     commanded_rad_s: float | None = None  # with an external source: the speed the motor was commanded to (Table 4)
+    view: object | None = None  # in one process: the live view the logger feeds (hil.live.logger.FrameSink)
+    view_relay: str | None = None  # as processes: the Unix socket the logger sends the live view to (served by the caller)
 
 
 def load_bench_scenario(name: str, overrides: list) -> tuple[scenario.Scenario, list, str]:
@@ -271,7 +273,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     try:
         with pair.open_bus(cfg, receive_internal=True) as bus:  # the PC nodes' heartbeats are on the internal channel
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
-                                         "--report", str(r["log"])], work / "log.out")
+                                         "--report", str(r["log"]), *(["--view-relay", opts.view_relay] if opts.view_relay else [])],
+                           work / "log.out")
             children.start("demod", hil + ["demod", scn_path, *sets, *_bus_args(cfg), "--estimate-every", str(opts.estimate_every),
                                            *([] if opts.demod_poll_us is None else ["--poll-period-us", str(opts.demod_poll_us)]),
                                            "--rt-priority", str(opts.demod_rt_priority),
@@ -419,7 +422,7 @@ def run_in_process(opts: BenchOptions, scn, rec_path: Path, channel: str | None 
     demod = DemodulatorNode(scn, estimate_every=opts.estimate_every, fd=True)
     try:
         with recorder_for(rec_path, cfg, scn) as rec:
-            logger = LoggerNode(rec, records_own=True, fd=True)
+            logger = LoggerNode(rec, records_own=True, fd=True, view=opts.view)
             t0 = time.monotonic()
             reports = run_together([(sim, factory()), (demod, factory()), (logger, factory())])
             run_s = time.monotonic() - t0

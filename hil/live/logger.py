@@ -3,17 +3,26 @@ HEARTBEAT/STATUS frames are recorded too (directly when the bus does not echo th
 
 from __future__ import annotations
 
+from typing import Protocol
+
 from hil.bus.interface import Frame
 from hil.live.node import Node
+
+
+class FrameSink(Protocol):
+    """Where the logger also shows what it records (the live view, :class:`hil.live.view.ViewSink`)."""
+
+    def publish(self, frames) -> None: ...
 
 
 class LoggerNode(Node):
     node = "LOGGER"
     drain_on_stop = True  # on Ctrl-C / SIGTERM, record what is already queued before closing
 
-    def __init__(self, recorder, records_own: bool = True, fd: bool = True, poll_period_ns: int = 0):
+    def __init__(self, recorder, records_own: bool = True, fd: bool = True, poll_period_ns: int = 0, view: FrameSink | None = None):
         super().__init__(fd, poll_period_ns)
         self.recorder = recorder
+        self.view = view
         self.records_own = records_own
         self.state = "RUNNING"
         self.received = 0
@@ -24,6 +33,8 @@ class LoggerNode(Node):
 
     def update(self, now_ns: int, frames: list) -> list:
         self.recorder.write_batch(frames)
+        if self.view is not None:
+            self.view.publish(frames)
         if frames:
             if self.t_first_ns is None:
                 self.t_first_ns = frames[0].t_ns
@@ -44,7 +55,10 @@ class LoggerNode(Node):
         return out
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
-        self.recorder.write_batch([Frame(fid, data, fd, wall_ns) for fid, data, fd in self._own])
+        own = [Frame(fid, data, fd, wall_ns) for fid, data, fd in self._own]
+        self.recorder.write_batch(own)
+        if self.view is not None and own:
+            self.view.publish(own)
         self._own = []
 
     def status_values(self) -> dict:
