@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from hil.errors import UsageError
 from hil.protocol import wire
 
@@ -91,3 +93,66 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
         add(wire.status_name(node), status_hz * len(wire.status_pages(node)), False,
             f"classic, PC node, {len(wire.status_pages(node))} pages: on the internal channel")
     return rows
+
+
+# --- measured from recorded frames ----------------------------------------------------------------
+
+#: SocketCAN error-frame classes (linux/can/error.h, in the error frame's id) that are a change of
+#: the controller's state: warning/passive levels (CRTL), bus-off, restarted after bus-off
+CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x004, 0x040, 0x100
+
+
+def frame_bits(length, fd, extended) -> tuple[np.ndarray, np.ndarray]:
+    """Worst-case (nominal-rate, data-rate) bits of each frame, as :func:`classic_frame_bits` and
+    :func:`fd_frame_bits` count them (vectorised over whole recordings)."""
+    length = np.asarray(length, np.int64)
+    fd = np.asarray(fd, bool)
+    extended = np.asarray(extended, bool)
+    g = np.where(extended, 54, 34) + 8 * np.clip(length, 0, 8)
+    classic = g + (g - 1) // 4 + 13
+    fd_nom = np.full(length.shape, 17 + 4 + 12) + np.where(extended, 18, 0)  # an extended id: 18 more arbitration bits
+    gd = 5 + 8 * length
+    crc = np.where(length <= 16, 17, 21)
+    fd_data = gd + gd // 4 + (4 + crc) + -(-(4 + crc) // 4) + 1
+    return np.where(fd, fd_nom, classic), np.where(fd, fd_data, 0)
+
+
+def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
+             internal_ids: frozenset = frozenset()) -> dict:
+    """What a recording's frames put on the bus, measured: per message id its count, rate and
+    jitter (inter-arrival times against their median), per channel (board-facing, bench-internal)
+    the bus load at the bit rates (worst-case bits with stuffing, as ``hil protocol`` counts
+    them), and error frames and controller state changes counted."""
+    t = np.asarray(t_ns, np.int64)
+    ids = np.asarray(frame_id, np.int64)
+    err = np.asarray(error, bool)
+    data_frames = ~err
+    span_s = (int(t.max()) - int(t.min())) / 1e9 if t.size > 1 else 0.0
+    nom, dat = frame_bits(length, fd, extended)
+    per_id = {}
+    for i in np.unique(ids[data_frames]).tolist():
+        sel = data_frames & (ids == i)
+        ti = np.sort(t[sel])
+        busy_s = float(nom[sel].sum()) / bitrate + float(dat[sel].sum()) / data_bitrate
+        row = {"frames": int(ti.size), "rate_hz": (ti.size - 1) / ((ti[-1] - ti[0]) / 1e9) if ti.size > 1 and ti[-1] > ti[0] else None,
+               "load": busy_s / span_s if span_s > 0 else None}
+        if ti.size > 2:
+            d = np.diff(ti) / 1e9
+            med = float(np.median(d))
+            dev = np.abs(d - med)
+            row.update({"period_median_s": med, "jitter_p99_s": float(np.percentile(dev, 99)), "jitter_max_s": float(dev.max()),
+                        "period_std_s": float(d.std())})
+        per_id[f"0x{i:03x}"] = row
+    internal = np.isin(ids, np.array(sorted(internal_ids), np.int64)) if internal_ids else np.zeros(ids.size, bool)
+    channels = {}
+    for name, sel in (("board-facing", data_frames & ~internal), ("bench-internal", data_frames & internal)):
+        if not sel.any():
+            continue
+        busy_s = float(nom[sel].sum()) / bitrate + float(dat[sel].sum()) / data_bitrate
+        channels[name] = {"frames": int(sel.sum()), "load": busy_s / span_s if span_s > 0 else None,
+                          "bitrate": bitrate, "data_bitrate": data_bitrate}
+    e_ids = ids[err]
+    state = (e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0
+    return {"span_s": span_s, "by_id": per_id, "channels": channels,
+            "error_frames": int(err.sum()), "state_changes": int(state.sum()),
+            "bus_off": int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())}

@@ -1,0 +1,53 @@
+"""Bus statistics measured from recorded frames (hil.protocol.busload.measured): the bits each frame
+costs are hil protocol's worst case, frame by frame; on a default bench run the measured load of
+each stream is within 1 % of the load hil protocol budgets for it; jitter and error frames are
+counted from the recording."""
+
+import numpy as np
+import pytest
+
+from hil.bus.config import BusConfig
+from hil.live import bench
+from hil.protocol import busload, wire
+from hil.recording import framebatch, mcap_io
+
+
+def test_vectorised_bits_are_hil_protocol_s():
+    for n in range(9):
+        nom, dat = busload.frame_bits([n, n], [False, False], [False, True])
+        assert nom.tolist() == [busload.classic_frame_bits(n), busload.classic_frame_bits(n, True)] and dat.tolist() == [0, 0]
+    for n in busload.FD_DLC_BYTES:
+        nom, dat = busload.frame_bits([n], [True], [False])
+        assert (int(nom[0]), int(dat[0])) == busload.fd_frame_bits(n)
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = bench.run(bench.BenchOptions(overrides=["scenario.duration_s=2"], out_dir=tmp_path_factory.mktemp("rec")))
+    return out, mcap_io.read_recording(out["recording"]).frames
+
+
+def test_measured_load_is_within_one_percent_of_the_budget(default_run):
+    out, f = default_run
+    m = busload.measured(f.t_ns, f.id, f.length, (f.flags & framebatch.FLAG_FD) != 0, (f.flags & framebatch.FLAG_EXTENDED) != 0,
+                         (f.flags & framebatch.FLAG_ERROR) != 0, 1e6, 5e6, wire.bench_internal_ids())
+    budget = {r.name: r.load(1e6, 5e6) for r in busload.stream_loads(out["sample_rate_hz"], len(out["slots"]))}
+    names = [wire.ENVELOPE, wire.TRUTH] + [wire.estimate_name(k) for k in range(len(out["slots"]))]
+    for name in names:
+        got = m["by_id"][f"0x{wire.frame_id(name):03x}"]["load"]
+        # the run starts and ends within its span: the rate over the span is the budget's up to a
+        # frame or two in 10 000, well under 1 %
+        assert got == pytest.approx(budget[name], rel=0.01), name
+    env = m["by_id"][f"0x{wire.frame_id(wire.ENVELOPE):03x}"]
+    assert env["rate_hz"] == pytest.approx(out["sample_rate_hz"] / 2, rel=0.01)
+    assert env["period_median_s"] > 0 and env["jitter_max_s"] >= env["jitter_p99_s"] >= 0
+    assert set(m["channels"]) == {"board-facing", "bench-internal"} and m["error_frames"] == 0
+
+
+def test_error_frames_and_state_changes_are_counted():
+    t = np.arange(6, dtype=np.int64) * 1_000_000
+    ids = np.array([0x100, 0x004, 0x100, 0x040, 0x100, 0x100])  # error frames: CRTL (warning), then bus-off
+    err = np.array([False, True, False, True, False, False])
+    m = busload.measured(t, ids, np.full(6, 8), np.zeros(6, bool), np.zeros(6, bool), err, 1e6, 1e6)
+    assert (m["error_frames"], m["state_changes"], m["bus_off"]) == (2, 2, 1)
+    assert m["by_id"]["0x100"]["frames"] == 4
