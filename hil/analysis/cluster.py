@@ -98,8 +98,10 @@ class DaskRunner:
         scattered: dict[int, object] = {}
         for args in tasks:
             if id(args[0]) not in scattered:
-                scattered[id(args[0])] = c.scatter(args[0], broadcast=True)
-        futures = {c.submit(fn, scattered[id(args[0])], *args[1:], pure=True): i for i, args in enumerate(tasks)}
+                # unique keys (hash=False): a run right after another must not share keys that the
+                # first one's clean-up is releasing on the scheduler
+                scattered[id(args[0])] = c.scatter(args[0], broadcast=True, hash=False)
+        futures = {c.submit(fn, scattered[id(args[0])], *args[1:], pure=False): i for i, args in enumerate(tasks)}
         for fut in self._dist.as_completed(futures):
             yield futures[fut], fut.result()
 
