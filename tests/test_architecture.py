@@ -15,7 +15,7 @@ LAYERS = {"errors": 1, "resources": 1, "core": 2, "protocol": 3, "bus": 3, "scen
 #: each outside library that touches the world, and the one module allowed to import it
 SOLE_IMPORTERS = {"can": "hil.bus.pycan", "cantools": "hil.protocol.wire", "mcap": "hil.recording.mcap_io",
                   "numba": "hil.core.kernels", "tqdm": "hil.cli.progress", "distributed": "hil.analysis.cluster",
-                  "foxglove": "hil.live.view"}
+                  "foxglove": "hil.live.view", "asammdf": "hil.bus.mdf"}
 
 
 def _modules() -> dict[str, Path]:

@@ -10,16 +10,19 @@ import sys
 
 import numpy as np
 
+from hil import resources
 from hil.analysis import replay
 from hil.bus import pycan
 from hil.cli.common import POSITIVE_SECONDS, SECONDS, output_file
+from hil.errors import UsageError
 from hil.recording import framebatch, mcap_io
 
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("export", help="write a recording's frames as candump .log, .asc, .blf (python-can formats)")
     p.add_argument("recording", help="MCAP file")
-    p.add_argument("-o", "--output", required=True, help=f"output file; the format follows the suffix ({', '.join(pycan.LOG_SUFFIXES)})")
+    p.add_argument("-o", "--output", required=True,
+                   help=f"output file; the format follows the suffix ({', '.join(pycan.LOG_SUFFIXES)}, or .mf4: ASAM MDF4, extra hil[mdf])")
     p.add_argument("--start", type=SECONDS, default=0.0, help="skip this many seconds from the first frame")
     p.add_argument("--duration", type=POSITIVE_SECONDS, help="export this many seconds")
     p.add_argument("--ids")
@@ -37,6 +40,12 @@ def selected_frames(batches, start_s: float = 0.0, duration_s: float | None = No
     """The frames of streamed batches from ``start_s`` after the recording's first frame, for
     ``duration_s``, with an id in ``ids`` (``hil.analysis.replay.select`` on the whole recording),
     a batch at a time: what is written never has to be held."""
+    for fr in selected_batches(batches, start_s, duration_s, ids):
+        yield from frames_of(fr)
+
+
+def selected_batches(batches, start_s: float = 0.0, duration_s: float | None = None, ids=None):
+    """As :func:`selected_frames`, a :class:`~hil.recording.framebatch.Frames` batch at a time."""
     t0 = None
     for cols in batches:
         if cols[0].size == 0:
@@ -49,10 +58,12 @@ def selected_frames(batches, start_s: float = 0.0, duration_s: float | None = No
             m &= fr.t_ns < t0 + int((start_s + duration_s) * 1e9)
         if ids is not None:
             m &= np.isin(fr.id, list(ids))
-        yield from frames_of(fr.select(m))
+        yield fr.select(m)
 
 
 def run(args) -> int:
+    if args.output.lower().endswith(".mf4"):
+        return _run_mf4(args)
     pycan.check_log_suffix(args.output)  # before reading a long recording
     output_file("--output", args.output)
     ids = replay.parse_ids(args.ids, args.messages)
@@ -66,3 +77,73 @@ def run(args) -> int:
         print(f"warning: {w}", file=sys.stderr)
     print(f"{n} frames from {args.recording} to {args.output}")
     return 0
+
+
+def _run_mf4(args) -> int:
+    """ASAM MDF4: the bus in the CAN bus-logging layout with the DBC attached, written a batch at a
+    time, then the decoded estimates, truth and fault flags as channel groups of their own."""
+    from hil.bus import mdf
+    from hil.recording import reader
+
+    mdf.require()
+    output_file("--output", args.output)
+    ids = replay.parse_ids(args.ids, args.messages)
+    f, batches = mcap_io.stream_recording(args.recording)
+    first = None
+    w = None
+    try:
+        for fr in selected_batches(batches, args.start, args.duration, ids):
+            if len(fr) == 0:
+                continue
+            if w is None:
+                first = int(fr.t_ns[0])
+                w = mdf.MF4Writer(args.output, resources.dbc_path(), first, framebatch.FLAG_FD, framebatch.FLAG_BRS,
+                                  framebatch.FLAG_EXTENDED)
+            w.write_frames(fr.t_ns, fr.id, fr.flags, fr.length, fr.data)
+        if w is None:
+            raise UsageError(f"recording: expected frames to export, but {args.recording!r} has none in the selection")
+        decoded = _decoded_groups(w, reader, args.recording)
+        w.close()
+    except BaseException:
+        if w is not None:
+            w.abort()
+        raise
+    out = {"recording": args.recording, "output": args.output, "frames": w.frames, "decoded_groups": decoded, "warnings": f.warnings}
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    for warning in f.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    print(f"{w.frames} frames from {args.recording} to {args.output} (ASAM MDF4 bus logging, DBC attached; decoded: "
+          f"{', '.join(decoded) or 'none'})")
+    return 0
+
+
+def _decoded_groups(w, reader, path) -> list[str]:
+    """Channel groups a user plots without a DBC: each demodulator's position, velocity and flags,
+    and the truth where the recording has TRUTH frames (never assumed)."""
+    try:
+        _rec, run = reader.load(path, truth="frames")
+    except UsageError as e:  # the bus is exported all the same; say why nothing is decoded
+        print(f"warning: decoded channels left out: {e}", file=sys.stderr)
+        return []
+    names = []
+    # on the sample-time axis (counter x period, as the report reads it), from the receive time of
+    # the first envelope sample: the decoded channels line up with the bus frames they came from
+    period_ns = 1e9 / run.sample_rate_hz
+    t0 = (int(run.t_ns[0]) - int(run.sample_index[0] * period_ns)) if run.t_ns is not None and run.t_ns.size else w.start_ns
+    at = lambda k: t0 + np.round(np.asarray(k, np.int64) * period_ns).astype(np.int64)  # noqa: E731
+    for name, st in run.estimates.items():
+        if st.sample_index.size == 0:
+            continue
+        ch = {"position": (st.theta_rad, "rad"), "velocity": (st.omega_rad_s, "rad/s"), "sample_index": (st.sample_index, "")}
+        if st.status is not None:
+            ch["status"] = (st.status, "")
+        w.add_group(f"hil.{name}", at(st.sample_index), ch, comment=f"demodulator {name}: estimates as the ESTIMATE frames carry them")
+        names.append(name)
+    tr = run.truth
+    if tr is not None and tr.sample_index.size:
+        w.add_group("hil.truth", at(tr.sample_index), {"theta": (tr.theta_rad, "rad"), "omega": (tr.omega_rad_s, "rad/s"),
+                                           "sample_index": (tr.sample_index, "")}, comment=f"truth: {run.truth_source}")
+        names.append("truth")
+    return names

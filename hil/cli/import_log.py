@@ -25,7 +25,7 @@ BATCH_FRAMES = 256
 
 def add_subparser(sub) -> None:
     p = sub.add_parser("import", help="a candump .log / .asc / .blf / .csv / .trc file into an MCAP recording")
-    p.add_argument("log", help=f"python-can log file ({', '.join(pycan.LOG_SUFFIXES)})")
+    p.add_argument("log", help=f"python-can log file ({', '.join(pycan.LOG_SUFFIXES)}), or an ASAM MDF4 bus logging file (.mf4, extra hil[mdf])")
     p.add_argument("-o", "--output", required=True, help="MCAP file to write (a name that is taken gets -1, -2, ...: the real one is printed)")
     p.add_argument("--scenario", help="the scenario the log was taken with (gives truth and the demodulator slots)")
     add_set_argument(p)
@@ -33,8 +33,37 @@ def add_subparser(sub) -> None:
     p.set_defaults(func=run)
 
 
+class _MF4Log:
+    """An .mf4 file's CAN data frames with the interface of :class:`hil.bus.pycan.LogFile`."""
+
+    def __init__(self, path):
+        from hil.bus import mdf
+        from hil.bus.interface import Frame
+        from hil.recording import framebatch
+        from hil.recording.framebatch import FIXED_BYTES_PER_FRAME
+        from hil.resources import memory_budget_bytes
+
+        mdf.require()
+        if not Path(path).is_file():
+            raise UsageError(f"log file: expected an existing regular file, but got {str(path)!r}")
+        self._cols = mdf.read_frames(path, framebatch.FLAG_FD, framebatch.FLAG_BRS, framebatch.FLAG_EXTENDED,
+                                     memory_budget_bytes() // (FIXED_BYTES_PER_FRAME + 64))
+        self._frame = Frame
+        self._fd_bit, self._brs_bit, self._ext_bit = framebatch.FLAG_FD, framebatch.FLAG_BRS, framebatch.FLAG_EXTENDED
+        self.skipped = {"error_frames": 0, "remote_frames": 0}
+        self.warnings: list[str] = []
+        self.truncated = False
+
+    def __iter__(self):
+        t, ids, flags, length, data = self._cols
+        for k in range(t.size):
+            fl = int(flags[k])
+            yield self._frame(int(ids[k]), bytes(data[k, :int(length[k])]), bool(fl & self._fd_bit), int(t[k]),
+                              bool(fl & self._ext_bit), bool(fl & self._brs_bit))
+
+
 def run(args) -> int:
-    log = pycan.read_log(args.log)  # the file exists and has a log suffix
+    log = _MF4Log(args.log) if args.log.lower().endswith(".mf4") else pycan.read_log(args.log)  # exists, with a known suffix
     path = output_file("--output", args.output, "an MCAP file name")
     scn = scenario.load(args.scenario, args.overrides) if args.scenario else None
     cfg = config.BusConfig("import", Path(args.log).name, source="file")

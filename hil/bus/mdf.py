@@ -1,0 +1,167 @@
+"""ASAM MDF4 (.mf4) bus logging, written in batches (asammdf, the only asammdf import; the
+optional extra ``hil[mdf]``).
+
+The layout is the ASAM CAN bus-logging one (:data:`DATA_FRAME`: a ``CAN_DataFrame`` channel
+group on a CAN bus source, with the DBC attached to it), field for field the one python-can's MF4
+writer and reader use (tests/test_mdf.py reads our files with python-can's reader), so asammdf's own ``extract_bus_logging`` with the DBC decodes every
+signal, CANape and asammdf's GUI show the bus as a bus, and ``hil import F.mf4`` reads it back
+(vectorised, a channel group at a time). python-can writes one frame per asammdf call, which takes hours for an hour
+of bus; here each batch of frames is one call. Beside the bus, channel groups of decoded values
+a user plots without a DBC: each demodulator's position and velocity, the truth, the fault flags.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from hil.errors import UsageError
+
+EXTRA = "pip install 'hil[mdf]'"
+#: one CAN data frame of the ASAM MDF4 bus-logging layout
+DATA_FRAME = np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"), ("CAN_DataFrame.IDE", "<u1"),
+                       ("CAN_DataFrame.DLC", "<u1"), ("CAN_DataFrame.DataLength", "<u1"), ("CAN_DataFrame.DataBytes", "(64,)u1"),
+                       ("CAN_DataFrame.Dir", "<u1"), ("CAN_DataFrame.EDL", "<u1"), ("CAN_DataFrame.BRS", "<u1"),
+                       ("CAN_DataFrame.ESI", "<u1")])
+#: CAN FD payload lengths -> DLC codes (ISO 11898-1)
+_FD_DLC = np.zeros(65, np.uint8)
+for _dlc, _n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)):
+    _FD_DLC[_n] = _dlc
+
+
+def _asammdf():
+    try:
+        import asammdf
+        from asammdf.blocks import v4_constants
+    except ImportError:
+        raise UsageError(f"MDF4: expected the mdf extra ({EXTRA}), but asammdf is not installed") from None
+    return asammdf, v4_constants
+
+
+def require() -> None:
+    _asammdf()
+
+
+class MF4Writer:
+    """``with MF4Writer(path, dbc_path, start_ns) as w: w.write_frames(t_ns, id, flags, length, data)``
+    for each batch (columns as :class:`hil.recording.framebatch.Frames` holds them), then
+    ``w.add_group(name, t_ns, {channel: (values, unit)})`` for decoded values."""
+
+    def __init__(self, path, dbc_path, start_ns: int, flag_fd: int, flag_brs: int, flag_extended: int):
+        am, c = _asammdf()
+        self._am, self.path = am, Path(path)
+        self._flags = (flag_fd, flag_brs, flag_extended)
+        self.start_ns = int(start_ns)
+        self._mdf = am.MDF(version="4.10")
+        self._mdf.header.start_time = datetime.fromtimestamp(self.start_ns / 1e9, UTC)
+        dbc = Path(dbc_path).read_bytes()
+        self._source = am.Source(name="hil", path="hil", comment="hil bench", source_type=c.SOURCE_BUS, bus_type=c.BUS_TYPE_CAN)
+        self._mdf.append(am.Signal(name="CAN_DataFrame", samples=np.array([], dtype=DATA_FRAME),
+                                   timestamps=np.array([], dtype="<f8"),
+                                   attachment=(dbc, Path(dbc_path).name, hashlib.md5(dbc).digest()), source=self._source))
+        self.frames = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if exc[0] is None:
+            self.close()
+        else:
+            self.abort()
+
+    def write_frames(self, t_ns, frame_id, flags, length, data) -> None:
+        n = int(np.asarray(t_ns).size)
+        if n == 0:
+            return
+        fd_bit, brs_bit, ext_bit = self._flags
+        flags = np.asarray(flags)
+        length = np.asarray(length).astype(np.int64)
+        fd = (flags & fd_bit) != 0
+        rec = np.zeros(n, dtype=DATA_FRAME)
+        rec["CAN_DataFrame.BusChannel"] = 1
+        rec["CAN_DataFrame.ID"] = np.asarray(frame_id, np.uint32)
+        rec["CAN_DataFrame.IDE"] = (flags & ext_bit) != 0
+        rec["CAN_DataFrame.DataLength"] = length
+        rec["CAN_DataFrame.DLC"] = np.where(fd, _FD_DLC[np.clip(length, 0, 64)], length)
+        width = min(np.asarray(data).shape[1], 64)
+        rec["CAN_DataFrame.DataBytes"][:, :width] = np.asarray(data)[:, :width]
+        rec["CAN_DataFrame.EDL"] = fd
+        rec["CAN_DataFrame.BRS"] = fd & ((flags & brs_bit) != 0)
+        t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
+        self._mdf.extend(0, [(t_s, None), (rec, None)])
+        self.frames += n
+
+    def add_group(self, name: str, t_ns, channels: dict, comment: str = "") -> None:
+        """One channel group of decoded values on its own time base (receive times, ns)."""
+        t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
+        sigs = [self._am.Signal(samples=np.asarray(v), timestamps=t_s, name=f"{name}.{ch}", unit=unit)
+                for ch, (v, unit) in channels.items()]
+        if sigs and t_s.size:
+            self._mdf.append(sigs, comment=comment or name, common_timebase=True)
+
+    def attach_json(self, name: str, value) -> None:
+        data = json.dumps(value, indent=1, default=str).encode()
+        self._mdf.attach(data, file_name=name, comment=name, embedded=True)
+
+    def close(self) -> None:
+        self._mdf.save(self.path, overwrite=True, compression=2)
+        self._mdf.close()
+
+    def abort(self) -> None:
+        """Nothing written: an interrupted export leaves no partial file."""
+        self._mdf.close()
+        self.path.unlink(missing_ok=True)
+
+
+def read_frames(path, flag_fd: int, flag_brs: int, flag_extended: int, max_frames: int):
+    """The CAN data frames of an MF4 bus-logging file as columns (t_ns, id, flags, length, data),
+    in the file's order; a file that is not one is a one-line UsageError."""
+    am, c = _asammdf()
+    p = Path(path)
+    try:
+        mdf = am.MDF(str(p))
+    except Exception as e:  # noqa: BLE001 - asammdf raises many types for a damaged file
+        raise UsageError(f"MDF4: expected a readable .mf4 file, but got {type(e).__name__} in {str(p)!r}: {e}") from None
+    with mdf:
+        start_ns = int(mdf.header.start_time.timestamp() * 1e9)
+        cols = []
+        total = 0
+        for gi, group in enumerate(mdf.groups):
+            names = [ch.name for ch in group.channels]
+            if "CAN_DataFrame.ID" not in names and "CAN_DataFrame" not in names:
+                continue
+            try:
+                ids = mdf.get("CAN_DataFrame.ID", group=gi)
+                t_s = np.asarray(ids.timestamps, float)
+                get = lambda name, g=gi: np.asarray(mdf.get(name, group=g).samples)  # noqa: E731
+                n = t_s.size
+                total += n
+                if total > max_frames:
+                    raise UsageError(f"MDF4: expected at most {max_frames} frames (the memory budget), but {str(p)!r} holds more")
+                data = get("CAN_DataFrame.DataBytes").reshape(n, -1)
+                length = get("CAN_DataFrame.DataLength").astype(np.int64)
+                ide = get("CAN_DataFrame.IDE").astype(bool)
+                edl = get("CAN_DataFrame.EDL").astype(bool) if "CAN_DataFrame.EDL" in names else np.zeros(n, bool)
+                brs = get("CAN_DataFrame.BRS").astype(bool) if "CAN_DataFrame.BRS" in names else np.zeros(n, bool)
+            except UsageError:
+                raise
+            except Exception as e:  # noqa: BLE001
+                raise UsageError(f"MDF4: expected CAN_DataFrame channels in group {gi} of {str(p)!r}, but got {type(e).__name__}: {e}") from None
+            flags = np.where(edl, flag_fd, 0) | np.where(brs & edl, flag_brs, 0) | np.where(ide, flag_extended, 0)
+            width = min(data.shape[1], 64)
+            d = np.zeros((n, 64), np.uint8)
+            d[:, :width] = data[:, :width]
+            t_ns = start_ns + np.round(t_s * 1e9).astype(np.int64)
+            cols.append((t_ns, np.asarray(ids.samples, np.int64) & 0x1FFFFFFF, flags.astype(np.uint8), np.clip(length, 0, 64), d))
+    if not cols:
+        raise UsageError(f"MDF4: expected a CAN bus-logging file (a CAN_DataFrame channel group), but {str(p)!r} has none")
+    if len(cols) == 1:  # the file's own order (a recording's is arrival order, not always time order)
+        return cols[0]
+    t = np.concatenate([x[0] for x in cols])
+    order = np.argsort(t, kind="stable")  # several groups (several buses): merged by time
+    return tuple(np.concatenate([x[k] for x in cols])[order] for k in range(5))

@@ -1,0 +1,111 @@
+"""ASAM MDF4 (hil export -o F.mf4, hil import F.mf4): asammdf's own extract_bus_logging with our DBC
+decodes every signal of every frame to what hil decodes; python-can's MF4 reader reads the file
+frame for frame; the decoded groups hold the recording's estimates and truth; import gives the
+frames back. Without the extra: one line naming it."""
+
+import re
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from asammdf import MDF
+
+from hil.cli.main import main
+from hil.protocol import wire
+from hil.recording import mcap_io, reader
+
+ROOT = Path(__file__).resolve().parent.parent
+REF = ROOT / "recordings" / "reference" / "paper-case2.mcap"
+DBC = ROOT / "protocols" / "hil.dbc"
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mdf") / "ref.mf4"
+    assert main(["export", str(REF), "-o", str(out)]) == 0
+    return out, mcap_io.read_recording(REF).frames
+
+
+def test_asammdf_decodes_every_signal_as_hil_does(exported):
+    path, frames = exported
+    t0 = int(frames.t_ns[0])
+    ours: dict = {}  # (frame id, signal) -> [(t_s, physical value, raw value)]
+    for k in range(len(frames)):
+        f = frames.frame(k)
+        d = wire.decode(f.frame_id, f.data)
+        if d is None:
+            continue
+        raw = wire.decode(f.frame_id, f.data, scaling=False)[1]
+        for sig, v in d[1].items():
+            ours.setdefault((f.frame_id, sig), []).append(((f.t_ns - t0) / 1e9, float(v), int(raw[sig])))
+    with MDF(str(path)) as m:
+        out = m.extract_bus_logging({"CAN": [(str(DBC), 0)]})
+        compared = set()
+        for gi, g in enumerate(out.groups):
+            hit = re.search(r"ID=0x([0-9A-Fa-f]+)", g.channel_group.acq_name or "")
+            if not hit:
+                continue
+            fid = int(hit.group(1), 16)
+            for ch in g.channels:
+                if (fid, ch.name) not in ours:
+                    continue
+                want = ours[(fid, ch.name)]
+                raw = out.get(ch.name, group=gi, raw=True)
+                assert raw.samples.size == len(want), (hex(fid), ch.name)
+                np.testing.assert_array_equal(raw.samples.astype(np.int64), [r for _, _, r in want], err_msg=ch.name)
+                np.testing.assert_allclose(raw.timestamps, [t for t, _, _ in want], atol=1e-9)
+                phys = out.get(ch.name, group=gi)
+                if phys.samples.dtype.kind in "fiu":  # a signal with a value table reads as its names
+                    np.testing.assert_allclose(phys.samples.astype(float), [v for _, v, _ in want], rtol=1e-12, atol=0,
+                                               err_msg=ch.name)
+                compared.add((fid, ch.name))
+    # every signal of every message in the recording (multiplexed pages too)
+    assert compared == set(ours), sorted(set(ours) - compared)[:10]
+
+
+def test_the_dbc_is_attached_and_python_can_reads_the_frames(exported):
+    path, frames = exported
+    with MDF(str(path)) as m:
+        data, name, _md5 = m.extract_attachment(0)
+    assert name.name == "hil.dbc" and data == DBC.read_bytes()
+    got = list(can.io.MF4Reader(str(path)))
+    assert len(got) == len(frames)
+    for k in (0, 1, len(frames) // 2, len(frames) - 1):
+        f = frames.frame(k)
+        assert (got[k].arbitration_id, bytes(got[k].data), got[k].is_fd) == (f.frame_id, f.data, f.fd)
+        assert got[k].timestamp == pytest.approx(f.t_ns / 1e9, abs=1e-6)
+
+
+def test_decoded_groups_hold_the_recording_s_estimates_and_truth(exported):
+    path, _ = exported
+    _rec, run = reader.load(str(REF))
+    with MDF(str(path)) as m:
+        for name, st in run.estimates.items():
+            np.testing.assert_array_equal(m.get(f"hil.{name}.position").samples, st.theta_rad)
+            np.testing.assert_array_equal(m.get(f"hil.{name}.velocity").samples, st.omega_rad_s)
+        np.testing.assert_array_equal(m.get("hil.truth.theta").samples, run.truth.theta_rad)
+
+
+def test_import_gives_the_frames_back(exported, tmp_path, capsys):
+    path, frames = exported
+    back = tmp_path / "back.mcap"
+    assert main(["import", str(path), "-o", str(back)]) == 0
+    f2 = mcap_io.read_recording(back).frames
+    assert len(f2) == len(frames)
+    np.testing.assert_array_equal(f2.id, frames.id)
+    np.testing.assert_array_equal(f2.length, frames.length)
+    np.testing.assert_array_equal(f2.flags & 7, frames.flags & 7)
+    for k in range(0, len(frames), 997):
+        assert f2.frame(k).data == frames.frame(k).data
+    # receive times through float64 seconds from the file's start: within a microsecond
+    assert np.abs(f2.t_ns - frames.t_ns).max() < 1_000
+    capsys.readouterr()
+
+
+def test_without_the_extra_it_says_which(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "asammdf", None)
+    assert main(["export", str(REF), "-o", str(tmp_path / "x.mf4")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'hil[mdf]'" in err and not (tmp_path / "x.mf4").exists()
