@@ -109,7 +109,9 @@ class MF4Writer:
         self._mdf.attach(data, file_name=name, comment=name, embedded=True)
 
     def close(self) -> None:
-        self._mdf.save(self.path, overwrite=True, compression=2)
+        # deflate (1): measured on a 0.25 h recording, smaller (439 MB) and faster (7 s) than
+        # transposition + deflate (2: 557 MB, 30 s); none (0) writes the 64-byte frames as they are (1.5 GB)
+        self._mdf.save(self.path, overwrite=True, compression=1)
         self._mdf.close()
 
     def abort(self) -> None:
