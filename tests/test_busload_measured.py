@@ -6,7 +6,6 @@ counted from the recording."""
 import numpy as np
 import pytest
 
-from hil.bus.config import BusConfig
 from hil.live import bench
 from hil.protocol import busload, wire
 from hil.recording import framebatch, mcap_io
@@ -51,3 +50,23 @@ def test_error_frames_and_state_changes_are_counted():
     m = busload.measured(t, ids, np.full(6, 8), np.zeros(6, bool), np.zeros(6, bool), err, 1e6, 1e6)
     assert (m["error_frames"], m["state_changes"], m["bus_off"]) == (2, 2, 1)
     assert m["by_id"]["0x100"]["frames"] == 4
+
+
+def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
+    """hil info measures batch by batch (any length of recording): the same numbers as at once."""
+    from hil.cli import info
+
+    out, f = default_run
+    whole = busload.measured(f.t_ns, f.id, f.length, (f.flags & framebatch.FLAG_FD) != 0, (f.flags & framebatch.FLAG_EXTENDED) != 0,
+                             (f.flags & framebatch.FLAG_ERROR) != 0, 1e6, 5e6, wire.bench_internal_ids())
+    streamed = info.info(out["recording"])["bus"]
+    assert streamed["by_id"].keys() == whole["by_id"].keys()
+    for k, row in whole["by_id"].items():
+        for key, v in row.items():
+            # float32 inter-arrival times in the streamed path: equal to a microsecond
+            assert streamed["by_id"][k][key] == pytest.approx(v, rel=1e-6, abs=1e-6), (k, key)
+    for name, c in whole["channels"].items():
+        assert streamed["channels"][name]["frames"] == c["frames"]
+        assert streamed["channels"][name]["load"] == pytest.approx(c["load"], rel=1e-9)
+    text = info.bus_text(streamed)
+    assert "ENVELOPE" in text and "error frames 0" in text

@@ -10,7 +10,7 @@ import json
 import numpy as np
 
 from hil.cli.common import number
-from hil.protocol import wire
+from hil.protocol import busload, wire
 from hil.recording import framebatch, mcap_io
 from hil.recording import reader as recording
 
@@ -20,15 +20,20 @@ def add_subparser(sub) -> None:
     p.add_argument("recording", help="MCAP file")
     p.add_argument("--gap-ms", type=number("a time in ms > 0 and at most 3.6e6", 0.0, 3.6e6, lo_open=True), default=50.0,
                    help="report arrival gaps longer than this (default 50 ms)")
+    p.add_argument("--bitrate", type=number("a bit rate from 10 kbit/s to 1 Mbit/s", 1e4, 1e6), default=DEFAULT_BITRATE,
+                   help="the bus's nominal bit rate for the measured load (default 1 Mbit/s, the board's)")
+    p.add_argument("--data-bitrate", type=number("a bit rate from 10 kbit/s to 12 Mbit/s", 1e4, 1.2e7), default=DEFAULT_DATA_BITRATE,
+                   help="the CAN FD data-phase bit rate (default 5 Mbit/s)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
+DEFAULT_BITRATE, DEFAULT_DATA_BITRATE = 1_000_000.0, 5_000_000.0  # the board's bus, and the bench's CAN FD data phase
 #: arrival gaps listed, at most (the first ones)
 MAX_GAPS = 20
 
 
-def info(path: str, gap_ms: float = 50.0) -> dict:
+def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data_bitrate: float = DEFAULT_DATA_BITRATE) -> dict:
     """What the recording holds. Counts, times and gaps are taken batch by batch as the file is
     read, so any size is described; the envelope is decoded where holding every frame fits the
     memory budget (:func:`hil.recording.mcap_io.memory_budget_bytes`)."""
@@ -38,10 +43,14 @@ def info(path: str, gap_ms: float = 50.0) -> dict:
     counts: dict[int, int] = {}
     t_min = t_max = None
     gaps = []  # (time of the frame before the gap, gap ns), in arrival order
+    bus = busload.MeasuredBus(bitrate, data_bitrate, wire.bench_internal_ids())
     for cols in batches:
         t = cols[0]
         if t.size == 0:
             continue
+        fl = cols[2]
+        bus.add(t, cols[1], cols[3], (fl & framebatch.FLAG_FD) != 0, (fl & framebatch.FLAG_EXTENDED) != 0,
+                (fl & framebatch.FLAG_ERROR) != 0)
         ids, n = np.unique(cols[1], return_counts=True)
         for i, k in zip(ids.tolist(), n.tolist()):
             counts[i] = counts.get(i, 0) + k
@@ -72,6 +81,7 @@ def info(path: str, gap_ms: float = 50.0) -> dict:
         by[m.name if m else f"0x{i:03x} (not in the DBC)"] = counts[i]
     out["messages"] = by
     out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in gaps]
+    out["bus"] = bus.result()
     if parts is None:
         why = (f"not decoded: holding all {f.frame_count} frames needs more than {tally.bytes / 1e6:.0f} MB, over the memory "
                f"budget of {budget / 1e6:.0f} MB (half this machine's memory); counts and gaps were streamed")
@@ -107,7 +117,7 @@ def _decoded(f, frames, warnings: list) -> dict:
 
 
 def run(args) -> int:
-    r = info(args.recording, args.gap_ms)
+    r = info(args.recording, args.gap_ms, args.bitrate, args.data_bitrate)
     if args.json:
         print(json.dumps(r, indent=2, default=str))
         return 0
@@ -132,6 +142,8 @@ def run(args) -> int:
         print(f"demodulators: {', '.join(r['demodulators'])}")
     for g in r.get("arrival_gaps", []):
         print(f"  arrival gap of {g['gap_ms']:.1f} ms after {g['after_s']:.3f} s")
+    if "bus" in r:
+        print(bus_text(r["bus"]))
     print("metadata:")
     for name, d in r["metadata"].items():
         for k, v in d.items():
@@ -139,3 +151,23 @@ def run(args) -> int:
                 print(f"  {name}.{k} = {v}")
     print("attachments: " + ", ".join(f"{k} ({v} bytes)" for k, v in r["attachments"].items()))
     return 0
+
+
+
+def bus_text(b: dict) -> str:
+    """The measured bus beside the DBC's budget (hil protocol's worst-case bits per frame)."""
+    lines = [f"bus, measured over {b['span_s']:.3f} s (worst-case bits with stuffing, as hil protocol counts them):"]
+    for name, c in b["channels"].items():
+        lines.append(f"  {name:15} {c['frames']:>10} frames, load {100 * (c['load'] or 0):.2f} % at {c['bitrate'] / 1e6:g} Mbit/s"
+                     + (f" ({c['data_bitrate'] / 1e6:g} Mbit/s data phase)" if name == "bench-internal" else ""))
+    lines.append(f"  {'message':15} {'frames':>10} {'rate Hz':>10} {'load %':>8} {'period':>10} {'jitter p99':>11} {'jitter max':>11}")
+    for fid, r in b["by_id"].items():
+        m = wire.lookup(int(fid, 16))
+        name = m.name if m else fid
+        per = f"{1e3 * r['period_median_s']:.3f} ms" if "period_median_s" in r else "-"
+        jp = f"{1e6 * r['jitter_p99_s']:.0f} us" if "jitter_p99_s" in r else "-"
+        jm = f"{1e6 * r['jitter_max_s']:.0f} us" if "jitter_max_s" in r else "-"
+        rate = f"{r['rate_hz']:.1f}" if r["rate_hz"] else "-"
+        lines.append(f"  {name:15} {r['frames']:>10} {rate:>10} {100 * (r['load'] or 0):>8.3f} {per:>10} {jp:>11} {jm:>11}")
+    lines.append(f"  error frames {b['error_frames']}, controller state changes {b['state_changes']}, bus-off {b['bus_off']}")
+    return "\n".join(lines)

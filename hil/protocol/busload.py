@@ -117,42 +117,79 @@ def frame_bits(length, fd, extended) -> tuple[np.ndarray, np.ndarray]:
     return np.where(fd, fd_nom, classic), np.where(fd, fd_data, 0)
 
 
+class MeasuredBus:
+    """:func:`measured`, a batch of frames at a time (a recording of any length is streamed): the
+    per-id counts, times and bits are summed; the inter-arrival times are kept as float32
+    seconds (4 bytes a frame) for the median and percentiles."""
+
+    def __init__(self, bitrate: float, data_bitrate: float, internal_ids: frozenset = frozenset()):
+        self.bitrate, self.data_bitrate = bitrate, data_bitrate
+        self.internal = np.array(sorted(internal_ids), np.int64)
+        self.t_min = self.t_max = None
+        self._ids: dict[int, dict] = {}
+        self._channels = {"board-facing": [0, 0.0], "bench-internal": [0, 0.0]}  # frames, busy seconds
+        self.error_frames = self.state_changes = self.bus_off = 0
+
+    def add(self, t_ns, frame_id, length, fd, extended, error) -> None:
+        t = np.asarray(t_ns, np.int64)
+        if t.size == 0:
+            return
+        ids = np.asarray(frame_id, np.int64)
+        err = np.asarray(error, bool)
+        self.t_min = int(t.min()) if self.t_min is None else min(self.t_min, int(t.min()))
+        self.t_max = int(t.max()) if self.t_max is None else max(self.t_max, int(t.max()))
+        nom, dat = frame_bits(length, fd, extended)
+        busy = nom / self.bitrate + dat / self.data_bitrate
+        ok = ~err
+        internal = np.isin(ids, self.internal)
+        for name, sel in (("board-facing", ok & ~internal), ("bench-internal", ok & internal)):
+            c = self._channels[name]
+            c[0] += int(sel.sum())
+            c[1] += float(busy[sel].sum())
+        for i in np.unique(ids[ok]).tolist():
+            sel = ok & (ids == i)
+            ti = np.sort(t[sel])
+            row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": int(ti[0]), "last": None, "diffs": []})
+            prev = row["last"]
+            seq = ti if prev is None else np.concatenate([[prev], ti])
+            if seq.size > 1:
+                row["diffs"].append((np.diff(seq) / 1e9).astype(np.float32))
+            row["frames"] += int(ti.size)
+            row["busy_s"] += float(busy[sel].sum())
+            row["last"] = int(ti[-1])
+        e_ids = ids[err]
+        self.error_frames += int(err.sum())
+        self.state_changes += int(((e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0).sum())
+        self.bus_off += int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())
+
+    def result(self) -> dict:
+        span_s = (self.t_max - self.t_min) / 1e9 if self.t_min is not None else 0.0
+        per_id = {}
+        for i in sorted(self._ids):
+            r = self._ids[i]
+            n, first, last = r["frames"], r["first"], r["last"]
+            row = {"frames": n, "rate_hz": (n - 1) / ((last - first) / 1e9) if n > 1 and last > first else None,
+                   "load": r["busy_s"] / span_s if span_s > 0 else None}
+            if n > 2:
+                d = np.concatenate(r["diffs"]).astype(np.float64)
+                med = float(np.median(d))
+                dev = np.abs(d - med)
+                row.update({"period_median_s": med, "jitter_p99_s": float(np.percentile(dev, 99)), "jitter_max_s": float(dev.max()),
+                            "period_std_s": float(d.std())})
+            per_id[f"0x{i:03x}"] = row
+        channels = {name: {"frames": n, "load": busy / span_s if span_s > 0 else None, "bitrate": self.bitrate,
+                           "data_bitrate": self.data_bitrate}
+                    for name, (n, busy) in self._channels.items() if n}
+        return {"span_s": span_s, "by_id": per_id, "channels": channels, "error_frames": self.error_frames,
+                "state_changes": self.state_changes, "bus_off": self.bus_off}
+
+
 def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
              internal_ids: frozenset = frozenset()) -> dict:
-    """What a recording's frames put on the bus, measured: per message id its count, rate and
+    """What a recording's frames put on the bus, measured: per message id its count, rate, load and
     jitter (inter-arrival times against their median), per channel (board-facing, bench-internal)
     the bus load at the bit rates (worst-case bits with stuffing, as ``hil protocol`` counts
     them), and error frames and controller state changes counted."""
-    t = np.asarray(t_ns, np.int64)
-    ids = np.asarray(frame_id, np.int64)
-    err = np.asarray(error, bool)
-    data_frames = ~err
-    span_s = (int(t.max()) - int(t.min())) / 1e9 if t.size > 1 else 0.0
-    nom, dat = frame_bits(length, fd, extended)
-    per_id = {}
-    for i in np.unique(ids[data_frames]).tolist():
-        sel = data_frames & (ids == i)
-        ti = np.sort(t[sel])
-        busy_s = float(nom[sel].sum()) / bitrate + float(dat[sel].sum()) / data_bitrate
-        row = {"frames": int(ti.size), "rate_hz": (ti.size - 1) / ((ti[-1] - ti[0]) / 1e9) if ti.size > 1 and ti[-1] > ti[0] else None,
-               "load": busy_s / span_s if span_s > 0 else None}
-        if ti.size > 2:
-            d = np.diff(ti) / 1e9
-            med = float(np.median(d))
-            dev = np.abs(d - med)
-            row.update({"period_median_s": med, "jitter_p99_s": float(np.percentile(dev, 99)), "jitter_max_s": float(dev.max()),
-                        "period_std_s": float(d.std())})
-        per_id[f"0x{i:03x}"] = row
-    internal = np.isin(ids, np.array(sorted(internal_ids), np.int64)) if internal_ids else np.zeros(ids.size, bool)
-    channels = {}
-    for name, sel in (("board-facing", data_frames & ~internal), ("bench-internal", data_frames & internal)):
-        if not sel.any():
-            continue
-        busy_s = float(nom[sel].sum()) / bitrate + float(dat[sel].sum()) / data_bitrate
-        channels[name] = {"frames": int(sel.sum()), "load": busy_s / span_s if span_s > 0 else None,
-                          "bitrate": bitrate, "data_bitrate": data_bitrate}
-    e_ids = ids[err]
-    state = (e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0
-    return {"span_s": span_s, "by_id": per_id, "channels": channels,
-            "error_frames": int(err.sum()), "state_changes": int(state.sum()),
-            "bus_off": int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())}
+    m = MeasuredBus(bitrate, data_bitrate, internal_ids)
+    m.add(t_ns, frame_id, length, fd, extended, error)
+    return m.result()
