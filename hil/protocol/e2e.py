@@ -46,6 +46,27 @@ def crc_rows(payloads: np.ndarray, data_id: int) -> np.ndarray:
     return crc ^ np.uint8(XOR_OUT)
 
 
+@functools.cache
+def _table_list() -> tuple:
+    return tuple(int(v) for v in table())
+
+
+def crc_payload(data: bytes, data_id: int) -> int:
+    """The CRC of one payload (bytes 1..7, then ``data_id``) by the same table, in plain Python:
+    for a few frames at a time, where a numpy call costs more than the frames (~1 us a frame,
+    cantools' ~10 us)."""
+    t = _table_list()
+    crc = INIT
+    for b in data[1:PAYLOAD_BYTES]:
+        crc = t[crc ^ b]
+    return t[crc ^ (data_id & 0xFF)] ^ XOR_OUT
+
+
+def valid_payload(data: bytes, data_id: int) -> bool:
+    """:func:`valid_rows` of one payload: DLC 8 and byte 0 equal to the CRC of the rest."""
+    return len(data) == PAYLOAD_BYTES and data[0] == crc_payload(data, data_id)
+
+
 def valid_rows(payloads: np.ndarray, lengths: np.ndarray, data_id: int) -> np.ndarray:
     """True where a frame is a whole, intact ENVELOPE: DLC 8 and byte 0 equal to the CRC of the rest."""
     p = np.asarray(payloads, dtype=np.uint8)

@@ -235,6 +235,43 @@ class Sequence:
         self.held = None
         return [self._process(h.frame, h.t_ns, h.item, 0 if self.expected is None else h.frame - self.expected)]
 
+    def offer_in_order(self, t_ns, counter, valid) -> int:
+        """The leading frames of a few (lists in arrival order) that :meth:`offer` would take one by
+        one as they come, taken together: while nothing is held, intact frames whose counters
+        count on from the expected frame's (each the expected one: processed, no gap) and corrupt
+        frames among them. Returns how many were taken; the intact ones among them are frames
+        ``expected``, ``expected + 1``, ... (read ``expected`` before the call), and the caller
+        offers the rest with :meth:`offer`. Counts and state end as :meth:`offer` frame by frame
+        leaves them (tested); the scalar twin of :meth:`offer_many`'s fast path, for the live
+        node's ticks of a few frames, where numpy's per-call cost is more than the frames'."""
+        if self.held is not None or self.expected is None:
+            return 0
+        e, m = self.expected, (1 << self.bits) - 1
+        taken = intact = 0
+        t_last = 0
+        for t, c, ok in zip(t_ns, counter, valid):
+            if ok:
+                if (int(c) - (e + intact)) & m:
+                    break
+                intact += 1
+                t_last = t
+            taken += 1
+        if not taken:
+            return 0
+        c = self.counts
+        c.received += taken
+        c.corrupt += taken - intact
+        if intact > 32:
+            self._process_run(np.arange(e, e + intact, dtype=np.int64), int(t_last))
+        elif intact:
+            for f in range(e, e + intact):
+                self._mark_frame[f % WINDOW] = f
+                self._mark[f % WINDOW] = _SEEN
+            self.expected = e + intact
+            self.ref = (e + intact - 1, int(t_last))
+            c.processed += intact
+        return taken
+
     def offer_many(self, t_ns, counter, valid, first_item: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many frames in arrival order, exactly as :meth:`offer` one by one, with ``first_item +
         position`` as each one's item: the releases as arrays (items, frames, missing). Stretches

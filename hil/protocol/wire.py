@@ -196,6 +196,21 @@ def velocity_raw(omega_rad_s) -> np.ndarray:
     return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
 
 
+def estimate_raw(theta_rad: np.ndarray, omega_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`angle_raw` and :func:`velocity_raw` of a 2-D block of estimates (P, N) in one compiled
+    call (:func:`hil.core.kernels.fixed_point`, the same integers; tested): what the live
+    demodulator quantises for a tick's ESTIMATE frames."""
+    from hil.core import kernels
+
+    theta = np.ascontiguousarray(theta_rad, dtype=np.float64)
+    omega = np.ascontiguousarray(omega_rad_s, dtype=np.float64)
+    if theta.ndim != 2 or omega.shape != theta.shape:
+        raise ValueError(f"estimates: expected two (P, N) arrays of one shape, but got {theta.shape} and {omega.shape}")
+    angle, rate = np.empty(theta.shape, np.int64), np.empty(theta.shape, np.int64)
+    kernels.fixed_point(theta, omega, angle_lsb_rad(), velocity_lsb_rad_s(), angle, rate)
+    return angle, rate
+
+
 class SignalLayout(NamedTuple):
     """Where one signal sits in its message's payload, and how raw turns into physical."""
 
@@ -273,6 +288,54 @@ def unpack_fast(name: str, data: bytes) -> dict:
     return out
 
 
+@functools.cache
+def unpacker(name: str, fields: tuple):
+    """A function from a payload to the raw values of ``fields`` (signal names of message ``name``),
+    as a tuple in that order, by the DBC's layout: :func:`unpack_fast` without building a dict (the
+    live demodulator reads 5 000 to 20 000 ENVELOPE frames a second). A payload shorter than the
+    message raises ValueError, as :func:`unpack_fast` does."""
+    signals, length = layout(name)
+    by_name = {s.name: s for s in signals}
+    missing = [f for f in fields if f not in by_name]
+    if missing:
+        raise ValueError(f"{name}: expected signals of the message, but got {missing}")
+    spec = tuple((by_name[f].start, by_name[f].mask, by_name[f].length if by_name[f].signed else 0) for f in fields)
+
+    def unpack(data: bytes) -> tuple:
+        if len(data) < length:
+            raise ValueError(f"{name}: expected {length} bytes, but got {len(data)}")
+        v = int.from_bytes(data[:length], "little")
+        out = []
+        for start, mask, signed_bits in spec:
+            x = (v >> start) & mask
+            out.append(x - (1 << signed_bits) if signed_bits and x >> (signed_bits - 1) else x)
+        return tuple(out)
+
+    return unpack
+
+
+@functools.cache
+def row_struct(name: str) -> tuple[struct.Struct, tuple]:
+    """(a ``struct.Struct``, the signal names in its order) packing a payload of message ``name``
+    from its raw values, given positionally in the order of their start bits, by the DBC's layout:
+    each signal a whole number of bytes (8, 16, 32 or 64 bits) right after the one before, signed
+    where the DBC says so. The same bytes as :func:`pack_fast` for raw values in each signal's
+    range (a value out of range raises ``struct.error`` instead of being masked), in a single
+    call: the live demodulator packs its ESTIMATE frames with it. ValueError for a message laid out
+    otherwise."""
+    signals, length = layout(name)
+    spec = sorted(signals, key=lambda s: s.start)
+    at = 0
+    for s in spec:
+        if s.start != at or s.length not in _STRUCT_CODES or s.is_float:
+            raise ValueError(f"{name}.{s.name}: not a whole-byte integer signal following the one before it")
+        at += s.length
+    if at != 8 * length:
+        raise ValueError(f"{name}: its signals cover {at} of its {8 * length} bits")
+    codes = "".join(_STRUCT_CODES[s.length].lower() if s.signed else _STRUCT_CODES[s.length] for s in spec)
+    return struct.Struct("<" + codes), tuple(s.name for s in spec)
+
+
 def _code(c) -> int:
     c = int(c)
     if not 0 <= c <= 4095:
@@ -324,6 +387,65 @@ def envelope_payload(first_sample: int, code_s, code_c) -> bytes:
            "Sin0": _code(code_s[0]), "Cos0": _code(code_c[0]), "Sin1": _code(code_s[1]), "Cos1": _code(code_c[1])}
     raw["EnvCrc"] = envelope_crc(pack_fast(ENVELOPE, raw))
     return pack_fast(ENVELOPE, raw)
+
+
+def envelope_payload_rows(first_frame: int, code_s, code_c) -> bytes:
+    """The ENVELOPE payloads of frames ``first_frame``, ``first_frame`` + 1, ... in one go, one
+    after the other (frame i's is bytes ``8 i`` to ``8 i + 8``): frame i carries codes
+    ``code_s[2i], code_s[2i + 1]`` (and the same of ``code_c``), its counter and its CRC, the CRC
+    by :mod:`hil.protocol.e2e`'s table (held equal to cantools' by the tests), the rest by the
+    DBC's layout: the same bytes as :func:`envelope_payload` frame by frame (tested), at a fraction
+    of its cost (cantools' CRC is ~10 us a frame; this, ~0.1 us)."""
+    from hil.protocol import e2e
+
+    cs = np.asarray(code_s, dtype=np.int64)
+    cc = np.asarray(code_c, dtype=np.int64)
+    if cs.size != cc.size or cs.size % SAMPLES_PER_ENVELOPE:
+        raise UsageError(f"codes: expected two equal arrays of {SAMPLES_PER_ENVELOPE} codes a frame, but got {cs.size} and {cc.size}")
+    bits, _ = envelope_adc()
+    for c in (cs, cc):
+        if c.size and not (0 <= int(c.min()) and int(c.max()) < 1 << bits):
+            raise UsageError(f"ADC code: expected 0..{(1 << bits) - 1}, but got {int(c.min()) if int(c.min()) < 0 else int(c.max())}")
+    signals, length = layout(ENVELOPE)
+    if length != 8 or any(s.signed or s.is_float for s in signals):
+        raise ValueError("ENVELOPE: expected 8 bytes of unsigned integer signals")
+    n = cs.size // SAMPLES_PER_ENVELOPE
+    raw = {"EnvCrc": np.zeros(n, np.int64), "EnvCounter": int(first_frame) + np.arange(n, dtype=np.int64),
+           "Sin0": cs[0::2], "Sin1": cs[1::2], "Cos0": cc[0::2], "Cos1": cc[1::2]}
+    word = np.zeros(n, np.uint64)  # the payload as one little-endian 64-bit word
+    for s in signals:
+        word |= (raw[s.name].astype(np.uint64) & np.uint64(s.mask)) << np.uint64(s.start)
+    crc = e2e.crc_rows(word.astype("<u8").view(np.uint8).reshape(n, 8), envelope_data_id())
+    crc_signal = next(s for s in signals if s.name == "EnvCrc")
+    word |= (crc.astype(np.uint64) & np.uint64(crc_signal.mask)) << np.uint64(crc_signal.start)
+    return word.astype("<u8").tobytes()
+
+
+@functools.cache
+def envelope_decoder(fields: tuple):
+    """``decode(payload, valid_out, fields_out)``: M ENVELOPE payloads of 8 bytes each, one after
+    the other in ``payload`` (uint8), in one compiled call (:func:`hil.core.kernels.crc8_fields`):
+    ``valid_out[i]`` whether frame i's E2E CRC is right (as :func:`envelope_valid` says of a
+    payload of 8 bytes), ``fields_out[i]`` the raw values of ``fields`` (unsigned ENVELOPE signals)
+    as :func:`unpack_fast` reads them; the CRC table, the Data ID and the layout from
+    :mod:`hil.protocol.e2e` and the DBC. Tested equal to both."""
+    from hil.core import kernels
+    from hil.protocol import e2e
+
+    signals, length = layout(ENVELOPE)
+    by_name = {s.name: s for s in signals}
+    if length != e2e.PAYLOAD_BYTES or any(by_name[f].signed for f in fields):
+        raise ValueError(f"ENVELOPE: expected {e2e.PAYLOAD_BYTES} bytes and unsigned fields, but got {length} bytes, fields {fields}")
+    crc_byte = by_name["EnvCrc"].start // 8
+    table = e2e.table()
+    cspec = np.array([e2e.INIT, e2e.XOR_OUT, envelope_data_id() & 0xFF, crc_byte, 1, e2e.PAYLOAD_BYTES], dtype=np.int64)
+    starts = np.array([by_name[f].start for f in fields], dtype=np.int64)
+    masks = np.array([by_name[f].mask for f in fields], dtype=np.int64)
+
+    def decode(payload: np.ndarray, valid_out: np.ndarray, fields_out: np.ndarray) -> None:
+        kernels.crc8_fields(payload, length, table, cspec, starts, masks, valid_out, fields_out)
+
+    return decode
 
 
 def envelope_codes(data: bytes) -> tuple[int, tuple[int, int], tuple[int, int]]:
@@ -385,6 +507,12 @@ def _fault_codes() -> tuple:
     """EstFaults for every value of a frame's OR of detector flags."""
     from hil.core.faults import FLAGS
     return tuple(est_faults([core]) for core in range(1 << max(FLAGS.values()).bit_length()))
+
+
+def est_faults_table() -> np.ndarray:
+    """:func:`est_faults_of` as an array indexed by the OR of a frame's detector flags (many
+    frames at once)."""
+    return np.asarray(_fault_codes(), dtype=np.int64)
 
 
 def est_faults_of(flags: int) -> int:
