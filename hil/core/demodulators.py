@@ -302,3 +302,123 @@ def demodulate(config: DemodulatorConfig, y_s: np.ndarray, y_c: np.ndarray, samp
 def config_dict(config: DemodulatorConfig) -> dict:
     """The configuration as plain data (for reports, recordings and ``--json``)."""
     return asdict(config)
+
+
+class DemodulatorBank:
+    """Several demodulators fed the same samples, run in one compiled call per block
+    (:func:`hil.core.kernels.track_bank`): what the live demodulator does with a tick's frames.
+    ``process`` returns the estimates of every demodulator as rows, bit-identical to each one's own
+    :meth:`~LoopDemodulator.process` on the same block (the same compiled recursions; the atan
+    method's low-pass as scipy's ``lfilter`` computes its one section), which the tests hold;
+    ``process_codes`` does the same from ADC codes, with the estimates as fixed-point counts too.
+
+    The bank keeps the demodulators' parameters and state in one float row and one int row each
+    (the ``kernels.BANK_*`` columns), and points each demodulator's state attributes at its part
+    of its row, so ``process``, ``coast`` and ``reset`` on a demodulator itself stay valid between
+    bank calls (a state array a demodulator replaced, as ``reset`` does, is taken in again on the
+    next call). A bank it cannot run in one call (a loop of another order than 3, a low-pass of
+    more than one section) runs its demodulators one by one.
+    """
+
+    def __init__(self, demods):
+        self.demods = list(demods)
+        self.one_call = all((isinstance(d, LoopDemodulator) and d.x.size == 3) or (isinstance(d, AtanDemodulator) and d.sos.shape[0] == 1)
+                            for d in self.demods)
+        self._atan = [(p, d) for p, d in enumerate(self.demods) if isinstance(d, AtanDemodulator)]
+        self._loops = [d for d in self.demods if isinstance(d, LoopDemodulator)]
+        #: (demodulator, attribute) of every state array the bank keeps, and the arrays it pointed them at
+        self._attrs = [(d, a) for d in self.demods
+                       for a in (("x", "fault_state") if isinstance(d, LoopDemodulator) else ("unwrap_state", "fault_state", "zi"))]
+        self._rows: list | None = None
+        self._started = False  # every loop has taken its first sample
+
+    def _adopted(self) -> bool:
+        rows = self._rows
+        return rows is not None and all(getattr(d, a) is r for (d, a), r in zip(self._attrs, rows))
+
+    def _adopt(self) -> None:
+        """Take every demodulator's parameters and state into the bank's rows, and point the
+        demodulator's state attributes at them."""
+        K = kernels
+        P = len(self.demods)
+        self.f = f = np.zeros((P, K.BANK_FLOATS))
+        self.i = i = np.zeros((P, 2), np.int64)
+        for p, d in enumerate(self.demods):
+            f[p, K.BANK_FP:K.BANK_FS] = d.fault_params
+            f[p, K.BANK_FS:K.BANK_FLOATS] = d.fault_state
+            d.fault_state = f[p, K.BANK_FS:K.BANK_FLOATS]
+            if isinstance(d, LoopDemodulator):
+                i[p] = K.BANK_LOOP3, d.config.loop.mode
+                f[p, K.BANK_PHI:K.BANK_PHI + 9] = d.discrete.phi.ravel()
+                f[p, K.BANK_GAMMA:K.BANK_GAMMA + 3] = d.discrete.gamma
+                f[p, K.BANK_SCALE] = d.config.loop.scale
+                f[p, K.BANK_X:K.BANK_X + 3] = d.x
+                d.x = f[p, K.BANK_X:K.BANK_X + 3]
+            else:
+                i[p] = K.BANK_ATAN, 0
+                f[p, K.BANK_RATE] = d.sample_rate_hz
+                f[p, K.BANK_UNWRAP:K.BANK_UNWRAP + 3] = d.unwrap_state
+                d.unwrap_state = f[p, K.BANK_UNWRAP:K.BANK_UNWRAP + 3]
+                f[p, K.BANK_B:K.BANK_B + 3], f[p, K.BANK_A:K.BANK_A + 3] = d.sos[0, :3], d.sos[0, 3:]
+                f[p, K.BANK_ZI:K.BANK_ZI + 2] = d.zi[0]
+                d.zi = f[p, K.BANK_ZI:K.BANK_ZI + 2].reshape(1, 2)
+        self._rows = [getattr(d, a) for d, a in self._attrs]
+        self._started = all(d.started for d in self._loops)
+
+    def _before(self, y_s0: float, y_c0: float) -> None:
+        """What each demodulator's own ``process`` does before a block: a loop's first sample
+        starts it (from atan2 of that sample, as configured); the atan method's last output."""
+        if not self._adopted():
+            self._adopt()
+        if not self._started:
+            for d in self._loops:
+                if not d.started:
+                    if d.config.loop.init == "atan2":
+                        d.x[0] = math.atan2(y_s0, y_c0)
+                    d.started = True
+            self._started = True
+        for p, d in self._atan:
+            self.f[p, kernels.BANK_LAST] = d.last_omega
+
+    def _after(self) -> None:
+        for p, d in self._atan:
+            d.last_omega = float(self.f[p, kernels.BANK_LAST])
+
+    def process(self, y_s: np.ndarray, y_c: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(theta (P, N), omega (P, N), flags (P, N) uint16): row p is ``demods[p].process(y_s, y_c)``.
+        ``out``: three such arrays to write into instead (views of larger arrays will do), returned."""
+        y_s = np.ascontiguousarray(y_s, dtype=np.float64)
+        y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+        P, n = len(self.demods), y_s.size
+        if out is None:
+            out = (np.empty((P, n)), np.empty((P, n)), np.empty((P, n), np.uint16))
+        theta, omega, flags = out
+        if not self.one_call:
+            for p, d in enumerate(self.demods):
+                e = d.process(y_s, y_c)
+                theta[p], omega[p], flags[p] = e.theta_rad, e.omega_rad_s, e.flags
+            return out
+        if n:
+            self._before(float(y_s[0]), float(y_c[0]))
+            kernels.track_bank(y_s, y_c, self.f, self.i, theta, omega, flags)
+            self._after()
+        return out
+
+    def process_codes(self, fields: np.ndarray, rows: np.ndarray, ispec: np.ndarray, fspec: np.ndarray, ints_out, est_out, flags_out,
+                      fixed_out, pair_flags_out, clip_out) -> int:
+        """:func:`hil.core.kernels.track_bank_codes`: the frames ``rows`` of decoded ADC codes
+        ``fields`` to volts, through the bank, into the given outputs (see there; ``ispec`` and
+        ``fspec`` name the code columns, the first sample, the ADC and the fixed-point LSBs).
+        Returns how many samples carry a detector flag. Bit-identical to :meth:`process` on the
+        same volts (tested)."""
+        if not rows.size:
+            return 0
+        if not self.one_call:
+            raise ValueError("process_codes: this bank runs its demodulators one by one (use process)")
+        r0 = int(rows[0])
+        mid, lsb = int(ispec[5]), float(fspec[0])
+        self._before(float(int(fields[r0, ispec[0]]) - mid) * lsb, float(int(fields[r0, ispec[2]]) - mid) * lsb)
+        flagged = kernels.track_bank_codes(fields, rows, ispec, fspec, self.f, self.i, ints_out, est_out, flags_out, fixed_out,
+                                           pair_flags_out, clip_out)
+        self._after()
+        return int(flagged)

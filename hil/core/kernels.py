@@ -303,3 +303,145 @@ def sweep_track(y_s, y_c, theta_true, omega_true, phi, gamma, mode, scale, x, fp
         stats[p, 6] = vp
         stats[p, 7] = ps
         stats[p, 8] = vs
+
+
+# --- several demodulators on the same block in one call (the live demodulator's tick) --------
+
+#: the kinds of demodulator a bank runs (column BANK_KIND of its int rows)
+BANK_LOOP3, BANK_ATAN = 0, 1
+#: a bank's float rows, one per demodulator: where each piece of its parameters and state sits
+BANK_PHI, BANK_GAMMA, BANK_X, BANK_SCALE, BANK_RATE, BANK_UNWRAP, BANK_B, BANK_A, BANK_ZI, BANK_LAST, BANK_FP, BANK_FS = (
+    0, 9, 12, 15, 16, 17, 20, 23, 26, 28, 29, 42)
+BANK_FLOATS = 51  # BANK_FS + the detector's 9 state values
+BANK_KIND, BANK_MODE = 0, 1  # a bank's int rows
+
+
+@numba.njit(cache=True)
+def lowpass_section(raw, b, a, zi, last, omega_out):  # pragma: no cover - compiled
+    """One second-order section (``a[0]`` = 1) over ``raw``, state ``zi`` (2,) carried, computed
+    as scipy's ``lfilter`` computes it (transposed direct form II: y = z0 + b0 x, z0 = z1 + x b1 -
+    y a1, z1 = x b2 - y a2, in that order: the same floating-point operations, so the same bits).
+    A NaN sample (a velocity held by :func:`atan_track`) is not filtered: it gets ``last[0]``,
+    the last output, as :meth:`hil.core.demodulators.AtanDemodulator._filter` holds it."""
+    z0 = zi[0]
+    z1 = zi[1]
+    for k in range(raw.size):
+        x = raw[k]
+        if math.isnan(x):
+            omega_out[k] = last[0]
+            continue
+        y = z0 + b[0] * x
+        z0 = z1 + x * b[1] - y * a[1]
+        z1 = x * b[2] - y * a[2]
+        omega_out[k] = y
+        last[0] = y
+    zi[0] = z0
+    zi[1] = z1
+
+
+@numba.njit(cache=True)
+def _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
+    raw = np.empty(y_s.size)
+    for p in range(bank_f.shape[0]):
+        f = bank_f[p]
+        if bank_i[p, BANK_KIND] == BANK_LOOP3:
+            _track3(y_s, y_c, f[BANK_PHI:BANK_PHI + 9].reshape((3, 3)), f[BANK_GAMMA:BANK_GAMMA + 3], bank_i[p, BANK_MODE], f[BANK_SCALE],
+                    f[BANK_X:BANK_X + 3], f[BANK_FP:BANK_FS], f[BANK_FS:BANK_FLOATS], theta_out[p], omega_out[p], flags_out[p])
+        else:
+            atan_track(y_s, y_c, f[BANK_RATE], f[BANK_UNWRAP:BANK_UNWRAP + 3], f[BANK_FP:BANK_FS], f[BANK_FS:BANK_FLOATS], theta_out[p], raw,
+                       flags_out[p])
+            lowpass_section(raw, f[BANK_B:BANK_B + 3], f[BANK_A:BANK_A + 3], f[BANK_ZI:BANK_ZI + 2], f[BANK_LAST:BANK_LAST + 1], omega_out[p])
+
+
+@numba.njit(cache=True)
+def track_bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
+    """Demodulator p of a bank over one block: its float row ``bank_f[p]`` (parameters and state at the
+    BANK_* columns) and int row ``bank_i[p]`` (kind, gain mode); BANK_LOOP3 runs :func:`_track3`,
+    BANK_ATAN :func:`atan_track` then :func:`lowpass_section`. The state in ``bank_f`` is updated in
+    place and row p of the outputs (P, N) written, exactly as the demodulators' own calls would."""
+    _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out)
+
+
+@numba.njit(cache=True)
+def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out):  # pragma: no cover
+    """A bank over the samples of frames of ADC codes, in one call: the live demodulator's tick.
+
+    ``fields`` (M, >= 5) int64: decoded frames (columns ``ispec[0:4]``: sin of the first and second
+    sample, cos of the first and second); ``rows``: the frames to take, in order (K); ``ispec`` =
+    [4 columns, first sample index, ADC mid-scale code, lowest code, highest code]; ``fspec`` =
+    [ADC LSB (V), angle LSB (rad), rate LSB (rad/s)]. Volts are (code - mid) * LSB, as
+    :meth:`hil.core.resolver.Adc.to_volts` computes them; the bank runs as :func:`track_bank`.
+    Written: ``ints_out`` (3, 2K) sample index, sin code, cos code; ``est_out`` (2, P, 2K) theta
+    and omega; ``flags_out`` (P, 2K); ``fixed_out`` (2, P, 2K) the estimates as :func:`fixed_point`
+    counts; ``pair_flags_out`` (P, K) the OR of each frame's two samples' flags; ``clip_out`` (K)
+    1 where a frame has a code at the lowest or highest. Returns how many samples carry a flag."""
+    k_frames = rows.size
+    n = 2 * k_frames
+    y_s = np.empty(n)
+    y_c = np.empty(n)
+    mid, lo, hi = ispec[5], ispec[6], ispec[7]
+    lsb = fspec[0]
+    for i in range(k_frames):
+        r = rows[i]
+        s0, s1, c0, c1 = fields[r, ispec[0]], fields[r, ispec[1]], fields[r, ispec[2]], fields[r, ispec[3]]
+        ints_out[0, 2 * i] = ispec[4] + 2 * i
+        ints_out[0, 2 * i + 1] = ispec[4] + 2 * i + 1
+        ints_out[1, 2 * i] = s0
+        ints_out[1, 2 * i + 1] = s1
+        ints_out[2, 2 * i] = c0
+        ints_out[2, 2 * i + 1] = c1
+        y_s[2 * i] = (s0 - mid) * lsb
+        y_s[2 * i + 1] = (s1 - mid) * lsb
+        y_c[2 * i] = (c0 - mid) * lsb
+        y_c[2 * i + 1] = (c1 - mid) * lsb
+        clip_out[i] = 1 if (s0 == lo or s1 == lo or c0 == lo or c1 == lo or s0 == hi or s1 == hi or c0 == hi or c1 == hi) else 0
+    _bank(y_s, y_c, bank_f, bank_i, est_out[0], est_out[1], flags_out)
+    fixed_point(est_out[0], est_out[1], fspec[1], fspec[2], fixed_out[0], fixed_out[1])
+    flagged = 0
+    for p in range(flags_out.shape[0]):
+        for i in range(k_frames):
+            a = flags_out[p, 2 * i]
+            b = flags_out[p, 2 * i + 1]
+            pair_flags_out[p, i] = a | b
+            flagged += (a != 0) + (b != 0)
+    return flagged
+
+
+@numba.njit(cache=True)
+def fixed_point(theta, omega, angle_lsb, rate_lsb, angle_out, rate_out):  # pragma: no cover - compiled
+    """Angles and rates as signed 32-bit counts of an LSB, element by element: an angle rounded
+    (half to even) to ``angle_lsb`` and wrapped modulo 2^32 into [-2^31, 2^31), a rate rounded to
+    ``rate_lsb`` and saturated to that range; the same integers as numpy's ``rint``, ``%`` and
+    ``clip`` give (:func:`hil.protocol.wire.angle_raw`, :func:`~hil.protocol.wire.velocity_raw`),
+    in one call for a block of estimates (P, N)."""
+    lo, span = -2147483648.0, 4294967296
+    hi = 2147483647.0
+    for p in range(theta.shape[0]):
+        for k in range(theta.shape[1]):
+            a = np.int64(np.rint(theta[p, k] / angle_lsb))
+            angle_out[p, k] = ((a + 2147483648) % span) - 2147483648
+            r = np.rint(omega[p, k] / rate_lsb)
+            rate_out[p, k] = np.int64(min(max(r, lo), hi))
+
+
+@numba.njit(cache=True)
+def crc8_fields(payload, row_bytes, table, cspec, starts, masks, valid_out, fields_out):  # pragma: no cover - compiled
+    """Rows of ``row_bytes`` (<= 8) bytes in ``payload`` (M * row_bytes,): each row's CRC-8 by
+    ``table`` (crc = table[crc ^ byte]) from ``cspec`` = [initial value, final XOR, a byte
+    appended after the row (a Data ID), the CRC's byte, first byte covered, byte after the last
+    covered] checked against its CRC byte (``valid_out``), and each row's little-endian bit fields
+    ``(row >> starts[f]) & masks[f]`` (``fields_out`` (M, bank_f)): what :mod:`hil.protocol.e2e` and
+    :func:`hil.protocol.wire.unpack_fast` compute, for a tick's frames in one call."""
+    m = valid_out.size
+    for i in range(m):
+        base = i * row_bytes
+        crc = cspec[0]
+        for b in range(cspec[4], cspec[5]):
+            crc = table[crc ^ payload[base + b]]
+        crc = table[crc ^ cspec[2]] ^ cspec[1]
+        valid_out[i] = crc == payload[base + cspec[3]]
+        word = np.uint64(0)
+        for b in range(row_bytes):
+            word |= np.uint64(payload[base + b]) << np.uint64(8 * b)
+        for f in range(starts.size):
+            fields_out[i, f] = np.int64((word >> np.uint64(starts[f])) & np.uint64(masks[f]))
