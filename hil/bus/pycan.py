@@ -6,6 +6,15 @@ else sees a python-can object. Receive timestamps are integer nanoseconds of the
 backend's own timestamp: the kernel's for SocketCAN and udp_multicast, the sender's for the
 virtual bus). The socket receive buffer is enlarged where the interface has a socket: at 10 kHz the
 default ~200 KiB holds a few hundred frames, tens of milliseconds.
+
+Receiving in bulk (:meth:`Bus.drain`): on udp_multicast and SocketCAN the socket python-can opened
+is read here, every queued datagram in a loop of non-blocking ``recvmsg`` calls, each decoded
+straight into a :class:`~hil.bus.interface.Frame`: no python-can ``Message`` per frame, and a frame
+whose id the bus filters out is dropped from its first bytes, before it is decoded. python-can's
+per-frame path cost ~7 us a datagram here, this one ~1-3 us (docs/live-bench.md). ``recv`` stays
+python-can's own, and tests hold the two equal. Anything the fast decoder does not recognise (a
+datagram not laid out as python-can's packer lays it out, a frame its check would refuse) goes
+through python-can's own decoder, which accepts or raises as it would have.
 """
 
 from __future__ import annotations
@@ -14,7 +23,9 @@ import io
 import logging
 import math
 import re
+import select
 import socket
+import struct
 import time
 import zlib
 from pathlib import Path
@@ -113,6 +124,7 @@ class Bus:
         self._rx_dropped_at_close: int | None = None
         self.send_errors = 0
         self._closed = False
+        self._bulk = _bulk_reader(self._bus, config, self._rx_sock)
 
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
         """Send one frame; False (and counted in ``send_errors``) when the backend refused it."""
@@ -145,8 +157,26 @@ class Bus:
                      bool(msg.bitrate_switch), bool(msg.is_error_frame), bool(msg.is_remote_frame))
 
     def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
-        """Wait up to ``timeout_s`` for a frame, then take every frame already queued (up to ``max_frames``)."""
-        return interface.drain(self.recv, timeout_s, max_frames)
+        """Wait up to ``timeout_s`` for a frame, then take every frame already queued (up to ``max_frames``):
+        in bulk from the socket where the backend has one python-can lets us read (udp_multicast,
+        SocketCAN; see the module's description), else frame by frame through :meth:`recv`."""
+        if self._bulk is None:
+            return interface.drain(self.recv, timeout_s, max_frames)
+        frames = self._bulk(max_frames, self._accept)
+        if frames or (timeout_s is not None and timeout_s <= 0):
+            return frames
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        sock = self._rx_sock
+        while True:  # wait for an accepted frame, as recv does: a datagram filtered out is no frame
+            left = None if end is None else end - time.monotonic()
+            if left is not None and left <= 0:
+                return []
+            ready, _, _ = select.select([sock], [], [], left)
+            if not ready:
+                return []
+            frames = self._bulk(max_frames, self._accept)
+            if frames:
+                return frames
 
     def fileno(self) -> int:
         try:
@@ -172,6 +202,172 @@ class Bus:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# --- receiving in bulk from python-can's sockets --------------------------------------------------
+
+_TIMESPEC = struct.Struct("@ll")  # struct timespec of an SO_TIMESTAMPNS control message
+_SO_TIMESTAMPNS = 35  # SOL_SOCKET option (asm-generic/socket.h), what python-can's backends turn on
+#: the bytes python-can's udp_multicast packer puts first (a map of 11 keys, "timestamp" as a
+#: float64) and the key that follows the 8 bytes of the time: the frame id comes right after it
+_UDP_HEAD = b"\x8b\xa9timestamp\xcb"
+_UDP_ID_KEY = b"\xaearbitration_id"
+_UDP_MAX_DATAGRAM = 4096  # what python-can's udp_multicast reads a datagram into
+_FD_LENGTHS_MAX = 64
+
+
+def _udp_layout_is_known() -> bool:
+    """Whether python-can's udp_multicast packer lays a frame out as the fast decoder reads it
+    (checked once, against python-can itself: another version may lay it out otherwise)."""
+    from can.interfaces.udp_multicast import utils
+
+    for fid in (0x05, 0xAB, 0x123, 0x1ABCDEF):
+        probe = utils.pack_message(can.Message(timestamp=1.5, arbitration_id=fid, is_extended_id=fid > 0x7FF, data=b"\x01"))
+        if not probe.startswith(_UDP_HEAD) or probe[_UDP_KEY_AT:_UDP_KEY_AT + _UDP_KEY_BYTES] != _udp_id_key(fid):
+            return False
+    return True
+
+
+def _udp_id_key(fid: int) -> bytes:
+    """The bytes from the frame-id key on of a python-can udp_multicast datagram of frame id ``fid``
+    (the key, the id as msgpack packs it, then what follows it: the next key, "is_extended_id"), as
+    many as the widest id takes: equal for two datagrams exactly when their ids are equal."""
+    if fid < 0x80:
+        enc = bytes([fid])
+    else:
+        width = 1 if fid < 0x100 else 2 if fid < 0x10000 else 4
+        enc = bytes([{1: 0xCC, 2: 0xCD, 4: 0xCE}[width]]) + fid.to_bytes(width, "big")
+    return (_UDP_ID_KEY + enc + b"\xaeis_extended_id")[:_UDP_KEY_BYTES]
+
+
+_UDP_KEY_BYTES = len(_UDP_ID_KEY) + 5  # the key and a uint32 id (5 bytes): the widest an 11- or 29-bit id takes
+_UDP_KEY_AT = len(_UDP_HEAD) + 8
+
+
+def _frame_of(msg, t_ns: int) -> Frame:
+    return Frame(msg.arbitration_id, bytes(msg.data), bool(msg.is_fd), t_ns or time.time_ns(), bool(msg.is_extended_id),
+                 bool(msg.bitrate_switch), bool(msg.is_error_frame), bool(msg.is_remote_frame))
+
+
+def _timestamp_ns(ancdata) -> int:
+    """Receive time (ns) from the one SO_TIMESTAMPNS control message python-can asked the kernel for."""
+    if len(ancdata) != 1:
+        raise can.CanOperationError("Only requested a single extra field but got a different amount")
+    level, kind, raw = ancdata[0]
+    if level != socket.SOL_SOCKET or kind != _SO_TIMESTAMPNS:
+        raise can.CanOperationError("received control message type that was not requested")
+    sec, ns = _TIMESPEC.unpack_from(raw)
+    if not 0 <= ns < 1_000_000_000:
+        raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {ns} not less than 1e9")
+    return sec * 1_000_000_000 + ns
+
+
+def _bulk_reader(bus, config: BusConfig, sock: socket.socket | None):
+    """``read(max_frames, accept) -> [Frame]``: every frame queued on the receiving socket of a
+    python-can ``bus``, without waiting; None where there is no such socket to read (the virtual bus,
+    a send-only bus, a backend other than udp_multicast and SocketCAN, a layout not recognised)."""
+    if sock is None:
+        return None
+    if config.interface == "udp_multicast":
+        mc = getattr(bus, "_multicast", None)
+        if not getattr(mc, "timestamp_nanosecond", False) or not _udp_layout_is_known():
+            return None
+        return _udp_reader(sock, socket.CMSG_SPACE(_TIMESPEC.size), config.fd)
+    if config.interface == "socketcan":
+        return _socketcan_reader(sock)
+    return None
+
+
+def _udp_reader(sock: socket.socket, anc_bytes: int, fd: bool):
+    """The bulk reader of a udp_multicast socket (python-can's datagrams: msgpack maps)."""
+    import msgpack  # python-can's udp_multicast packs with it: installed wherever that backend works
+    from can.interfaces.udp_multicast import utils
+
+    unpackb = msgpack.unpackb
+    recvmsg = sock.recvmsg
+    dontwait = socket.MSG_DONTWAIT
+
+    def decode(data: bytes, t_ns: int) -> Frame | None:
+        try:
+            d = unpackb(data, raw=False)
+            fid, payload, is_fd, ext = d["arbitration_id"], d["data"], d["is_fd"], d["is_extended_id"]
+            brs, rtr, err, esi, dlc = d["bitrate_switch"], d["is_remote_frame"], d["is_error_frame"], d["error_state_indicator"], d["dlc"]
+        except Exception:  # noqa: BLE001 - not a map python-can packed: its own decoder says what it is
+            d = None
+        # the frames python-can's check passes as they are: anything else is python-can's to judge
+        if (d is not None and type(payload) is bytes and type(fid) is int and rtr is False and err is False
+                and type(is_fd) is bool and type(ext) is bool and type(brs) is bool and type(esi) is bool
+                and 0 <= fid < (0x20000000 if ext else 0x800) and dlc == len(payload)
+                and (len(payload) <= _FD_LENGTHS_MAX if is_fd else len(payload) <= 8 and not brs and not esi)):
+            if is_fd and not fd:
+                return None  # python-can: a bus without CAN FD ignores FD frames
+            return Frame(fid, payload, is_fd, t_ns or time.time_ns(), ext, brs)
+        try:
+            msg = utils.unpack_message(data, replace={"timestamp": t_ns * 1e-9}, check=True)
+        except Exception as e:
+            raise can.CanOperationError("could not unpack received message") from e
+        if msg.is_fd and not fd:
+            return None
+        return _frame_of(msg, t_ns)
+
+    keys: dict = {}  # accepted ids -> the bytes that carry them (_udp_id_key), per filter
+
+    def read(max_frames: int, accept) -> list[Frame]:
+        frames: list[Frame] = []
+        wanted = None
+        if accept is not None:
+            wanted = keys.get(accept)
+            if wanted is None:
+                wanted = keys[accept] = frozenset(_udp_id_key(i) for i in accept)
+        head, at, stop, id_key, n_key = _UDP_HEAD, _UDP_KEY_AT, _UDP_KEY_AT + _UDP_KEY_BYTES, _UDP_ID_KEY, len(_UDP_ID_KEY)
+        while len(frames) < max_frames:
+            try:
+                data, ancdata, _flags, _addr = recvmsg(_UDP_MAX_DATAGRAM, anc_bytes, dontwait)
+            except BlockingIOError:
+                break
+            # a datagram laid out as python-can packs one, whose id is not accepted, is dropped
+            # here (its first 32 bytes read); one not laid out so is decoded whole, then filtered
+            if wanted is not None and data[at:stop] not in wanted and data.startswith(head) and data[at:at + n_key] == id_key:
+                continue
+            f = decode(data, _timestamp_ns(ancdata))
+            if f is not None and (accept is None or f.frame_id in accept):
+                frames.append(f)
+        return frames
+
+    return read
+
+
+def _socketcan_reader(sock: socket.socket):
+    """The bulk reader of a SocketCAN raw socket (struct can_frame / canfd_frame, python-can's
+    filters already applied by the kernel), decoded as python-can's ``capture_message`` decodes."""
+    from can.interfaces.socketcan import constants
+    from can.interfaces.socketcan.socketcan import RECEIVED_ANCILLARY_BUFFER_SIZE, dissect_can_frame
+
+    recvmsg = sock.recvmsg
+    dontwait = socket.MSG_DONTWAIT
+    eff, rtr_flag, err_flag, brs_flag = constants.CAN_EFF_FLAG, constants.CAN_RTR_FLAG, constants.CAN_ERR_FLAG, constants.CANFD_BRS
+    mtu_fd = constants.CANFD_MTU
+
+    def read(max_frames: int, accept) -> list[Frame]:
+        frames: list[Frame] = []
+        while len(frames) < max_frames:
+            try:
+                cf, ancdata, _flags, _addr = recvmsg(mtu_fd, RECEIVED_ANCILLARY_BUFFER_SIZE, dontwait)
+            except BlockingIOError:
+                break
+            can_id, _dlc, flags, data = dissect_can_frame(cf)
+            t_ns = _timestamp_ns(ancdata)
+            ext = bool(can_id & eff)
+            fid = can_id & (0x1FFFFFFF if ext else 0x7FF)
+            if accept is not None and fid not in accept:
+                continue
+            is_fd = len(cf) == mtu_fd
+            rtr = bool(can_id & rtr_flag)
+            frames.append(Frame(fid, b"" if rtr else bytes(data), is_fd, t_ns or time.time_ns(), ext,
+                                bool(is_fd and flags & brs_flag), bool(can_id & err_flag), rtr))
+        return frames
+
+    return read
 
 
 # --- python-can log files ------------------------------------------------------------------------
