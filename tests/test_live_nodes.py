@@ -305,3 +305,20 @@ def test_a_demodulator_joining_mid_run_is_placed_by_the_sender_s_count():
     assert dem.store.index[:dem.store.n].tolist() == list(range(2 * first, 2 * first + 20)) and dem.first_index == 2 * first
     dem.update(frames[-1].t_ns + PERIOD_NS, _frames_for(scn, [2 * (first + 10)]))
     assert dem.store.index[dem.store.n - 2] == 2 * (first + 10) and dem.lost == 0
+
+
+@pytest.mark.parametrize("length", [0, 1, 7])
+def test_a_control_frame_shorter_than_8_bytes_is_ignored(length):
+    """A CONTROL frame with DLC below 8 (the recording reader ignores it too) changes nothing and
+    raises nothing, in the simulator and the demodulator: a START cut short is no START."""
+    start = wire.control_payload("START")
+    short = Frame(wire.frame_id("CONTROL"), start[:length], False, 0)
+    sim = SimulatorNode(_scn(), autostart=False, truth_every=0)
+    dem = DemodulatorNode(_scn(), warm_up=False)
+    assert sim.handle_control(short, T0) and dem.handle_control(short, T0)  # a CONTROL frame, not an unknown one
+    sim.update(T0, [short])
+    dem.update(T0, [short])
+    assert (sim.state, sim.control_frames, sim.unknown_frames) == ("READY", 0, 0)
+    assert (dem.state, dem.control_frames, dem.unknown_frames, dem.expected) == ("READY", 0, 0, None)
+    sim.update(T0, [Frame(wire.frame_id("CONTROL"), start, False, 0)])  # the whole frame still works
+    assert sim.state == "RUNNING" and sim.control_frames == 1

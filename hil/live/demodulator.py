@@ -25,6 +25,14 @@ so a START or the first frame of a stream is taken at once.
 Latency: from the frame's receive timestamp (wall clock, the backend's) to the end of the
 sends that follow its processing (its ESTIMATE frames), in ns.
 
+A tick's frames are handled together (docs/live-bench.md, "Performance"): their CRCs by
+:mod:`hil.protocol.e2e`'s table, the ones in order through the sequence check at once
+(:meth:`hil.protocol.sequence.Sequence.offer_in_order`), every demodulator over all their samples
+in one compiled call (:class:`hil.core.demodulators.DemodulatorBank`), and their ESTIMATE
+payloads packed in one go by the DBC's layout (:func:`hil.protocol.wire.record_dtype`). Each step
+is bit-identical to its one-frame-at-a-time reference (the sequence check's ``offer``, each
+demodulator's ``process``, :func:`hil.protocol.wire.estimate_payload`), which the tests hold.
+
 The node keeps what it received (sample indices, ADC codes) and its in-process float64 estimates,
 so the bench can show they equal an offline run of the same samples, bit for bit.
 """
@@ -38,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hil.core import faults as core_faults
-from hil.core.demodulators import build_demodulator
+from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.errors import UsageError
 from hil.live.node import Node, Out
 from hil.live.stats import Durations
@@ -48,8 +56,14 @@ log = logging.getLogger(__name__)
 
 IDLE_NS = 100_000_000  # periodic waking stops this long after the last ENVELOPE frame
 #: from this many ENVELOPE frames in one update on, their CRCs are checked together with numpy
-#: (~20 us a call whatever the count; cantools' scalar CRC costs ~6 us a frame)
-BATCH_CRC_FRAMES = 4
+#: (~20 us a call whatever the count; the same table in plain Python costs ~1 us a frame)
+BATCH_CRC_FRAMES = 32
+#: latencies are added to their statistics this many at a time
+LATENCY_BATCH = 256
+#: the ENVELOPE signals an intact frame is read into, in this order
+ENVELOPE_FIELDS = ("EnvCounter", "Sin0", "Sin1", "Cos0", "Cos1")
+#: the ESTIMATE_k signals, in the order they are packed (the DBC's: by start bit)
+ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")
 #: the senders whose STATUS counts the ENVELOPE frames they produced
 SENDERS = ("SIM", "BOARD")
 
@@ -76,53 +90,78 @@ class Accepted(NamedTuple):
 
 
 class _Store:
-    """Growing per-sample arrays: index, codes, and estimates per demodulator."""
+    """Growing per-sample arrays: sample index and codes (rows of ``ints``), and the estimates of
+    demodulator p (``est[0, p]`` theta, ``est[1, p]`` omega, ``flags[p]``), laid out as the
+    compiled tick writes them (:meth:`hil.core.demodulators.DemodulatorBank.process_codes`)."""
 
     def __init__(self, names, capacity: int):
         self.n = 0
         self.names = list(names)
-        self.index = np.empty(capacity, np.int64)
-        self.code_s = np.empty(capacity, np.int64)
-        self.code_c = np.empty(capacity, np.int64)
-        self.theta = {n: np.empty(capacity) for n in self.names}
-        self.omega = {n: np.empty(capacity) for n in self.names}
-        self.flags = {n: np.empty(capacity, np.uint16) for n in self.names}
+        self.ints = np.empty((3, capacity), np.int64)
+        self.est = np.empty((2, len(self.names), capacity))
+        self.flags = np.empty((len(self.names), capacity), np.uint16)
+
+    index = property(lambda self: self.ints[0])
+    code_s = property(lambda self: self.ints[1])
+    code_c = property(lambda self: self.ints[2])
 
     def _grow(self, need: int) -> None:
-        cap = max(need, 2 * self.index.size)
-        for attr in ("index", "code_s", "code_c"):
+        cap = max(need, 2 * self.ints.shape[1])
+        for attr in ("ints", "est", "flags"):
             a = getattr(self, attr)
-            b = np.empty(cap, a.dtype)
-            b[:self.n] = a[:self.n]
+            b = np.empty(a.shape[:-1] + (cap,), a.dtype)
+            b[..., :self.n] = a[..., :self.n]
             setattr(self, attr, b)
-        for d in (self.theta, self.omega, self.flags):
-            for k, a in d.items():
-                b = np.empty(cap, a.dtype)
-                b[:self.n] = a[:self.n]
-                d[k] = b
 
     def reserve(self, m: int) -> slice:
-        if self.n + m > self.index.size:
+        if self.n + m > self.ints.shape[1]:
             self._grow(self.n + m)
         s = slice(self.n, self.n + m)
         self.n += m
         return s
 
     def arrays(self) -> dict:
-        out = {"sample_index": self.index[:self.n], "code_s": self.code_s[:self.n], "code_c": self.code_c[:self.n]}
-        for k in self.names:
-            out[f"theta_rad.{k}"] = self.theta[k][:self.n]
-            out[f"omega_rad_s.{k}"] = self.omega[k][:self.n]
-            out[f"flags.{k}"] = self.flags[k][:self.n]
+        out = {"sample_index": self.ints[0, :self.n], "code_s": self.ints[1, :self.n], "code_c": self.ints[2, :self.n]}
+        for p, k in enumerate(self.names):
+            out[f"theta_rad.{k}"] = self.est[0, p, :self.n]
+            out[f"omega_rad_s.{k}"] = self.est[1, p, :self.n]
+            out[f"flags.{k}"] = self.flags[p, :self.n]
         return out
+
+
+class _Scratch:
+    """The compiled tick's outputs that are read at once and not kept (reused, grown as needed)."""
+
+    def __init__(self, n_demods: int):
+        self.p = n_demods
+        self.frames = 0
+        self._grow(64)
+
+    def _grow(self, frames: int) -> None:
+        self.frames = frames
+        self.valid = np.empty(frames, np.bool_)
+        self.fields = np.empty((frames, len(ENVELOPE_FIELDS)), np.int64)
+        self.ints = np.empty((3, 2 * frames), np.int64)
+        self.est = np.empty((2, self.p, 2 * frames))
+        self.flags = np.empty((self.p, 2 * frames), np.uint16)
+        self.fixed = np.empty((2, self.p, 2 * frames), np.int64)
+        self.pair_flags = np.empty((self.p, frames), np.uint16)
+        self.clip = np.empty(frames, np.uint8)
+        self.rows = np.arange(frames, dtype=np.int64)
+
+    def fit(self, frames: int) -> _Scratch:
+        if frames > self.frames:
+            self._grow(max(frames, 2 * self.frames))
+        return self
 
 
 class DemodulatorNode(Node):
     node = "DEMOD"
 
     def __init__(self, scn, estimate_every: int = 1, fd: bool = True, keep: bool = True, warm_up: bool = True,
-                 poll_period_ns: int = 0):
+                 poll_period_ns: int = 0, batched: bool = True):
         super().__init__(fd, poll_period_ns)
+        self.batched = batched  # a tick's ENVELOPE frames in order through the sequence check together (False: one by one)
         self._last_envelope_ns: int | None = None
         wire.check_envelope_adc(scn.resolver.adc)
         if len(scn.demodulators) > wire.MAX_ESTIMATE_SLOTS:
@@ -134,27 +173,52 @@ class DemodulatorNode(Node):
         self.estimate_every = estimate_every
         self.slots = list(scn.demodulators)  # slot k = k-th demodulator in file order
         self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection) for n in self.slots]
-        if warm_up:  # compile the kernels now (numba), not on the first live frame
-            z = np.zeros(2)
-            for d in self.demods:
-                d.process(z + 0.1, z + 1.0)
         self._est_ids = [wire.frame_id(wire.estimate_name(k)) for k in range(len(self.slots))]
+        self._est_struct, fields = wire.row_struct(wire.estimate_name(0))  # every ESTIMATE_k has one layout
+        if fields != ESTIMATE_FIELDS:
+            raise UsageError(f"dbc: expected ESTIMATE_0's signals in the order {', '.join(ESTIMATE_FIELDS)}, but got {', '.join(fields)}")
+        self._est_faults_list = wire.est_faults_table().tolist()
         self._env_id = wire.frame_id(wire.ENVELOPE)
+        self._unpack_envelope = wire.unpacker(wire.ENVELOPE, ENVELOPE_FIELDS)
+        self._decode_rows = wire.envelope_decoder(ENVELOPE_FIELDS)
+        self._data_id = wire.envelope_data_id()
+        self._env_bytes = wire.message(wire.ENVELOPE).length
+        self._scratch = _Scratch(len(self.slots))
+        # the compiled tick's parameters: code columns (sin0, sin1, cos0, cos1), first sample (set
+        # per run), the ADC's mid-scale code and rails; the ADC's and the DBC's LSBs
+        self._ispec = np.array([1, 2, 3, 4, 0, 1 << (self.adc.bits - 1), 0, self.adc.max_code], dtype=np.int64)
+        self._fspec = np.array([self.adc.lsb_v, wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()])
         self._sender_ids = {wire.frame_id(wire.status_name(n)): n for n in SENDERS}
         self.keep = keep
         self._capacity = max(scn.n_samples, 1024)
         self._reset_run()
+        if warm_up:  # compile the kernels now (numba), for the array types the live path passes, not on the first live frame
+            self._warm_up()
+            self._reset_run()
+
+    def _warm_up(self) -> None:
+        """One frame through every compiled path (its estimates into the store and into scratch)."""
+        z = np.zeros(2)
+        for d in self.demods:
+            d.process(z + 0.1, z + 1.0)
+        frame = np.array([[0, 2100, 2100, 2900, 2900]], dtype=np.int64)
+        for store in (self.store, None):
+            self.store = store
+            self._process_run([wire.EST_FLAGS["VALID"]], 0, frame, np.zeros(1, np.int64), [0], [])
+        self._decode_rows(np.frombuffer(bytes(self._env_bytes), np.uint8), self._scratch.valid[:1], self._scratch.fields[:1])  # read-only, as live
 
     def _reset_run(self, expected_sample: int | None = None) -> None:
         for d in self.demods:
             d.reset()
+        self.bank = DemodulatorBank(self.demods)
         self.seq = sequence.Sequence(wire.SAMPLES_PER_ENVELOPE * 1e9 / self.scn.sample_rate_hz, wire.envelope_counter_bits(),
                                      None if expected_sample is None else expected_sample // wire.SAMPLES_PER_ENVELOPE)
         self.processed = 0  # frames demodulated
         self.estimates_sent = 0
         self.batches = 0
         self._flags = wire.EST_FLAGS["REINIT"]
-        self.latency = Durations()
+        self._latency = Durations()
+        self._latencies: list[int] = []  # measured, not yet in self._latency (added LATENCY_BATCH at a time)
         self._pending: list[int] = []
         self.store = _Store(self.slots, self._capacity) if self.keep else None  # this run's samples only
         self.first_index: int | None = None
@@ -220,12 +284,21 @@ class DemodulatorNode(Node):
 
     def update(self, now_ns: int, frames: list) -> list:
         out = []
-        envelope = [f.frame_id == self._env_id and not f.extended for f in frames]
-        valid = iter(self._intact([f for f, e in zip(frames, envelope) if e]))
+        env_id = self._env_id
+        envelope = [f.frame_id == env_id and not f.extended for f in frames]
+        if self.batched and frames and all(envelope):  # a tick of a stream: nothing but ENVELOPE frames
+            self._envelopes(frames, out)
+            self._last_envelope_ns = now_ns
+            self.advance_poll(now_ns)
+            out += self.housekeeping(now_ns)
+            return out
+        env_frames = [f for f, e in zip(frames, envelope) if e]
+        valid = self._intact(env_frames)
+        decoded = iter(zip(valid, self._decode(env_frames, valid)))
         batch = []  # accepted ENVELOPE frames, processed together (bit-identical to one at a time)
         for f, is_env in zip(frames, envelope):
             if is_env:
-                self._offer(f, next(valid), batch)
+                self._offer(f, *next(decoded), batch)
             elif f.frame_id == self._control_id and not f.extended:
                 self._process(batch, out)
                 batch = []
@@ -241,26 +314,83 @@ class DemodulatorNode(Node):
         out += self.housekeeping(now_ns)
         return out
 
-    @staticmethod
-    def _intact(frames: list) -> list:
-        """Per ENVELOPE frame: DLC 8, classic, and its E2E CRC right."""
+    def _intact(self, frames: list) -> list:
+        """Per ENVELOPE frame: DLC 8, classic, and its E2E CRC right (the table CRC of
+        :mod:`hil.protocol.e2e`, tested equal to cantools')."""
         if len(frames) < BATCH_CRC_FRAMES:
-            return [not f.fd and wire.envelope_valid(f.data) for f in frames]
+            data_id = self._data_id
+            return [not f.fd and e2e.valid_payload(f.data, data_id) for f in frames]
         whole = [i for i, f in enumerate(frames) if len(f.data) == e2e.PAYLOAD_BYTES and not f.fd]
         ok = [False] * len(frames)
         if whole:
             rows = np.frombuffer(b"".join(frames[i].data for i in whole), dtype=np.uint8).reshape(-1, e2e.PAYLOAD_BYTES)
-            for i, v in zip(whole, e2e.valid_rows(rows, np.full(len(whole), e2e.PAYLOAD_BYTES), wire.envelope_data_id()).tolist()):
+            for i, v in zip(whole, e2e.valid_rows(rows, np.full(len(whole), e2e.PAYLOAD_BYTES), self._data_id).tolist()):
                 ok[i] = v
         return ok
 
-    def _offer(self, f, valid: bool, batch: list) -> None:
-        """One ENVELOPE frame through the sequence check; what it releases joins the batch."""
+    def _decode(self, frames: list, valid: list) -> list:
+        """(EnvCounter, sin0, sin1, cos0, cos1) of each intact frame, None for the others."""
+        unpack = self._unpack_envelope
+        return [unpack(f.data) if ok else None for f, ok in zip(frames, valid)]
+
+    def _envelopes(self, frames: list, out: list) -> None:
+        """A tick's ENVELOPE frames: CRCs and signals of all of them in one compiled call; the
+        leading ones the sequence check takes in order at once, as one run; whatever follows (a
+        gap, a late or a stray frame) frame by frame."""
+        m = len(frames)
+        size = self._env_bytes
+        if any(f.fd or len(f.data) != size for f in frames):  # a frame of another length: the general path judges it
+            valid = self._intact(frames)
+            self._in_order(frames, valid, self._decode(frames, valid), None, out)
+            return
+        sc = self._scratch.fit(m)
+        self._decode_rows(np.frombuffer(b"".join([f.data for f in frames]), np.uint8), sc.valid[:m], sc.fields[:m])
+        valid = sc.valid[:m].tolist()
+        self._in_order(frames, valid, None, sc.fields[:m], out)
+
+    def _in_order(self, frames: list, valid: list, rows, fields, out: list) -> None:
+        """Frames with their validity and decoded signals (``rows``, tuples, or ``fields``, an array):
+        the leading run in order at once, the rest one by one."""
+        counters = [r[0] if r is not None else 0 for r in rows] if fields is None else fields[:, 0].tolist()
+        first = self.seq.expected
+        taken = self.seq.offer_in_order([f.t_ns for f in frames], counters, valid)
+        if taken:
+            run = self._scratch.rows[:taken] if all(valid[:taken]) else np.flatnonzero(valid[:taken])
+            if fields is None:
+                fields = np.array([r if r is not None else (0,) * len(ENVELOPE_FIELDS) for r in rows], dtype=np.int64)
+            if run.size:
+                self._process_run(self._run_status(first * wire.SAMPLES_PER_ENVELOPE, run.size), first * wire.SAMPLES_PER_ENVELOPE,
+                                  fields, run, [frames[i].t_ns for i in run.tolist()], out)
+        if taken < len(frames):
+            if rows is None:
+                rows = [tuple(r) if ok else None for r, ok in zip(fields[taken:].tolist(), valid[taken:])]
+                rows = [None] * taken + rows
+            batch: list = []
+            for f, ok, r in zip(frames[taken:], valid[taken:], rows[taken:]):
+                self._offer(f, ok, r, batch)
+            self._process(batch, out)
+
+    def _run_status(self, first_index: int, m: int) -> list:
+        """EstStatus of ``m`` frames released in order with no gap, the first at sample
+        ``first_index`` (what :meth:`_accepted` gives each of them; ADC_CLIP is added from the codes)."""
+        if self.state == "READY":
+            self.state = "RUNNING"
+        if self.first_index is None:
+            self.first_index = first_index
+        valid = wire.EST_FLAGS["VALID"]
+        status = [valid] * m
+        status[0] |= self._flags
+        self._flags = 0
+        return status
+
+    def _offer(self, f, valid: bool, row, batch: list) -> None:
+        """One ENVELOPE frame (``row``: its decoded signals, None when not intact) through the
+        sequence check; what it releases joins the batch."""
         item = None
         counter = 0
         if valid:
-            counter, cs, cc = wire.envelope_codes(f.data)
-            item = Received(counter, cs, cc, f.t_ns)
+            counter = row[0]
+            item = Received(counter, row[1:3], row[3:5], f.t_ns)
         late = self.seq.counts.out_of_order
         releases = self.seq.offer(f.t_ns, counter, valid, item)
         if self.seq.counts.out_of_order != late:
@@ -316,7 +446,10 @@ class DemodulatorNode(Node):
             if i == len(batch) or batch[i].missing:
                 if batch[start].missing:
                     batch[start] = self._coast(batch[start])
-                self._process_run(batch[start:i], out)
+                run = batch[start:i]
+                fields = np.array([(0, *b.code_s, *b.code_c) for b in run], dtype=np.int64)
+                self._process_run([b.status for b in run], run[0].index, fields, np.arange(len(run), dtype=np.int64),
+                                  [b.t_ns for b in run], out)
                 start = i
 
     def _coast(self, b: Accepted) -> Accepted:
@@ -349,47 +482,78 @@ class DemodulatorNode(Node):
         self.fault_samples_any += int(np.count_nonzero(f))
         self.fault_flags_seen |= int(np.bitwise_or.reduce(f))
 
-    def _process_run(self, batch: list, out: list) -> None:
-        """Demodulate a run of frames without gaps. Live, a run is usually one frame (two
-        samples), so the per-frame Python work is kept small: one ADC conversion for both
-        channels, the estimates turned into Python floats once, the EstFaults byte by table."""
-        if not batch:
+    def _process_run(self, status: list, first_index: int, fields: np.ndarray, rows: np.ndarray, t_ns: list, out: list) -> None:
+        """Demodulate a run of frames without gaps, the first at sample ``first_index``: ``status``
+        their EstStatus bits, ``fields[rows]`` their decoded signals (ENVELOPE_FIELDS), ``t_ns``
+        their receive times. One compiled call (ADC codes to volts, every demodulator over all the
+        run's samples, the estimates into the store and as the DBC's fixed-point counts), then one
+        ``struct`` call per ESTIMATE frame."""
+        m = rows.size
+        if not m:
             return
-        m = len(batch)
-        codes = np.array([[c for b in batch for c in b.code_s], [c for b in batch for c in b.code_c]], dtype=np.int64)
-        ys, yc = self.adc.to_volts(codes)
+        n = 2 * m
+        sc = self._scratch.fit(m)
         store = self.store
-        if store is not None:
-            sl = store.reserve(2 * m)
-            store.index[sl] = [i for b in batch for i in (b.index, b.index + 1)]
-            store.code_s[sl] = codes[0]
-            store.code_c[sl] = codes[1]
+        if store is not None:  # the estimates are written straight into the store
+            sl = store.reserve(n)
+            ints, est, flags = store.ints[:, sl], store.est[:, :, sl], store.flags[:, sl]
+        else:
+            ints, est, flags = sc.ints[:, :n], sc.est[:, :, :n], sc.flags[:, :n]
+        self._ispec[4] = first_index
+        flagged = self.bank.process_codes(fields, rows, self._ispec, self._fspec, ints, est, flags, sc.fixed[:, :, :n],
+                                          sc.pair_flags[:, :m], sc.clip[:m])
+        clip = sc.clip[:m].tolist()
+        if 1 in clip:  # a code at a rail: ADC_CLIP on its frame
+            status = [s | (wire.EST_FLAGS["ADC_CLIP"] if c else 0) for s, c in zip(status, clip)]
+        if flagged or any(self._last_flags.values()):
+            for p, name in enumerate(self.slots):
+                self._count_flags(name, flags[p])
         every = self.estimate_every
-        send = [i for i in range(m) if (self.processed + i) % every == 0] if self.fd else []
-        for d, fid in zip(self.demods, self._est_ids):
-            e = d.process(ys, yc)
-            if store is not None:
-                store.theta[d.name][sl] = e.theta_rad
-                store.omega[d.name][sl] = e.omega_rad_s
-                store.flags[d.name][sl] = e.flags
-            fl = e.flags.tolist()
-            self._count_flags(d.name, e.flags, any(fl))
-            if send:
-                th, om = e.theta_rad.tolist(), e.omega_rad_s.tolist()
-                for i in send:
-                    j = 2 * i
-                    b = batch[i]
-                    out.append(Out(fid, wire.estimate_payload(b.counter, b.status, th[j:j + 2], om[j:j + 2],
-                                                              wire.est_faults_of(fl[j] | fl[j + 1])), True))
+        send = ([i for i in range(m) if (self.processed + i) % every == 0] if every > 1 else range(m)) if self.fd else ()
+        if send:
+            self._estimates(first_index, status, send, sc.fixed[:, :, :n], sc.pair_flags[:, :m] if flagged else None, out)
         self.estimates_sent += len(send) * len(self.demods)
         self.processed += m
         self.batches += 1
-        self._pending.extend(b.t_ns for b in batch)
+        self._pending += t_ns
+
+    def _estimates(self, first_index: int, status: list, send, fixed, pair_flags, out: list) -> None:
+        """The ESTIMATE_k frames of frames ``send`` of a run (positions in it), every demodulator's:
+        ``fixed`` the run's estimates as the DBC's raw counts (angle, velocity), ``pair_flags``
+        each frame's OR of its samples' detector flags (None: none set); each payload one
+        ``struct`` call laid out by the DBC (:func:`hil.protocol.wire.row_struct`): the same bytes
+        as :func:`hil.protocol.wire.estimate_payload` frame by frame (tested). Demodulator by
+        demodulator, frame by frame within each, as they were always sent."""
+        pack = self._est_struct.pack
+        angles, speeds = fixed.tolist()
+        if pair_flags is None:
+            faults = [[0] * len(status)] * len(angles)
+        else:
+            table = self._est_faults_list
+            faults = [[table[f] for f in row] for row in pair_flags.tolist()]
+        counters = [(first_index + 2 * i) & 0xFFFF for i in range(len(status))]
+        for fid, a, v, f in zip(self._est_ids, angles, speeds, faults):
+            for i in send:
+                j = 2 * i
+                out.append(Out(fid, pack(counters[i], status[i], f[i], a[j], v[j], a[j + 1], v[j + 1]), True))
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
-        for t in self._pending:
-            self.latency.add(wall_ns - t)
-        self._pending = []
+        if self._pending:
+            self._latencies += [wall_ns - t for t in self._pending]
+            self._pending = []
+            if len(self._latencies) >= LATENCY_BATCH:
+                self._flush_latencies()
+
+    def _flush_latencies(self) -> None:
+        if self._latencies:
+            self._latency.add_many(self._latencies)
+            self._latencies = []
+
+    @property
+    def latency(self) -> Durations:
+        """Latency of every frame processed so far (ns)."""
+        self._flush_latencies()
+        return self._latency
 
     def status_values(self) -> dict:
         p50, p99, p999 = self.latency.percentiles_s(recent_only=True)

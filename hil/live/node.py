@@ -58,6 +58,7 @@ class NodeLike(Protocol):
 class Node(ABC):
     node = "NODE"  # DBC node name
     drain_on_stop = False
+    spin_ns = 0  # a paced node: how much of each wait the runner spins instead of sleeping (0: none)
 
     def __init__(self, fd: bool = True, poll_period_ns: int = 0):
         if poll_period_ns < 0:
@@ -77,6 +78,7 @@ class Node(ABC):
         self.finished = False
         self.quiet = False  # True: no HEARTBEAT/STATUS (while draining at stop)
         self._control_id = wire.frame_id(wire.CONTROL)
+        self._control_bytes = wire.message(wire.CONTROL).length
         self._hb_id = wire.frame_id(wire.heartbeat_name(self.node))
         self._st_id = wire.frame_id(wire.status_name(self.node))
 
@@ -122,11 +124,17 @@ class Node(ABC):
 
     # --- shared ----------------------------------------------------------------------------
     def handle_control(self, frame, now_ns: int) -> bool:
-        """Apply a CONTROL frame addressed to this node (or to all); True if it was one."""
+        """Apply a CONTROL frame addressed to this node (or to all); True if it was one (a CONTROL
+        frame of another length than the DBC's 8 bytes is one, but is ignored and not counted: its
+        command would be read from a payload missing signals, and the recording reader ignores it too)."""
         if frame.frame_id != self._control_id:
             return False
+        got = wire.decode(frame.frame_id, frame.data) if len(frame.data) == self._control_bytes else None
+        if got is None:
+            log.debug("%s: CONTROL of %d bytes ignored", self.node, len(frame.data))
+            return True
         self.control_frames += 1
-        _, v = wire.decode(frame.frame_id, frame.data)
+        v = got[1]
         target = int(v["CtlTarget"])
         if target not in (0, wire.NODE_IDS.get(self.node, -1)):
             return True

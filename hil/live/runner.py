@@ -11,11 +11,18 @@ ctypes calls: ``ctypes.ArgumentError``) instead of as KeyboardInterrupt, and los
 A node's report also says how many frames its receive buffer dropped (``rx_dropped``: the kernel's
 count for its sockets, SocketCAN and udp_multicast; also live, in STATUS page RXQ and HbFaults
 RX_OVERFLOW) and, with ``--reconnect``, how often and how long the bus was down.
+
+Waiting: a ``paced`` node sleeps to its next wake-up; one with ``spin_ns`` > 0 (the simulator,
+whose frames are due at exact times) sleeps to ``spin_ns`` before it and spins the rest, so a
+late wake-up (~40 us at the median on this machine, more under load) does not make every frame
+late. The loop runs with a timer slack of 1 us (Linux ``PR_SET_TIMERSLACK``; the default 50 us
+lets the kernel wake a sleeper up to 50 us late to batch wake-ups).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import gc
 import logging
 import os
@@ -30,6 +37,9 @@ from hil.live.node import NodeLike
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05  # never block longer than this (status frames, stop requests)
+TIMER_SLACK_NS = 1_000  # how late the kernel may wake this process's sleeps (Linux default 50 us)
+MAX_SPIN_NS = 200_000  # a node's spin_ns is capped here: spinning is CPU the other nodes need
+_PR_SET_TIMERSLACK = 29  # linux/prctl.h
 
 
 def _send_all(bus, out) -> None:
@@ -97,6 +107,25 @@ def realtime(priority: int) -> int:
     return int(priority)
 
 
+def timer_slack(slack_ns: int = TIMER_SLACK_NS) -> bool:
+    """Let the kernel wake this thread's sleeps at most ``slack_ns`` late (Linux; True when set).
+    Elsewhere, or where the C library cannot be reached, nothing changes."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0) == 0
+    except (OSError, AttributeError, TypeError):
+        return False
+
+
+def wait_until(deadline_ns: int, spin_ns: int, clock=time.monotonic_ns, sleep=time.sleep) -> None:
+    """Sleep to ``spin_ns`` before the monotonic ``deadline_ns``, then spin to it (returns at
+    once when it has passed)."""
+    left = deadline_ns - clock()
+    if left > spin_ns:
+        sleep((left - spin_ns) * 1e-9)
+    while clock() < deadline_ns:
+        pass
+
+
 def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cpu_clock=time.process_time, rt_priority: int = 0,
              stop: StopRequest | None = None) -> dict:
     """Run one node until it finishes, ``stop_after_s`` passes, or SIGINT / SIGTERM.
@@ -113,6 +142,8 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
     gc.collect()
     gc.freeze()
     granted = realtime(rt_priority)
+    timer_slack()
+    spin_ns = min(max(int(getattr(node, "spin_ns", 0) or 0), 0), MAX_SPIN_NS)
     t0, c0 = time.monotonic_ns(), cpu_clock()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
     seen = stop.count  # a stop requested before the loop (during start-up) still counts
@@ -121,9 +152,13 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
             now = time.monotonic_ns()
             if deadline is not None and now >= deadline:
                 break
-            wait_s = min(max((node.next_wakeup_ns() - now) * 1e-9, 0.0), MAX_WAIT_S)
+            wake = node.next_wakeup_ns()
+            wait_s = min(max((wake - now) * 1e-9, 0.0), MAX_WAIT_S)
             if wait_s > 0 and node.paced:  # wake on the schedule, not on every frame heard
-                time.sleep(wait_s)
+                if spin_ns and wait_s < MAX_WAIT_S:
+                    wait_until(wake, spin_ns)
+                else:
+                    time.sleep(wait_s)
                 wait_s = 0.0
             frames = bus.drain(wait_s)
             now = time.monotonic_ns()

@@ -10,6 +10,15 @@ blocks, as ADC codes: the ENVELOPE frame carries 12-bit codes, so the scenario's
 Faults (the scenario's ``[faults]`` section, :mod:`hil.scenario.faults`): signal-level faults are
 applied to each block of samples, bus-level faults to the outgoing ENVELOPE frames (frames held
 back by a delay or a reordering are sent when due, and at the end of the run at the latest).
+
+Keeping time (docs/live-bench.md, "Performance"): a block's ENVELOPE payloads are packed when the
+block is made, all at once (:func:`hil.protocol.wire.envelope_payload_rows`, the same bytes as
+:func:`~hil.protocol.wire.envelope_payload`), and the next block is made right after a send, while
+the node would sleep anyway, ``PREFETCH_FRAMES`` frames before it is needed: sending a frame is
+then a slice and a send. The runner sleeps to ``spin_ns`` before each frame is due and spins the
+rest (:func:`hil.live.runner.run_node`): a sleep on this machine wakes ~40 us late at the median.
+A frame sent more than a frame period late is an overrun: counted (``overruns``) and flagged
+(PACING_OVERRUN).
 """
 
 from __future__ import annotations
@@ -26,8 +35,12 @@ from hil.scenario import faults, inject
 
 log = logging.getLogger(__name__)
 
-BLOCK_SAMPLES = 512  # samples generated at a time (~0.2 ms of work at 10 kHz: less than a frame period)
+BLOCK_SAMPLES = 1024  # samples generated at a time (~0.2 ms of work: about a frame period at 10 kHz)
+PREFETCH_FRAMES = 32  # make the next block this many frames before the current one runs out
 MAX_BURST_FRAMES = 64  # frames sent per update when catching up after a stall
+#: the runner spins the last part of each wait (at most this long, and at most a quarter of a
+#: frame period): the sleep before it wakes ~40 us late at the median here (timer slack 1 us)
+SPIN_MAX_NS = 60_000
 
 
 class SimulatorNode(Node):
@@ -52,7 +65,9 @@ class SimulatorNode(Node):
         self.next_frame = 0  # frames of this run produced so far (the next one's index)
         self.truth_sent = 0
         self.pacing = Durations()
+        self.overruns = 0  # frames sent more than a frame period after they were due
         self._pending: list[int] = []
+        self._next_block = None  # the block after the current one, made ahead of time
         self.t_start_ns: int | None = None
         self.runs = 0
         self._faults = faults.of(scn)
@@ -64,6 +79,9 @@ class SimulatorNode(Node):
         self.rate_hz = float(rate_hz)
         self.n_frames = self.scn.n_samples // wire.SAMPLES_PER_ENVELOPE if duration_s > 0 else None
         self._block = None
+        self._next_block = None
+        self.period_ns = wire.SAMPLES_PER_ENVELOPE * 1e9 / self.rate_hz
+        self.spin_ns = int(min(SPIN_MAX_NS, self.period_ns / 4))
 
     def _start(self, now_ns: int) -> None:
         self.state = "RUNNING"
@@ -72,7 +90,9 @@ class SimulatorNode(Node):
         self.frames_sent = 0
         self.truth_sent = 0
         self.pacing = Durations()
+        self.overruns = 0
         self._block = None
+        self._next_block = None
         self.runs += 1
         self._faults = faults.of(self.scn)
         self.injector = inject.BusInjector(self._faults, self.rate_hz) if self._faults.bus_events else None
@@ -101,15 +121,26 @@ class SimulatorNode(Node):
             self.frames_sent = 0
             self.next_frame = 0
             self.pacing = Durations()
+            self.overruns = 0
+
+    def _make_block(self, first: int):
+        """(samples, their ENVELOPE payloads one after the other) of the block from sample ``first``."""
+        b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
+        b = inject.apply_signal(self._faults, b, self.rate_hz, self.scn.resolver.adc)
+        return b, wire.envelope_payload_rows(first // wire.SAMPLES_PER_ENVELOPE, b.code_s, b.code_c)
 
     def _samples(self, j: int):
-        """The block of samples holding frame j's two samples."""
+        """(the block holding frame j's two samples, frame j's offset in it, the block's payloads)."""
         first = wire.SAMPLES_PER_ENVELOPE * j
-        b = self._block
-        if b is None or not (b.sample_index[0] <= first and first + 1 <= b.sample_index[-1]):
-            b = sample(self.scn.resolver, self.scn.trajectory, first, BLOCK_SAMPLES, self.rate_hz)
-            self._block = b = inject.apply_signal(self._faults, b, self.rate_hz, self.scn.resolver.adc)
-        return b, first - int(b.sample_index[0])
+        for blk in (self._block, self._next_block):
+            if blk is not None and blk[0].sample_index[0] <= first and first + 1 <= blk[0].sample_index[-1]:
+                break
+        else:
+            blk = self._make_block(first)
+        if blk is not self._block:
+            self._block, self._next_block = blk, None
+        b, rows = blk
+        return b, first - int(b.sample_index[0]), rows
 
     def update(self, now_ns: int, frames: list) -> list:
         for f in frames:
@@ -125,8 +156,8 @@ class SimulatorNode(Node):
                 if due > now_ns:
                     break
                 j = self.next_frame
-                b, i = self._samples(j)
-                frame = Out(self._env_id, wire.envelope_payload(2 * j, b.code_s[i:i + 2], b.code_c[i:i + 2]), False)
+                b, i, rows = self._samples(j)
+                frame = Out(self._env_id, rows[4 * i:4 * i + 8], False)  # 8 bytes a frame; i (even) samples into the block
                 if env is None:
                     out.append(frame)
                 else:
@@ -152,10 +183,23 @@ class SimulatorNode(Node):
         for due in self._pending:
             late = now_ns - due
             self.pacing.add(late)
-            if late > 1e9 / self.rate_hz * wire.SAMPLES_PER_ENVELOPE:
+            if late > self.period_ns:
+                self.overruns += 1
                 self.faults |= wire.FAULTS["PACING_OVERRUN"]
         self.frames_sent += len(self._pending)
         self._pending = []
+        self._prefetch()
+
+    def _prefetch(self) -> None:
+        """Make the next block now, after a send (the node would sleep until the next frame is due),
+        when the current one has PREFETCH_FRAMES frames or fewer left."""
+        b = self._block
+        if self.state != "RUNNING" or b is None or self._next_block is not None:
+            return
+        first = int(b[0].sample_index[0]) + BLOCK_SAMPLES
+        left = (first - wire.SAMPLES_PER_ENVELOPE * self.next_frame) // wire.SAMPLES_PER_ENVELOPE
+        if left <= PREFETCH_FRAMES and (self.n_frames is None or first < wire.SAMPLES_PER_ENVELOPE * self.n_frames):
+            self._next_block = self._make_block(first)
 
     def next_wakeup_ns(self) -> int:
         t = self.next_status_ns if self.next_status_ns is not None else 0
@@ -179,4 +223,4 @@ class SimulatorNode(Node):
                 "frames_expected": self.n_frames, "truth_sent": self.truth_sent, "faults": self.faults,
                 "injected": {"events": self._faults.as_dict()["events"] if self.runs else [],
                              "bus": self.injector.counts.as_dict() if self.injector is not None else None},
-                "pacing_error": self.pacing.summary()}
+                "pacing_error": {**self.pacing.summary(), "overruns": self.overruns}}

@@ -19,6 +19,17 @@ class Durations:
         self._a[self.n] = value_ns
         self.n += 1
 
+    def add_many(self, values_ns) -> None:
+        """Several durations at once (one numpy copy instead of a call per value)."""
+        v = np.asarray(values_ns, dtype=np.int64).ravel()
+        need = self.n + v.size
+        if need > self._a.size:
+            grown = np.empty(max(need, 2 * self._a.size), dtype=np.int64)
+            grown[:self.n] = self._a[:self.n]
+            self._a = grown
+        self._a[self.n:need] = v
+        self.n = need
+
     @property
     def values(self) -> np.ndarray:
         return self._a[:self.n]
