@@ -28,20 +28,61 @@ def _layout(name: str) -> tuple[wire.SignalLayout, ...]:
 ROWS_PER_PASS = 1 << 16  # rows decoded per pass: the temporaries stay in the CPU caches
 
 
-def raw_columns(name: str, payloads: np.ndarray) -> dict[str, np.ndarray]:
-    """Raw integer values (int64) of every signal of ``name`` from an (N, L) uint8 payload array."""
+def raw_columns(name: str, payloads: np.ndarray, signals=None) -> dict[str, np.ndarray]:
+    """Raw integer values (int64) of every signal of ``name`` (or of the ones named in
+    ``signals``) from an (N, L) uint8 payload array."""
     p = np.asarray(payloads, dtype=np.uint8)
     if p.ndim != 2:
         raise ValueError("payloads must be an (N, L) array")
     if p.shape[0] > ROWS_PER_PASS:
-        parts = [_raw_columns(name, p[i:i + ROWS_PER_PASS]) for i in range(0, p.shape[0], ROWS_PER_PASS)]
+        parts = [_raw_columns(name, p[i:i + ROWS_PER_PASS], signals) for i in range(0, p.shape[0], ROWS_PER_PASS)]
         return {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
-    return _raw_columns(name, p)
+    return _raw_columns(name, p, signals)
 
 
-def _raw_columns(name: str, p: np.ndarray) -> dict[str, np.ndarray]:
+def _signal(name: str, signal: str) -> wire.SignalLayout:
+    """The layout of one signal, multiplexed ones too (the caller picks the rows of its page)."""
+    found = [s for s in _layout(name) if s.name == signal] if _plain(name) else []
+    if found:
+        return found[0]
+    sig = wire.message(name).get_signal_by_name(signal)  # KeyError for a signal the DBC does not have
+    if sig.byte_order != "little_endian" or sig.length > 57 or sig.is_float:
+        raise ValueError(f"{name}.{signal}: not a plain little-endian integer signal")
+    return wire.SignalLayout(sig.name, sig.start, sig.length, bool(sig.is_signed), sig.scale, sig.offset, bool(sig.is_float))
+
+
+def _plain(name: str) -> bool:
+    try:
+        _layout(name)
+    except ValueError:
+        return False
+    return True
+
+
+_VIEW_DTYPES = {8: "u1", 16: "<u2", 32: "<u4", 64: "<u8"}
+
+
+def raw_signal(name: str, payloads: np.ndarray, signal: str) -> np.ndarray:
+    """The raw integer value of one signal in each row of an (N, L) uint8 payload array: a view
+    of the rows (no copy, its own integer type) when the signal fills whole bytes of 8, 16, 32
+    or 64 bits, as ENVELOPE's counter and ESTIMATE_k's and TRUTH's fields do; otherwise decoded
+    (int64). Multiplexed signals too (their page's rows are the caller's to pick)."""
+    sig = _signal(name, signal)
+    p = np.asarray(payloads)
+    b0, b1 = sig.start // 8, (sig.start + sig.length - 1) // 8
+    if b1 >= p.shape[1]:
+        raise ValueError(f"{name}.{sig.name}: payloads of {p.shape[1]} bytes are too short")
+    if sig.start % 8 == 0 and sig.length in _VIEW_DTYPES and p.dtype == np.uint8 and p.strides[1] == 1:
+        dt = np.dtype(_VIEW_DTYPES[sig.length].replace("u", "i") if sig.signed else _VIEW_DTYPES[sig.length])
+        return p[:, b0:b0 + dt.itemsize].view(dt)[:, 0]
+    return _raw_columns(name, p, (sig.name,), (sig,))[sig.name]
+
+
+def _raw_columns(name: str, p: np.ndarray, signals=None, layouts=None) -> dict[str, np.ndarray]:
     out = {}
-    for sig in _layout(name):
+    for sig in (layouts or _layout(name)):
+        if signals is not None and sig.name not in signals:
+            continue
         start, length = sig.start, sig.length
         b0, b1 = start // 8, (start + length - 1) // 8
         if b1 >= p.shape[1]:

@@ -26,13 +26,16 @@ All times are integer nanoseconds (wall clock, Unix epoch).
 
 from __future__ import annotations
 
+import collections
 import io
 import json
 import logging
 import math
+import mmap
 import os
 import re
 import signal
+import stat
 import struct
 import threading
 import time
@@ -43,7 +46,7 @@ from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata
+from mcap.records import Attachment, Channel, Metadata
 from mcap.writer import CompressionType, Writer
 
 from hil.errors import UsageError
@@ -263,6 +266,8 @@ class RecordingFile:
     compression: set = field(default_factory=set)  # of the chunks read ("" for uncompressed ones)
     frame_count: int = 0  # frames in the valid /can/frames batches read so far
     warnings_dropped: int = 0  # past MAX_WARNINGS
+    channels: dict = field(default_factory=dict)  # read_channels: channel name -> framebatch.Frames
+    counts: framebatch.Counts | None = None  # read_channels: every frame read, by id
 
     def warn(self, text: str) -> None:
         if len(self.warnings) < MAX_WARNINGS:
@@ -310,78 +315,6 @@ def _open(path) -> tuple:
     return f, size, RecordingFile(str(p), framebatch.Frames.concat([]))
 
 
-def _body_stream(body) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(body))
-
-
-def _framed(buf, start: int = 0):
-    """(offset, opcode, body) of the records in ``buf`` from ``start``; a length past the end of
-    ``buf`` raises (the records after it cannot be found)."""
-    pos, end = start, len(buf)
-    while pos < end:
-        if end - pos < 9:
-            raise ValueError(f"{end - pos} stray bytes at the end")
-        op, length = struct.unpack_from("<BQ", buf, pos)
-        if length > end - pos - 9:
-            raise ValueError(f"record at offset {pos} declares {length} bytes, but {end - pos - 9} are left")
-        yield pos, op, buf[pos + 9:pos + 9 + length]
-        pos += 9 + length
-
-
-def _decompress(compression: str, data: bytes, limit: int) -> bytes:
-    """At most ``limit + 1`` bytes of a chunk's data: one more than declared shows the declaration
-    false without decompressing the rest (zstandard's one-shot decompress allocates whatever the
-    zstd frame header claims, whatever limit it is given)."""
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        parts, left = [], limit + 1
-        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
-            while left > 0 and (piece := r.read(left)):
-                parts.append(piece)
-                left -= len(piece)
-        return b"".join(parts)
-    try:
-        import lz4.frame
-    except ImportError:
-        raise ValueError("lz4 chunks need the lz4 package") from None
-    return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
-
-
-def _chunk_records(body, where: str, out: RecordingFile, budget: int):
-    """(opcode, body) of the records in a chunk, decompressed within the bounds (an over-budget
-    chunk is a UsageError; a chunk that breaks a bound is skipped with a warning)."""
-    ch = Chunk.read(_body_stream(body))
-    comp, packed, declared = ch.compression, len(ch.data), ch.uncompressed_size
-    if comp not in FORMAT_MAX_RATIO:
-        out.warn(f"{where}: compression {comp!r} is not zstd, lz4 or none: skipped")
-        return
-    if (declared != packed) if comp == "" else (declared > packed * FORMAT_MAX_RATIO[comp]):
-        out.warn(f"{where}: declares {declared} bytes uncompressed from {packed} {comp or 'uncompressed'} bytes, "
-                 f"which {comp or 'an uncompressed chunk'} cannot hold: damaged, skipped")
-        return
-    if declared > packed * MAX_CHUNK_RATIO:
-        out.warn(f"{where}: declares {declared} bytes uncompressed from {packed} bytes, a ratio of {declared / packed:.0f} where "
-                 f"recordings reach about 12 (at most {MAX_CHUNK_RATIO} is read): skipped as damaged or a compression bomb")
-        return
-    if declared > budget:
-        raise UsageError(f"recording: expected chunks that fit the memory budget of {budget} bytes (half this machine's "
-                         f"memory), but {where} declares {declared} bytes uncompressed")
-    data = _decompress(comp, ch.data, declared)
-    if len(data) != declared:
-        out.warn(f"{where}: decompresses to {'more than ' if len(data) > declared else ''}{len(data)} bytes, not the "
-                 f"{declared} it declares: damaged, skipped")
-        return
-    if ch.uncompressed_crc and zlib.crc32(data) != ch.uncompressed_crc:
-        out.warn(f"{where}: fails its CRC (damaged): skipped")
-        return
-    out.compression.add(comp)
-    for _pos, op, rec in _framed(data):
-        yield op, rec
-
-
 def _checked_metadata(name: str, values: dict, where: str, out: RecordingFile) -> dict:
     """The metadata record ``name`` with its JSON and number fields checked (the ones readers
     parse, protocols/README.md); a damaged one is dropped with a warning: the frames do not need it."""
@@ -422,6 +355,211 @@ def _attachment(body, where: str, out: RecordingFile) -> None:
     out.attachments[att.name] = bytes(att.data)
 
 
+def _framed(buf, start: int = 0):
+    """(offset, opcode, body) of the records in ``buf`` (bytes or a memoryview: the bodies are views
+    then, not copies) from ``start``; a length past the end of ``buf`` raises (the records after
+    it cannot be found)."""
+    pos, end = start, len(buf)
+    while pos < end:
+        if end - pos < 9:
+            raise ValueError(f"{end - pos} stray bytes at the end")
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        if length > end - pos - 9:
+            raise ValueError(f"record at offset {pos} declares {length} bytes, but {end - pos - 9} are left")
+        yield pos, op, buf[pos + 9:pos + 9 + length]
+        pos += 9 + length
+
+
+def _decompress(compression: str, data, limit: int) -> bytes:
+    """At most ``limit + 1`` bytes of a chunk's data: one more than declared shows the declaration
+    false without decompressing the rest (zstandard's one-shot decompress allocates whatever the
+    zstd frame header claims, whatever limit it is given)."""
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        parts, left = [], limit + 1
+        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+            while left > 0 and (piece := r.read(left)):
+                parts.append(piece)
+                left -= len(piece)
+        return parts[0] if len(parts) == 1 else b"".join(parts)
+    try:
+        import lz4.frame
+    except ImportError:
+        raise ValueError("lz4 chunks need the lz4 package") from None
+    return lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=limit + 1)
+
+
+def _chunk_header(body) -> tuple[str, int, int, memoryview]:
+    """(compression, declared uncompressed size, uncompressed CRC, compressed data) of a chunk
+    record's body, the data a view of it."""
+    mv = memoryview(body)
+    _start, _end, declared, crc, n = struct.unpack_from("<QQQII", mv, 0)
+    comp = bytes(mv[32:32 + n]).decode("utf-8")
+    (size,) = struct.unpack_from("<Q", mv, 32 + n)
+    data = mv[40 + n:40 + n + size]
+    if len(data) != size:
+        raise ValueError(f"chunk declares {size} bytes of records, but {len(data)} are left")
+    return comp, declared, crc, data
+
+
+def _chunk_bound(comp: str, packed: int, declared: int, where: str, budget: int) -> str | None:
+    """Why a chunk is not decompressed (a warning), or None; UsageError when it is over the budget."""
+    if comp not in FORMAT_MAX_RATIO:
+        return f"{where}: compression {comp!r} is not zstd, lz4 or none: skipped"
+    if (declared != packed) if comp == "" else (declared > packed * FORMAT_MAX_RATIO[comp]):
+        return (f"{where}: declares {declared} bytes uncompressed from {packed} {comp or 'uncompressed'} bytes, "
+                f"which {comp or 'an uncompressed chunk'} cannot hold: damaged, skipped")
+    if declared > packed * MAX_CHUNK_RATIO:
+        return (f"{where}: declares {declared} bytes uncompressed from {packed} bytes, a ratio of {declared / packed:.0f} where "
+                f"recordings reach about 12 (at most {MAX_CHUNK_RATIO} is read): skipped as damaged or a compression bomb")
+    if declared > budget:
+        raise UsageError(f"recording: expected chunks that fit the memory budget of {budget} bytes (half this machine's "
+                         f"memory), but {where} declares {declared} bytes uncompressed")
+    return None
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+class _Source:
+    """The file's bytes from the current position: a regular file is mapped (records are views
+    of the page cache: no copy, no allocation per record), anything else read. The map is never
+    closed here: views of it (an uncompressed chunk's batches) may outlive the read, and it goes
+    when the last one does. A mapped file that another process truncates while it is read ends
+    the process with SIGBUS; recordings are only ever appended to."""
+
+    def __init__(self, f, size: int):
+        self.f, self.pos, self.view = f, f.tell(), None
+        try:
+            if size > 0 and stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                self.view = memoryview(mmap.mmap(f.fileno(), size, access=mmap.ACCESS_READ))
+        except (OSError, ValueError, io.UnsupportedOperation):  # a file that cannot be mapped is read
+            self.view = None
+
+    def read(self, n: int):
+        if self.view is None:
+            return self.f.read(n)
+        b = self.view[self.pos:self.pos + n]
+        self.pos += len(b)
+        return b
+
+    def skip(self, n: int) -> None:
+        if self.view is None:
+            self.f.seek(n, io.SEEK_CUR)
+        else:
+            self.pos += n
+
+
+class _Buffers:
+    """Decompression buffers handed back once a chunk's frames are gathered (copied out), so an
+    hour's 2 000 chunks reuse a few buffers instead of faulting in 2 GB of fresh pages."""
+
+    def __init__(self):
+        self.free: list = []
+        self.lock = threading.Lock()
+
+    def get(self, n: int) -> bytearray:
+        with self.lock:
+            for i, b in enumerate(self.free):
+                if len(b) >= n:
+                    return self.free.pop(i)
+        return bytearray(n)
+
+    def put(self, b: bytearray) -> None:
+        with self.lock:
+            if len(self.free) < 2 * READ_WORKERS * READ_AHEAD:
+                self.free.append(b)
+
+
+def _decompress_into(data, declared: int, buffers: _Buffers) -> tuple[memoryview, bytearray]:
+    """A zstd chunk's data decompressed into a buffer of ``buffers`` (at most declared + 1 bytes,
+    as :func:`_decompress`): (the data, the buffer to hand back)."""
+    import zstandard
+
+    buf = buffers.get(declared + 1)
+    mv = memoryview(buf)[:declared + 1]
+    got = 0
+    with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+        while got < len(mv):
+            k = r.readinto(mv[got:])
+            if not k:
+                break
+            got += k
+    return mv[:got], buf
+
+
+@dataclass
+class _Opened:
+    """A chunk decompressed and taken apart (by a worker thread): its records in order, each
+    message's frames batch already unpacked where its data is one, and with a selection, the
+    batches' frames gathered by channel (``piece``, from the messages ``used``)."""
+
+    warning: str | None = None  # the chunk was skipped, or broke off after ``records`` (damage)
+    compression: str | None = None
+    records: list = field(default_factory=list)  # (opcode, Channel) or (opcode, (channel id, log time, data, cols | BatchError | None))
+    piece: framebatch.Piece | None = None
+    used: list = field(default_factory=list)  # positions in ``records`` of the batches in ``piece``
+    buffer: bytearray | None = None  # to hand back to the _Buffers once the records are used
+
+
+def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table, buffers: _Buffers | None = None) -> _Opened:
+    """Decompress one chunk within its declared size, check its CRC, and take its records apart.
+    Runs in a worker thread: zstandard and zlib let go of the GIL, and so do numpy's loops."""
+    out = _Opened()
+    try:
+        if comp == "zstd" and buffers is not None:
+            raw, out.buffer = _decompress_into(data, declared, buffers)
+        else:
+            raw = _decompress(comp, data, declared)
+    except Exception as e:  # noqa: BLE001 - data a decompressor refuses is damage in that chunk
+        out.warning = f"{where} is damaged ({type(e).__name__}: {e}): skipped"
+        return out
+    if len(raw) != declared:
+        out.warning = (f"{where}: decompresses to {'more than ' if len(raw) > declared else ''}{len(raw)} bytes, not the "
+                       f"{declared} it declares: damaged, skipped")
+        return out
+    if crc and zlib.crc32(raw) != crc:
+        out.warning = f"{where}: fails its CRC (damaged): skipped"
+        return out
+    out.compression = comp
+    try:
+        for _pos, op, rec in _framed(raw if isinstance(raw, memoryview) else memoryview(raw)):
+            if op == Opcode.CHANNEL:
+                out.records.append((op, Channel.read(_body_stream(bytes(rec)))))
+            elif op == Opcode.MESSAGE:
+                out.records.append((op, _message(rec)))
+    except Exception as e:  # noqa: BLE001 - any damage inside one record skips the rest of the chunk
+        out.warning = f"{where} is damaged ({type(e).__name__}: {e}): skipped"
+    if sel is not None:
+        out.used = [k for k, (op, m) in enumerate(out.records) if op == Opcode.MESSAGE and isinstance(m[3], tuple)]
+        if out.used:
+            out.piece = framebatch.gather([out.records[k][1][3] for k in out.used], sel, table)
+    return out
+
+
+def _message(rec) -> tuple:
+    """(channel id, log time, data, frames columns) of a message record: the columns where the
+    data is a frames batch (BatchError where it starts like one and is not, None otherwise)."""
+    if len(rec) < _MESSAGE_HEAD.size:
+        raise ValueError(f"message record of {len(rec)} bytes, shorter than its {_MESSAGE_HEAD.size}-byte header")
+    cid, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(rec, 0)
+    data = rec[_MESSAGE_HEAD.size:]
+    cols = None
+    if bytes(data[:4]) == framebatch.MAGIC:
+        try:
+            cols = framebatch.unpack_columns(data)
+        except framebatch.BatchError as e:
+            cols = e
+    return cid, log_time, data, cols
+
+
+def _body_stream(body) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(body))
+
+
 def _kind(op: int) -> str:
     try:
         return Opcode(op).name.lower()
@@ -429,77 +567,215 @@ def _kind(op: int) -> str:
         return f"opcode 0x{op:02x}"
 
 
-def _messages(f, size: int, out: RecordingFile, budget: int):
-    """(topic, channel, message) of every message on a known channel, in file order, filling
-    ``out`` (topics, metadata, attachments, warnings, complete) as it goes; no chunk over
-    ``budget`` bytes is decompressed."""
+#: worker threads that decompress chunks (zstandard and zlib release the GIL while they run)
+READ_WORKERS = max(1, min(4, os.cpu_count() or 1))
+#: chunks decompressed ahead of the one being used, per worker
+READ_AHEAD = 3
+
+
+class _DataCrc:
+    """The data section's CRC, for DataEnd, computed in a thread of its own in record order."""
+
+    def __init__(self, pool):
+        self.pool = pool
+        self.crc: int | None = zlib.crc32(MCAP_MAGIC)
+        self.last = None
+
+    def _update(self, head: bytes, body) -> None:
+        if self.crc is not None:
+            self.crc = zlib.crc32(body, zlib.crc32(head, self.crc))
+
+    def add(self, head: bytes, body) -> None:
+        self.last = self.pool.submit(self._update, head, body)
+
+    def lost(self) -> None:
+        """A record was passed over unread: the CRC can no longer be checked."""
+        self.last = self.pool.submit(setattr, self, "crc", None)
+
+    def value(self) -> int | None:
+        if self.last is not None:
+            self.last.result()
+        return self.crc
+
+
+def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Selection | None = None, messages: bool = False,
+              progress=None):
+    """Read the file's records in order, chunks decompressed ahead by worker threads, filling
+    ``out`` (topics, metadata, attachments, warnings, complete, compression, frame_count) as it
+    goes, and yield, in file order:
+
+    - without ``sel``: ``("batch", columns)`` for each valid ``/can/frames`` batch;
+    - with ``sel``: ``("piece", framebatch.Piece)``, the selected frames of a chunk (or of a
+      message outside chunks);
+    - with ``messages``: ``("message", topic, log_time, data)`` for every other message.
+
+    No chunk over ``budget`` bytes is decompressed, and the chunks in flight together stay
+    within a quarter of it."""
+    from concurrent.futures import ThreadPoolExecutor
+
     name = Path(out.path).name
     channels: dict[int, Channel] = {}
-    crc = zlib.crc32(MCAP_MAGIC)  # of the data section, for DataEnd
-    pos = len(MCAP_MAGIC)
-    in_data = True
+    table = None if sel is None else sel.table
+    pool = ThreadPoolExecutor(READ_WORKERS, thread_name_prefix="mcap-read")
+    crc_pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-crc")
+    crc = _DataCrc(crc_pool)
+    pending: collections.deque = collections.deque()  # (kind, ...) in file order
+    inflight = [0, 0]  # items read ahead, and the bytes they hold (a chunk: compressed and declared)
+    state = {"pos": len(MCAP_MAGIC), "in_data": True, "eof": False}
+    src = _Source(f, size)
+    buffers = _Buffers() if sel is not None else None  # batches of a stream may be kept by the caller: fresh buffers then
 
-    def on_record(op, body, where):
-        if op == Opcode.CHANNEL:
-            c = Channel.read(_body_stream(body))
-            channels[c.id] = c
-        elif op == Opcode.MESSAGE:
-            m = Message.read(_body_stream(body), len(body))
-            c = channels.get(m.channel_id)
-            topic = c.topic if c else f"channel {m.channel_id}"
-            out.topics[topic] = out.topics.get(topic, 0) + 1
-            if c is not None:
-                yield topic, c, m
-
-    while True:
-        head = f.read(9)
+    def read_one() -> None:
+        """Read the next top-level record into ``pending`` (a chunk goes to a worker)."""
+        pos = state["pos"]
+        head = src.read(9)
         if len(head) < 9:
             if head:
-                out.warn(f"{name}: {len(head)} bytes of a record header at byte {pos}, then the file ends (truncated)")
+                out_warn(f"{name}: {len(head)} bytes of a record header at byte {pos}, then the file ends (truncated)")
+            state["eof"] = True
             return
         op, length = struct.unpack("<BQ", head)
         left = size - pos - 9
         if length > left:
-            out.warn(f"{name}: record at byte {pos} declares {length} bytes but {max(left, 0)} are left: read stopped there "
+            out_warn(f"{name}: record at byte {pos} declares {length} bytes but {max(left, 0)} are left: read stopped there "
                      "(truncated or damaged); what came before is kept")
+            state["eof"] = True
             return
         where = f"{name}: {_kind(op)} record at byte {pos}"
         if length > budget and op in (Opcode.CHUNK, Opcode.MESSAGE):
             raise UsageError(f"recording: expected records that fit the memory budget of {budget} bytes (half this machine's "
                              f"memory), but {where} has {length} bytes")
+        state["pos"] = pos + 9 + length
         if length > budget:  # real bytes, but more than may be held (an attachment, say): passed over unread
-            out.warn(f"{where}: {length} bytes, over the memory budget of {budget} bytes (half this machine's memory): skipped")
-            f.seek(length, io.SEEK_CUR)
-            pos += 9 + length
-            crc = None  # the data section's CRC can no longer be checked
-            continue
-        body = f.read(length)
+            out_warn(f"{where}: {length} bytes, over the memory budget of {budget} bytes (half this machine's memory): skipped")
+            src.skip(length)
+            crc.lost()
+            return
+        body = src.read(length)
         if op == Opcode.DATA_END:
-            in_data = False
-            stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
-            if stored and crc is not None and stored != crc:
-                out.warn(f"{name}: the data section fails its CRC: some record in it is damaged")
-        elif in_data and crc is not None:
-            crc = zlib.crc32(body, zlib.crc32(head, crc))
-        pos += 9 + length
-        try:
-            if op == Opcode.CHUNK:
-                for inner_op, inner in _chunk_records(body, where, out, budget):
-                    yield from on_record(inner_op, inner, where)
-            elif op in (Opcode.CHANNEL, Opcode.MESSAGE):
-                yield from on_record(op, body, where)
-            elif op == Opcode.METADATA:
-                md = Metadata.read(_body_stream(body))
-                out.metadata[md.name] = _checked_metadata(md.name, dict(md.metadata), where, out)
-            elif op == Opcode.ATTACHMENT:
-                _attachment(body, where, out)
-            elif op == Opcode.FOOTER:
-                out.complete = True
+            state["in_data"] = False
+        elif state["in_data"]:
+            crc.add(head, body)
+        if op == Opcode.CHUNK:
+            try:
+                comp, declared, ccrc, data = _chunk_header(body)
+                skip = _chunk_bound(comp, len(data), declared, where, budget)
+            except UsageError:
+                raise
+            except Exception as e:  # noqa: BLE001 - a damaged chunk header skips that chunk
+                pending.append(("warn", f"{where} is damaged ({type(e).__name__}: {e}): skipped", state["pos"]))
                 return
-        except UsageError:
-            raise
-        except Exception as e:  # noqa: BLE001 - any damage inside one record skips that record
-            out.warn(f"{where} is damaged ({type(e).__name__}: {e}): skipped")
+            if skip is not None:
+                pending.append(("warn", skip, state["pos"]))
+                return
+            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers)
+            pending.append(("chunk", fut, where, declared + length, state["pos"]))
+        else:
+            pending.append(("record", op, body, where, length, state["pos"]))
+        inflight[0] += 1
+        inflight[1] += pending[-1][-2]
+        if op == Opcode.FOOTER:
+            state["eof"] = True
+
+    def out_warn(text: str) -> None:
+        """Warnings found while reading ahead wait for the records before them."""
+        pending.append(("warn", text, state["pos"]))
+
+    def on_message(m: tuple):
+        """("message", topic, log time, data), ("cols", columns) or None (counted only)."""
+        cid, log_time, data, cols = m
+        c = channels.get(cid)
+        topic = c.topic if c else f"channel {cid}"
+        out.topics[topic] = out.topics.get(topic, 0) + 1
+        if c is None:
+            return None
+        if c.message_encoding != FRAMES_ENCODING:
+            if messages:
+                return ("message", topic, log_time, data)
+            return None
+        if not isinstance(cols, tuple):
+            err = cols if isinstance(cols, framebatch.BatchError) else framebatch.BatchError("not a hil.frames.v1 batch (bad magic)")
+            out.warn(f"{topic} message at {log_time} ns skipped: {err}")
+            return None
+        out.frame_count += int(cols[0].size)
+        return ("cols", cols)
+
+    try:
+        while True:
+            while not state["eof"] and ((inflight[0] < READ_WORKERS * READ_AHEAD and inflight[1] <= budget // 4) or not pending):
+                read_one()
+            if not pending:
+                break
+            item = pending.popleft()
+            kind, done_at = item[0], item[-1]
+            if kind != "warn":
+                inflight[0] -= 1
+                inflight[1] -= item[-2]
+            if kind == "warn":
+                out.warn(item[1])
+            elif kind == "chunk":
+                opened = item[1].result()
+                if opened.compression is not None:
+                    out.compression.add(opened.compression)
+                batches = []
+                for k, (op, rec) in enumerate(opened.records):
+                    if op == Opcode.CHANNEL:
+                        channels[rec.id] = rec
+                        continue
+                    got = on_message(rec)
+                    if got is not None and got[0] == "message":
+                        yield got
+                    elif got is not None:
+                        batches.append((k, got[1]))
+                if sel is None:
+                    for _k2, cols in batches:
+                        yield ("batch", cols)
+                elif batches:
+                    if opened.piece is not None and [k for k, _c in batches] == opened.used:
+                        yield ("piece", opened.piece)
+                    else:  # a batch on a channel that is no frames channel: gathered again without it
+                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table))
+                if opened.warning:
+                    out.warn(opened.warning)
+                if opened.buffer is not None:
+                    buffers.put(opened.buffer)
+            else:
+                _k, op, body, where, _n, _at = item
+                try:
+                    if op in (Opcode.CHANNEL, Opcode.MESSAGE):
+                        if op == Opcode.CHANNEL:
+                            ch = Channel.read(_body_stream(body))
+                            channels[ch.id] = ch
+                        else:
+                            got = on_message(_message(memoryview(body)))
+                            if got is not None and got[0] == "message":
+                                yield got
+                            elif got is not None:
+                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table))
+                    elif op == Opcode.DATA_END:
+                        stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
+                        value = crc.value()
+                        if stored and value is not None and stored != value:
+                            out.warn(f"{name}: the data section fails its CRC: some record in it is damaged")
+                    elif op == Opcode.METADATA:
+                        md = Metadata.read(_body_stream(body))
+                        out.metadata[md.name] = _checked_metadata(md.name, dict(md.metadata), where, out)
+                    elif op == Opcode.ATTACHMENT:
+                        _attachment(body, where, out)
+                    elif op == Opcode.FOOTER:
+                        out.complete = True
+                except UsageError:
+                    raise
+                except Exception as e:  # noqa: BLE001 - any damage inside one record skips that record
+                    out.warn(f"{where} is damaged ({type(e).__name__}: {e}): skipped")
+            if progress is not None:
+                progress(done_at, size)
+    finally:
+        for item in pending:
+            if item[0] == "chunk":
+                item[1].cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        crc_pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _finish(out: RecordingFile) -> None:
@@ -510,41 +786,34 @@ def _finish(out: RecordingFile) -> None:
         out.warnings.append(f"{Path(out.path).name}: no summary (the logger did not finish the file): read as a truncated recording")
 
 
-def stream_recording(path: str | Path):
+def stream_recording(path: str | Path, progress=None):
     """``(file, batches)``: the recording's ``/can/frames`` batches as
-    :func:`framebatch.unpack_columns` columns, one at a time, holding one chunk at a time.
+    :func:`framebatch.unpack_columns` columns, one at a time, holding a few chunks at a time.
     ``file`` (a :class:`RecordingFile` without frames) fills in as ``batches`` is consumed:
     metadata, attachments, topics, warnings; ``complete`` once it is exhausted. A file that is not
-    MCAP is a :class:`UsageError` here, before anything is read."""
+    MCAP is a :class:`UsageError` here, before anything is read. ``progress(done, total)``: bytes
+    of the file read, after each chunk."""
     f, size, out = _open(path)
     budget = memory_budget_bytes()
 
     def batches():
         with f:
-            for topic, ch, msg in _messages(f, size, out, budget):
-                if ch.message_encoding != FRAMES_ENCODING:
-                    continue
-                try:
-                    cols = framebatch.unpack_columns(msg.data)
-                except framebatch.BatchError as e:
-                    out.warn(f"{topic} message at {msg.log_time} ns skipped: {e}")
-                    continue
-                out.frame_count += int(cols[0].size)
-                yield cols
+            for item in _pipeline(f, size, out, budget, progress=progress):
+                yield item[1]
         _finish(out)
 
     return out, batches()
 
 
-def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile:
+def read_recording(path: str | Path, topics_only: bool = False, progress=None) -> RecordingFile:
     """Every frame of a recording, its metadata and attachments, reading records in order.
 
     A truncated or partly corrupt file is read as far as it is intact; what was skipped is
     reported in ``warnings``. A file that is not MCAP at all, or whose frames would take more than
     :func:`memory_budget_bytes` to hold, is a :class:`UsageError` (:func:`stream_recording` reads
-    any size).
+    any size, :func:`read_channels` only the ids a command needs).
     """
-    out, batches = stream_recording(path)
+    out, batches = stream_recording(path, progress)
     budget = memory_budget_bytes()
     tally, parts = ReadTally(), []
     try:
@@ -561,6 +830,30 @@ def read_recording(path: str | Path, topics_only: bool = False) -> RecordingFile
     finally:
         batches.close()
     out.frames = framebatch.from_columns(parts)
+    return out
+
+
+def read_channels(path: str | Path, sel: framebatch.Selection, progress=None) -> RecordingFile:
+    """The frames of the ids ``sel`` names, one :class:`framebatch.Frames` per channel
+    (``channels``), and the count of every frame by id (``counts``), in one pass: each chunk's
+    frames are sorted into the channels as it is decompressed (by worker threads) and the rest
+    only counted, so what is held is the selected frames' rows, not the recording. Metadata,
+    attachments, warnings and the bounds as :func:`read_recording`; a selection that would hold
+    more than :func:`memory_budget_bytes` is a :class:`UsageError`."""
+    f, size, out = _open(path)
+    budget = memory_budget_bytes()
+    col = framebatch.Collector(sel)
+    with f:
+        for _item_kind, piece in _pipeline(f, size, out, budget, sel, progress=progress):
+            col.add(piece)
+            need = col.nbytes + sum(len(v) for v in out.attachments.values())
+            if need > budget:
+                raise UsageError(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
+                                 f"machine's memory), but reading {str(path)!r} needs more than {need / 1e6:.0f} MB "
+                                 f"({out.frame_count} frames so far); hil info and hil export stream it")
+    _finish(out)
+    out.channels = col.result()
+    out.counts = col.counts
     return out
 
 
@@ -590,12 +883,13 @@ def iter_decoded(path: str | Path, topic: str):
     that is not JSON is skipped with a logged warning."""
     f, size, out = _open(path)
     with f:
-        for t, _ch, msg in _messages(f, size, out, memory_budget_bytes()):
-            if t != topic:
+        for item in _pipeline(f, size, out, memory_budget_bytes(), messages=True):
+            if item[0] != "message" or item[1] != topic:
                 continue
+            log_time, data = item[2], item[3]
             try:
-                yield msg.log_time, json.loads(msg.data)
+                yield log_time, json.loads(bytes(data))
             except (ValueError, RecursionError) as e:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
-                log.warning("%s: %s message at %d ns is not JSON (%s): skipped", out.path, topic, msg.log_time, e)
+                log.warning("%s: %s message at %d ns is not JSON (%s): skipped", out.path, topic, log_time, e)
     for w in out.warnings:
         log.warning("%s", w)
