@@ -21,8 +21,10 @@ CRC) carries that DBC as its attachment: it is refused with a one-line error, no
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,19 +33,66 @@ from hil.errors import UsageError
 from hil.protocol import columns, counters, e2e, sequence, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Run, Stream
+from hil.recording.model import Arange, Column, Difference, Pairs, Run, Stepped, Stream, trajectory_columns
 
 
-@dataclass
+#: what decoding reads from a recording: ENVELOPE (every standard frame of its id, for the
+#: sequence check), the frames the sequence check obeys (CONTROL, the senders' STATUS) in their
+#: order among the ENVELOPE frames, TRUTH, the ESTIMATE streams (receive times only for slot 0's
+#: latency) and ESTIMATE_BOARD. Every other frame is counted, by id, and not held.
+def selection(estimates: bool = True) -> framebatch.Selection:
+    """The channels :func:`decode` reads (``estimates`` False: none of the ESTIMATE streams)."""
+    fid = wire.frame_id
+    ch = [framebatch.Channel(wire.ENVELOPE, (fid(wire.ENVELOPE),), wire.message(wire.ENVELOPE).length),
+          framebatch.Channel("EVENTS", (fid(wire.CONTROL), fid(wire.status_name("SIM")), fid(wire.status_name("BOARD"))), 8,
+                             ordered=True),
+          framebatch.Channel(wire.TRUTH, (fid(wire.TRUTH),), wire.message(wire.TRUTH).length, times=False, meta=False)]
+    if estimates:
+        ch += [framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
+                                  times=k == 0, meta=False) for k in range(wire.MAX_ESTIMATE_SLOTS)]
+        ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False))
+    return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
+
+
 class Recording:
-    """What a recording file holds, before decoding."""
+    """What a recording file holds, before decoding: its metadata, attachments, warnings, and
+    the frames decoding reads (``channels``: one :class:`Frames` per channel of
+    :func:`selection`, with ``counts`` of every frame by id). Made from a file by :func:`load`
+    (which reads only those channels) or from frames held whole (``frames``; the channels are
+    then taken from them). ``frames`` of a loaded recording reads the whole file again when asked
+    for: nothing on the way to a report or a replay needs it."""
 
-    path: str
-    frames: Frames
-    metadata: dict = field(default_factory=dict)
-    attachments: dict = field(default_factory=dict)  # name -> bytes
-    warnings: list = field(default_factory=list)
-    complete: bool = True  # False when the file was truncated (no summary)
+    def __init__(self, path: str, frames: Frames | None = None, metadata: dict | None = None, attachments: dict | None = None,
+                 warnings: list | None = None, complete: bool = True, channels: dict | None = None, counts=None):
+        if frames is None and channels is None:
+            raise ValueError("a Recording needs its frames or its channels")
+        self.path = path
+        self._frames = frames
+        self.metadata = {} if metadata is None else metadata
+        self.attachments = {} if attachments is None else attachments
+        self.warnings = [] if warnings is None else warnings
+        self.complete = complete
+        self._channels, self._counts = channels, counts
+
+    @property
+    def frames(self) -> Frames:
+        if self._frames is None:
+            from hil.recording import mcap_io
+
+            self._frames = mcap_io.read_recording(self.path).frames
+        return self._frames
+
+    @property
+    def channels(self) -> dict:
+        if self._channels is None:
+            self._channels, self._counts = framebatch.channels_of(self._frames, selection())
+        return self._channels
+
+    @property
+    def counts(self) -> framebatch.Counts:
+        if self._counts is None:
+            self._channels, self._counts = framebatch.channels_of(self._frames, selection())
+        return self._counts
 
     def scenario_text(self) -> tuple[str, str] | None:
         for name, data in self.attachments.items():
@@ -91,13 +140,13 @@ def _standard(frames: Frames) -> np.ndarray:
     return (frames.flags & (framebatch.FLAG_EXTENDED | framebatch.FLAG_ERROR)) == 0
 
 
-def _messages(frames: Frames, name: str):
-    fid = wire.frame_id(name)
-    mask = (frames.id == fid) & _standard(frames)
-    p = frames.payloads(mask, wire.message(name).length)
-    if p.shape[1] < wire.message(name).length:  # every frame in the file shorter than the message
-        p = np.pad(p, ((0, 0), (0, wire.message(name).length - p.shape[1])))
-    return mask, p
+def _rows(fr: Frames, name: str) -> np.ndarray:
+    """A channel's payload rows, at least as wide as message ``name`` (zero padded)."""
+    width = wire.message(name).length
+    d = fr.data
+    if d.shape[1] < width:
+        d = np.pad(d, ((0, 0), (0, width - d.shape[1])))
+    return d
 
 
 def check_envelope_layout(rec: Recording) -> None:
@@ -114,59 +163,125 @@ def check_envelope_layout(rec: Recording) -> None:
 class EnvelopeSequence:
     """What the sequence check made of a recording's ENVELOPE frames (the last run of it)."""
 
-    position: np.ndarray  # positions, among the recording's ENVELOPE frames, of the frames processed, in order
-    frame: np.ndarray  # their full frame indices
+    position: np.ndarray  # positions, among the recording's ENVELOPE frames, of the frames processed, in order (or a Column)
+    frame: np.ndarray  # their full frame indices (or a Column)
     counts: dict  # hil.protocol.sequence.Sequence.summary()
     runs: int  # runs begun by START / RESET / CONFIGURE (0: none seen)
 
 
-def _control_events(frames: Frames, where: np.ndarray) -> list:
-    """(position, command, rate Hz) of the CONTROL frames the demodulator obeys (target ALL or DEMOD)."""
-    if where.size == 0:
+def _events(ev: Frames) -> list:
+    """(ENVELOPE frames before it, kind, arguments) of the frames the sequence check obeys, in
+    recording order: CONTROL commands for the demodulator (target ALL or DEMOD: "control",
+    (command, rate Hz)) and the senders' STATUS pages 0 (StFramesSent) and 2 (StFramesLost)
+    ("sender", (node, sent, lost))."""
+    if len(ev) == 0:
         return []
-    v = columns.raw_columns(wire.CONTROL, frames.payloads(where, wire.message(wire.CONTROL).length))
+    ok = ev.length == 8
+    rows = _rows(ev, wire.CONTROL)[:, :8]
+    ctl_id = wire.frame_id(wire.CONTROL)
     names = {c: n for n, c in wire.COMMANDS.items()}
     demod = wire.NODE_IDS["DEMOD"]
-    return [(int(g), names.get(int(c)), float(r)) for g, c, tgt, r in zip(where, v["CtlCommand"], v["CtlTarget"], v["CtlSampleRateHz"])
-            if int(tgt) in (0, demod) and int(c) in names]
-
-
-def _sender_events(frames: Frames, where: np.ndarray) -> list:
-    """(position, node, sent, lost) of the senders' STATUS pages 0 (StFramesSent) and 2 (StFramesLost)."""
-    out = []
     by_id = {wire.frame_id(wire.status_name(n)): n for n in ("SIM", "BOARD")}
-    for g in where.tolist():
-        page = int(frames.data[g, 0])
-        if page not in (wire.STATUS_PAGES["TX"], wire.STATUS_PAGES["LOSS"]):
+    out = []
+    ctl = np.flatnonzero(ok & (ev.id == ctl_id))
+    if ctl.size:
+        v = columns.raw_columns(wire.CONTROL, rows[ctl], ("CtlCommand", "CtlTarget", "CtlSampleRateHz"))
+        out += [(int(g), "control", (names.get(int(c)), float(r)), int(ev.before[g]))
+                for g, c, tgt, r in zip(ctl, v["CtlCommand"], v["CtlTarget"], v["CtlSampleRateHz"]) if int(tgt) in (0, demod) and int(c) in names]
+    for fid, node in by_id.items():
+        st = np.flatnonzero(ok & (ev.id == fid))
+        if not st.size:
             continue
-        got = wire.decode(int(frames.id[g]), bytes(frames.data[g, :frames.length[g]]))
-        if got is None:
-            continue
-        v = got[1]
-        out.append((g, by_id[int(frames.id[g])], int(v["StFramesSent"]) if "StFramesSent" in v else None,
-                    int(v["StFramesLost"]) if "StFramesLost" in v else None))
-    return out
+        name = wire.status_name(node)
+        page = rows[st, 0]
+        for pg, sig in ((wire.STATUS_PAGES["TX"], "StFramesSent"), (wire.STATUS_PAGES["LOSS"], "StFramesLost")):
+            at = st[page == pg]
+            if not at.size:
+                continue
+            lay = columns._signal(name, sig)
+            vals = columns.raw_signal(name, rows[at], sig).astype(np.int64) * lay.scale + lay.offset
+            for g, v in zip(at.tolist(), vals.tolist()):
+                out.append((g, "sender", (node, int(v) if sig == "StFramesSent" else None, int(v) if sig == "StFramesLost" else None),
+                            int(ev.before[g])))
+    out.sort()  # recording order (positions in the channel)
+    return [(j, kind, arg, int(ev.t_ns[g])) for g, kind, arg, j in out]
 
 
-def envelope_sequence(frames: Frames, sample_rate_hz: float | None, anchor_frame: int | None = None) -> EnvelopeSequence:
+#: ENVELOPE frames offered to the sequence check per call: its output for them (three int64
+#: arrays) is held only until it is folded into runs
+SPAN = 1 << 18
+
+
+class _Accepted:
+    """The (position, frame) of the processed ENVELOPE frames of one run, as arrays or, for the
+    stretches where both count up by one (every frame in order), as (position, frame, count)."""
+
+    def __init__(self):
+        self.parts: list = []
+
+    def add(self, items: np.ndarray, frames: np.ndarray) -> None:
+        n = int(items.size)
+        if n == 0:
+            return
+        if int(items[-1]) - int(items[0]) == n - 1 and int(frames[-1]) - int(frames[0]) == n - 1 \
+                and (n < 3 or (bool(np.all(np.diff(items) == 1)) and bool(np.all(np.diff(frames) == 1)))):
+            last = self.parts[-1] if self.parts else None
+            if isinstance(last, tuple) and len(last) == 3 and last[0] + last[2] == int(items[0]) and last[1] + last[2] == int(frames[0]):
+                self.parts[-1] = (last[0], last[1], last[2] + n)
+            else:
+                self.parts.append((int(items[0]), int(frames[0]), n))
+        else:
+            self.parts.append((items.astype(np.int64), frames.astype(np.int64)))
+
+    def shift(self, d: int) -> None:
+        """The sequence was moved by ``d`` frames (a sender's count placed it)."""
+        self.parts = [(p[0], p[1] + d, p[2]) if len(p) == 3 else (p[0], p[1] + d) for p in self.parts]
+
+    @property
+    def count(self) -> int:
+        return sum(p[2] if len(p) == 3 else int(p[0].size) for p in self.parts)
+
+    def result(self) -> tuple:
+        if len(self.parts) == 1 and len(self.parts[0]) == 3:
+            a, f, n = self.parts[0]
+            return Arange(a, n), Arange(f, n)
+        pos = [np.arange(p[0], p[0] + p[2], dtype=np.int64) if len(p) == 3 else p[0] for p in self.parts]
+        fr = [np.arange(p[1], p[1] + p[2], dtype=np.int64) if len(p) == 3 else p[1] for p in self.parts]
+        z = np.zeros(0, np.int64)
+        return (np.concatenate(pos) if pos else z), (np.concatenate(fr) if fr else z.copy())
+
+
+def _quiet(seq: sequence.Sequence) -> bool:
+    """The state in which a sender's STATUS changes nothing but the sender's count: placed,
+    nothing held, a frame expected."""
+    return seq.placed and seq.held is None and seq.expected is not None
+
+
+def envelope_sequence(frames, sample_rate_hz: float | None, anchor_frame: int | None = None) -> EnvelopeSequence:
     """Run the demodulator's sequence check (:class:`hil.protocol.sequence.Sequence`) over a
-    recording's frames, in their order: ENVELOPE frames (intact: classic, DLC 8, CRC right), the
-    CONTROL frames the demodulator obeys, the senders' STATUS counts. A START, RESET or a CONFIGURE
-    that changes the rate begins a new run, as in the node; the last run with frames processed is
-    what is returned. ``sample_rate_hz`` None: the counter alone unwraps (no time)."""
-    std = _standard(frames)
-    env_at = np.flatnonzero((frames.id == wire.frame_id(wire.ENVELOPE)) & std)
-    payload = frames.payloads(env_at, e2e.PAYLOAD_BYTES)
-    if payload.shape[1] < e2e.PAYLOAD_BYTES:
-        payload = np.pad(payload, ((0, 0), (0, e2e.PAYLOAD_BYTES - payload.shape[1])))
-    valid = e2e.valid_rows(payload, frames.length[env_at], wire.envelope_data_id()) & ((frames.flags[env_at] & framebatch.FLAG_FD) == 0)
-    counter = columns.raw_columns(wire.ENVELOPE, payload)["EnvCounter"]
-    t = frames.t_ns[env_at]
-    ctl_at = np.flatnonzero((frames.id == wire.frame_id(wire.CONTROL)) & std & (frames.length == wire.message(wire.CONTROL).length))
-    st_ids = [wire.frame_id(wire.status_name(n)) for n in ("SIM", "BOARD")]
-    st_at = np.flatnonzero(np.isin(frames.id, st_ids) & std & (frames.length == 8))
-    events = sorted([(g, "control", (cmd, rate)) for g, cmd, rate in _control_events(frames, ctl_at)]
-                    + [(g, "sender", (node, sent, lost)) for g, node, sent, lost in _sender_events(frames, st_at)])
+    recording's frames (a :class:`Frames` of them all, or the channels of :func:`selection`), in
+    their order: ENVELOPE frames (intact: classic, DLC 8, CRC right), the CONTROL frames the
+    demodulator obeys, the senders' STATUS counts. A START, RESET or a CONFIGURE that changes the
+    rate begins a new run, as in the node; the last run with frames processed is what is
+    returned. ``sample_rate_hz`` None: the counter alone unwraps (no time).
+
+    The frames go through the state machine's vectorised path (:meth:`Sequence.offer_many`), a
+    span at a time. A sender's STATUS splits a span only where it can change something: between
+    two of them, while the stream is in order and placed, the spans are offered whole and the
+    STATUS applied after (a STATUS then only updates the sender's count); the state is kept
+    before, and if the counts show the span was not all in order, it is offered again the exact
+    way, split at every STATUS."""
+    ch = frames if isinstance(frames, dict) else framebatch.channels_of(frames, selection(estimates=False))[0]
+    env = ch[wire.ENVELOPE]
+    n_env = len(env)
+    payload = _rows(env, wire.ENVELOPE)[:, :e2e.PAYLOAD_BYTES]
+    valid = np.empty(n_env, bool)
+    for a in range(0, n_env, SPAN):
+        b = min(n_env, a + SPAN)
+        valid[a:b] = e2e.valid_rows(payload[a:b], env.length[a:b], wire.envelope_data_id()) & ((env.flags[a:b] & framebatch.FLAG_FD) == 0)
+    counter = columns.raw_signal(wire.ENVELOPE, payload, "EnvCounter")
+    t = env.t_ns
+    events = _events(ch["EVENTS"])
 
     rate = sample_rate_hz
     bits = wire.envelope_counter_bits()
@@ -175,30 +290,63 @@ def envelope_sequence(frames: Frames, sample_rate_hz: float | None, anchor_frame
         return None if r is None else wire.SAMPLES_PER_ENVELOPE * 1e9 / r
 
     seq = sequence.Sequence(period(rate), bits, None, anchor_frame)
-    done = None  # (positions, frames, counts) of the last finished run with frames processed
-    parts: list = []
+    done = None  # (accepted, counts) of the last finished run with frames processed
+    acc = _Accepted()
     runs = 0
     k = 0
 
-    def finish():
-        nonlocal done, parts
-        if parts and sum(p[0].size for p in parts):
-            done = (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), seq.summary())
-        parts = []
+    def offer(j: int) -> None:
+        """The ENVELOPE frames k .. j-1, a span at a time."""
+        nonlocal k
+        while k < j:
+            e = min(j, k + SPAN)
+            items, fr, _missing = seq.offer_many(t[k:e], counter[k:e], valid[k:e], k)
+            acc.add(items, fr)
+            k = e
 
-    for g, kind, arg in events:
-        j = int(np.searchsorted(env_at, g))
-        if j > k:
-            parts.append(seq.offer_many(t[k:j], counter[k:j], valid[k:j], k)[:2])
-            k = j
+    def finish():
+        nonlocal done, acc
+        if acc.count:
+            done = (acc, seq.summary())
+        acc = _Accepted()
+
+    def sender(arg, t_ns):
+        node, sent, lost = arg
+        before = seq.realigned
+        rel = seq.sender_report(node, sent=sent, lost=lost, t_ns=t_ns)
+        if seq.realigned != before:  # the sender's count placed a stream joined mid-run: this run's frames move
+            acc.shift(seq.realigned - before)
+        if rel:
+            acc.add(np.array([r.item for r in rel], np.int64), np.array([r.frame for r in rel], np.int64))
+
+    i = 0
+    while i < len(events):
+        j, kind, arg, t_ns = events[i]
+        if kind == "sender" and _quiet(seq):
+            # the STATUS frames up to the next CONTROL (or a span's worth), taken together
+            last = i
+            while last + 1 < len(events) and events[last + 1][1] == "sender" and events[last + 1][0] - k <= SPAN:
+                last += 1
+            jl = events[last][0]
+            if last > i and jl > k:
+                kept, kept_acc, k0 = copy.deepcopy(seq), _Accepted(), k
+                kept_acc.parts = list(acc.parts)  # its parts are never changed in place
+                c0 = dataclasses.replace(seq.counts)
+                offer(jl)
+                c = seq.counts
+                n_valid = int(np.count_nonzero(valid[k0:jl]))
+                clean = seq.held is None and c.processed - c0.processed == n_valid and all(
+                    getattr(c, f) == getattr(c0, f) for f in ("lost", "duplicated", "out_of_order", "unconfirmed", "reordered"))
+                if clean:
+                    for _j, _kind, a, tn in events[i:last + 1]:
+                        sender(a, tn)
+                    i = last + 1
+                    continue
+                seq, acc, k = kept, kept_acc, k0  # not all in order: the exact way, split at every STATUS
+        offer(j)
         if kind == "sender":
-            node, sent, lost = arg
-            before = seq.realigned
-            rel = seq.sender_report(node, sent=sent, lost=lost, t_ns=int(frames.t_ns[g]))
-            if seq.realigned != before:  # the sender's count placed a stream joined mid-run: this run's frames move
-                parts = [(p[0], p[1] + (seq.realigned - before)) for p in parts]
-            if rel:
-                parts.append((np.array([r.item for r in rel], np.int64), np.array([r.frame for r in rel], np.int64)))
+            sender(arg, t_ns)
+            i += 1
             continue
         cmd, new_rate = arg
         if cmd in ("START", "RESET"):
@@ -212,29 +360,78 @@ def envelope_sequence(frames: Frames, sample_rate_hz: float | None, anchor_frame
             runs += 1
             rate = new_rate
             seq = sequence.Sequence(period(rate), bits, None, anchor_frame)
-    if k < env_at.size:
-        parts.append(seq.offer_many(t[k:], counter[k:], valid[k:], k)[:2])
-    this_run = bool(parts and sum(p[0].size for p in parts))
-    if this_run or done is None:
-        pos = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
-        fr = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
+        i += 1
+    offer(n_env)
+    if acc.count or done is None:
+        pos, fr = acc.result()
         return EnvelopeSequence(pos, fr, seq.summary(), runs)
-    return EnvelopeSequence(done[0], done[1], done[2], runs)
+    pos, fr = done[0].result()
+    return EnvelopeSequence(pos, fr, done[1], runs)
 
 
 #: where a recording's truth comes from (``decode(truth=...)``), besides a scenario the caller gives
 TRUTH_MODES = ("frames", "scenario", "none")
 
 
-def load(path, overrides: list[str] | None = None, truth="frames") -> tuple[Recording, Run]:
-    """Read and decode a recording file (truncated files too, with warnings)."""
+def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True) -> tuple[Recording, Run]:
+    """Read and decode a recording file (truncated files too, with warnings). Only the channels
+    decoding needs are read (:func:`selection`; ``estimates`` False leaves the ESTIMATE streams
+    out); ``progress(done, total)`` is called as the file is read (bytes)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_recording(path)
-    rec = Recording(f.path, f.frames, f.metadata, f.attachments, list(f.warnings), f.complete)
-    if len(rec.frames) == 0:
+    f = mcap_io.read_channels(path, selection(estimates), progress)
+    rec = Recording(f.path, None, f.metadata, f.attachments, list(f.warnings), f.complete, f.channels, f.counts)
+    if rec.counts.total == 0:
         raise UsageError(f"recording: expected CAN frames in {str(path)!r}, but it has none{' (' + f.warnings[0] + ')' if f.warnings else ''}")
     return rec, decode(rec, overrides, truth)
+
+
+class _Signal(Column):
+    """The raw value of one signal in each payload row, decoded a slice at a time (for signals
+    that are not whole bytes, where :func:`hil.protocol.columns.raw_signal` has no view)."""
+
+    dtype = np.dtype(np.int64)
+
+    def __init__(self, rows: np.ndarray, name: str, signal: str):
+        super().__init__(rows.shape[0])
+        self.rows, self.name, self.signal = rows, name, signal
+        lay = columns._signal(name, signal)
+        # 8-byte rows (ENVELOPE's) as one little-endian word each: a shift and a mask, as the DBC lays it out
+        self.word = rows.view("<u8")[:, 0] if rows.shape[1] == 8 and rows.strides[1] == 1 and lay.start + lay.length <= 64 else None
+        self.shift, self.mask, self.signed, self.bits = np.uint64(lay.start), np.uint64((1 << lay.length) - 1), lay.signed, lay.length
+
+    def _decode(self, w: np.ndarray) -> np.ndarray:
+        v = ((w >> self.shift) & self.mask).astype(np.int64)
+        if self.signed:
+            v = np.where(v >= (1 << (self.bits - 1)), v - (1 << self.bits), v)
+        return v
+
+    def _range(self, a, b):
+        if self.word is not None:
+            return self._decode(self.word[a:b])
+        return columns.raw_columns(self.name, self.rows[a:b], (self.signal,))[self.signal]
+
+    def _take(self, k):
+        if self.word is not None:
+            return self._decode(self.word[k])
+        return columns.raw_columns(self.name, self.rows[k], (self.signal,))[self.signal]
+
+
+def _signal(rows: np.ndarray, name: str, signal: str):
+    lay = columns._signal(name, signal)
+    if lay.start % 8 == 0 and lay.length in (8, 16, 32, 64):
+        return columns.raw_signal(name, rows, signal)
+    return _Signal(rows, name, signal)
+
+
+def _pairs(rows: np.ndarray, name: str, s0: str, s1: str, frames=None, first: int = 0, n: int | None = None, physical=True) -> Pairs:
+    """Signals ``s0`` and ``s1`` of each frame, in sample order (two samples a frame), as a column."""
+    a, b = _signal(rows, name, s0), _signal(rows, name, s1)
+    lay = columns._signal(name, s0)
+    n = (len(frames) if frames is not None else rows.shape[0] - first) if n is None else n
+    if physical:
+        return Pairs(a, b, n, frames, first, lay.scale, lay.offset)
+    return Pairs(a, b, n, frames, first)
 
 
 def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -> Run:
@@ -245,8 +442,12 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
     trajectory gives the truth at every sample, exactly); without TRUTH frames the run has no
     truth. ``"scenario"`` takes the attached scenario's trajectory, a :class:`~hil.scenario.Scenario`
     that one's, both because the caller named them; ``"none"`` gives no truth.
+
+    The run's long columns (envelope volts, receive times, estimates, the truth from a
+    trajectory, gap-free sample indices) are :class:`hil.recording.model.Column` objects over
+    the frames' payload rows, computed where they are read.
     """
-    frames = rec.frames
+    ch = rec.channels
     scn = rec.scenario(overrides)
     if isinstance(truth, str) and truth not in TRUTH_MODES:
         raise UsageError(f"truth: expected one of {', '.join(TRUTH_MODES)} or a scenario, but got {truth!r}")
@@ -256,57 +457,58 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
     warnings = list(rec.warnings)
     check_envelope_layout(rec)
     # envelope
-    env_mask, env_payload = _messages(frames, wire.ENVELOPE)
-    if not env_mask.any():
+    env = ch[wire.ENVELOPE]
+    if len(env) == 0:
         raise UsageError(f"{rec.path}: expected ENVELOPE frames (0x{wire.frame_id(wire.ENVELOPE):03x}), but the recording has none")
-    env_t_all = frames.t_ns[env_mask]
-    raw = columns.raw_columns(wire.ENVELOPE, env_payload)
+    env_rows = _rows(env, wire.ENVELOPE)
     # truth (32-bit counters) says where a stream without START starts (the 8-bit counter cannot)
-    tr_mask, tr_payload = _messages(frames, wire.TRUTH)
-    truth_rec = None
-    if tr_mask.any():
-        tr, phys = columns.raw_and_physical(wire.TRUTH, tr_payload)
-        tk = tr["TruthCounter"].astype(np.int64)
-        tk_full = counters.unwrap(tk, 32)
-        truth_rec = (np.concatenate([tk_full, tk_full + 1]), np.concatenate([phys["TruthTheta0"], phys["TruthTheta1"]]),
-                     np.concatenate([phys["TruthOmega0"], phys["TruthOmega1"]]))
-    anchor = _anchor_frame(frames, truth_rec)
+    tr = ch[wire.TRUTH]
+    tframes = _TruthFrames(_rows(tr, wire.TRUTH)) if len(tr) else None
+    anchor = _anchor_frame(rec.counts, tframes)
     rate = scn.sample_rate_hz if scn is not None else _metadata_rate(rec, warnings)
-    es = envelope_sequence(frames, rate, anchor)
+    es = envelope_sequence(ch, rate, anchor)
     if es.runs > 1:
         warnings.append(f"the recording holds {es.runs} runs (START / RESET): the last one with envelope frames is decoded")
     accepted = es.position
-    # samples of the processed frames, in order
-    k0 = es.frame * wire.SAMPLES_PER_ENVELOPE
-    env_t = env_t_all[accepted]
-    idx = np.stack([k0, k0 + 1], axis=1).ravel()
-    codes_s = np.stack([raw["Sin0"][accepted], raw["Sin1"][accepted]], axis=1).ravel()
-    codes_c = np.stack([raw["Cos0"][accepted], raw["Cos1"][accepted]], axis=1).ravel()
-    scale, offset = wire.envelope_lsb_v()
-    y_s, y_c = codes_s * scale + offset, codes_c * scale + offset
-    t_env = np.repeat(env_t, 2)
+    n_acc = len(accepted)
+    # samples of the processed frames, in order: frame j carries samples 2j and 2j + 1
+    if isinstance(es.frame, Arange):
+        k0 = Stepped(wire.SAMPLES_PER_ENVELOPE * es.frame.start, n_acc, wire.SAMPLES_PER_ENVELOPE)
+        idx = Arange(k0.start, 2 * n_acc)
+    else:
+        k0 = es.frame * wire.SAMPLES_PER_ENVELOPE
+        idx = np.stack([k0, k0 + 1], axis=1).ravel()
+    if isinstance(accepted, Arange):  # every frame from one on, in order: the columns are the channel's own
+        first, frames_at = accepted.start, None
+        env_t = env.t_ns[first:first + n_acc]
+    else:
+        first, frames_at = 0, accepted
+        env_t = env.t_ns[accepted]
+    y_s = _pairs(env_rows, wire.ENVELOPE, "Sin0", "Sin1", frames_at, first, n_acc)
+    y_c = _pairs(env_rows, wire.ENVELOPE, "Cos0", "Cos1", frames_at, first, n_acc)
+    t_env = Pairs(env_t, env_t, n_acc)
     if rate is None:
         rate = _rate_from_times(k0, env_t)
         warnings.append(f"no scenario in the recording: sample rate {rate:.6g} Hz estimated from arrival times")
-    stats = {**es.counts, "first_index": int(k0[0]) if k0.size else None, "last_index": int(k0[-1]) if k0.size else None}
+    stats = {**es.counts, "first_index": int(k0[0]) if n_acc else None, "last_index": int(k0[-1]) if n_acc else None}
     truth_stream, source = None, "none"
     if model is not None:  # a model the caller named: its trajectory at every sample
-        th, om = model.trajectory.evaluate(idx / rate)
+        th, om = trajectory_columns(model.trajectory, idx, rate)
         truth_stream = Stream(idx, th, om)
         source = f"scenario {model.name} ({'attached' if truth == 'scenario' else 'given'}), named as truth"
-    elif truth == "frames" and truth_rec is not None:
+    elif truth == "frames" and tframes is not None:
         agrees = False
         if scn is not None:  # the attached trajectory, where the TRUTH frames vouch for it, gives every sample exactly
-            th_r, _ = scn.trajectory.evaluate(truth_rec[0] / scn.sample_rate_hz)
-            dev = np.abs(math.pi - np.mod(math.pi - (th_r - truth_rec[1]), 2 * math.pi))
-            agrees = not (dev.size and dev.max() > 2 * wire.angle_lsb_rad())
+            dev = tframes.deviation(scn.trajectory, scn.sample_rate_hz)
+            agrees = not (dev is not None and dev > 2 * wire.angle_lsb_rad())
             if not agrees:
-                warnings.append(f"recorded TRUTH differs from the scenario's trajectory by up to {dev.max():.3g} rad: "
+                warnings.append(f"recorded TRUTH differs from the scenario's trajectory by up to {dev:.3g} rad: "
                                 "truth from the TRUTH frames alone")
         if agrees:
-            th, om = scn.trajectory.evaluate(idx / scn.sample_rate_hz)
+            th, om = trajectory_columns(scn.trajectory, idx, scn.sample_rate_hz)
             truth_stream, source = Stream(idx, th, om), f"TRUTH frames (every sample from scenario {scn.name}, which they match)"
         else:
+            truth_rec = tframes.samples()
             order = np.argsort(truth_rec[0], kind="stable")
             truth_stream = Stream(truth_rec[0][order], truth_rec[1][order], truth_rec[2][order])
             source = "TRUTH frames"
@@ -318,49 +520,110 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
     slots = rec.slots() or (list(scn.demodulators) if scn is not None else [])
     estimates = {}
     lat = []
+    k_first = int(k0[0]) if n_acc else None
     for k in range(wire.MAX_ESTIMATE_SLOTS):
         name = slots[k] if k < len(slots) else f"slot{k}"
-        m, pl = _messages(frames, wire.estimate_name(k))
-        if not m.any():
+        est = ch.get(wire.estimate_name(k))
+        if est is None or len(est) == 0:
             continue
-        r, ph = columns.raw_and_physical(wire.estimate_name(k), pl)
-        ek = counters.unwrap(r["EstCounter"], 16, int(k0[0]) if k0.size else None)
-        si = np.stack([ek, ek + 1], axis=1).ravel()
-        estimates[name] = Stream(si, np.stack([ph["EstPosition0"], ph["EstPosition1"]], axis=1).ravel(),
-                                 np.stack([ph["EstVelocity0"], ph["EstVelocity1"]], axis=1).ravel(),
-                                 np.repeat(r["EstStatus"].astype(np.uint8), 2), np.repeat(frames.t_ns[m], 2))
+        msg = wire.estimate_name(k)
+        rows = _rows(est, msg)
+        ek, si = _estimate_index(columns.raw_signal(msg, rows, "EstCounter"), k_first, k0, idx)
+        estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1"), _pairs(rows, msg, "EstVelocity0", "EstVelocity1"),
+                                 _pairs(rows, msg, "EstStatus", "EstStatus", physical=False))
         if k == 0:  # bus-observed latency: estimate frame time minus its envelope frame's time
-            pos = np.searchsorted(k0, ek)
-            pos = np.clip(pos, 0, max(k0.size - 1, 0))
-            ok = k0[pos] == ek if k0.size else np.zeros(ek.size, bool)
-            lat = frames.t_ns[m][ok] - env_t[pos[ok]]
+            lat = _latency(est.t_ns, ek, k0, env_t)
     # the board's own loop (ESTIMATE_BOARD, classic CAN): one sample every BOARD_ESTIMATE_EVERY frames
-    m, pl = _messages(frames, "ESTIMATE_BOARD")
-    if m.any():
-        r, ph = columns.raw_and_physical("ESTIMATE_BOARD", pl)
-        ek = counters.unwrap(r["EbCounter"], 16, int(k0[0]) if k0.size else None)
+    eb = ch.get("ESTIMATE_BOARD")
+    if eb is not None and len(eb):
+        r, ph = columns.raw_and_physical("ESTIMATE_BOARD", _rows(eb, "ESTIMATE_BOARD"))
+        ek = counters.unwrap(r["EbCounter"], 16, k_first)
         order = np.argsort(ek, kind="stable")
         estimates["board" if "board" not in estimates else "ESTIMATE_BOARD"] = Stream(ek[order], ph["EbPosition"][order], ph["EbVelocity"][order],
-                                    r["EbFlags"][order].astype(np.uint8), frames.t_ns[m][order])
-    stats.update(id_counts(frames))
-    return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, np.asarray(lat, dtype=np.int64) if len(lat) else None,
+                                    r["EbFlags"][order].astype(np.uint8), eb.t_ns[order])
+    stats.update(counts_by_id(rec.counts))
+    lat = (lat if isinstance(lat, Column) else np.asarray(lat, dtype=np.int64)) if len(lat) else None
+    return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, lat,
                rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
 
 
-def _anchor_frame(frames: Frames, truth_rec) -> int | None:
+def _estimate_index(counter: np.ndarray, k_first: int | None, k0, idx):
+    """(first sample index of each estimate frame, sample index of each estimate sample): the
+    16-bit EstCounter unwrapped against the previous one (the first near the envelope's first
+    sample). Where that is every envelope frame's index in turn (the demodulator answered each
+    one), the envelope's own index columns are returned, not copies."""
+    n = int(counter.size)
+    if isinstance(k0, Stepped) and n == len(k0) and n and counters.nearest(int(counter[0]), k_first, 16) == k0.start:
+        half, m, prev, same = 1 << 15, 1 << 16, int(counter[0]), True
+        for a in range(0, n, SPAN):  # a block at a time: no int64 copy of the counters
+            c = counter[a:a + SPAN].astype(np.int64)
+            d = ((np.diff(c, prepend=prev) + half) % m) - half
+            if not np.all(d[1 if a == 0 else 0:] == k0.step):
+                same = False
+                break
+            prev = int(c[-1])
+        if same:
+            return k0, idx
+    ek = counters.unwrap(counter, 16, k_first)
+    return ek, np.stack([ek, ek + 1], axis=1).ravel()
+
+
+def _latency(t_est: np.ndarray, ek, k0, env_t) -> np.ndarray:
+    """Receive time of each estimate frame minus its envelope frame's (where that was processed)."""
+    if ek is k0:  # one estimate frame per envelope frame, in order: the difference, a slice at a time when read
+        return Difference(t_est, env_t)
+    k0a = np.asarray(k0)
+    pos = np.searchsorted(k0a, ek)
+    pos = np.clip(pos, 0, max(k0a.size - 1, 0))
+    ok = k0a[pos] == ek if k0a.size else np.zeros(len(ek), bool)
+    return np.asarray(t_est)[ok] - np.asarray(env_t)[pos[ok]]
+
+
+class _TruthFrames:
+    """The recorded TRUTH frames (two samples each: the 32-bit index of the first, angles and
+    speeds), decoded a block of frames at a time where only a figure of them is needed."""
+
+    def __init__(self, rows: np.ndarray):
+        self.rows = rows
+        self.index = counters.unwrap(columns.raw_signal(wire.TRUTH, rows, "TruthCounter").astype(np.int64), 32)
+
+    def _physical(self, signal: str, a: int, b: int) -> np.ndarray:
+        lay = columns._signal(wire.TRUTH, signal)
+        return columns.raw_signal(wire.TRUTH, self.rows[a:b], signal).astype(np.int64) * lay.scale + lay.offset
+
+    def deviation(self, trajectory, sample_rate_hz: float) -> float | None:
+        """The largest angle between the recorded truth and ``trajectory`` at its samples (None: no samples)."""
+        worst = None
+        n = self.index.size
+        for a in range(0, n, SPAN):
+            b = min(n, a + SPAN)
+            for off, signal in ((0, "TruthTheta0"), (1, "TruthTheta1")):
+                th_r, _ = trajectory.evaluate((self.index[a:b] + off) / sample_rate_hz)
+                dev = np.abs(math.pi - np.mod(math.pi - (th_r - self._physical(signal, a, b)), 2 * math.pi))
+                if dev.size:
+                    worst = float(dev.max()) if worst is None else max(worst, float(dev.max()))
+        return worst
+
+    def samples(self) -> tuple:
+        """(sample index, theta, omega) of every sample: the first of each frame, then the second."""
+        n = self.index.size
+        return (np.concatenate([self.index, self.index + 1]), np.concatenate([self._physical("TruthTheta0", 0, n), self._physical("TruthTheta1", 0, n)]),
+                np.concatenate([self._physical("TruthOmega0", 0, n), self._physical("TruthOmega1", 0, n)]))
+
+
+def _anchor_frame(counts: framebatch.Counts, truth: _TruthFrames | None) -> int | None:
     """Where the ENVELOPE stream is, for a recording with no START before it: the frame of the
-    first TRUTH frame's 32-bit sample index; else of the first ESTIMATE_k's 16-bit one (the live
-    demodulator's own count, which replay compares with) or ESTIMATE_BOARD's (the board's); else
-    none (the first counter is taken as it is). The 8-bit EnvCounter is then unwrapped near it."""
-    if truth_rec is not None:
-        return int(truth_rec[0][0]) // wire.SAMPLES_PER_ENVELOPE
-    std = _standard(frames)
-    est_ids = [wire.frame_id(wire.estimate_name(k)) for k in range(wire.MAX_ESTIMATE_SLOTS)]
-    for ids, name, signal, offset in ((est_ids, wire.estimate_name(0), "EstCounter", 0),
-                                      ([wire.frame_id("ESTIMATE_BOARD")], "ESTIMATE_BOARD", "EbCounter", 1)):
-        at = np.flatnonzero(np.isin(frames.id, ids) & std & (frames.length == wire.message(name).length))
-        if at.size:
-            c = int(columns.raw_columns(name, frames.payloads(at[:1], wire.message(name).length))[signal][0])
+    first TRUTH frame's 32-bit sample index; else of the first whole ESTIMATE_k's 16-bit one (the
+    live demodulator's own count, which replay compares with) or ESTIMATE_BOARD's (the board's);
+    else none (the first counter is taken as it is). The 8-bit EnvCounter is then unwrapped near it."""
+    if truth is not None:
+        return int(truth.index[0]) // wire.SAMPLES_PER_ENVELOPE
+    fw = counts.first_whole
+    est = [fw[wire.estimate_name(k)] for k in range(wire.MAX_ESTIMATE_SLOTS) if wire.estimate_name(k) in fw]
+    for found, name, signal, offset in ((min(est) if est else None, wire.estimate_name(0), "EstCounter", 0),
+                                        (fw.get("ESTIMATE_BOARD"), "ESTIMATE_BOARD", "EbCounter", 1)):
+        if found is not None:
+            c = int(columns.raw_signal(name, np.frombuffer(found[1], np.uint8)[None, :], signal)[0])
             return (c - offset) // wire.SAMPLES_PER_ENVELOPE
     return None
 
@@ -380,6 +643,18 @@ def id_counts(frames: Frames) -> dict:
     if ext.any():
         by_id["extended"] = int(np.count_nonzero(ext & ~err))
     return {"frames_total": int(len(frames)), "unknown_frames": int(np.count_nonzero(unknown)), "frames_by_id": by_id}
+
+
+def counts_by_id(c: framebatch.Counts) -> dict:
+    """:func:`id_counts` from the counts a read took of every frame (:class:`framebatch.Counts`)."""
+    known = _known_ids()
+    ids = np.flatnonzero(c.standard)
+    by_id = {f"0x{int(i):03x}": int(c.standard[i]) for i in ids}
+    by_id.update({f"0x{i:03x}": n for i, n in sorted(c.wide.items())})
+    if c.extended_any:
+        by_id["extended"] = int(c.extended)
+    unknown = c.extended + sum(int(c.standard[i]) for i in ids if int(i) not in known) + sum(c.wide.values())
+    return {"frames_total": int(c.total), "unknown_frames": int(unknown), "frames_by_id": by_id}
 
 
 def _metadata_rate(rec: Recording, warnings: list) -> float | None:
