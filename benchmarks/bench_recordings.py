@@ -114,7 +114,9 @@ def _peak_rss_mb() -> float:
 
 
 def measure(path: Path, out_dir: Path) -> dict:
-    """The steps in this process, each timed, with the peak RSS after it."""
+    """The steps in this process, as the commands run them, each timed, with the peak RSS after it:
+    read + decode (what hil report and hil replay read), the report with its figures, the offline
+    replay with its comparison table (which reads the report's scan of the recorded estimates)."""
     from hil.analysis import replay, report
     from hil.recording import reader as recording
 
@@ -122,17 +124,21 @@ def measure(path: Path, out_dir: Path) -> dict:
     t = time.perf_counter()
     rec, run = recording.load(path)
     out["read_decode_s"], out["read_decode_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    window = rec.scenario().window
     t = time.perf_counter()
-    res = replay.offline(rec, run)
+    s = report.write(run, out_dir / "report", window)
+    out["report_s"], out["report_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    t = time.perf_counter()
+    res = replay.offline(rec, run, keep=False, window=window)
+    rows = replay.ab_table(run, res, window)
     out["replay_offline_s"], out["replay_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    out["replay_children_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     out["replay_identical"] = res.identical
     out["replay_path"] = res.path
-    t = time.perf_counter()
-    s = report.write(run, out_dir / "report", rec.scenario().window)
-    out["report_s"], out["report_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
     out["end_to_end_s"] = out["read_decode_s"] + out["replay_offline_s"] + out["report_s"]
     out["frames_read"] = int(run.frame_stats["frames_total"])
     out["metrics_type3_vel_std"] = s["metrics"]["type3"]["vel_std"]
+    out["replayed_type3_vel_std"] = rows["type3"]["replayed"]["vel_std"]
     return out
 
 

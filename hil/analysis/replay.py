@@ -9,32 +9,45 @@ raw integer for raw integer. A clean recording (every frame once, in order) take
 core's batch demodulation over all samples, which gives bit-identical estimates (the core's
 block-size invariance, tested) at tens of millions of samples per second.
 
+The fast path runs a block at a time: each block of envelope samples is demodulated, compared with
+the recorded estimates and added to the metrics (:class:`hil.analysis.report.Tables`), so with
+``keep=False`` (what ``hil replay`` asks) an hour's replayed estimates are never held; the
+demodulators of a long run then run in processes of their own (forked: they read the run the
+parent decoded), one each.
+
 Bus replay (:func:`to_bus`) re-emits recorded frames with their original timing, like canplayer.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from hil import offline as offline_mod
+from hil.analysis import report
 from hil.analysis.report import compare, velocity_stats
+from hil.core.demodulators import build_demodulator
 from hil.errors import UsageError
 from hil.protocol import columns, wire
+from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Run, Stream
+from hil.recording.model import Run, Stream, blocks, same_index
 from hil.recording.reader import Recording
+
+#: samples per block of the fast path
+REPLAY_BLOCK = 1 << 16
 
 
 @dataclass
 class Replayed:
-    run: Run  # the run with the *replayed* estimates
+    run: Run  # the run with the *replayed* estimates (none kept: ``keep=False``)
     path: str  # "batch" or "process"
     identical: dict  # name -> True/False (raw equality with the recorded estimates), absent for new ones
     compared_frames: dict  # name -> recorded estimate samples compared
+    metrics: dict | None = None  # keep=False: name -> the replayed stream's Table 2 metrics (Table 4 without truth)
 
 
 def _clean(run: Run) -> bool:
@@ -42,77 +55,219 @@ def _clean(run: Run) -> bool:
     return run.contiguous() and f.get("lost", 0) == 0 and f.get("duplicated", 0) == 0 and f.get("out_of_order", 0) == 0
 
 
-def _starts(frames: Frames) -> int:
+def _control(rec: Recording) -> Frames:
+    ev = rec.channels["EVENTS"]
+    return ev.select(ev.id == wire.frame_id(wire.CONTROL))
+
+
+def _starts(rec: Recording) -> int:
     """How many START commands the recording holds (a second START resets the demodulator)."""
-    m = frames.id == wire.frame_id(wire.CONTROL)
-    if not m.any():
+    ctl = _control(rec)
+    if len(ctl) == 0:
         return 0
-    cmd = columns.raw_columns(wire.CONTROL, frames.payloads(m, 8))["CtlCommand"]
+    cmd = columns.raw_columns(wire.CONTROL, ctl.data[:, :8], ("CtlCommand",))["CtlCommand"]
     return int(np.count_nonzero(cmd == wire.COMMANDS["START"]))
 
 
-def _process(scn, frames: Frames, chunk: int = 64) -> dict:
-    """Feed the recorded frames through a fresh DemodulatorNode; its in-process estimates."""
+def _process(scn, rec: Recording, chunk: int = 64) -> dict:
+    """Feed the recorded ENVELOPE and CONTROL frames, in their order, through a fresh
+    DemodulatorNode; its in-process estimates."""
+    from hil.bus.interface import Frame
     from hil.live.demodulator import DemodulatorNode
 
     node = DemodulatorNode(scn, estimate_every=1, fd=True, keep=True, warm_up=False)
-    env, ctl = wire.frame_id(wire.ENVELOPE), wire.frame_id(wire.CONTROL)
-    keep = np.flatnonzero((frames.id == env) | (frames.id == ctl))
-    batch = []
-    for k in keep:
-        batch.append(frames.frame(k))
-        if len(batch) >= chunk:
-            node.update(int(frames.t_ns[k]), batch)
+    env, ctl = rec.channels[wire.ENVELOPE], _control(rec)
+    at = np.searchsorted(ctl.before, np.arange(len(env) + 1), side="left")  # CONTROL frames before ENVELOPE frame j: ctl[:at[j]]
+
+    def frame(fr: Frames, k: int) -> Frame:
+        n, fl = int(fr.length[k]), int(fr.flags[k])
+        return Frame(int(fr.id[k]), bytes(fr.data[k, :n]), bool(fl & 2), int(fr.t_ns[k]), bool(fl & 1), bool(fl & 4), bool(fl & 8))
+
+    batch, c = [], 0
+    for j in range(len(env) + 1):
+        while c < at[j]:
+            batch.append(frame(ctl, c))
+            c += 1
+        if j < len(env):
+            batch.append(frame(env, j))
+        if len(batch) >= chunk or (j == len(env) and batch):
+            node.update(batch[-1].t_ns, batch)
             batch = []
-    if batch:
-        node.update(int(frames.t_ns[keep[-1]]), batch)
     a = node.store.arrays()
     return {"sample_index": a["sample_index"], **{n: (a[f"theta_rad.{n}"], a[f"omega_rad_s.{n}"]) for n in node.slots}}
 
 
-def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_process: bool = False) -> Replayed:
-    """Re-run the demodulators (the recorded configuration, then ``overrides``) on the recording."""
+def _compare(new: Stream, recorded: Stream) -> tuple[bool, int]:
+    """(raw equality with the recorded estimates at their samples, samples compared)."""
+    lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
+    new_idx, rec_idx = np.asarray(new.sample_index), np.asarray(recorded.sample_index)
+    pos = np.searchsorted(new_idx, rec_idx)
+    pos = np.clip(pos, 0, max(new_idx.size - 1, 0))
+    ok = new_idx[pos] == rec_idx
+    got_a = wire.angle_raw(np.asarray(new.theta_rad)[pos[ok]])
+    got_v = wire.velocity_raw(np.asarray(new.omega_rad_s)[pos[ok]])
+    rec_a = np.rint(np.asarray(recorded.theta_rad)[ok] / lsb_a).astype(np.int64)
+    rec_v = np.rint(np.asarray(recorded.omega_rad_s)[ok] / lsb_v).astype(np.int64)
+    return bool(ok.all() and np.array_equal(got_a, rec_a) and np.array_equal(got_v, rec_v)), int(ok.sum())
+
+
+def _batch_one(scn, name: str, run: Run, keep: bool, window, commanded_rad_s, progress=None) -> dict:
+    """One demodulator over the run's samples a block at a time (bit-identical to one call over
+    all of them: the core's block-size invariance): compared with the recorded stream of the same
+    name block by block where it has the run's samples, and, without ``keep``, its metrics added
+    as it goes. Returns {"identical", "compared", "metrics", "theta", "omega", "flags"}."""
+    cfg = scn.demodulators[name]
+    d = build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection)
+    n = run.n_samples
+    recorded = run.estimates.get(name)
+    inline = recorded is not None and same_index(recorded.sample_index, run.sample_index)
+    lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
+    tables = None if keep else report.Tables(run, window, commanded_rad_s)
+    truth = run.truth if (tables is not None and run.truth is not None and same_index(run.truth.sample_index, run.sample_index)) else None
+    out = {"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16)} if keep else {}
+    same = True
+    spans = list(blocks(n, REPLAY_BLOCK))
+    for i, (a, b) in enumerate(spans):
+        e = d.process(np.asarray(run.y_s[a:b]), np.asarray(run.y_c[a:b]))
+        if keep:
+            out["theta"][a:b], out["omega"][a:b], out["flags"][a:b] = e.theta_rad, e.omega_rad_s, e.flags
+        if inline and same:
+            same = (np.array_equal(wire.angle_raw(e.theta_rad), np.rint(np.asarray(recorded.theta_rad[a:b]) / lsb_a).astype(np.int64))
+                    and np.array_equal(wire.velocity_raw(e.omega_rad_s), np.rint(np.asarray(recorded.omega_rad_s[a:b]) / lsb_v).astype(np.int64)))
+        if tables is not None:
+            tables.add(a, e.theta_rad, e.omega_rad_s, *((np.asarray(truth.theta_rad[a:b]), np.asarray(truth.omega_rad_s[a:b])) if truth is not None else ()))
+        if progress is not None:
+            progress(i + 1, len(spans))
+    if inline:
+        out["identical"], out["compared"] = same, n
+    if tables is not None:
+        out["metrics"] = tables.metrics() if run.truth is not None else tables.velocity()
+    return out
+
+
+#: processes the fast path's demodulators of a long run may use (each one demodulator)
+WORKERS = max(1, os.cpu_count() or 1)
+
+
+def _forked(fn, jobs: list) -> list:
+    """``fn(*job)`` for each job, all but the first in forked child processes (they share the
+    parent's decoded run, copy-on-write) and the first here, at the same time; the results in
+    order. None where fork is not available (the caller runs them one by one)."""
+    import multiprocessing
+    import pickle
+
+    try:
+        ctx = multiprocessing.get_context("fork")
+    except ValueError:
+        return None
+    children = []
+    try:
+        for job in jobs[1:]:
+            r, w = ctx.Pipe(duplex=False)
+
+            def child(w=w, job=job):
+                try:
+                    w.send_bytes(pickle.dumps(("ok", fn(*job))))
+                except BaseException as e:  # noqa: BLE001 - whatever it was goes back to the parent
+                    w.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
+                finally:
+                    w.close()
+
+            p = ctx.Process(target=child, daemon=True)
+            p.start()
+            w.close()
+            children.append((p, r))
+    except OSError:
+        for p, _r in children:
+            p.kill()
+            p.join()
+        return None
+    try:
+        first = fn(*jobs[0])
+        out = [first]
+        for p, r in children:
+            try:
+                status, value = pickle.loads(r.recv_bytes())
+            except EOFError:
+                status, value = "error", f"the replay worker {p.pid} ended without a result (exit code {p.exitcode})"
+            p.join()
+            if status != "ok":
+                raise RuntimeError(value)
+            out.append(value)
+        return out
+    finally:
+        for p, _r in children:
+            if p.is_alive():
+                p.kill()
+                p.join()
+
+
+def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_process: bool = False, keep: bool = True,
+            window=None, commanded_rad_s: float | None = None, progress=None) -> Replayed:
+    """Re-run the demodulators (the recorded configuration, then ``overrides``) on the recording.
+
+    ``keep`` False: the replayed estimates are not kept (``Replayed.run`` has none); instead
+    ``Replayed.metrics`` holds each one's Table 2 metrics over ``window`` (Table 4 velocity
+    statistics, about ``commanded_rad_s``, where the run has no truth), what :func:`ab_table`
+    needs. ``progress(done, total)``: the blocks demodulated (of the first demodulator, on the
+    fast path)."""
     scn = rec.scenario(overrides)
     if scn is None:
         raise UsageError(f"{rec.path}: expected the scenario the recording was made with (attachment), but it has none; "
                          "import it with --scenario")
-    if not force_process and _clean(run) and _starts(rec.frames) <= 1:
-        est = offline_mod.demodulate_all(scn, run)  # a Run carries y_s, y_c like Samples
+    if window is None:
+        window = scn.window
+    metrics = None
+    if not force_process and _clean(run) and _starts(rec) <= 1:
+        names = list(scn.demodulators)
         idx = run.sample_index
-        streams = {n: Stream(idx, e.theta_rad, e.omega_rad_s, e.flags) for n, e in est.items()}
+        stream = not keep and run.n_samples > report.SMALL and (run.truth is None or same_index(run.truth.sample_index, idx)) and all(
+            same_index(s.sample_index, idx) for n, s in run.estimates.items() if n in scn.demodulators)
+        jobs = [(scn, n, run, not stream, window, commanded_rad_s, progress if i == 0 else None) for i, n in enumerate(names)]
+        results = None
+        if stream and len(jobs) > 1 and WORKERS > 1:
+            for cfg in scn.demodulators.values():  # load the compiled kernels here once, not in every child
+                build_demodulator(cfg, scn.sample_rate_hz, None, scn.detection).process(np.zeros(2), np.ones(2))
+            results = _forked(_batch_one, jobs)
+        if results is None:
+            results = [_batch_one(*job) for job in jobs]
+        got = dict(zip(names, results))
+        streams = {} if stream else {n: Stream(idx, r["theta"], r["omega"], r["flags"]) for n, r in got.items()}
+        if stream:
+            metrics = {n: r["metrics"] for n, r in got.items() if r["metrics"] is not None}
         path = "batch"
     else:
-        out = _process(scn, rec.frames)
-        idx = out.pop("sample_index")
-        streams = {n: Stream(idx, th, om) for n, (th, om) in out.items()}
+        out = _process(scn, rec)
+        pidx = out.pop("sample_index")
+        streams = {n: Stream(pidx, th, om) for n, (th, om) in out.items()}
+        got = {}
         path = "process"
     identical, compared = {}, {}
-    lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
     for name, recorded in run.estimates.items():
-        new = streams.get(name)
-        if new is None:
-            continue
-        pos = np.searchsorted(new.sample_index, recorded.sample_index)
-        pos = np.clip(pos, 0, max(new.sample_index.size - 1, 0))
-        ok = new.sample_index[pos] == recorded.sample_index
-        got_a = wire.angle_raw(new.theta_rad[pos[ok]])
-        got_v = wire.velocity_raw(new.omega_rad_s[pos[ok]])
-        rec_a = np.rint(recorded.theta_rad[ok] / lsb_a).astype(np.int64)
-        rec_v = np.rint(recorded.omega_rad_s[ok] / lsb_v).astype(np.int64)
-        identical[name] = bool(ok.all() and np.array_equal(got_a, rec_a) and np.array_equal(got_v, rec_v))
-        compared[name] = int(ok.sum())
+        r = got.get(name)
+        if r is not None and "identical" in r:
+            identical[name], compared[name] = r["identical"], r["compared"]
+        elif name in streams:
+            identical[name], compared[name] = _compare(streams[name], recorded)
     replayed = dataclasses.replace(run, estimates=streams, latency_ns=None, warnings=list(run.warnings))
-    return Replayed(replayed, path, identical, compared)
+    if not keep and metrics is None:  # held after all (a short run, or one the blocks cannot follow): its metrics now
+        metrics = compare(replayed, window) if run.truth is not None else velocity_stats(replayed, window, commanded_rad_s)
+        replayed = dataclasses.replace(replayed, estimates={})
+    return Replayed(replayed, path, identical, compared, metrics)
 
 
-def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None = None) -> dict:
+def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None = None, progress=None) -> dict:
     """Metrics of the recorded (live) estimates and of the replayed ones, side by side: the
-    Table 2 errors where the run has truth, else the Table 4 velocity statistics."""
+    Table 2 errors where the run has truth, else the Table 4 velocity statistics (the replayed
+    ones as :func:`offline` computed them with ``keep=False``, for the same window).
+    ``progress(done, total)``: the blocks of a long run's scan of the recorded estimates."""
+    report._scan(run, window, report.ANY if run.truth is not None else commanded_rad_s, progress)
     if run.truth is not None:
-        live, new = compare(run, window), compare(replayed.run, window)
+        live = compare(run, window)
+        new = replayed.metrics if replayed.metrics is not None else compare(replayed.run, window)
     else:
         live = velocity_stats(run, window, commanded_rad_s)
-        new = velocity_stats(replayed.run, window, commanded_rad_s)
+        new = replayed.metrics if replayed.metrics is not None else velocity_stats(replayed.run, window, commanded_rad_s)
     rows = {}
     for name in list(dict.fromkeys(list(live) + list(new))):
         rows[name] = {"recorded": live.get(name), "replayed": new.get(name), "identical": replayed.identical.get(name)}
@@ -121,11 +276,17 @@ def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None
 
 # --- onto a bus -------------------------------------------------------------------------------
 
-def select(frames: Frames, start_s: float = 0.0, duration_s: float | None = None, ids=None) -> Frames:
-    """Frames from ``start_s`` after the first frame, for ``duration_s``, with an id in ``ids``."""
+def id_selection(ids) -> framebatch.Selection:
+    """A read of the standard frames with these (11-bit) ids only, as one channel, SELECTED."""
+    return framebatch.Selection((framebatch.Channel("SELECTED", tuple(sorted(int(i) for i in ids)), 8),))
+
+
+def select(frames: Frames, start_s: float = 0.0, duration_s: float | None = None, ids=None, t0_ns: int | None = None) -> Frames:
+    """Frames from ``start_s`` after the first frame (of the recording: ``t0_ns``, when
+    ``frames`` are only some of its frames), for ``duration_s``, with an id in ``ids``."""
     if len(frames) == 0:
         return frames
-    t0 = int(frames.t_ns[0])
+    t0 = int(frames.t_ns[0]) if t0_ns is None else int(t0_ns)
     m = frames.t_ns >= t0 + int(start_s * 1e9)
     if duration_s is not None:
         m &= frames.t_ns < t0 + int((start_s + duration_s) * 1e9)

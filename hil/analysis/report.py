@@ -10,19 +10,42 @@ mid-run skips its own start-up transient as a run from sample 0 does.
 
 Long runs are plotted through a min/max envelope per pixel column, so an hour at 10 kHz draws as
 fast as a second and loses no excursion.
+
+A run of up to ``SMALL`` samples is computed on whole arrays, as it always was. A longer one
+(an hour at 10 kHz is 36 M samples a stream, its columns computed from the recording's rows) is
+read in one pass of blocks (:class:`_Scan`): every estimate stream that shares the run's sample
+indices (and the truth's) is read once, block by block, into every number and figure the report
+needs (moments merged by Chan's formulas, peaks, settling, the min/max envelope of the figures, a
+fine histogram, the pairs), and the velocity spectra are taken a Welch segment at a time. The
+numbers are the whole-array ones to rounding (tested); a stream with indices of its own (the
+board's decimated one) is computed whole as before.
 """
 
 from __future__ import annotations
 
 import json
+import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from hil.core import metrics as metrics_mod
-from hil.recording.model import Run, Stream
+from hil.recording.model import Arange, Column, Run, Stream, blocks, same_index
 
 PLOT_COLUMNS = 2000
+#: runs of up to this many samples are computed on whole arrays (a 10 kHz run of 100 s)
+SMALL = 1 << 20
+#: samples per block of the long-run scan: a block's temporaries stay in the CPU's caches
+SCAN_BLOCK = 1 << 16
+#: bins of the scan's error histograms before they are cut to the figure's 100
+FINE_BINS = 1 << 14
+#: threads taking the FFTs of the Welch segments while the scan goes on
+WELCH_THREADS = 2
+
+
+def _arr(x) -> np.ndarray:
+    return np.asarray(x)
 
 
 def aligned(run: Run, stream: Stream) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -30,13 +53,14 @@ def aligned(run: Run, stream: Stream) -> tuple[np.ndarray, np.ndarray, np.ndarra
     truth = run.truth
     if truth is None:
         raise ValueError("the run has no truth")
-    if truth.sample_index.size == stream.sample_index.size and np.array_equal(truth.sample_index, stream.sample_index):
-        return stream.sample_index, truth.theta_rad, truth.omega_rad_s, stream.theta_rad, stream.omega_rad_s
-    pos = np.searchsorted(truth.sample_index, stream.sample_index)
-    pos = np.clip(pos, 0, truth.sample_index.size - 1)
-    ok = truth.sample_index[pos] == stream.sample_index
+    if same_index(truth.sample_index, stream.sample_index):
+        return _arr(stream.sample_index), _arr(truth.theta_rad), _arr(truth.omega_rad_s), _arr(stream.theta_rad), _arr(stream.omega_rad_s)
+    t_idx, s_idx = _arr(truth.sample_index), _arr(stream.sample_index)
+    pos = np.searchsorted(t_idx, s_idx)
+    pos = np.clip(pos, 0, t_idx.size - 1)
+    ok = t_idx[pos] == s_idx
     p = pos[ok]
-    return stream.sample_index[ok], truth.theta_rad[p], truth.omega_rad_s[p], stream.theta_rad[ok], stream.omega_rad_s[ok]
+    return s_idx[ok], _arr(truth.theta_rad)[p], _arr(truth.omega_rad_s)[p], _arr(stream.theta_rad)[ok], _arr(stream.omega_rad_s)[ok]
 
 
 def first_sample(run: Run) -> int:
@@ -44,13 +68,39 @@ def first_sample(run: Run) -> int:
     return int(run.sample_index[0]) if run.n_samples else 0
 
 
-def window_positions(run: Run, k: np.ndarray, window: metrics_mod.Window) -> tuple[int, int]:
+def _t_below(k, first: int, fs: float, x: float) -> int:
+    """How many of the sorted sample indices ``k`` have (k - first) / fs < x: numpy's searchsorted
+    on those times, for a gap-free column without making the times."""
+    if not isinstance(k, Arange):
+        return int(np.searchsorted((_arr(k) - first) / fs, x))
+    n = len(k)
+
+    def t(i):
+        return (k.start + i - first) / fs
+
+    if not n or not math.isfinite(x):
+        return 0 if (not n or x < 0) else n
+    i = min(max(int(math.ceil(x * fs)) + first - k.start, 0), n)  # close; then exact by the same division
+    while i > 0 and t(i - 1) >= x:
+        i -= 1
+    while i < n and t(i) < x:
+        i += 1
+    return i
+
+
+def window_positions(run: Run, k, window: metrics_mod.Window) -> tuple[int, int]:
     """[k0, k1) positions in the sorted sample indices ``k`` of the window's sample times, counted
     from the first sample received (the samples may start late or have gaps)."""
-    t = (k - first_sample(run)) / run.sample_rate_hz
-    k0 = int(np.searchsorted(t, window.start_s - 0.5 / run.sample_rate_hz))
-    k1 = k.size if window.end_s is None else int(np.searchsorted(t, window.end_s - 0.5 / run.sample_rate_hz))
+    first, fs = first_sample(run), run.sample_rate_hz
+    k0 = _t_below(k, first, fs, window.start_s - 0.5 / fs)
+    k1 = len(k) if window.end_s is None else _t_below(k, first, fs, window.end_s - 0.5 / fs)
     return k0, k1
+
+
+def _metric_window(run: Run, k, window: metrics_mod.Window) -> tuple[metrics_mod.Window, int]:
+    k0, k1 = window_positions(run, k, window)
+    return metrics_mod.Window(start_s=k0 / run.sample_rate_hz, end_s=None if window.end_s is None else k1 / run.sample_rate_hz,
+                              settle_pos_rad=window.settle_pos_rad, settle_vel_rad_s=window.settle_vel_rad_s), k1 - k0
 
 
 def compare(run: Run, window: metrics_mod.Window) -> dict:
@@ -58,8 +108,13 @@ def compare(run: Run, window: metrics_mod.Window) -> dict:
 
     The window is in seconds of sample time from the first sample received (:func:`first_sample`).
     """
+    scan = _scan(run, window)
     out = {}
     for name, stream in run.estimates.items():
+        if scan is not None and name in scan.names:
+            if scan.metrics.get(name) is not None:
+                out[name] = scan.metrics[name]
+            continue
         k, th, om, th_hat, om_hat = aligned(run, stream)
         if k.size == 0:
             continue
@@ -67,54 +122,78 @@ def compare(run: Run, window: metrics_mod.Window) -> dict:
         k0, k1 = window_positions(run, k, window)
         if k1 <= k0:
             continue
-        w = metrics_mod.Window(start_s=k0 / run.sample_rate_hz, end_s=None if window.end_s is None else k1 / run.sample_rate_hz,
-                               settle_pos_rad=window.settle_pos_rad, settle_vel_rad_s=window.settle_vel_rad_s)
+        w, _ = _metric_window(run, k, window)
         out[name] = metrics_mod.compute(th, om, th_hat, om_hat, run.sample_rate_hz, w).as_dict()
     return out
 
 
 def windowed(run: Run, stream: Stream, window: metrics_mod.Window) -> Stream:
     """The part of an estimate stream inside the metric window."""
-    order = np.argsort(stream.sample_index, kind="stable")
-    k = stream.sample_index[order]
+    idx = _arr(stream.sample_index)
+    order = np.argsort(idx, kind="stable")
+    k = idx[order]
     k0, k1 = window_positions(run, k, window)
     sel = order[k0:k1]
-    return Stream(stream.sample_index[sel], stream.theta_rad[sel], stream.omega_rad_s[sel])
+    return Stream(idx[sel], _arr(stream.theta_rad)[sel], _arr(stream.omega_rad_s)[sel])
 
 
 def stream_rate_hz(run: Run, stream: Stream) -> float:
     """Samples per second of an estimate stream: the run's rate, or less for a decimated one (the
     board's ESTIMATE_BOARD carries one sample in a hundred)."""
-    step = np.median(np.diff(stream.sample_index)) if stream.sample_index.size > 1 else 1.0
+    if isinstance(stream.sample_index, Arange):
+        return run.sample_rate_hz
+    idx = _arr(stream.sample_index)
+    step = np.median(np.diff(idx)) if idx.size > 1 else 1.0
     return run.sample_rate_hz / max(float(step), 1.0)
 
 
-def _windowed_streams(run: Run, window: metrics_mod.Window) -> dict:
-    streams = {n: windowed(run, s, window) for n, s in run.estimates.items()}
+def _windowed_streams(run: Run, window: metrics_mod.Window, skip=()) -> dict:
+    streams = {n: windowed(run, s, window) for n, s in run.estimates.items() if n not in skip}
     return {n: s for n, s in streams.items() if s.sample_index.size}
 
 
 def velocity_stats(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, streams=None) -> dict:
     """The paper's Table 4 per demodulator over the metric window: {name: VelocityStats.as_dict()}."""
-    streams = _windowed_streams(run, window) if streams is None else streams
-    return {n: metrics_mod.velocity_stats(s.omega_rad_s, commanded_rad_s).as_dict() for n, s in streams.items()}
+    scan = _scan(run, window, commanded_rad_s) if streams is None else None
+    skip = scan.names if scan is not None else ()
+    streams = _windowed_streams(run, window, skip) if streams is None else streams
+    out = {}
+    for n in run.estimates:
+        if n in skip:
+            if scan.velocity.get(n) is not None:
+                out[n] = scan.velocity[n]
+        elif n in streams:
+            out[n] = metrics_mod.velocity_stats(streams[n].omega_rad_s, commanded_rad_s).as_dict()
+    return out
 
 
 def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None) -> dict:
     """What needs no truth, per demodulator over the metric window: the paper's Table 4 (velocity
     AVG and STD; with ``commanded_rad_s``, the offset from it and the RMS about it), velocity noise
     by band, and each pair of demodulators against each other on their common samples."""
-    streams = _windowed_streams(run, window)
-    velocity = velocity_stats(run, window, commanded_rad_s, streams)
-    noise = {n: metrics_mod.velocity_noise_bands(s.omega_rad_s, stream_rate_hz(run, s)) for n, s in streams.items()
-             if s.sample_index.size >= 256}
+    scan = _scan(run, window, commanded_rad_s)
+    skip = scan.names if scan is not None else ()
+    streams = _windowed_streams(run, window, skip)
+    velocity = velocity_stats(run, window, commanded_rad_s)
+    noise = {}
+    for n in run.estimates:
+        if n in skip:
+            if scan.noise.get(n) is not None:
+                noise[n] = scan.noise[n]
+        elif n in streams and streams[n].sample_index.size >= 256:
+            noise[n] = metrics_mod.velocity_noise_bands(streams[n].omega_rad_s, stream_rate_hz(run, streams[n]))
     pairs = {}
-    names = list(streams)
+    names = [n for n in run.estimates if n in skip or n in streams]
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            common, ia, ib = np.intersect1d(streams[a].sample_index, streams[b].sample_index, assume_unique=False, return_indices=True)
+            if a in skip and b in skip:
+                if scan.pairs.get((a, b)) is not None:
+                    pairs[f"{a} - {b}"] = scan.pairs[(a, b)]
+                continue
+            sa = streams[a] if a in streams else windowed(run, run.estimates[a], window)
+            sb = streams[b] if b in streams else windowed(run, run.estimates[b], window)
+            common, ia, ib = np.intersect1d(sa.sample_index, sb.sample_index, assume_unique=False, return_indices=True)
             if common.size:
-                sa, sb = streams[a], streams[b]
                 pairs[f"{a} - {b}"] = metrics_mod.difference_stats(sa.theta_rad[ia], sa.omega_rad_s[ia], sb.theta_rad[ib], sb.omega_rad_s[ib])
     return {"velocity": velocity, "noise_bands": noise, "pairs": pairs, "commanded_rad_s": commanded_rad_s}
 
@@ -123,9 +202,15 @@ def latency_summary(latency_ns: np.ndarray | None) -> dict:
     """p50 / p99 / p99.9 / max of the envelope-arrival-to-estimate-sent latency, in microseconds."""
     if latency_ns is None or len(latency_ns) == 0:
         return {"count": 0}
-    lat = np.asarray(latency_ns, dtype=float) / 1e3
-    p50, p99, p999 = np.percentile(lat, [50, 99, 99.9])
-    return {"count": int(lat.size), "p50_us": float(p50), "p99_us": float(p99), "p999_us": float(p999), "max_us": float(lat.max())}
+    if isinstance(latency_ns, Column):  # made a block at a time, straight into the one float copy
+        lat = np.empty(len(latency_ns))
+        for a, b in blocks(len(latency_ns)):
+            lat[a:b] = np.asarray(latency_ns[a:b], dtype=float) / 1e3
+    else:
+        lat = np.asarray(latency_ns, dtype=float) / 1e3
+    top = float(lat.max())
+    p50, p99, p999 = np.percentile(lat, [50, 99, 99.9], overwrite_input=True)  # lat is our own copy: partitioned in place
+    return {"count": int(lat.size), "p50_us": float(p50), "p99_us": float(p99), "p999_us": float(p999), "max_us": top}
 
 
 def minmax_envelope(t: np.ndarray, y: np.ndarray, columns: int = PLOT_COLUMNS):
@@ -139,109 +224,413 @@ def minmax_envelope(t: np.ndarray, y: np.ndarray, columns: int = PLOT_COLUMNS):
     return t[:m].reshape(columns, b)[:, 0], yy.min(axis=1), yy.max(axis=1)
 
 
-def _plot_series(ax, t, y, label):
-    tt, lo, hi = minmax_envelope(t, y)
-    if lo is hi:
-        ax.plot(tt, y, lw=0.6, label=label)
-    else:
-        (line,) = ax.plot(tt, hi, lw=0.6, label=label)
-        ax.plot(tt, lo, lw=0.6, color=line.get_color())
+# --- long runs: one pass of blocks ------------------------------------------------------------
+
+_TWO_PI = 2.0 * math.pi
+#: 2 pi in two parts, the first with its 27 low mantissa bits cleared (26 significant bits), so q
+#: times it is exact for every whole q below 2^27 (Cody and Waite's reduction)
+_TWO_PI_HI = float((np.array([_TWO_PI]).view(np.uint64) & np.uint64(0xFFFFFFFFF8000000)).view(np.float64)[0])
+_TWO_PI_LO = _TWO_PI - _TWO_PI_HI
+_REDUCE_MAX = float(1 << 26) * _TWO_PI  # beyond this the products are not exact: np.mod itself
 
 
-def _time_figure(plt, path: Path, top: dict, bottom: dict, ylabels: tuple, title: str, zoom_from_s: float | None) -> Path:
-    """Two stacked time series panels of {label: (t_s, y)}; with ``zoom_from_s`` the y range is
-    fitted to the values from that time on (the start-up transient would dwarf the noise)."""
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    for ax, panel, ylabel in zip(axes, (top, bottom), ylabels):
-        for label, (t, y) in panel.items():
-            _plot_series(ax, t, y, label)
-        if zoom_from_s is not None:
-            tail = [np.abs(y[t >= zoom_from_s]) for t, y in panel.values()]
-            lim = 1.2 * max((float(x.max()) for x in tail if x.size), default=1.0)
-            ax.set_ylim(-lim, lim)
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right")
-    axes[1].set_xlabel("sample time (s)")
-    axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+def _mod_2pi(x: np.ndarray) -> np.ndarray:
+    """np.mod(x, 2 pi), bit for bit, at about a third of its cost for |x| below 4e8: the
+    remainder x - q 2pi for the whole quotient q is exact in floating point (fmod's remainder is
+    always representable, and the split constant makes q 2pi_hi exact and the subtraction exact
+    by Sterbenz), and numpy's adjustment of a negative remainder (one rounded addition of 2 pi,
+    +0.0 for a zero) is repeated as numpy does it. A quotient one off next to a whole number
+    (the division rounded) shows as a remainder out of range and is taken again."""
+    if x.size == 0:
+        return np.mod(x, _TWO_PI)
+    lo, hi = float(x.min()), float(x.max())
+    if not (-_REDUCE_MAX < lo and hi < _REDUCE_MAX):  # NaN and inf fail these too
+        return np.mod(x, _TWO_PI)
+    q = np.trunc(x / _TWO_PI)
+    r = x - q * _TWO_PI_HI
+    r -= q * _TWO_PI_LO
+    rmin, rmax = float(r.min()), float(r.max())
+    if not ((lo >= 0.0 and rmin >= 0.0 and rmax < _TWO_PI) or (hi < 0.0 and rmax <= 0.0 and rmin > -_TWO_PI)):
+        pos = x >= 0
+        bad = np.flatnonzero(np.where(pos, (r < 0) | (r >= _TWO_PI), (r > 0) | (r <= -_TWO_PI)))
+        if bad.size:
+            qb = q[bad] + np.where(pos[bad], np.where(r[bad] < 0, -1.0, 1.0), np.where(r[bad] > 0, 1.0, -1.0))
+            r[bad] = (x[bad] - qb * _TWO_PI_HI) - qb * _TWO_PI_LO
+    if hi < 0.0 or rmin < 0.0:  # fmod's remainder has the sign of x; numpy's has the divisor's
+        return np.where(r < 0, r + _TWO_PI, 0.0) if hi < 0.0 else np.where(r < 0, r + _TWO_PI, r + 0.0)
+    r += 0.0  # a zero remainder is +0.0 in numpy (-0.0 + 0.0 is +0.0; every other value unchanged)
+    return r
 
 
-def figures(run: Run, out: Path, window: metrics_mod.Window) -> dict:
-    """Write the figures into ``out``; return their paths. Always estimates.png (the paper's Figure
-    12) and spectra.png (velocity noise); with truth also errors.png (Figures 9 and 10) and
-    histograms.png, and the truth in estimates.png."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    t0 = first_sample(run)
-    series = {}
-    if run.truth is not None:
-        for name, stream in run.estimates.items():
-            k, th, om, th_hat, om_hat = aligned(run, stream)
-            pe, ve = metrics_mod.errors(th, om, th_hat, om_hat)
-            series[name] = ((k - t0) / run.sample_rate_hz, pe, ve, th, om, th_hat, om_hat)
-        # errors over time (paper Figures 9 and 10), zoomed on the steady state
-        pos = {n: (v[0], v[1]) for n, v in series.items()}
-        vel = {n: (v[0], v[2]) for n, v in series.items()}
-        paths["errors"] = _time_figure(plt, out / "errors.png", pos, vel, ("position error (rad)", "velocity error (rad/s)"),
-                                       "Estimation errors (truth - estimate), as the paper's Figures 9 and 10", window.start_s)
-    # estimates (paper Figure 12), with the truth where there is truth
-    first = next(iter(series.values()), None)
-    pos = {"truth": (first[0], metrics_mod.wrap_pi(first[3]))} if first is not None else {}
-    vel = {"truth": (first[0], first[4])} if first is not None else {}
-    for n, stream in run.estimates.items():
-        t = (stream.sample_index - t0) / run.sample_rate_hz
-        pos[n], vel[n] = (t, stream.theta_rad), (t, stream.omega_rad_s)
-    paths["estimates"] = _time_figure(plt, out / "estimates.png", pos, vel, ("position (rad)", "velocity (rad/s)"),
-                                      "Estimated rotor position and velocity, as the paper's Figure 12", None)
-    if series:  # error histograms over the steady-state window
-        fig, (hp, hv) = plt.subplots(1, 2, figsize=(11, 4.2))
-        for name, (t, pe, ve, *_rest) in series.items():
-            sel = t >= window.start_s
-            if sel.any():
-                hp.hist(pe[sel], bins=100, histtype="step", label=name, density=True)
-                hv.hist(ve[sel], bins=100, histtype="step", label=name, density=True)
-        hp.set_xlabel("position error (rad)")
-        hv.set_xlabel("velocity error (rad/s)")
-        for ax in (hp, hv):
-            ax.set_ylabel("density")
-            ax.grid(True, alpha=0.3)
-            ax.legend()
-        fig.suptitle(f"Error distributions from {window.start_s:g} s")
-        fig.tight_layout()
-        paths["histograms"] = out / "histograms.png"
-        fig.savefig(paths["histograms"], dpi=100)
-        plt.close(fig)
-    # velocity noise spectra over the window: what separates the loops without a reference
-    fig, ax = plt.subplots(figsize=(10, 4.5))
-    for name, stream in run.estimates.items():
-        w = windowed(run, stream, window)
-        if w.sample_index.size >= 256:
-            f, asd = metrics_mod.velocity_spectrum(w.omega_rad_s, stream_rate_hz(run, w))
-            ax.loglog(f[1:], asd[1:], lw=0.8, label=name)
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("velocity noise ((rad/s)/sqrt(Hz))")
-    ax.set_title(f"Velocity estimate spectra from {window.start_s:g} s (Welch)")
-    ax.grid(True, which="both", alpha=0.3)
-    if ax.lines:
-        ax.legend()
-    fig.tight_layout()
-    paths["spectra"] = out / "spectra.png"
-    fig.savefig(paths["spectra"], dpi=100)
-    plt.close(fig)
-    return paths
+def _wrap(d: np.ndarray) -> np.ndarray:
+    """:func:`hil.core.metrics.wrap_pi` (pi - mod(pi - d, 2 pi)), bit for bit: where pi - d is
+    already in [0, 2 pi) the modulo changes nothing and is skipped, else :func:`_mod_2pi`."""
+    e = math.pi - d
+    if e.size and float(e.min()) >= 0.0 and float(e.max()) < _TWO_PI:
+        return math.pi - e
+    return math.pi - _mod_2pi(e)
 
 
-def summary(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None) -> dict:
-    """Everything the report prints, as plain data (the ``--json`` twin)."""
+class _Moments:
+    """Count, mean and sum of squared deviations of values added a block at a time (Chan et al.'s
+    pairwise update: what one pass over the whole array gives, to rounding)."""
+
+    __slots__ = ("n", "mean", "m2")
+
+    def __init__(self):
+        self.n, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def add(self, x: np.ndarray) -> None:
+        nb = int(x.size)
+        if nb == 0:
+            return
+        mb = float(np.add.reduce(x)) / nb
+        d = x - mb
+        m2b = float(np.einsum("i,i->", d, d))  # not np.dot: OpenBLAS's threads spin after each call and slow every other thread
+        n = self.n + nb
+        delta = mb - self.mean
+        self.mean += delta * nb / n
+        self.m2 += m2b + delta * delta * self.n * nb / n
+        self.n = n
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.m2 / self.n) if self.n else float("nan")
+
+
+class _Settle:
+    """The last sample outside a band, over samples [0, stop): hil.core.metrics.settling_time_s."""
+
+    def __init__(self, band: float, stop: int):
+        self.band, self.stop, self.last = band, stop, -1
+
+    def add(self, a: int, x: np.ndarray) -> None:
+        x = x[:max(0, self.stop - a)]
+        if x.size and (float(x.max()) > self.band or float(x.min()) < -self.band):
+            self.last = a + int(np.flatnonzero(np.abs(x) > self.band)[-1])
+
+    def seconds(self, fs: float) -> float:
+        if self.last < 0:
+            return 0.0
+        return float("nan") if self.last == self.stop - 1 else float((self.last + 1) / fs)
+
+
+class _Envelope:
+    """min and max per column of a series of ``n`` samples, columns of ``width`` samples (the
+    first ``n // width * width``, as :func:`minmax_envelope`), blocks given column-aligned."""
+
+    def __init__(self, columns: int, width: int):
+        self.lo, self.hi = np.empty(columns), np.empty(columns)
+        self.width, self.columns = width, columns
+
+    def add(self, a: int, y: np.ndarray) -> None:
+        c0 = a // self.width
+        m = min(y.size // self.width, self.columns - c0)
+        if m > 0:
+            yy = y[:m * self.width].reshape(m, self.width)
+            self.lo[c0:c0 + m] = yy.min(axis=1)
+            self.hi[c0:c0 + m] = yy.max(axis=1)
+
+
+class _FineHist:
+    """A histogram of values added a block at a time, on FINE_BINS bins whose range doubles (bins
+    merged in pairs) as the values need: cut to the figure's bins at the end (:meth:`density`)."""
+
+    def __init__(self):
+        self.counts = None
+        self.lo = self.width = 0.0
+        self.min, self.max, self.n = math.inf, -math.inf, 0
+
+    def add(self, x: np.ndarray) -> None:
+        if x.size == 0:
+            return
+        mn, mx = float(x.min()), float(x.max())
+        if not (math.isfinite(mn) and math.isfinite(mx)):
+            x = x[np.isfinite(x)]
+            if x.size == 0:
+                return
+            mn, mx = float(x.min()), float(x.max())
+        self.min, self.max, self.n = min(self.min, mn), max(self.max, mx), self.n + int(x.size)
+        if self.counts is None:
+            self.counts = np.zeros(FINE_BINS, np.int64)
+            self.lo, self.width = mn, max(mx - mn, abs(mn) * 1e-12, 1e-300) * (1 + 1e-9)
+        while mn < self.lo or mx >= self.lo + self.width:  # twice as wide, towards the values outside
+            pair = self.counts.reshape(-1, 2).sum(axis=1)
+            z = np.zeros(FINE_BINS // 2, np.int64)
+            if mn < self.lo:
+                self.counts = np.concatenate([z, pair])
+                self.lo -= self.width
+            else:
+                self.counts = np.concatenate([pair, z])
+            self.width *= 2
+        i = ((x - self.lo) * (FINE_BINS / self.width)).astype(np.intp)
+        np.clip(i, 0, FINE_BINS - 1, out=i)
+        self.counts += np.bincount(i, minlength=FINE_BINS)
+
+    def density(self, bins: int = 100) -> tuple[np.ndarray, np.ndarray] | None:
+        """(density, edges) on ``bins`` equal bins from the least value to the largest, as
+        np.histogram(density=True) gives them, the fine bins split where an edge cuts them."""
+        if not self.n:
+            return None
+        lo, hi = self.min, self.max
+        if hi == lo:
+            lo, hi = lo - 0.5, hi + 0.5
+        edges = np.linspace(lo, hi, bins + 1)
+        fine = self.lo + self.width * np.arange(FINE_BINS + 1) / FINE_BINS
+        cum = np.interp(edges, fine, np.concatenate([[0], np.cumsum(self.counts)]))
+        cum[0], cum[-1] = 0.0, float(self.n)  # every value is in [min, max]: none cut off at the ends
+        return np.diff(cum) / (self.n * np.diff(edges)), edges
+
+
+def _welch_nper(n: int) -> int:
+    """hil.core.metrics' Welch segment: about an eighth of the series, a power of two, 256 at least."""
+    return int(min(n, max(256, 2 ** int(np.log2(max(n // 8, 1))))))
+
+
+class _Welch:
+    """scipy.signal.welch's density (Hann window, half overlap, constant detrend, one-sided) of a
+    long column, one segment at a time, the FFTs in worker threads (numpy's FFT lets go of the
+    GIL) and summed in segment order as they finish (:meth:`drain`): the same sums in another
+    order, whatever the threads did first."""
+
+    def __init__(self, column, a: int, b: int, fs: float, pool: ThreadPoolExecutor):
+        import scipy.signal
+
+        self.n = b - a
+        self.nper = _welch_nper(self.n)
+        self.step = self.nper - self.nper // 2
+        self.fs = fs
+        self.win = scipy.signal.get_window("hann", self.nper)
+        self.scale = 1.0 / (fs * float((self.win * self.win).sum()))
+        starts = list(range(a, a + self.n - self.nper + 1, self.step))
+        self.segments = len(starts)
+        self.total = None
+        self.pending = [pool.submit(self._segment, column, s) for s in starts]
+
+    def _segment(self, column, s: int) -> np.ndarray:
+        x = np.array(column[s:s + self.nper], dtype=np.float64)
+        x -= x.mean()
+        x *= self.win
+        spec = np.fft.rfft(x)
+        return spec.real * spec.real + spec.imag * spec.imag
+
+    def drain(self, wait: bool = False) -> None:
+        """Add the finished segments at the front, in order (all of them with ``wait``)."""
+        while self.pending and (wait or self.pending[0].done()):
+            p = self.pending.pop(0).result()
+            self.total = p if self.total is None else self.total + p
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        self.drain(wait=True)
+        psd = self.total * (self.scale / self.segments)
+        if self.nper % 2:
+            psd[1:] *= 2
+        else:
+            psd[1:-1] *= 2
+        return np.fft.rfftfreq(self.nper, 1.0 / self.fs), psd
+
+
+def _bands(f: np.ndarray, psd: np.ndarray, fs: float) -> dict:
+    """hil.core.metrics.velocity_noise_bands from a PSD."""
+    df = f[1] - f[0] if f.size > 1 else 0.0
+    nyquist = fs / 2
+    out = {}
+    for lo, hi in metrics_mod.NOISE_BANDS_HZ:
+        if lo >= nyquist:
+            continue
+        sel = (f >= lo) & (f < hi) if hi < nyquist else f >= lo
+        out[f"{lo:g}-{min(hi, nyquist):g} Hz"] = float(np.sqrt(np.sum(psd[sel]) * df))
+    return out
+
+
+class Tables:
+    """Table 2 metrics (:func:`compare`) and Table 4 velocity statistics (:func:`velocity_stats`)
+    of one estimate stream whose sample indices are the run's (and the truth's), taken a block
+    at a time in order (``add``): a stream made as it is read (a replay) need never be held."""
+
+    def __init__(self, run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None):
+        fs, k, n = run.sample_rate_hz, run.sample_index, run.n_samples
+        self.fs, self.commanded = fs, commanded_rad_s
+        self.w0, self.w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
+        self.m0, self.m1 = _metric_window(run, k, window)[0].indices(n, fs) if self.w1 > self.w0 else (0, 0)
+        self.pos, self.vel, self.peak = _Moments(), _Moments(), [0.0, 0.0]
+        self.settle = (_Settle(window.settle_pos_rad, self.m1), _Settle(window.settle_vel_rad_s, self.m1))
+        self.omega, self.about = _Moments(), 0.0
+
+    def add(self, a: int, theta_hat: np.ndarray, omega_hat: np.ndarray, theta=None, omega=None) -> tuple | None:
+        """Samples a .. a + len - 1; ``theta``, ``omega``: the truth there (None: no truth).
+        Returns the errors (pe, ve) when there is truth, for the caller's figures."""
+        e = a + omega_hat.size
+        lo, hi = max(self.w0, a) - a, min(self.w1, e) - a
+        if hi > lo:
+            part = omega_hat[lo:hi]
+            self.omega.add(part)
+            if self.commanded is not None:
+                dv = part - self.commanded
+                self.about += float(np.einsum("i,i->", dv, dv))
+        if theta is None:
+            return None
+        pe = _wrap(theta - theta_hat)
+        ve = omega - omega_hat
+        ml, mh = max(self.m0, a) - a, min(self.m1, e) - a
+        if mh > ml:
+            wp, wv = pe[ml:mh], ve[ml:mh]
+            self.pos.add(wp)
+            self.vel.add(wv)
+            self.peak[0] = max(self.peak[0], float(wp.max()), -float(wp.min()))
+            self.peak[1] = max(self.peak[1], float(wv.max()), -float(wv.min()))
+        self.settle[0].add(a, pe)
+        self.settle[1].add(a, ve)
+        return pe, ve
+
+    def metrics(self) -> dict | None:
+        if not self.pos.n:
+            return None
+        return metrics_mod.Metrics(pos_avg=self.pos.mean, pos_std=self.pos.std, vel_avg=self.vel.mean, vel_std=self.vel.std,
+                                   pos_peak=self.peak[0], vel_peak=self.peak[1], settling_pos_s=self.settle[0].seconds(self.fs),
+                                   settling_vel_s=self.settle[1].seconds(self.fs), samples=int(self.m1 - self.m0)).as_dict()
+
+    def velocity(self) -> dict | None:
+        v, c = self.omega, self.commanded
+        if not v.n:
+            return None
+        return metrics_mod.VelocityStats(v.mean, v.std, None if c is None else float(c), None if c is None else v.mean - c,
+                                         None if c is None else float(np.sqrt(self.about / v.n)), v.n).as_dict()
+
+
+def _scan_names(run: Run) -> tuple:
+    """The estimate streams the long-run scan computes: those whose sample indices are the run's
+    (and the truth's, where there is truth); none for a run of up to SMALL samples."""
+    if run.n_samples <= SMALL:
+        return ()
+    idx = run.sample_index
+    if run.truth is not None and not same_index(run.truth.sample_index, idx):
+        return ()
+    return tuple(n for n, s in run.estimates.items() if same_index(s.sample_index, idx))
+
+
+#: ``commanded_rad_s`` of a caller that reads nothing that depends on it (Table 2, the figures)
+ANY = object()
+
+
+def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=None, figures: bool = False):
+    """The long-run scan of ``run`` for this window (kept on the run: the summary, the figures
+    and replay's comparison read the same one), or None when the run is computed whole."""
+    names = _scan_names(run)
+    if not names:
+        return None
+    cache = run.__dict__.setdefault("_report_scans", {})
+    got = cache.get(window)
+    fits = got is not None and (commanded_rad_s is ANY or got.commanded == commanded_rad_s) and (got.with_figures or not figures)
+    if not fits:
+        c = None if commanded_rad_s is ANY else commanded_rad_s
+        got = cache[window] = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures))
+    return got
+
+
+class _Scan:
+    """Everything the report computes of the streams ``names`` (sharing the run's sample indices),
+    in one pass of column-aligned blocks: Table 2 metrics, Table 4, the pairs, the noise bands
+    and spectra (Welch, a segment at a time in a worker thread) and, with ``figures``, the error
+    and estimate envelopes, the error histograms and the zoom of the error figure."""
+
+    def __init__(self, run: Run, names: tuple, window: metrics_mod.Window, commanded_rad_s: float | None, progress, figures: bool):
+        fs = run.sample_rate_hz
+        k = run.sample_index
+        n = len(k)
+        self.names, self.with_figures, self.commanded = names, figures, commanded_rad_s
+        streams = {nm: run.estimates[nm] for nm in names}
+        truth = run.truth
+        w0, w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
+        h0 = _t_below(k, first_sample(run), fs, window.start_s)  # t >= start_s: histograms and the error figure's zoom
+        self.metrics: dict = {}
+        self.velocity: dict = {}
+        self.noise: dict = {}
+        self.spectra: dict = {}
+        self.pairs: dict = {}
+        tables = {nm: Tables(run, window, commanded_rad_s) for nm in names}
+        pair_names = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+        pmom = {p: (_Moments(), _Moments()) for p in pair_names}
+        width = n // PLOT_COLUMNS
+        env = {}
+        if figures:
+            for nm in names:
+                env[nm] = [_Envelope(PLOT_COLUMNS, width) for _ in range(4 if truth is not None else 2)]  # theta_hat, omega_hat[, pe, ve]
+            if truth is not None:
+                env["truth"] = [_Envelope(PLOT_COLUMNS, width), _Envelope(PLOT_COLUMNS, width)]
+        hist = {nm: (_FineHist(), _FineHist()) for nm in names} if figures and truth is not None else {}
+        tail = {nm: [0.0, 0.0] for nm in names}
+        block = width * max(1, SCAN_BLOCK // width)
+        total = -(-n // block)
+        pool = ThreadPoolExecutor(WELCH_THREADS, thread_name_prefix="report-welch")
+        try:
+            welch = {nm: _Welch(streams[nm].omega_rad_s, w0, w1, fs, pool) for nm in names if w1 - w0 >= 256}
+            for bi, a in enumerate(range(0, n, block)):
+                e = min(n, a + block)
+                th_hat = {nm: np.asarray(streams[nm].theta_rad[a:e]) for nm in names}
+                om_hat = {nm: np.asarray(streams[nm].omega_rad_s[a:e]) for nm in names}
+                lo, hi = max(w0, a) - a, min(w1, e) - a  # the metric window (windowed())
+                for pa, pb in pair_names:
+                    if hi > lo:
+                        pmom[(pa, pb)][0].add(_wrap(th_hat[pa][lo:hi] - th_hat[pb][lo:hi]))
+                        pmom[(pa, pb)][1].add(om_hat[pa][lo:hi] - om_hat[pb][lo:hi])
+                if figures:
+                    for nm in names:
+                        env[nm][0].add(a, th_hat[nm])
+                        env[nm][1].add(a, om_hat[nm])
+                if truth is not None:
+                    th = np.asarray(truth.theta_rad[a:e])
+                    om = np.asarray(truth.omega_rad_s[a:e])
+                    if figures:
+                        env["truth"][0].add(a, th - 2 * math.pi * np.rint(th / (2 * math.pi)))  # only drawn: a cheaper wrap
+                        env["truth"][1].add(a, om)
+                    tl = max(h0, a) - a
+                for nm in names:
+                    errors = tables[nm].add(a, th_hat[nm], om_hat[nm], *((th, om) if truth is not None else ()))
+                    if figures and errors is not None:
+                        pe, ve = errors
+                        env[nm][2].add(a, pe)
+                        env[nm][3].add(a, ve)
+                        if e > h0:
+                            hist[nm][0].add(pe[tl:])
+                            hist[nm][1].add(ve[tl:])
+                            tl_ = tail[nm]
+                            tl_[0] = max(tl_[0], float(np.abs(pe[tl:]).max()))
+                            tl_[1] = max(tl_[1], float(np.abs(ve[tl:]).max()))
+                for wl in welch.values():
+                    wl.drain()
+                if progress is not None:
+                    progress(bi + 1, total + len(welch))
+            for j, (nm, wl) in enumerate(welch.items()):
+                f, psd = wl.result()
+                self.noise[nm] = _bands(f, psd, fs)
+                self.spectra[nm] = (f, np.sqrt(psd))
+                if progress is not None:
+                    progress(total + j + 1, total + len(welch))
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        for nm in names:
+            if tables[nm].metrics() is not None:
+                self.metrics[nm] = tables[nm].metrics()
+            if tables[nm].velocity() is not None:
+                self.velocity[nm] = tables[nm].velocity()
+        for p, (dp, dv) in pmom.items():
+            if dp.n:
+                self.pairs[p] = {"pos_diff_avg": dp.mean, "pos_diff_std": dp.std, "vel_diff_avg": dv.mean, "vel_diff_std": dv.std,
+                                 "samples": dp.n}
+        if figures:
+            cols = np.arange(PLOT_COLUMNS, dtype=np.int64) * width
+            self.t_columns = (np.asarray(k[cols]) - first_sample(run)) / fs
+            self.envelopes = {nm: [(x.lo, x.hi) for x in v] for nm, v in env.items()}
+            self.histograms = {nm: (h[0].density(), h[1].density()) for nm, h in hist.items()}
+            self.tails = tail
+            self.hist_start = h0
+
+
+def summary(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, progress=None) -> dict:
+    """Everything the report prints, as plain data (the ``--json`` twin). ``progress(done,
+    total)``: the blocks of a long run's scan."""
+    _scan(run, window, commanded_rad_s, progress)
     return {
         "samples": run.n_samples,
         "duration_s": run.duration_s,
@@ -255,6 +644,172 @@ def summary(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None 
         "latency": latency_summary(run.latency_ns),
         "warnings": list(run.warnings),
     }
+
+
+# --- figures ----------------------------------------------------------------------------------
+
+def _envelope_of(t: np.ndarray, y: np.ndarray, zoom_from_s: float | None = None) -> tuple:
+    """(t, lo, hi, largest |y| from ``zoom_from_s`` on) of a whole series (lo is hi when short)."""
+    tt, lo, hi = minmax_envelope(t, y)
+    tail = None
+    if zoom_from_s is not None:
+        x = np.abs(y[t >= zoom_from_s])
+        tail = float(x.max()) if x.size else None
+    return tt, lo, hi, tail
+
+
+def _plot_series(ax, series: tuple, label):
+    tt, lo, hi = series[:3]
+    if lo is hi:
+        ax.plot(tt, lo, lw=0.6, label=label)
+    else:
+        (line,) = ax.plot(tt, hi, lw=0.6, label=label)
+        ax.plot(tt, lo, lw=0.6, color=line.get_color())
+
+
+def _time_figure(plt, path: Path, top: dict, bottom: dict, ylabels: tuple, title: str, zoom_from_s: float | None) -> Path:
+    """Two stacked time series panels of {label: (t_s, lo, hi, tail)} (:func:`_envelope_of`);
+    with ``zoom_from_s`` the y range is fitted to the values from that time on (the start-up
+    transient would dwarf the noise): ``tail``, the largest of them."""
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    for ax, panel, ylabel in zip(axes, (top, bottom), ylabels):
+        for label, series in panel.items():
+            _plot_series(ax, series, label)
+        if zoom_from_s is not None:
+            tails = [s[3] for s in panel.values() if s[3] is not None]
+            lim = 1.2 * max(tails, default=1.0)
+            ax.set_ylim(-lim, lim)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+    axes[1].set_xlabel("sample time (s)")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
+    """Per stream: errors (pe and ve envelopes, with tails), estimates (theta and omega
+    envelopes), histograms ((density, edges) of pe and ve from the window's start), spectrum; and
+    the truth's envelopes: from the scan for long streams, from whole arrays for the rest."""
+    scan = _scan(run, window, ANY, progress, figures=True)
+    skip = scan.names if scan is not None else ()
+    t0 = first_sample(run)
+    fs = run.sample_rate_hz
+    out: dict = {"errors": {}, "estimates": {}, "histograms": {}, "spectra": {}, "truth": None}
+    for name, stream in run.estimates.items():
+        if name in skip:
+            tc, ev = scan.t_columns, scan.envelopes[name]
+            out["estimates"][name] = ((tc, ev[0][0], ev[0][1], None), (tc, ev[1][0], ev[1][1], None))
+            if run.truth is not None:
+                tails = scan.tails[name]
+                has_tail = scan.hist_start < run.n_samples
+                out["errors"][name] = ((tc, ev[2][0], ev[2][1], tails[0] if has_tail else None),
+                                       (tc, ev[3][0], ev[3][1], tails[1] if has_tail else None))
+                h = scan.histograms[name]
+                if h[0] is not None:
+                    out["histograms"][name] = h
+                if out["truth"] is None:
+                    tv = scan.envelopes["truth"]
+                    out["truth"] = ((tc, tv[0][0], tv[0][1], None), (tc, tv[1][0], tv[1][1], None))
+            if name in scan.spectra:
+                out["spectra"][name] = scan.spectra[name]
+            continue
+        if run.truth is not None:
+            k, th, om, th_hat, om_hat = aligned(run, stream)
+            pe, ve = metrics_mod.errors(th, om, th_hat, om_hat)
+            t = (k - t0) / fs
+            out["errors"][name] = (_envelope_of(t, pe, window.start_s), _envelope_of(t, ve, window.start_s))
+            sel = t >= window.start_s
+            if sel.any():
+                out["histograms"][name] = tuple(np.histogram(x[sel], bins=100, density=True) for x in (pe, ve))
+            if out["truth"] is None:
+                out["truth"] = (_envelope_of(t, metrics_mod.wrap_pi(th)), _envelope_of(t, om))
+        t = (_arr(stream.sample_index) - t0) / fs
+        out["estimates"][name] = (_envelope_of(t, _arr(stream.theta_rad)), _envelope_of(t, _arr(stream.omega_rad_s)))
+        w = windowed(run, stream, window)
+        if w.sample_index.size >= 256:
+            out["spectra"][name] = metrics_mod.velocity_spectrum(w.omega_rad_s, stream_rate_hz(run, w))
+    return out
+
+
+def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> dict:
+    """Write the figures into ``out``; return their paths. Always estimates.png (the paper's Figure
+    12) and spectra.png (velocity noise); with truth also errors.png (Figures 9 and 10) and
+    histograms.png, and the truth in estimates.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    data = _figure_data(run, window, progress)
+    if run.truth is not None:
+        # errors over time (paper Figures 9 and 10), zoomed on the steady state
+        pos = {n: v[0] for n, v in data["errors"].items()}
+        vel = {n: v[1] for n, v in data["errors"].items()}
+        paths["errors"] = _time_figure(plt, out / "errors.png", pos, vel, ("position error (rad)", "velocity error (rad/s)"),
+                                       "Estimation errors (truth - estimate), as the paper's Figures 9 and 10", window.start_s)
+    # estimates (paper Figure 12), with the truth where there is truth
+    pos = {"truth": data["truth"][0]} if data["truth"] is not None and data["errors"] else {}
+    vel = {"truth": data["truth"][1]} if data["truth"] is not None and data["errors"] else {}
+    for n, (p_, v_) in data["estimates"].items():
+        pos[n], vel[n] = p_, v_
+    paths["estimates"] = _time_figure(plt, out / "estimates.png", pos, vel, ("position (rad)", "velocity (rad/s)"),
+                                      "Estimated rotor position and velocity, as the paper's Figure 12", None)
+    if data["errors"]:  # error histograms over the steady-state window
+        fig, (hp, hv) = plt.subplots(1, 2, figsize=(11, 4.2))
+        for name, (hpos, hvel) in data["histograms"].items():
+            hp.stairs(hpos[0], hpos[1], label=name)
+            hv.stairs(hvel[0], hvel[1], label=name)
+        hp.set_xlabel("position error (rad)")
+        hv.set_xlabel("velocity error (rad/s)")
+        for ax in (hp, hv):
+            ax.set_ylabel("density")
+            ax.grid(True, alpha=0.3)
+            ax.legend()
+        fig.suptitle(f"Error distributions from {window.start_s:g} s")
+        fig.tight_layout()
+        paths["histograms"] = out / "histograms.png"
+        fig.savefig(paths["histograms"], dpi=100)
+        plt.close(fig)
+    # velocity noise spectra over the window: what separates the loops without a reference
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for name, (f, asd) in data["spectra"].items():
+        f, asd = _spectrum_points(f[1:], asd[1:])
+        ax.loglog(f, asd, lw=0.8, label=name)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("velocity noise ((rad/s)/sqrt(Hz))")
+    ax.set_title(f"Velocity estimate spectra from {window.start_s:g} s (Welch)")
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.lines:
+        ax.legend()
+    fig.tight_layout()
+    paths["spectra"] = out / "spectra.png"
+    fig.savefig(paths["spectra"], dpi=100)
+    plt.close(fig)
+    return paths
+
+
+#: points a spectrum is drawn with at most (log-spaced columns, min and max of each): a long run's
+#: Welch segment has millions of bins, more than a figure has pixels
+SPECTRUM_POINTS = 4000
+
+
+def _spectrum_points(f: np.ndarray, asd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A log-frequency spectrum thinned to SPECTRUM_POINTS: the bins of each of SPECTRUM_POINTS / 2
+    log-spaced columns drawn as their least and largest value, so no peak is lost."""
+    if f.size <= SPECTRUM_POINTS or f[0] <= 0:
+        return f, asd
+    edges = np.geomspace(f[0], f[-1] * (1 + 1e-12), SPECTRUM_POINTS // 2 + 1)
+    at = np.searchsorted(f, edges)
+    starts = np.unique(at[:-1][at[:-1] < f.size])
+    lo, hi = np.minimum.reduceat(asd, starts), np.maximum.reduceat(asd, starts)
+    fc = f[starts]
+    return np.repeat(fc, 2), np.stack([lo, hi], axis=1).ravel()
 
 
 def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run report") -> str:
@@ -307,10 +862,14 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
     return "\n".join(lines)
 
 
-def write(run: Run, out: Path, window: metrics_mod.Window, title: str = "Bench run report", commanded_rad_s: float | None = None) -> dict:
-    """Summary, figures and summary.md (+ summary.json) in ``out``; returns the summary with file paths."""
+def write(run: Run, out: Path, window: metrics_mod.Window, title: str = "Bench run report", commanded_rad_s: float | None = None,
+          progress=None) -> dict:
+    """Summary, figures and summary.md (+ summary.json) in ``out``; returns the summary with file
+    paths. ``progress(done, total)``: the blocks of a long run's scan (one scan gives both)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if run.estimates:
+        _scan(run, window, commanded_rad_s, progress, figures=True)
     s = summary(run, window, commanded_rad_s)
     paths = figures(run, out, window) if run.estimates else {}
     (out / "summary.md").write_text(markdown(s, paths, title))

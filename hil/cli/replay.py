@@ -18,6 +18,8 @@ from hil.cli.common import (
     number,
     truth_from_args,
 )
+from hil.cli.progress import progress_bar
+from hil.cli.report import megabytes
 from hil.core.metrics import Window
 from hil.errors import UsageError
 from hil.recording import mcap_io
@@ -46,11 +48,14 @@ def add_subparser(sub) -> None:
 
 def _offline(args) -> int:
     cmd = args.commanded_speed
-    rec, r = recording.load(args.recording, None, truth_from_args(args))
-    res = replay.offline(rec, r, args.overrides, force_process=args.process)
+    with progress_bar("read", args.json, unit="MB") as p:
+        rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p))
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
-    rows = replay.ab_table(r, res, w, cmd)
+    with progress_bar("replay", args.json, unit="block") as p:
+        res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p)
+    with progress_bar("compare", args.json, unit="block") as p:
+        rows = replay.ab_table(r, res, w, cmd, progress=p)
     out = {"recording": args.recording, "overrides": args.overrides, "path": res.path, "identical": res.identical,
            "compared_samples": res.compared_frames, "truth": r.truth_source, "metrics": rows, "warnings": r.warnings}
     if args.json:
@@ -77,11 +82,17 @@ def _offline(args) -> int:
 
 
 def _bus(args) -> int:
-    f = mcap_io.read_recording(args.recording)
+    ids = replay.parse_ids(args.ids, args.messages)
+    with progress_bar("read", args.json, unit="MB") as p:
+        if ids is None or any(not 0 <= i < 2048 for i in ids):
+            f = mcap_io.read_recording(args.recording, progress=megabytes(p))
+            frames, t0 = f.frames, None
+        else:  # only the ids asked for are read
+            f = mcap_io.read_channels(args.recording, replay.id_selection(ids), megabytes(p))
+            frames, t0 = f.channels["SELECTED"], f.counts.first_t_ns
     for w in f.warnings:
         print(f"warning: {w}")
-    ids = replay.parse_ids(args.ids, args.messages)
-    sel = replay.select(f.frames, args.start, args.duration, ids)
+    sel = replay.select(frames, args.start, args.duration, ids, t0_ns=t0)
     if len(sel) == 0:
         raise UsageError(f"replay: expected frames to play, but the selection from {args.recording!r} is empty")
     cfg = config_from_args(args)

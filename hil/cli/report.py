@@ -8,6 +8,7 @@ from pathlib import Path
 
 from hil.analysis import report
 from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, metrics_table, output_dir, truth_from_args, velocity_table
+from hil.cli.progress import progress_bar
 from hil.core.metrics import Window
 from hil.recording import reader as recording
 
@@ -26,16 +27,18 @@ def add_subparser(sub) -> None:
 
 def run(args) -> int:
     cmd = args.commanded_speed
-    rec, r = recording.load(args.recording, args.overrides, truth_from_args(args))
+    out = output_dir("--out", args.out or Path(args.recording).with_suffix(""))
+    with progress_bar("read", args.json, unit="MB") as p:
+        rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p))
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:
         w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
-    out = output_dir("--out", args.out or Path(args.recording).with_suffix(""))
-    if args.no_figures:
-        s = report.summary(r, w, cmd)
-    else:
-        s = report.write(r, out, w, title=f"Report: {Path(args.recording).name}", commanded_rad_s=cmd)
+    with progress_bar("report", args.json, unit="block") as p:
+        if args.no_figures:
+            s = report.summary(r, w, cmd, progress=p)
+        else:
+            s = report.write(r, out, w, title=f"Report: {Path(args.recording).name}", commanded_rad_s=cmd, progress=p)
     if args.json:
         print(json.dumps(s, indent=2, default=float))
         return 0
@@ -59,3 +62,10 @@ def run(args) -> int:
     if "files" in s:
         print(f"report: {s['files']['summary']}")
     return 0
+
+
+def megabytes(progress):
+    """A ``progress(done, total)`` in bytes shown in MB (None stays None)."""
+    if progress is None:
+        return None
+    return lambda done, total: progress(done >> 20, max(total >> 20, 1))
