@@ -113,12 +113,15 @@ class _Store:
             b[..., :self.n] = a[..., :self.n]
             setattr(self, attr, b)
 
-    def reserve(self, m: int) -> slice:
+    def room(self, m: int) -> slice:
+        """Where the next ``m`` samples go (grown to hold them); they count once :meth:`commit`
+        says so: a run interrupted (Ctrl-C) between the two leaves no half-written samples."""
         if self.n + m > self.ints.shape[1]:
             self._grow(self.n + m)
-        s = slice(self.n, self.n + m)
+        return slice(self.n, self.n + m)
+
+    def commit(self, m: int) -> None:
         self.n += m
-        return s
 
     def arrays(self) -> dict:
         out = {"sample_index": self.ints[0, :self.n], "code_s": self.ints[1, :self.n], "code_c": self.ints[2, :self.n]}
@@ -495,13 +498,15 @@ class DemodulatorNode(Node):
         sc = self._scratch.fit(m)
         store = self.store
         if store is not None:  # the estimates are written straight into the store
-            sl = store.reserve(n)
+            sl = store.room(n)
             ints, est, flags = store.ints[:, sl], store.est[:, :, sl], store.flags[:, sl]
         else:
             ints, est, flags = sc.ints[:, :n], sc.est[:, :, :n], sc.flags[:, :n]
         self._ispec[4] = first_index
         flagged = self.bank.process_codes(fields, rows, self._ispec, self._fspec, ints, est, flags, sc.fixed[:, :, :n],
                                           sc.pair_flags[:, :m], sc.clip[:m])
+        if store is not None:
+            store.commit(n)
         clip = sc.clip[:m].tolist()
         if 1 in clip:  # a code at a rail: ADC_CLIP on its frame
             status = [s | (wire.EST_FLAGS["ADC_CLIP"] if c else 0) for s, c in zip(status, clip)]

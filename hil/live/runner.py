@@ -201,14 +201,22 @@ def _bus_faults(report: dict, bus) -> None:
 
 def run_together(pairs: list[tuple[NodeLike, BusLike]], stop_after_s: float | None = None, until=None) -> list[dict]:
     """Run several (node, bus) pairs round-robin in this process, until ``until(nodes)`` is true
-    (default: the first node has finished), ``stop_after_s`` or KeyboardInterrupt."""
+    (default: the first node has finished), ``stop_after_s``, SIGINT / SIGTERM / SIGHUP or
+    KeyboardInterrupt. The signals only set a flag the loop reads between rounds, as in
+    :func:`run_node`: raised inside python-can's virtual bus (a ``queue.Queue``), an exception can
+    leave the queue's lock held, and the final sends then wait on it forever."""
+    with stop_on_signals() as stop:
+        return _run_together(pairs, stop_after_s, until, stop)
+
+
+def _run_together(pairs, stop_after_s, until, stop: StopRequest) -> list[dict]:
     nodes = [n for n, _ in pairs]
     until = until or (lambda ns: ns[0].finished)
     t0, c0 = time.monotonic_ns(), time.process_time()
     deadline = t0 + int(stop_after_s * 1e9) if stop_after_s else None
     interrupted = False
     try:
-        while not until(nodes):
+        while not until(nodes) and not stop.count:
             now = time.monotonic_ns()
             if deadline is not None and now >= deadline:
                 break
@@ -222,6 +230,7 @@ def run_together(pairs: list[tuple[NodeLike, BusLike]], stop_after_s: float | No
                 node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:
         interrupted = True
+    interrupted = interrupted or stop.count > 0
     try:
         for node, bus in pairs:  # every node's last HEARTBEAT/STATUS, then let the others read what is queued
             _send_all(bus, node.final_status(time.monotonic_ns()))
