@@ -28,8 +28,8 @@ def hil(*args, timeout=120):
     (["board", "-i", "virtual", "--fd", "--demodulator", "type3", "--estimate-slot", "99"], "--estimate-slot: expected a slot 0.."),
     (["board", "-i", "virtual", "--fd", "--estimate-slot", "1"], "--estimate-slot: expected --demodulator as well"),
     (["board", "-i", "virtual", "--duration", "0"], "--duration"),
-    (["conformance", "-i", "virtual", "--rate-tolerance", "2"], "--rate-tolerance: expected a fraction between 0 and 1"),
-    (["conformance", "-i", "virtual", "--measure-s", "0.1"], "--measure-s: expected at least 0.3 s"),
+    (["conformance", "-i", "virtual", "--rate-tolerance", "2"], "--rate-tolerance: expected a fraction > 0 and < 1"),
+    (["conformance", "-i", "virtual", "--measure-s", "0.1"], "--measure-s: expected a number of seconds from 0.3 (three heartbeats)"),
     (["firmware", "coefficients", "no-such-scenario"], "no-such-scenario"),
 ])
 def test_usage_errors_are_one_line(args, needle):
