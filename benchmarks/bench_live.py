@@ -3,6 +3,7 @@
     flock /work/cpu.lock .venv/bin/python benchmarks/bench_live.py     # 60 s at 10 kHz, then the rate search
     .venv/bin/python benchmarks/bench_live.py --long-s 0               # rate search only
     .venv/bin/python benchmarks/bench_live.py --json
+    .venv/bin/python benchmarks/bench_live.py --nodes             # the nodes alone on made-up time (no root)
 
 The 60 s run at 10 kHz is judged against issue 13's targets, each printed with pass or fail:
 demodulator CPU under 30 % of a core, latency p99 under 1 ms and p99.9 under 2 ms, simulator pacing
@@ -101,6 +102,56 @@ def line(r: dict) -> str:
             f"load {r['load_before']} -> {r['load_after']}")
 
 
+def nodes_only(frames_per_tick=(1, 2, 3, 10), cold_sleep_s: float = 500e-6) -> dict:
+    """CPU of the demodulator's and the simulator's ``update`` on made-up time, in this process (no
+    bus): us a frame for ticks of 1..10 frames in a hot loop (best of 3), and us a 3-frame tick
+    with a sleep before each (the caches and the CPU cold, as a live node finds them)."""
+    import time
+
+    from hil import offline, scenario
+    from hil.bus.interface import Frame
+    from hil.live.demodulator import DemodulatorNode
+    from hil.live.simulator import SimulatorNode
+    from hil.protocol import wire
+
+    scn = scenario.load("bench-default", ["scenario.duration_s=2"])
+    n = scn.n_samples // 2
+    s = offline.simulate(scn, 0, scn.n_samples)
+    t0, period = 10**10, 200_000
+    frames = [Frame(wire.frame_id(wire.ENVELOPE), wire.envelope_payload(2 * j, s.code_s[2 * j:2 * j + 2], s.code_c[2 * j:2 * j + 2]),
+                    False, t0 + j * period) for j in range(n)]
+    start = Frame(wire.frame_id(wire.CONTROL), wire.control_payload("START"), False, 0)
+
+    def demod_run(per: int, sleep_s: float = 0.0, limit: int = n) -> float:
+        dem = DemodulatorNode(scn, poll_period_ns=500_000)
+        dem.update(t0, [start])
+        cpu, i = 0.0, 0
+        while i < limit:
+            if sleep_s:
+                time.sleep(sleep_s)
+            c = time.process_time()
+            dem.update(t0 + i * period, frames[i:i + per])
+            dem.after_send(t0 + i * period, t0 + i * period)
+            cpu += time.process_time() - c
+            i += per
+        return cpu
+
+    out = {"demod_us_per_frame": {k: min(demod_run(k) for _ in range(3)) / n * 1e6 for k in frames_per_tick}}
+    out["demod_cold_us_per_3_frame_tick"] = demod_run(3, cold_sleep_s, 6000) / 2000 * 1e6
+    best = float("inf")
+    for _ in range(3):
+        sim = SimulatorNode(scn, truth_every=10)
+        sim.update(t0, [])
+        c, t = time.process_time(), t0
+        while not sim.finished:
+            t += period
+            sim.update(t, [])
+            sim.after_send(t, t)
+        best = min(best, time.process_time() - c)
+    out["sim_us_per_frame"] = best / n * 1e6
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--long-s", type=float, default=60.0, help="duration of the 10 kHz run (0: skip; default 60)")
@@ -111,8 +162,19 @@ def main() -> int:
                    help=f"the demodulator kept up: latency p99 below this (default {SEARCH_P99_MS:g} ms, issue 13's; 0: zero loss only)")
     p.add_argument("--bisect", type=int, default=3, help="bisection steps after the first failure (default 3)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--nodes", action="store_true", help="only the nodes' update on made-up time, in this process (no bench, no root)")
     p.add_argument("extra", nargs="*", help="extra `hil bench` arguments after --, e.g. -- --estimate-every 2")
     a = p.parse_args()
+    if a.nodes:
+        r = nodes_only()
+        if a.json:
+            print(json.dumps(r, indent=2))
+        else:
+            print("demodulator update, us a frame, by frames a tick (hot loop): "
+                  + ", ".join(f"{k}: {v:.1f}" for k, v in r["demod_us_per_frame"].items()))
+            print(f"demodulator, a 3-frame tick after a 500 us sleep: {r['demod_cold_us_per_3_frame_tick']:.0f} us")
+            print(f"simulator update, us a frame: {r['sim_us_per_frame']:.1f}")
+        return 0
     if os.geteuid() != 0:
         print("error: needs root (hil bench --netns creates a private network namespace)", file=sys.stderr)
         return 2
