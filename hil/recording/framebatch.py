@@ -21,6 +21,7 @@ the frames of ids nobody asked for are counted and never held.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,31 +90,36 @@ def pack(t_ns, ids, flags, payloads: list[bytes]) -> bytes:
                      np.asarray(flags, dtype=np.uint8).tobytes(), lengths.tobytes(), b"".join(payloads)])
 
 
+_HEAD = struct.Struct("<4sB3xI")  # magic, version, reserved, n
+
+
 def unpack_columns(buf: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t_ns, id, flags, length, concatenated payload bytes) of one batch, as views of ``buf``;
-    raises :class:`BatchError` on anything malformed."""
-    if len(buf) < HEADER or buf[:4] != MAGIC:
+    raises :class:`BatchError` on anything malformed. (An hour is 70 000 batches: one struct
+    unpack and one buffer view per batch, the columns sliced from it.)"""
+    if len(buf) < HEADER:
         raise BatchError("not a hil.frames.v1 batch (bad magic)")
-    if buf[4] != VERSION:
-        raise BatchError(f"hil.frames version {buf[4]} is not supported (expected {VERSION})")
-    n = int(np.frombuffer(buf, "<u4", 1, 8)[0])
+    magic, version, n = _HEAD.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise BatchError("not a hil.frames.v1 batch (bad magic)")
+    if version != VERSION:
+        raise BatchError(f"hil.frames version {version} is not supported (expected {VERSION})")
     # the count is checked against the bytes before anything is sized by it
     fixed = HEADER + n * FIXED_BYTES_PER_FRAME
     if len(buf) < fixed:
         raise BatchError(f"batch of {n} frames needs at least {fixed} bytes, but has {len(buf)} (truncated or damaged)")
+    u8 = np.frombuffer(buf, np.uint8)
     o = HEADER
-    t = np.frombuffer(buf, "<i8", n, o)
+    t = u8[o:o + 8 * n].view("<i8")
     o += 8 * n
-    ids = np.frombuffer(buf, "<u4", n, o)
+    ids = u8[o:o + 4 * n].view("<u4")
     o += 4 * n
-    flags = np.frombuffer(buf, np.uint8, n, o)
-    o += n
-    length = np.frombuffer(buf, np.uint8, n, o)
-    o += n
-    total = int(length.sum(dtype=np.int64))
-    if len(buf) != o + total or (length > MAX_PAYLOAD).any():
-        raise BatchError(f"batch of {n} frames: payload bytes {len(buf) - o} do not match the lengths ({total})")
-    return t, ids, flags, length, np.frombuffer(buf, np.uint8, total, o)
+    flags = u8[o:o + n]
+    length = u8[o + n:fixed]
+    total = int(np.add.reduce(length, dtype=np.int64))
+    if len(buf) != fixed + total or (n and int(length.max()) > MAX_PAYLOAD):
+        raise BatchError(f"batch of {n} frames: payload bytes {len(buf) - fixed} do not match the lengths ({total})")
+    return t, ids, flags, length, u8[fixed:]
 
 
 def frames_nbytes(n: int, width: int) -> int:
@@ -222,6 +228,8 @@ class Counts:
     extended: int = 0  # 29-bit frames, not error frames
     extended_any: int = 0  # 29-bit frames, error frames among them
     first_t_ns: int | None = None  # receive time of the first frame read, of any id
+    every: np.ndarray = field(default_factory=lambda: np.zeros(2048, np.int64))  # every frame by id value, any flags (ids < 2048)
+    every_wide: dict = field(default_factory=dict)  # every frame by id value, ids of 2048 and above
     #: channel name -> (position among all frames read, payload) of its first frame of exactly its width
     first_whole: dict = field(default_factory=dict)
 
@@ -236,6 +244,15 @@ class Counts:
         self.extended_any += other.extended_any
         for k, v in other.wide.items():
             self.wide[k] = self.wide.get(k, 0) + v
+        self.every += other.every
+        for k, v in other.every_wide.items():
+            self.every_wide[k] = self.every_wide.get(k, 0) + v
+
+    def by_id(self) -> dict:
+        """Every frame read by its id value (extended and error frames too), ids ascending."""
+        out = {int(i): int(self.every[i]) for i in np.flatnonzero(self.every)}
+        out.update(sorted(self.every_wide.items()))
+        return out
 
 
 @dataclass
@@ -254,7 +271,13 @@ def _counts(ids: np.ndarray, flags: np.ndarray, odd: bool) -> Counts:
     c = Counts(int(ids.size))
     if not odd:
         c.standard = np.bincount(ids, minlength=2048).astype(np.int64)
+        c.every = c.standard.copy()
         return c
+    small_all = ids < 2048
+    c.every = np.bincount(ids[small_all], minlength=2048).astype(np.int64)
+    if not small_all.all():
+        w, n = np.unique(ids[~small_all], return_counts=True)
+        c.every_wide = {int(i): int(k) for i, k in zip(w, n)}
     err = (flags & FLAG_ERROR) != 0
     ext = (flags & FLAG_EXTENDED) != 0
     c.extended = int(np.count_nonzero(ext & ~err))

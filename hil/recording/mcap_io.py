@@ -266,8 +266,9 @@ class RecordingFile:
     compression: set = field(default_factory=set)  # of the chunks read ("" for uncompressed ones)
     frame_count: int = 0  # frames in the valid /can/frames batches read so far
     warnings_dropped: int = 0  # past MAX_WARNINGS
-    channels: dict = field(default_factory=dict)  # read_channels: channel name -> framebatch.Frames
+    channels: dict | None = field(default_factory=dict)  # read_channels: channel name -> framebatch.Frames
     counts: framebatch.Counts | None = None  # read_channels: every frame read, by id
+    over_budget: int | None = None  # read_channels(over_budget="drop"): the bytes the channels would have needed
 
     def warn(self, text: str) -> None:
         if len(self.warnings) < MAX_WARNINGS:
@@ -432,12 +433,30 @@ class _Source:
     the process with SIGBUS; recordings are only ever appended to."""
 
     def __init__(self, f, size: int):
-        self.f, self.pos, self.view = f, f.tell(), None
+        self.f, self.pos, self.view, self.map = f, f.tell(), None, None
         try:
             if size > 0 and stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                self.view = memoryview(mmap.mmap(f.fileno(), size, access=mmap.ACCESS_READ))
+                self.map = mmap.mmap(f.fileno(), size, access=mmap.ACCESS_READ)
+                self.view = memoryview(self.map)
         except (OSError, ValueError, io.UnsupportedOperation):  # a file that cannot be mapped is read
-            self.view = None
+            self.view = self.map = None
+        self.done_to = 0  # bytes before this are let go of (see release)
+
+    def release(self, upto: int) -> None:
+        """The bytes before ``upto`` are no longer needed: their pages leave this process (they
+        stay in the page cache; a view still holding some reads them back in), so an hour's file
+        does not count in its resident memory as it is read."""
+        if self.map is None or not hasattr(self.map, "madvise"):
+            return
+        page = mmap.PAGESIZE
+        end = (upto // page) * page
+        if end > self.done_to:
+            try:
+                self.map.madvise(mmap.MADV_DONTNEED, self.done_to, end - self.done_to)
+            except (OSError, ValueError):
+                self.map = None  # a system without it: the pages stay
+                return
+            self.done_to = end
 
     def read(self, n: int):
         if self.view is None:
@@ -521,7 +540,7 @@ def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table
         out.warning = (f"{where}: decompresses to {'more than ' if len(raw) > declared else ''}{len(raw)} bytes, not the "
                        f"{declared} it declares: damaged, skipped")
         return out
-    if crc and zlib.crc32(raw) != crc:
+    if crc and _crc32(raw) != crc:
         out.warning = f"{where}: fails its CRC (damaged): skipped"
         return out
     out.compression = comp
@@ -573,20 +592,27 @@ READ_WORKERS = max(1, min(4, os.cpu_count() or 1))
 READ_AHEAD = 3
 
 
+try:  # ISA-L's CRC-32 (the same polynomial and values as zlib's, ~6 times as fast) where installed
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - isal comes with the mdf extra; zlib is the fallback
+    _crc32 = zlib.crc32
+
+
 class _DataCrc:
     """The data section's CRC, for DataEnd, computed in a thread of its own in record order."""
 
     def __init__(self, pool):
         self.pool = pool
-        self.crc: int | None = zlib.crc32(MCAP_MAGIC)
+        self.crc: int | None = _crc32(MCAP_MAGIC)
         self.last = None
 
     def _update(self, head: bytes, body) -> None:
         if self.crc is not None:
-            self.crc = zlib.crc32(body, zlib.crc32(head, self.crc))
+            self.crc = _crc32(body, _crc32(head, self.crc))
 
-    def add(self, head: bytes, body) -> None:
+    def add(self, head: bytes, body):
         self.last = self.pool.submit(self._update, head, body)
+        return self.last
 
     def lost(self) -> None:
         """A record was passed over unread: the CRC can no longer be checked."""
@@ -599,14 +625,14 @@ class _DataCrc:
 
 
 def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Selection | None = None, messages: bool = False,
-              progress=None):
+              progress=None, with_batches: bool = False):
     """Read the file's records in order, chunks decompressed ahead by worker threads, filling
     ``out`` (topics, metadata, attachments, warnings, complete, compression, frame_count) as it
     goes, and yield, in file order:
 
     - without ``sel``: ``("batch", columns)`` for each valid ``/can/frames`` batch;
-    - with ``sel``: ``("piece", framebatch.Piece)``, the selected frames of a chunk (or of a
-      message outside chunks);
+    - with ``sel``: ``("piece", framebatch.Piece, batches)``, the selected frames of a chunk (or of a
+      message outside chunks), and with ``with_batches`` its batches' columns (else None);
     - with ``messages``: ``("message", topic, log_time, data)`` for every other message.
 
     No chunk over ``budget`` bytes is decompressed, and the chunks in flight together stay
@@ -623,6 +649,18 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
     inflight = [0, 0]  # items read ahead, and the bytes they hold (a chunk: compressed and declared)
     state = {"pos": len(MCAP_MAGIC), "in_data": True, "eof": False}
     src = _Source(f, size)
+    crc_done: collections.deque = collections.deque()  # (data-section CRC task, file position it covers to)
+    used_to = [len(MCAP_MAGIC)]  # the records before this position are used (and their chunks decompressed)
+
+    def let_go() -> None:
+        """Release the file's pages that the records used and the CRC thread are done with."""
+        upto = None
+        while crc_done and crc_done[0][1] <= used_to[0] and crc_done[0][0].done():
+            upto = crc_done.popleft()[1]
+        if not state["in_data"] and not crc_done:
+            upto = used_to[0]
+        if upto is not None:
+            src.release(upto)
     buffers = _Buffers() if sel is not None else None  # batches of a stream may be kept by the caller: fresh buffers then
 
     def read_one() -> None:
@@ -655,7 +693,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
         if op == Opcode.DATA_END:
             state["in_data"] = False
         elif state["in_data"]:
-            crc.add(head, body)
+            crc_done.append((crc.add(head, body), state["pos"]))
         if op == Opcode.CHUNK:
             try:
                 comp, declared, ccrc, data = _chunk_header(body)
@@ -731,10 +769,11 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                     for _k2, cols in batches:
                         yield ("batch", cols)
                 elif batches:
+                    cols = [c for _k2, c in batches] if with_batches else None
                     if opened.piece is not None and [k for k, _c in batches] == opened.used:
-                        yield ("piece", opened.piece)
+                        yield ("piece", opened.piece, cols)
                     else:  # a batch on a channel that is no frames channel: gathered again without it
-                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table))
+                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table), cols)
                 if opened.warning:
                     out.warn(opened.warning)
                 if opened.buffer is not None:
@@ -751,7 +790,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             if got is not None and got[0] == "message":
                                 yield got
                             elif got is not None:
-                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table))
+                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table),
+                                                                               [got[1]] if with_batches else None)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
                         value = crc.value()
@@ -768,6 +808,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                     raise
                 except Exception as e:  # noqa: BLE001 - any damage inside one record skips that record
                     out.warn(f"{where} is damaged ({type(e).__name__}: {e}): skipped")
+            used_to[0] = done_at
+            let_go()
             if progress is not None:
                 progress(done_at, size)
     finally:
@@ -833,27 +875,42 @@ def read_recording(path: str | Path, topics_only: bool = False, progress=None) -
     return out
 
 
-def read_channels(path: str | Path, sel: framebatch.Selection, progress=None) -> RecordingFile:
+def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, visit=None, over_budget: str = "raise") -> RecordingFile:
     """The frames of the ids ``sel`` names, one :class:`framebatch.Frames` per channel
     (``channels``), and the count of every frame by id (``counts``), in one pass: each chunk's
     frames are sorted into the channels as it is decompressed (by worker threads) and the rest
     only counted, so what is held is the selected frames' rows, not the recording. Metadata,
     attachments, warnings and the bounds as :func:`read_recording`; a selection that would hold
-    more than :func:`memory_budget_bytes` is a :class:`UsageError`."""
+    more than :func:`memory_budget_bytes` is a :class:`UsageError`, or with ``over_budget="drop"``
+    is let go and only counted on (``channels`` None, ``over_budget`` then holds the bytes it
+    needed). ``visit(batches)``: called with each chunk's frames batches (the columns of
+    :func:`framebatch.unpack_columns`), in file order, before they are let go."""
     f, size, out = _open(path)
     budget = memory_budget_bytes()
     col = framebatch.Collector(sel)
+    counts = framebatch.Counts()
+    dropped = None
     with f:
-        for _item_kind, piece in _pipeline(f, size, out, budget, sel, progress=progress):
+        for _item_kind, piece, batches in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None):
+            if visit is not None:
+                visit(batches)
+            if dropped is not None:
+                counts.add(piece.counts)
+                continue
             col.add(piece)
             need = col.nbytes + sum(len(v) for v in out.attachments.values())
             if need > budget:
-                raise UsageError(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
-                                 f"machine's memory), but reading {str(path)!r} needs more than {need / 1e6:.0f} MB "
-                                 f"({out.frame_count} frames so far); hil info and hil export stream it")
+                if over_budget != "drop":
+                    raise UsageError(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
+                                     f"machine's memory), but reading {str(path)!r} needs more than {need / 1e6:.0f} MB "
+                                     f"({out.frame_count} frames so far); hil info and hil export stream it")
+                dropped, counts = need, col.counts
+                col = None
     _finish(out)
-    out.channels = col.result()
-    out.counts = col.counts
+    if dropped is None:
+        out.channels, out.counts = col.result(), col.counts
+    else:
+        out.channels, out.counts, out.over_budget = None, counts, dropped
     return out
 
 

@@ -33,7 +33,7 @@ from hil.errors import UsageError
 from hil.protocol import columns, counters, e2e, sequence, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Arange, Column, Difference, Pairs, Run, Stepped, Stream, trajectory_columns
+from hil.recording.model import Arange, Column, Pairs, Run, Stepped, Stream, trajectory_columns
 
 
 #: what decoding reads from a recording: ENVELOPE (every standard frame of its id, for the
@@ -383,7 +383,12 @@ def load(path, overrides: list[str] | None = None, truth="frames", progress=None
     rec = Recording(f.path, None, f.metadata, f.attachments, list(f.warnings), f.complete, f.channels, f.counts)
     if rec.counts.total == 0:
         raise UsageError(f"recording: expected CAN frames in {str(path)!r}, but it has none{' (' + f.warnings[0] + ')' if f.warnings else ''}")
-    return rec, decode(rec, overrides, truth)
+    run = decode(rec, overrides, truth)
+    for k in range(wire.MAX_ESTIMATE_SLOTS):  # slot 0's receive times were for the latency, now decoded: let them go
+        name = wire.estimate_name(k)
+        if name in rec.channels and rec.channels[name].t_ns is not None:
+            rec.channels[name] = dataclasses.replace(rec.channels[name], t_ns=None)
+    return rec, run
 
 
 class _Signal(Column):
@@ -542,7 +547,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         estimates["board" if "board" not in estimates else "ESTIMATE_BOARD"] = Stream(ek[order], ph["EbPosition"][order], ph["EbVelocity"][order],
                                     r["EbFlags"][order].astype(np.uint8), eb.t_ns[order])
     stats.update(counts_by_id(rec.counts))
-    lat = (lat if isinstance(lat, Column) else np.asarray(lat, dtype=np.int64)) if len(lat) else None
+    lat = (lat if lat.dtype == np.int32 else np.asarray(lat, dtype=np.int64)) if len(lat) else None
     return Run(rate, idx, y_s, y_c, t_env, truth_stream, estimates, stats, lat,
                rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
 
@@ -570,8 +575,13 @@ def _estimate_index(counter: np.ndarray, k_first: int | None, k0, idx):
 
 def _latency(t_est: np.ndarray, ek, k0, env_t) -> np.ndarray:
     """Receive time of each estimate frame minus its envelope frame's (where that was processed)."""
-    if ek is k0:  # one estimate frame per envelope frame, in order: the difference, a slice at a time when read
-        return Difference(t_est, env_t)
+    if ek is k0:  # one estimate frame per envelope frame, in order: the difference, a block at a time
+        n = len(t_est)
+        out = np.empty(n, np.int64)
+        for a in range(0, n, SPAN):
+            np.subtract(t_est[a:a + SPAN], env_t[a:a + SPAN], out=out[a:a + SPAN])
+        small = n and int(out.min()) > -(1 << 31) and int(out.max()) < (1 << 31)
+        return out.astype(np.int32) if small else out  # integer ns: 4 bytes where every value fits (72 MB an hour)
     k0a = np.asarray(k0)
     pos = np.searchsorted(k0a, ek)
     pos = np.clip(pos, 0, max(k0a.size - 1, 0))
