@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--no-cli] [--json]
 
 Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE with its E2E CRC
-and 8-bit counter, three ESTIMATE streams and TRUTH every 10th frame, as the live bench writes
-them: /can/frames records of 50 ms) directly through hil.recording.mcap_io.Recorder.write_record
+and 8-bit counter, three ESTIMATE streams, TRUTH every 10th frame, the simulator's STATUS pages and
+three nodes' heartbeats at 10 Hz, as the live bench writes them: /can/frames records of 50 ms) directly through hil.recording.mcap_io.Recorder.write_record
 (writing it the live way would take the hour). ``--keep PATH`` writes it there, or reuses the file
 when it is already there with the same duration (the 1-hour file takes minutes to make).
 
@@ -37,6 +37,11 @@ from hil.recording import framebatch
 from hil.recording.session import recorder_for
 
 CHUNK_S = 10.0
+TICK_NS = 100_000_000  # heartbeats and STATUS pages: 10 Hz
+
+
+def _rows(payloads: list[bytes]) -> np.ndarray:
+    return np.frombuffer(b"".join(payloads), np.uint8).reshape(len(payloads), -1) if payloads else np.zeros((0, 8), np.uint8)
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -75,6 +80,16 @@ def synthesise(path: Path, hours: float) -> dict:
                                                                 "EstVelocity0": wire.velocity_raw(e.omega_rad_s[0::2]),
                                                                 "EstPosition1": wire.angle_raw(e.theta_rad[1::2]),
                                                                 "EstVelocity1": wire.velocity_raw(e.omega_rad_s[1::2])})))
+            # the nodes' 10 Hz traffic: the simulator's STATUS pages (its frames-sent count, which the
+            # reader's sequence check takes in) and the heartbeats of the simulator, demodulator and logger
+            ticks = np.arange(-(-(int(t_env[0]) - t0) // TICK_NS), (int(t_env[-1]) - t0) // TICK_NS + 1) * TICK_NS + t0
+            for node, offset_ns in (("SIM", 2_000), ("DEMOD", 4_000), ("LOGGER", 6_000)):
+                hb = [wire.heartbeat_payload(node, "RUNNING", 0, 1, int(i), (int(t) - t0) / 1e9) for i, t in enumerate(ticks)]
+                parts.append((ticks + offset_ns, np.full(ticks.size, wire.frame_id(wire.heartbeat_name(node))), 0, _rows(hb)))
+            st = [wire.status_payloads("SIM", {"StFramesSent": (int(t) - t0) // period_ns + 1, "StSampleRateHz": fs}) for t in ticks]
+            for page in range(len(st[0]) if st else 0):
+                parts.append((ticks + 8_000 + 100 * page, np.full(ticks.size, wire.frame_id(wire.status_name("SIM"))), 0,
+                              _rows([x[page] for x in st])))
             tr = slice(0, None, 10)
             parts.append((t_env[tr] + 1_000, np.full(k0[tr].size, wire.frame_id("TRUTH")), framebatch.FLAG_FD,
                           _payloads("TRUTH", {"TruthCounter": k0[tr], "TruthTheta0": wire.angle_raw(s.theta_rad[0::2][tr]),

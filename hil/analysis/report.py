@@ -40,8 +40,9 @@ SMALL = 1 << 20
 SCAN_BLOCK = 1 << 16
 #: bins of the scan's error histograms before they are cut to the figure's 100
 FINE_BINS = 1 << 14
-#: threads taking the FFTs of the Welch segments while the scan goes on
-WELCH_THREADS = 2
+#: threads taking the FFTs of the Welch segments while the scan goes on (each holds ~100 MB for an
+#: hour's segments of 4 M samples)
+WELCH_THREADS = 1
 
 
 def _arr(x) -> np.ndarray:
@@ -412,7 +413,10 @@ class _Welch:
         x -= x.mean()
         x *= self.win
         spec = np.fft.rfft(x)
-        return spec.real * spec.real + spec.imag * spec.imag
+        del x
+        p = np.multiply(spec.real, spec.real)
+        p += np.square(spec.imag)
+        return p
 
     def drain(self, wait: bool = False) -> None:
         """Add the finished segments at the front, in order (all of them with ``wait``)."""

@@ -14,6 +14,8 @@ from hil import resources
 from hil.analysis import replay
 from hil.bus import pycan
 from hil.cli.common import POSITIVE_SECONDS, SECONDS, output_file
+from hil.cli.progress import progress_bar
+from hil.cli.report import megabytes
 from hil.errors import UsageError
 from hil.recording import framebatch, mcap_io
 
@@ -67,8 +69,9 @@ def run(args) -> int:
     pycan.check_log_suffix(args.output)  # before reading a long recording
     output_file("--output", args.output)
     ids = replay.parse_ids(args.ids, args.messages)
-    f, batches = mcap_io.stream_recording(args.recording)  # not MCAP: an error before the output is made
-    n = pycan.write_log(args.output, selected_frames(batches, args.start, args.duration, ids), args.log_channel)
+    with progress_bar("export", args.json, unit="MB") as p:
+        f, batches = mcap_io.stream_recording(args.recording, megabytes(p))  # not MCAP: an error before the output is made
+        n = pycan.write_log(args.output, selected_frames(batches, args.start, args.duration, ids), args.log_channel)
     out = {"recording": args.recording, "output": args.output, "frames": n, "warnings": f.warnings}
     if args.json:
         print(json.dumps(out, indent=2))

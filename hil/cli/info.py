@@ -1,7 +1,7 @@
 """``hil info REC.mcap [--json]``: what a recording holds: duration, channels, message counts,
-metadata, attachments, sequence gaps, and whether the logger finished the file. It streams the
-file: a recording of any size is described, one too large to hold is not decoded (a warning says
-so), and a damaged one is described as far as it is intact."""
+metadata, attachments, sequence gaps, the bus measured, and whether the logger finished the file.
+It reads the file once: a recording of any size is described, one whose frames are too large to
+hold is not decoded (a warning says so), and a damaged one is described as far as it is intact."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import json
 import numpy as np
 
 from hil.cli.common import number
+from hil.cli.progress import progress_bar
+from hil.cli.report import megabytes
 from hil.protocol import busload, wire
 from hil.recording import framebatch, mcap_io
 from hil.recording import reader as recording
@@ -33,79 +35,87 @@ DEFAULT_BITRATE, DEFAULT_DATA_BITRATE = 1_000_000.0, 5_000_000.0  # the board's 
 MAX_GAPS = 20
 
 
-def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data_bitrate: float = DEFAULT_DATA_BITRATE) -> dict:
-    """What the recording holds. Counts, times and gaps are taken batch by batch as the file is
-    read, so any size is described; the envelope is decoded where holding every frame fits the
-    memory budget (:func:`hil.recording.mcap_io.memory_budget_bytes`)."""
-    f, batches = mcap_io.stream_recording(path)
+class _Stream:
+    """What hil info takes of every frame as the file is read, a chunk's batches at a time: first
+    and last receive time, the first MAX_GAPS arrival gaps over ``gap_ns`` (from the newest frame
+    so far: a batch in time order continues the last), and the bus measured
+    (:class:`hil.protocol.busload.MeasuredBus`)."""
+
+    def __init__(self, gap_ns: float, bus: busload.MeasuredBus):
+        self.gap_ns, self.bus = gap_ns, bus
+        self.t_min = self.t_max = None
+        self.gaps: list = []  # (time of the frame before the gap, gap ns), in arrival order
+
+    def visit(self, batches: list) -> None:
+        batches = [b for b in batches if b[0].size]
+        if not batches:
+            return
+        t, ids, fl, ln = (batches[0][k] if len(batches) == 1 else np.concatenate([b[k] for b in batches]) for k in range(4))
+        self.bus.add(t, ids, ln, (fl & framebatch.FLAG_FD) != 0, (fl & framebatch.FLAG_EXTENDED) != 0, (fl & framebatch.FLAG_ERROR) != 0)
+        lo, hi = int(t.min()), int(t.max())
+        if len(self.gaps) < MAX_GAPS:
+            # in time order throughout (the common case): one difference over the chunk's frames;
+            # else batch by batch, each sorted, as the newest time so far moves on
+            for ts in ([t] if bool(np.all(np.diff(t) >= 0)) else [np.sort(b[0]) for b in batches]):
+                if len(self.gaps) >= MAX_GAPS:
+                    break
+                seq = ts if self.t_max is None else np.concatenate([np.array([self.t_max], np.int64), ts])
+                dt = np.diff(seq)
+                self.gaps.extend((int(seq[k]), int(dt[k])) for k in np.flatnonzero(dt > self.gap_ns)[:MAX_GAPS - len(self.gaps)])
+                self.t_max = int(ts[-1]) if self.t_max is None else max(self.t_max, int(ts[-1]))
+        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
+
+def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data_bitrate: float = DEFAULT_DATA_BITRATE,
+         progress=None) -> dict:
+    """What the recording holds, in one pass: counts, times, gaps and the bus are taken chunk by
+    chunk as the file is read, so any size is described; the frames decoding needs are kept
+    (only those: :func:`hil.recording.reader.selection`) and the envelope decoded where they fit
+    the memory budget (:func:`hil.recording.mcap_io.memory_budget_bytes`). ``progress(done,
+    total)``: bytes of the file read."""
+    seen = _Stream(gap_ms * 1e6, busload.MeasuredBus(bitrate, data_bitrate, wire.bench_internal_ids()))
     budget = mcap_io.memory_budget_bytes()
-    tally, parts = mcap_io.ReadTally(), []
-    counts: dict[int, int] = {}
-    t_min = t_max = None
-    gaps = []  # (time of the frame before the gap, gap ns), in arrival order
-    bus = busload.MeasuredBus(bitrate, data_bitrate, wire.bench_internal_ids())
-    for cols in batches:
-        t = cols[0]
-        if t.size == 0:
-            continue
-        fl = cols[2]
-        bus.add(t, cols[1], cols[3], (fl & framebatch.FLAG_FD) != 0, (fl & framebatch.FLAG_EXTENDED) != 0,
-                (fl & framebatch.FLAG_ERROR) != 0)
-        ids, n = np.unique(cols[1], return_counts=True)
-        for i, k in zip(ids.tolist(), n.tolist()):
-            counts[i] = counts.get(i, 0) + k
-        ts = np.sort(t)
-        if len(gaps) < MAX_GAPS:  # gaps from the newest frame so far: a batch in time order continues the last
-            seq = ts if t_max is None else np.concatenate([np.array([t_max], np.int64), ts])
-            dt = np.diff(seq)
-            gaps.extend((int(seq[k]), int(dt[k])) for k in np.flatnonzero(dt > gap_ms * 1e6)[:MAX_GAPS - len(gaps)])
-        t_min = int(ts[0]) if t_min is None else min(t_min, int(ts[0]))
-        t_max = int(ts[-1]) if t_max is None else max(t_max, int(ts[-1]))
-        if parts is not None:
-            tally.add(cols)
-            if tally.bytes > budget:  # from here on only counted; what was kept is let go
-                parts = None
-            else:
-                parts.append(cols)
+    f = mcap_io.read_channels(path, recording.selection(), progress, visit=seen.visit, over_budget="drop")
     warnings = list(f.warnings)
     out = {"path": str(path), "complete": f.complete, "warnings": warnings, "frames": f.frame_count,
            "topics": dict(sorted(f.topics.items())), "metadata": f.metadata,
            "attachments": {k: len(v) for k, v in f.attachments.items()}}
-    if t_min is None:
+    if seen.t_min is None:
         return out
+    t_min, t_max = seen.t_min, seen.t_max
     out["start_ns"], out["end_ns"] = t_min, t_max
     out["duration_s"] = (t_max - t_min) / 1e9
     by = {}
-    for i in sorted(counts):
+    for i, n in f.counts.by_id().items():
         m = wire.lookup(i)
-        by[m.name if m else f"0x{i:03x} (not in the DBC)"] = counts[i]
+        by[m.name if m else f"0x{i:03x} (not in the DBC)"] = n
     out["messages"] = by
-    out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in gaps]
-    out["bus"] = bus.result()
-    if parts is None:
-        why = (f"not decoded: holding all {f.frame_count} frames needs more than {tally.bytes / 1e6:.0f} MB, over the memory "
+    out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in seen.gaps]
+    out["bus"] = seen.bus.result()
+    if f.channels is None:
+        why = (f"not decoded: holding the frames decoding reads needs more than {f.over_budget / 1e6:.0f} MB, over the memory "
                f"budget of {budget / 1e6:.0f} MB (half this machine's memory); counts and gaps were streamed")
         warnings.append(f"envelope {why}")
         out["envelope"] = {"error": why}
         return out
-    frames = framebatch.from_columns(parts)
-    del parts  # the batches are copied into frames: let them go before decoding
-    out.update(_decoded(f, frames, warnings))
+    out.update(_decoded(f, warnings))
     return out
 
 
-def _decoded(f, frames, warnings: list) -> dict:
+def _decoded(f, warnings: list) -> dict:
     """The envelope's statistics and the demodulators; a scenario the recording carries that does
     not decode is left out (with a warning) rather than losing the frames' description."""
-    rec = recording.Recording(f.path, frames, f.metadata, f.attachments, f.warnings, f.complete)
+    rec = recording.Recording(f.path, None, f.metadata, f.attachments, f.warnings, f.complete, f.channels, f.counts)
     has_scenario = "scenario" in f.metadata or rec.scenario_text() is not None
     try:
         run = recording.decode(rec)
     except Exception as e:  # noqa: BLE001 - info describes what is there, it does not judge
         if not has_scenario:
             return {"envelope": {"error": str(e)}}
-        bare = recording.Recording(f.path, frames, {k: v for k, v in f.metadata.items() if k != "scenario"},
-                                   {k: v for k, v in f.attachments.items() if not k.endswith(".toml")}, f.warnings, f.complete)
+        bare = recording.Recording(f.path, None, {k: v for k, v in f.metadata.items() if k != "scenario"},
+                                   {k: v for k, v in f.attachments.items() if not k.endswith(".toml")}, f.warnings, f.complete,
+                                   f.channels, f.counts)
         try:
             run = recording.decode(bare)
         except Exception:  # noqa: BLE001 - the first error is the one that says what is wrong
@@ -117,7 +127,8 @@ def _decoded(f, frames, warnings: list) -> dict:
 
 
 def run(args) -> int:
-    r = info(args.recording, args.gap_ms, args.bitrate, args.data_bitrate)
+    with progress_bar("read", args.json, unit="MB") as p:
+        r = info(args.recording, args.gap_ms, args.bitrate, args.data_bitrate, megabytes(p))
     if args.json:
         print(json.dumps(r, indent=2, default=str))
         return 0
