@@ -29,12 +29,12 @@ import numpy as np
 
 from hil.analysis import report
 from hil.analysis.report import compare, velocity_stats
-from hil.core.demodulators import build_demodulator
+from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.errors import UsageError
 from hil.protocol import columns, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Run, Stream, blocks, same_index
+from hil.recording.model import Pairs, Run, Stream, blocks, same_index
 from hil.recording.reader import Recording
 
 #: samples per block of the fast path
@@ -111,41 +111,58 @@ def _compare(new: Stream, recorded: Stream) -> tuple[bool, int]:
     return bool(ok.all() and np.array_equal(got_a, rec_a) and np.array_equal(got_v, rec_v)), int(ok.sum())
 
 
-def _batch_one(scn, name: str, run: Run, keep: bool, window, commanded_rad_s, progress=None) -> dict:
-    """One demodulator over the run's samples a block at a time (bit-identical to one call over
-    all of them: the core's block-size invariance): compared with the recorded stream of the same
-    name block by block where it has the run's samples, and, without ``keep``, its metrics added
-    as it goes. Returns {"identical", "compared", "metrics", "theta", "omega", "flags"}."""
-    cfg = scn.demodulators[name]
-    d = build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection)
+def _recorded_raw(col, a: int, b: int, lsb: float) -> np.ndarray:
+    """The recorded estimates a..b-1 as the integers on the wire: the frames' own where the column
+    is made from them (:class:`hil.recording.model.Pairs`), else rint(value / LSB), which is that
+    integer again (|raw| < 2^31: the error of value / LSB is far below a half)."""
+    if isinstance(col, Pairs) and col.scale is not None:
+        return col.raw(a, b)
+    return np.rint(np.asarray(col[a:b]) / lsb).astype(np.int64)
+
+
+def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s, progress=None) -> dict:
+    """The demodulators ``names`` over the run's samples a block at a time, in one compiled call
+    per block (:class:`hil.core.demodulators.DemodulatorBank`, bit-identical to each one's own
+    ``process``, which is block-size invariant): each compared with the recorded stream of its
+    name block by block (raw integer for raw integer, the quantisation compiled:
+    :func:`hil.protocol.wire.estimate_raw`) where that stream has the run's samples, and,
+    without ``keep``, its metrics added as it goes. Returns {name: {"identical", "compared",
+    "metrics", "theta", "omega", "flags"}}."""
+    demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection) for n in names]
+    bank = DemodulatorBank(demods)
     n = run.n_samples
-    recorded = run.estimates.get(name)
-    inline = recorded is not None and same_index(recorded.sample_index, run.sample_index)
+    recorded = {nm: run.estimates.get(nm) for nm in names}
+    inline = {nm: r is not None and same_index(r.sample_index, run.sample_index) for nm, r in recorded.items()}
     lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
-    tables = None if keep else report.Tables(run, window, commanded_rad_s)
+    tables = None if keep else {nm: report.Tables(run, window, commanded_rad_s) for nm in names}
     truth = run.truth if (tables is not None and run.truth is not None and same_index(run.truth.sample_index, run.sample_index)) else None
-    out = {"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16)} if keep else {}
-    same = True
+    out = {nm: ({"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16)} if keep else {}) for nm in names}
+    same = dict.fromkeys(names, True)
     spans = list(blocks(n, REPLAY_BLOCK))
     for i, (a, b) in enumerate(spans):
-        e = d.process(np.asarray(run.y_s[a:b]), np.asarray(run.y_c[a:b]))
-        if keep:
-            out["theta"][a:b], out["omega"][a:b], out["flags"][a:b] = e.theta_rad, e.omega_rad_s, e.flags
-        if inline and same:
-            same = (np.array_equal(wire.angle_raw(e.theta_rad), np.rint(np.asarray(recorded.theta_rad[a:b]) / lsb_a).astype(np.int64))
-                    and np.array_equal(wire.velocity_raw(e.omega_rad_s), np.rint(np.asarray(recorded.omega_rad_s[a:b]) / lsb_v).astype(np.int64)))
-        if tables is not None:
-            tables.add(a, e.theta_rad, e.omega_rad_s, *((np.asarray(truth.theta_rad[a:b]), np.asarray(truth.omega_rad_s[a:b])) if truth is not None else ()))
+        th, om, fl = bank.process(np.asarray(run.y_s[a:b]), np.asarray(run.y_c[a:b]))
+        angle, rate = wire.estimate_raw(th, om)
+        tt = (np.asarray(truth.theta_rad[a:b]), np.asarray(truth.omega_rad_s[a:b])) if truth is not None else ()
+        for p, nm in enumerate(names):
+            if keep:
+                o = out[nm]
+                o["theta"][a:b], o["omega"][a:b], o["flags"][a:b] = th[p], om[p], fl[p]
+            if inline[nm] and same[nm]:
+                same[nm] = (np.array_equal(angle[p], _recorded_raw(recorded[nm].theta_rad, a, b, lsb_a))
+                            and np.array_equal(rate[p], _recorded_raw(recorded[nm].omega_rad_s, a, b, lsb_v)))
+            if tables is not None:
+                tables[nm].add(a, th[p], om[p], *tt)
         if progress is not None:
             progress(i + 1, len(spans))
-    if inline:
-        out["identical"], out["compared"] = same, n
-    if tables is not None:
-        out["metrics"] = tables.metrics() if run.truth is not None else tables.velocity()
+    for nm in names:
+        if inline[nm]:
+            out[nm]["identical"], out[nm]["compared"] = same[nm], n
+        if tables is not None:
+            out[nm]["metrics"] = tables[nm].metrics() if run.truth is not None else tables[nm].velocity()
     return out
 
 
-#: processes the fast path's demodulators of a long run may use (each one demodulator)
+#: processes the fast path's demodulators of a long run may use
 WORKERS = max(1, os.cpu_count() or 1)
 
 
@@ -223,15 +240,19 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
         idx = run.sample_index
         stream = not keep and run.n_samples > report.SMALL and (run.truth is None or same_index(run.truth.sample_index, idx)) and all(
             same_index(s.sample_index, idx) for n, s in run.estimates.items() if n in scn.demodulators)
-        jobs = [(scn, n, run, not stream, window, commanded_rad_s, progress if i == 0 else None) for i, n in enumerate(names)]
+        # a long run's demodulators in as many processes as there are cores (at most two groups:
+        # each group decodes the envelope and the truth once for all of its demodulators)
+        k = min(WORKERS, 2, len(names)) if stream else 1
+        groups = [names[i * len(names) // k:(i + 1) * len(names) // k] for i in range(k)]
+        jobs = [(scn, g, run, not stream, window, commanded_rad_s, progress if i == 0 else None) for i, g in enumerate(groups)]
         results = None
-        if stream and len(jobs) > 1 and WORKERS > 1:
-            for cfg in scn.demodulators.values():  # load the compiled kernels here once, not in every child
-                build_demodulator(cfg, scn.sample_rate_hz, None, scn.detection).process(np.zeros(2), np.ones(2))
-            results = _forked(_batch_one, jobs)
+        if len(jobs) > 1:
+            DemodulatorBank([build_demodulator(c, scn.sample_rate_hz, None, scn.detection) for c in scn.demodulators.values()]).process(
+                np.zeros(2), np.ones(2))  # load the compiled kernels here once, not in every child
+            results = _forked(_batch_group, jobs)
         if results is None:
-            results = [_batch_one(*job) for job in jobs]
-        got = dict(zip(names, results))
+            results = [_batch_group(*job) for job in jobs]
+        got = {nm: r for res in results for nm, r in res.items()}
         streams = {} if stream else {n: Stream(idx, r["theta"], r["omega"], r["flags"]) for n, r in got.items()}
         if stream:
             metrics = {n: r["metrics"] for n, r in got.items() if r["metrics"] is not None}

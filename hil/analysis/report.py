@@ -40,9 +40,6 @@ SMALL = 1 << 20
 SCAN_BLOCK = 1 << 16
 #: bins of the scan's error histograms before they are cut to the figure's 100
 FINE_BINS = 1 << 14
-#: threads taking the FFTs of the Welch segments while the scan goes on (each holds ~100 MB for an
-#: hour's segments of 4 M samples)
-WELCH_THREADS = 1
 
 
 def _arr(x) -> np.ndarray:
@@ -267,8 +264,18 @@ def _wrap(d: np.ndarray) -> np.ndarray:
     """:func:`hil.core.metrics.wrap_pi` (pi - mod(pi - d, 2 pi)), bit for bit: where pi - d is
     already in [0, 2 pi) the modulo changes nothing and is skipped, else :func:`_mod_2pi`."""
     e = math.pi - d
-    if e.size and float(e.min()) >= 0.0 and float(e.max()) < _TWO_PI:
+    if not e.size:
         return math.pi - e
+    lo, hi = float(e.min()), float(e.max())
+    if lo >= 0.0 and hi < _TWO_PI:
+        return math.pi - e
+    if lo >= -_TWO_PI and hi < 2.0 * _TWO_PI:
+        # within one turn either side (two wrapped angles' difference): fmod changes nothing, or
+        # subtracts 2 pi exactly (Sterbenz); numpy then adds 2 pi to a negative one, rounded, and
+        # a zero is +0.0 (-0.0 + 0.0)
+        r = np.where(e < 0.0, e + _TWO_PI, np.where(e >= _TWO_PI, e - _TWO_PI, e))
+        r += 0.0
+        return math.pi - r
     return math.pi - _mod_2pi(e)
 
 
@@ -389,49 +396,57 @@ def _welch_nper(n: int) -> int:
 
 
 class _Welch:
-    """scipy.signal.welch's density (Hann window, half overlap, constant detrend, one-sided) of a
-    long column, one segment at a time, the FFTs in worker threads (numpy's FFT lets go of the
-    GIL) and summed in segment order as they finish (:meth:`drain`): the same sums in another
-    order, whatever the threads did first."""
+    """scipy.signal.welch's density (Hann window, half overlap, constant detrend, one-sided) of
+    long columns, one segment at a time in one worker thread (numpy's FFT lets go of the GIL, so
+    the scan goes on beside it), the segments of a stream summed in order. The segment, its
+    spectrum and the sum are arrays made once and written again for every segment: on a virtual
+    machine a page touched the first time costs ten times a copy, and an hour's segments are 4 M
+    samples. What is kept of each stream is its noise bands and its spectrum thinned for the
+    figure (:func:`_spectrum_points`)."""
 
-    def __init__(self, column, a: int, b: int, fs: float, pool: ThreadPoolExecutor):
+    def __init__(self, pool: ThreadPoolExecutor):
+        self.pool = pool
+        self.buffers: dict = {}  # nper -> (segment, spectrum, power, sum)
+        self.futures: dict = {}  # name -> future of (bands, thinned spectrum)
+
+    def add(self, name: str, column, a: int, b: int, rate_hz: float) -> None:
+        self.futures[name] = self.pool.submit(self._stream, column, a, b, rate_hz)
+
+    def _stream(self, column, a: int, b: int, rate_hz: float):
         import scipy.signal
 
-        self.n = b - a
-        self.nper = _welch_nper(self.n)
-        self.step = self.nper - self.nper // 2
-        self.fs = fs
-        self.win = scipy.signal.get_window("hann", self.nper)
-        self.scale = 1.0 / (fs * float((self.win * self.win).sum()))
-        starts = list(range(a, a + self.n - self.nper + 1, self.step))
-        self.segments = len(starts)
-        self.total = None
-        self.pending = [pool.submit(self._segment, column, s) for s in starts]
-
-    def _segment(self, column, s: int) -> np.ndarray:
-        x = np.array(column[s:s + self.nper], dtype=np.float64)
-        x -= x.mean()
-        x *= self.win
-        spec = np.fft.rfft(x)
-        del x
-        p = np.multiply(spec.real, spec.real)
-        p += np.square(spec.imag)
-        return p
-
-    def drain(self, wait: bool = False) -> None:
-        """Add the finished segments at the front, in order (all of them with ``wait``)."""
-        while self.pending and (wait or self.pending[0].done()):
-            p = self.pending.pop(0).result()
-            self.total = p if self.total is None else self.total + p
-
-    def result(self) -> tuple[np.ndarray, np.ndarray]:
-        self.drain(wait=True)
-        psd = self.total * (self.scale / self.segments)
-        if self.nper % 2:
+        fs = rate_hz
+        n = b - a
+        nper = _welch_nper(n)
+        step = nper - nper // 2
+        win = scipy.signal.get_window("hann", nper)
+        scale = 1.0 / (fs * float((win * win).sum()))
+        if nper not in self.buffers:
+            self.buffers[nper] = (np.empty(nper), np.empty(nper // 2 + 1, np.complex128), np.empty(nper // 2 + 1), np.empty(nper // 2 + 1))
+        x, spec, pw, total = self.buffers[nper]
+        starts = range(a, a + n - nper + 1, step)
+        total[:] = 0.0
+        for s0 in starts:
+            for c in range(0, nper, SCAN_BLOCK):  # the column a block at a time into the one segment array
+                e = min(nper, c + SCAN_BLOCK)
+                x[c:e] = column[s0 + c:s0 + e]
+            x -= x.mean()
+            x *= win
+            np.fft.rfft(x, out=spec)
+            np.multiply(spec.real, spec.real, out=pw)
+            total += pw
+            np.multiply(spec.imag, spec.imag, out=pw)
+            total += pw
+        psd = total * (scale / len(starts))
+        if nper % 2:
             psd[1:] *= 2
         else:
             psd[1:-1] *= 2
-        return np.fft.rfftfreq(self.nper, 1.0 / self.fs), psd
+        f = np.fft.rfftfreq(nper, 1.0 / fs)
+        return _bands(f, psd, fs), _spectrum_points(f[1:], np.sqrt(psd[1:]))
+
+    def result(self, name: str):
+        return self.futures[name].result()
 
 
 def _bands(f: np.ndarray, psd: np.ndarray, fs: float) -> dict:
@@ -566,9 +581,14 @@ class _Scan:
         tail = {nm: [0.0, 0.0] for nm in names}
         block = width * max(1, SCAN_BLOCK // width)
         total = -(-n // block)
-        pool = ThreadPoolExecutor(WELCH_THREADS, thread_name_prefix="report-welch")
+        pool = ThreadPoolExecutor(1, thread_name_prefix="report-welch")
         try:
-            welch = {nm: _Welch(streams[nm].omega_rad_s, w0, w1, fs, pool) for nm in names if w1 - w0 >= 256}
+            welch = _Welch(pool)
+            if w1 - w0 >= 256:
+                idx = streams[names[0]].sample_index
+                step = 1.0 if isinstance(idx, Arange) else float(np.median(np.diff(np.asarray(idx[w0:w1]))))
+                for nm in names:  # stream_rate_hz of the windowed stream
+                    welch.add(nm, streams[nm].omega_rad_s, w0, w1, fs / max(step, 1.0))
             for bi, a in enumerate(range(0, n, block)):
                 e = min(n, a + block)
                 th_hat = {nm: np.asarray(streams[nm].theta_rad[a:e]) for nm in names}
@@ -601,16 +621,12 @@ class _Scan:
                             tl_ = tail[nm]
                             tl_[0] = max(tl_[0], float(np.abs(pe[tl:]).max()))
                             tl_[1] = max(tl_[1], float(np.abs(ve[tl:]).max()))
-                for wl in welch.values():
-                    wl.drain()
                 if progress is not None:
-                    progress(bi + 1, total + len(welch))
-            for j, (nm, wl) in enumerate(welch.items()):
-                f, psd = wl.result()
-                self.noise[nm] = _bands(f, psd, fs)
-                self.spectra[nm] = (f, np.sqrt(psd))
+                    progress(bi + 1, total + len(welch.futures))
+            for j, nm in enumerate(welch.futures):
+                self.noise[nm], self.spectra[nm] = welch.result(nm)
                 if progress is not None:
-                    progress(total + j + 1, total + len(welch))
+                    progress(total + j + 1, total + len(welch.futures))
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         for nm in names:
@@ -735,7 +751,8 @@ def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
         out["estimates"][name] = (_envelope_of(t, _arr(stream.theta_rad)), _envelope_of(t, _arr(stream.omega_rad_s)))
         w = windowed(run, stream, window)
         if w.sample_index.size >= 256:
-            out["spectra"][name] = metrics_mod.velocity_spectrum(w.omega_rad_s, stream_rate_hz(run, w))
+            f, asd = metrics_mod.velocity_spectrum(w.omega_rad_s, stream_rate_hz(run, w))
+            out["spectra"][name] = _spectrum_points(f[1:], asd[1:])
     return out
 
 
@@ -783,7 +800,6 @@ def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> d
     # velocity noise spectra over the window: what separates the loops without a reference
     fig, ax = plt.subplots(figsize=(10, 4.5))
     for name, (f, asd) in data["spectra"].items():
-        f, asd = _spectrum_points(f[1:], asd[1:])
         ax.loglog(f, asd, lw=0.8, label=name)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("velocity noise ((rad/s)/sqrt(Hz))")
@@ -866,6 +882,21 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
     return "\n".join(lines)
 
 
+def _import_matplotlib():
+    """Import matplotlib (Agg) in a thread of its own; the thread, to join before drawing."""
+    import threading
+
+    def load():
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401 - imported for figures()
+
+    t = threading.Thread(target=load, name="report-matplotlib", daemon=True)
+    t.start()
+    return t
+
+
 def write(run: Run, out: Path, window: metrics_mod.Window, title: str = "Bench run report", commanded_rad_s: float | None = None,
           progress=None) -> dict:
     """Summary, figures and summary.md (+ summary.json) in ``out``; returns the summary with file
@@ -873,7 +904,9 @@ def write(run: Run, out: Path, window: metrics_mod.Window, title: str = "Bench r
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if run.estimates:
+        importing = _import_matplotlib()  # a second of importing, while the scan runs
         _scan(run, window, commanded_rad_s, progress, figures=True)
+        importing.join()
     s = summary(run, window, commanded_rad_s)
     paths = figures(run, out, window) if run.estimates else {}
     (out / "summary.md").write_text(markdown(s, paths, title))

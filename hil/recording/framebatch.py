@@ -21,6 +21,7 @@ the frames of ids nobody asked for are counted and never held.
 
 from __future__ import annotations
 
+import mmap
 import struct
 from dataclasses import dataclass, field
 
@@ -355,95 +356,124 @@ def _empty(c: Channel) -> Frames:
                   np.zeros(0, np.int64) if c.ordered else None)
 
 
-#: bytes of payload rows per block a :class:`Collector` fills (large enough that freeing one
-#: gives its pages back to the system: small pieces would stay in the heap beside the result)
-COLLECT_BLOCK_BYTES = 8 << 20
 _COLUMNS = ("t_ns", "id", "flags", "length", "data", "before")
+_MADV_POPULATE_WRITE = 23  # Linux 5.14: fault a range in with one call (mmap has no name for it in Python 3.11)
+#: bytes of a held array faulted in ahead of the rows being written
+POPULATE_AHEAD = 8 << 20
+
+
+class _Held:
+    """An array a :class:`Collector` fills front to back, in memory of its own mapping: the pages
+    ahead of the rows being written are faulted in by one madvise call a few MB at a time (on this
+    project's virtual machines a page written the first time costs ~2 ns a byte faulted one by one,
+    ~0.4 ns a byte this way, and numpy's huge-page advice for large arrays makes it slower still).
+    Pages past the last row are never touched, so a capacity larger than needed costs nothing."""
+
+    def __init__(self, shape: tuple, dtype):
+        self.dtype = np.dtype(dtype)
+        nbytes = max(int(np.prod(shape)) * self.dtype.itemsize, 1)
+        try:
+            self.map = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            self.array = np.frombuffer(self.map, self.dtype, int(np.prod(shape))).reshape(shape)
+        except (OSError, ValueError, AttributeError):  # no anonymous maps here: numpy's own memory
+            self.map, self.array = None, np.zeros(shape, self.dtype)
+        self.row_bytes = self.dtype.itemsize * (int(np.prod(shape[1:])) if len(shape) > 1 else 1)
+        self.ready = 0  # bytes faulted in from the start
+
+    def reserve(self, rows: int) -> None:
+        """Fault in the pages of the rows up to ``rows`` (and POPULATE_AHEAD more)."""
+        if self.map is None:
+            return
+        end = rows * self.row_bytes
+        if end <= self.ready:
+            return
+        stop = min(len(self.map), ((end + POPULATE_AHEAD) // mmap.PAGESIZE + 1) * mmap.PAGESIZE)
+        try:
+            self.map.madvise(_MADV_POPULATE_WRITE, self.ready, stop - self.ready)
+        except (OSError, ValueError):  # an older kernel: the pages fault in as they are written
+            self.map = None
+            return
+        self.ready = stop
 
 
 class Collector:
-    """Joins :func:`gather`'s pieces, chunk after chunk, into one :class:`Frames` per channel.
-    Each piece is copied into blocks of COLLECT_BLOCK_BYTES as it comes (and let go), and
-    :meth:`result` copies the blocks into arrays of the final size one at a time, freeing each:
-    the join holds the channels once and a block, not once more in small pieces.
-    :attr:`nbytes` is what it holds."""
+    """Joins :func:`gather`'s pieces, chunk after chunk, into one :class:`Frames` per channel,
+    copying each piece straight into arrays of the channel's expected final size: the share of
+    the file read so far (``add``'s ``fraction``) says how many rows a channel will have, the
+    arrays are made a tenth larger than that (pages never written are never resident) and grow
+    by half again in the rare case they fill. :meth:`result` gives views of them: the frames are
+    held once and copied once. (On a virtual machine a page touched the first time costs ten
+    times a copy: a join through blocks of pieces cost a second an hour.) :attr:`nbytes`: the
+    bytes of the rows held."""
 
     def __init__(self, sel: Selection):
         self.sel = sel
-        self.blocks: list[list] = [[] for _ in sel.channels]  # per channel: [(columns dict, rows filled)]
+        self.cols: list[dict | None] = [None for _ in sel.channels]
+        self.held: list[dict | None] = [None for _ in sel.channels]
+        self.filled = [0 for _ in sel.channels]
         self.anchors = 0
         self.counts = Counts()
         self.nbytes = 0
 
-    def _block(self, k: int, width: int) -> dict:
-        c = self.sel.channels[k]
-        # blocks double from 4 k rows up to COLLECT_BLOCK_BYTES: a short recording holds little
-        have = self.blocks[k][-1][0]["data"].shape[0] if self.blocks[k] else 1 << 11
-        rows = max(1 << 12, min(2 * have, COLLECT_BLOCK_BYTES // max(width, 1)))
-        cols = {"t_ns": np.empty(rows, np.int64) if c.times else None, "id": np.empty(rows, np.uint32) if len(c.ids) > 1 else None,
-                "flags": np.empty(rows, np.uint8) if c.meta else None, "length": np.empty(rows, np.uint8) if c.meta else None,
-                "data": np.zeros((rows, width), np.uint8), "before": np.empty(rows, np.int64) if c.ordered else None}
-        self.nbytes += sum(a.nbytes for a in cols.values() if a is not None)
-        self.blocks[k].append([cols, 0])
-        return self.blocks[k][-1]
+    def _grow(self, k: int, need: int, width: int, fraction: float) -> dict:
+        c, old, n = self.sel.channels[k], self.cols[k], self.filled[k]
+        cap = 0 if old is None else old["data"].shape[0]
+        rows = max(need, int(need / min(max(fraction, 1e-6), 1.0) * 1.1) + 1024, cap + cap // 2)
+        width = max(width, 0 if old is None else old["data"].shape[1])
+        held = {"t_ns": _Held((rows,), np.int64) if c.times else None, "id": _Held((rows,), np.uint32) if len(c.ids) > 1 else None,
+                "flags": _Held((rows,), np.uint8) if c.meta else None, "length": _Held((rows,), np.uint8) if c.meta else None,
+                "data": _Held((rows, width), np.uint8), "before": _Held((rows,), np.int64) if c.ordered else None}
+        new = {name: None if h is None else h.array for name, h in held.items()}
+        if old is not None:
+            for name, col in new.items():
+                if col is None:
+                    continue
+                held[name].reserve(n)
+                if name == "data":
+                    col[:n, :old["data"].shape[1]] = old["data"][:n]
+                else:
+                    col[:n] = old[name][:n]
+        self.cols[k], self.held[k] = new, held
+        return new
 
-    def add(self, piece: Piece) -> None:
+    def add(self, piece: Piece, fraction: float = 1.0) -> None:
+        """A chunk's piece; ``fraction``: the share of the recording read with it."""
         for k, fr in enumerate(piece.channels):
             m = len(fr)
             if m == 0:
                 continue
             if fr.before is not None:
                 fr.before += self.anchors
-            done = 0
-            while done < m:
-                blk = self.blocks[k][-1] if self.blocks[k] else None
-                if blk is None or blk[1] == blk[0]["data"].shape[0] or blk[0]["data"].shape[1] < fr.data.shape[1]:
-                    width = max(fr.data.shape[1], blk[0]["data"].shape[1] if blk is not None else 0)
-                    blk = self._block(k, width)
-                cols, filled = blk
-                take = min(m - done, cols["data"].shape[0] - filled)
-                for name in _COLUMNS:
-                    col = cols[name]
-                    if col is None:
-                        continue
-                    src = getattr(fr, name)[done:done + take]
-                    if name == "data":
-                        col[filled:filled + take, :src.shape[1]] = src
-                    else:
-                        col[filled:filled + take] = src
-                blk[1] = filled + take
-                done += take
+            cols, n = self.cols[k], self.filled[k]
+            if cols is None or n + m > cols["data"].shape[0] or fr.data.shape[1] > cols["data"].shape[1]:
+                cols = self._grow(k, n + m, fr.data.shape[1], fraction)
+            for name in _COLUMNS:
+                col = cols[name]
+                if col is None:
+                    continue
+                self.held[k][name].reserve(n + m)
+                if name == "data":
+                    col[n:n + m, :fr.data.shape[1]] = fr.data
+                else:
+                    col[n:n + m] = getattr(fr, name)
+            self.filled[k] = n + m
+            self.nbytes += sum(getattr(fr, name).nbytes for name in _COLUMNS
+                               if cols[name] is not None and name != "data") + m * cols["data"].shape[1]
         self.anchors += piece.anchors
         self.counts.add(piece.counts)
 
     def result(self) -> dict:
         out = {}
         for k, c in enumerate(self.sel.channels):
-            blocks, self.blocks[k] = self.blocks[k], []
-            if not blocks:
+            cols, n = self.cols[k], self.filled[k]
+            self.cols[k] = self.held[k] = None
+            if cols is None:
                 out[c.name] = _empty(c)
                 continue
-            n = sum(f for _cols, f in blocks)
-            width = max(cols["data"].shape[1] for cols, _f in blocks)
-            final = {"t_ns": np.empty(n, np.int64) if c.times else None, "id": np.empty(n, np.uint32) if len(c.ids) > 1 else None,
-                     "flags": np.empty(n, np.uint8) if c.meta else None, "length": np.empty(n, np.uint8) if c.meta else None,
-                     "data": np.zeros((n, width), np.uint8), "before": np.empty(n, np.int64) if c.ordered else None}
-            o = 0
-            while blocks:
-                cols, f = blocks.pop(0)
-                for name, col in final.items():
-                    if col is None:
-                        continue
-                    if name == "data":
-                        col[o:o + f, :cols["data"].shape[1]] = cols["data"][:f]
-                    else:
-                        col[o:o + f] = cols[name][:f]
-                o += f
-                del cols
-            if final["id"] is None:
-                final["id"] = np.broadcast_to(np.uint32(c.ids[0]), (n,))
-            out[c.name] = Frames(**final)
-        self.nbytes = 0
+            got = {name: (None if col is None else col[:n]) for name, col in cols.items()}
+            if got["id"] is None:
+                got["id"] = np.broadcast_to(np.uint32(c.ids[0]), (n,))
+            out[c.name] = Frames(**got)
         return out
 
 

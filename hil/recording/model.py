@@ -151,15 +151,25 @@ class Pairs(Column):
     def _finish(self, raw: np.ndarray) -> np.ndarray:
         if self.scale is None:
             return raw.astype(self.dtype, copy=False)
-        return raw.astype(np.int64, copy=False) * self.scale + self.offset
+        # int64(raw) * scale + offset as hil.protocol.columns computes it, in fewer passes: an
+        # integer of up to 53 bits converts to float64 exactly either way, and adding an offset of
+        # 0 changes nothing but -0.0 (which a positive scale never makes: 0 * scale is +0.0)
+        v = np.multiply(raw, float(self.scale), dtype=np.float64)
+        if self.offset != 0 or self.scale < 0 or np.signbit(self.scale):
+            v += self.offset
+        return v
 
-    def _range(self, a, b):
+    def raw(self, a: int, b: int) -> np.ndarray:
+        """Elements a..b-1 before the scale: the integers the frames carry."""
         r0, r1 = a // 2, (b + 1) // 2
         rows = self._rows(r0, r1)
         out = np.empty((r1 - r0, 2), np.result_type(self.a.dtype, self.b.dtype))
         out[:, 0] = self.a[rows]
         out[:, 1] = self.b[rows]
-        return self._finish(out.reshape(-1)[a - 2 * r0:b - 2 * r0])
+        return out.reshape(-1)[a - 2 * r0:b - 2 * r0]
+
+    def _range(self, a, b):
+        return self._finish(self.raw(a, b))
 
     def _take(self, k):
         rows = k // 2
