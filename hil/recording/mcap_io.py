@@ -631,8 +631,9 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
     goes, and yield, in file order:
 
     - without ``sel``: ``("batch", columns)`` for each valid ``/can/frames`` batch;
-    - with ``sel``: ``("piece", framebatch.Piece, batches)``, the selected frames of a chunk (or of a
-      message outside chunks), and with ``with_batches`` its batches' columns (else None);
+    - with ``sel``: ``("piece", framebatch.Piece, batches, fraction)``, the selected frames of a
+      chunk (or of a message outside chunks), with ``with_batches`` its batches' columns (else
+      None), and the share of the file read with it;
     - with ``messages``: ``("message", topic, log_time, data)`` for every other message.
 
     No chunk over ``budget`` bytes is decompressed, and the chunks in flight together stay
@@ -771,9 +772,9 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                 elif batches:
                     cols = [c for _k2, c in batches] if with_batches else None
                     if opened.piece is not None and [k for k, _c in batches] == opened.used:
-                        yield ("piece", opened.piece, cols)
+                        yield ("piece", opened.piece, cols, done_at / size)
                     else:  # a batch on a channel that is no frames channel: gathered again without it
-                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table), cols)
+                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table), cols, done_at / size)
                 if opened.warning:
                     out.warn(opened.warning)
                 if opened.buffer is not None:
@@ -791,7 +792,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                                 yield got
                             elif got is not None:
                                 yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table),
-                                                                               [got[1]] if with_batches else None)
+                                                                               [got[1]] if with_batches else None, done_at / size)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
                         value = crc.value()
@@ -891,13 +892,13 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
     counts = framebatch.Counts()
     dropped = None
     with f:
-        for _item_kind, piece, batches in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None):
+        for _item_kind, piece, batches, fraction in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None):
             if visit is not None:
                 visit(batches)
             if dropped is not None:
                 counts.add(piece.counts)
                 continue
-            col.add(piece)
+            col.add(piece, fraction)
             need = col.nbytes + sum(len(v) for v in out.attachments.values())
             if need > budget:
                 if over_budget != "drop":

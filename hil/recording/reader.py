@@ -577,11 +577,13 @@ def _latency(t_est: np.ndarray, ek, k0, env_t) -> np.ndarray:
     """Receive time of each estimate frame minus its envelope frame's (where that was processed)."""
     if ek is k0:  # one estimate frame per envelope frame, in order: the difference, a block at a time
         n = len(t_est)
-        out = np.empty(n, np.int64)
+        out = np.empty(n, np.int32)  # integer ns: 4 bytes where every value fits (72 MB an hour)
         for a in range(0, n, SPAN):
-            np.subtract(t_est[a:a + SPAN], env_t[a:a + SPAN], out=out[a:a + SPAN])
-        small = n and int(out.min()) > -(1 << 31) and int(out.max()) < (1 << 31)
-        return out.astype(np.int32) if small else out  # integer ns: 4 bytes where every value fits (72 MB an hour)
+            d = np.subtract(t_est[a:a + SPAN], env_t[a:a + SPAN])
+            if d.size and (int(d.min()) <= -(1 << 31) or int(d.max()) >= (1 << 31)):
+                return np.asarray(t_est, np.int64) - np.asarray(env_t, np.int64)
+            out[a:a + SPAN] = d
+        return out
     k0a = np.asarray(k0)
     pos = np.searchsorted(k0a, ek)
     pos = np.clip(pos, 0, max(k0a.size - 1, 0))
