@@ -219,7 +219,11 @@ def test_a_recording_over_the_budget_is_refused_whole_and_streamed_by_info_and_e
     for cols in mcap_io.stream_recording(path)[1]:
         tally.add(cols)
     assert len(full.frames) == 2050 and tally.frames == 2050
-    budget = tally.bytes // 2  # half of what reading it whole holds; every chunk (~4 kB) fits
+    channels = mcap_io.read_channels(path, recording.selection())  # what hil report and hil info hold of it
+    held = sum(getattr(f, c).nbytes for f in channels.channels.values() for c in ("t_ns", "flags", "length", "data", "before")
+               if getattr(f, c) is not None)
+    assert held < tally.bytes  # the channels a command decodes are less than every frame
+    budget = held // 2  # half of that (and of what reading it whole holds); every chunk (~4 kB) fits
     monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: budget)
     with pytest.raises(UsageError) as e:
         mcap_io.read_recording(path)

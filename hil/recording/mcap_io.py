@@ -813,6 +813,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
             let_go()
             if progress is not None:
                 progress(done_at, size)
+        if progress is not None:  # the file's closing magic, or what a truncated one left unread
+            progress(size, size)
     finally:
         for item in pending:
             if item[0] == "chunk":

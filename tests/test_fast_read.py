@@ -1,0 +1,401 @@
+"""Issue 13's fast path gives what the whole-array path gave.
+
+Reading by channel (worker threads, the chunks' frames sorted into the channels a command needs)
+equals taking the same channels from every frame read whole; decoding from them equals decoding
+the whole frames, column for column; the run's lazy columns equal their arrays, slice for slice;
+the sequence check's spans (STATUS applied after a span all in order) equal splitting at every
+STATUS; the report's one-pass scan of a long run equals the whole-array report to rounding (the
+tolerances below say which rounding); the replay's block-by-block fast path (one DemodulatorBank
+call per block, in one or two processes, with or without its estimates held) equals the batch
+demodulation bit for bit; the exact np.mod by 2 pi equals numpy's on values chosen to break it.
+
+"Long" is forced small here (report.SMALL and the block sizes monkeypatched), so the reference
+recording (20 000 samples) takes the long-run code; the benchmark (benchmarks/bench_recordings.py)
+runs the same code on an hour.
+"""
+
+import dataclasses
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import offline
+from hil.analysis import replay, report
+from hil.bus.interface import Frame
+from hil.core import metrics
+from hil.protocol import e2e, wire
+from hil.recording import framebatch, mcap_io, model
+from hil.recording import reader as recording
+
+ROOT = Path(__file__).resolve().parent.parent
+REF = ROOT / "recordings" / "reference" / "paper-case2.mcap"
+COLUMNS = ("t_ns", "id", "flags", "length", "data", "before")
+
+
+def _same_frames(a: framebatch.Frames, b: framebatch.Frames) -> None:
+    for name in COLUMNS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            assert x.shape == y.shape and np.array_equal(x, y), name
+
+
+def _same_counts(a: framebatch.Counts, b: framebatch.Counts) -> None:
+    assert (a.total, a.extended, a.extended_any, a.wide, a.first_t_ns, a.every_wide) == (b.total, b.extended, b.extended_any, b.wide,
+                                                                                         b.first_t_ns, b.every_wide)
+    assert np.array_equal(a.standard, b.standard) and np.array_equal(a.every, b.every)
+    assert a.first_whole.keys() == b.first_whole.keys()
+    for k in a.first_whole:
+        assert a.first_whole[k] == b.first_whole[k], k
+
+
+def _odd_recording(path: Path) -> Path:
+    """Frames a bench does not send but a bus can carry: extended and error frames on ENVELOPE's id,
+    an FD ENVELOPE of 12 bytes (widening its rows), short ones, a 'standard' id above 0x7FF, a
+    frames batch on a channel that is no frames channel; in small chunks."""
+    with mcap_io.Recorder(path, chunk_size=4096, record_span_s=0.001) as rec:
+        for j in range(600):
+            t = 1_000_000 + 200_000 * j
+            env = wire.envelope_payload(2 * j, (2048 + j % 9, 100), (4000, 7 + j % 3))
+            batch = [Frame(0x100, env, False, t)]
+            if j % 50 == 7:
+                batch.append(Frame(0x100, env + bytes(4), True, t + 1))  # FD, 12 bytes: corrupt, and a wider row
+            if j % 61 == 3:
+                batch.append(Frame(0x100, env[:5], False, t + 2))  # short
+            if j % 70 == 9:
+                batch.append(Frame(0x100, env, False, t + 3, extended=True))  # not ENVELOPE: 29-bit
+            if j % 90 == 1:
+                batch.append(Frame(0x100, b"", False, t + 4, False, False, True))  # an error frame
+            if j % 45 == 2:
+                batch.append(Frame(0x7FF, b"\x01", False, t + 5))  # unknown to the DBC
+            rec.write_batch(batch)
+        stray = rec._writer.register_channel("/not/frames", "json", 0)  # a frames batch where none belongs
+        rec._writer.add_message(stray, 9, framebatch.pack([9], [0x100], [0], [env]), 9, 1)
+    return path
+
+
+@pytest.fixture(scope="module")
+def odd(tmp_path_factory):
+    return _odd_recording(tmp_path_factory.mktemp("odd") / "odd.mcap")
+
+
+@pytest.mark.parametrize("which", ["reference", "odd"])
+@pytest.mark.parametrize("workers", [1, 3])
+def test_reading_by_channel_is_taking_the_channels_of_every_frame(which, workers, odd, monkeypatch):
+    path = REF if which == "reference" else odd
+    monkeypatch.setattr(mcap_io, "READ_WORKERS", workers)
+    sel = recording.selection()
+    got = mcap_io.read_channels(path, sel)
+    whole = mcap_io.read_recording(path)
+    channels, counts = framebatch.channels_of(whole.frames, sel)
+    assert got.channels.keys() == channels.keys()
+    for name in channels:
+        _same_frames(got.channels[name], channels[name])
+    _same_counts(got.counts, counts)
+    assert (got.warnings, got.metadata, got.topics, got.frame_count, got.complete) == (whole.warnings, whole.metadata, whole.topics,
+                                                                                        whole.frame_count, whole.complete)
+    if which == "odd":  # what the odd frames do to the rows: widened to the FD frame's 12 bytes, zero padded
+        env = got.channels[wire.ENVELOPE]
+        assert env.data.shape[1] == 12 and not env.data[env.length == 8, 8:].any()
+        assert got.counts.extended == 9 and got.counts.wide == {} and got.counts.standard[0x7FF] == 14
+
+
+def test_damaged_chunks_read_as_far_as_they_are_intact(odd, tmp_path):
+    """A byte flipped inside a chunk's compressed data, the file cut inside a chunk: the same
+    warnings and frames by channel as the whole read (which the bounds tests hold to the old
+    reader's)."""
+    data = bytearray(odd.read_bytes())
+    chunks = []
+    off = 8
+    while off + 9 <= len(data):
+        op, n = data[off], int.from_bytes(data[off + 1:off + 9], "little")
+        if op == 0x06:
+            chunks.append(off)
+        off += 9 + n
+    flipped = bytearray(data)
+    flipped[chunks[2] + 200] ^= 0x40
+    for name, body in (("flipped", flipped), ("cut", data[:chunks[5] + 3000])):
+        p = tmp_path / f"{name}.mcap"
+        p.write_bytes(bytes(body))
+        got = mcap_io.read_channels(p, recording.selection())
+        whole = mcap_io.read_recording(p)
+        channels, counts = framebatch.channels_of(whole.frames, recording.selection())
+        assert got.warnings == whole.warnings and got.warnings, name
+        for ch in channels:
+            _same_frames(got.channels[ch], channels[ch])
+        _same_counts(got.counts, counts)
+
+
+def _materialised(run) -> dict:
+    out = {"sample_index": np.asarray(run.sample_index), "y_s": np.asarray(run.y_s), "y_c": np.asarray(run.y_c),
+           "t_ns": np.asarray(run.t_ns), "latency": np.asarray(run.latency_ns).astype(np.int64)}
+    if run.truth is not None:
+        out |= {"truth." + f: np.asarray(getattr(run.truth, f)) for f in ("sample_index", "theta_rad", "omega_rad_s")}
+    for n, s in run.estimates.items():
+        out |= {f"{n}.{f}": np.asarray(getattr(s, f)) for f in ("sample_index", "theta_rad", "omega_rad_s", "status")}
+    return out
+
+
+def test_decoding_the_channels_is_decoding_the_whole_frames():
+    rec, run = recording.load(REF)
+    whole = mcap_io.read_recording(REF)
+    frames_run = recording.decode(recording.Recording(whole.path, whole.frames, whole.metadata, whole.attachments, list(whole.warnings),
+                                                      whole.complete))
+    a, b = _materialised(run), _materialised(frames_run)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+    assert run.frame_stats == frames_run.frame_stats and run.truth_source == frames_run.truth_source
+    assert isinstance(run.sample_index, model.Arange) and run.estimates["type3"].sample_index is run.sample_index  # shared, not copied
+
+
+def test_lazy_columns_slice_as_their_arrays():
+    _, run = recording.load(REF)
+    rng = np.random.default_rng(5)
+    cols = {"index": run.sample_index, "y_s": run.y_s, "y_c": run.y_c, "t": run.t_ns, "truth": run.truth.theta_rad,
+            "omega": run.truth.omega_rad_s, "theta_hat": run.estimates["atan"].theta_rad, "status": run.estimates["type2"].status}
+    for name, col in cols.items():
+        assert isinstance(col, model.Column), name
+        whole = np.asarray(col)
+        n = whole.size
+        for _ in range(40):
+            a, b = sorted(rng.integers(0, n + 1, 2))
+            assert np.array_equal(col[a:b], whole[a:b]), name
+        k = rng.integers(-n, n, 500)
+        assert np.array_equal(col[k], whole[k]) and np.array_equal(col[::7], whole[::7]) and col[n - 1] == whole[-1], name
+        mask = rng.random(n) < 0.1
+        assert np.array_equal(col[mask], whole[mask]), name
+        assert np.array_equal(col - 3, whole - 3) and float(col.max()) == float(whole.max())  # as an array where one is needed
+
+
+def _status_stream(rng, n=4000):
+    """ENVELOPE frames with drops, duplicates, swaps and corrupt ones, the simulator's STATUS page 0
+    every 25 frames (its count of frames produced) and a START: as a recording holds them."""
+    sim_status = wire.frame_id(wire.status_name("SIM"))
+    t, j, frames = 5_000_000_000, 0, [Frame(wire.frame_id(wire.CONTROL), wire.control_payload("START"), False, 4_999_000_000)]
+    sent = 0
+    while j < n:
+        r = rng.random()
+        t += 200_000
+        data = wire.envelope_payload(2 * j, (2000, 2001), (3000, 3001))
+        if r < 0.01:
+            j += int(rng.integers(1, 300))  # a gap, sometimes past the counter's 256
+            continue
+        if r < 0.02:
+            frames.append(Frame(0x100, data, False, t))  # a duplicate
+        if r < 0.03 and j + 1 < n:
+            frames += [Frame(0x100, wire.envelope_payload(2 * (j + 1), (1, 2), (3, 4)), False, t), Frame(0x100, data, False, t + 1)]
+            j += 2
+            continue
+        if r < 0.04:
+            data = bytes([data[0] ^ 1]) + data[1:]  # corrupt
+        frames.append(Frame(0x100, data, False, t))
+        j += 1
+        sent = max(sent, j)
+        if j % 25 == 0:
+            frames.append(Frame(sim_status, wire.status_payloads("SIM", {"StFramesSent": sent})[0], False, t + 10))
+    fl = [(framebatch.FLAG_FD if f.fd else 0) for f in frames]
+    return framebatch.unpack(framebatch.pack([f.t_ns for f in frames], [f.frame_id for f in frames], fl, [f.data for f in frames]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_spans_between_status_frames_equal_splitting_at_each(seed, monkeypatch):
+    """The sequence check offers the ENVELOPE frames between the senders' STATUS a span at a time
+    and applies the STATUS after it when the span was all in order; splitting at every STATUS
+    (the span never taken whole) gives the same frames and counts, anomalies and all."""
+    frames = _status_stream(np.random.default_rng(seed))
+    fast = recording.envelope_sequence(frames, 10_000.0, None)
+    monkeypatch.setattr(recording, "SPAN", 37)  # spans short and cut anywhere
+    short = recording.envelope_sequence(frames, 10_000.0, None)
+    monkeypatch.setattr(recording, "_quiet", lambda seq: False)  # never a span over a STATUS
+    exact = recording.envelope_sequence(frames, 10_000.0, None)
+    for got in (fast, short):
+        assert got.counts == exact.counts and got.runs == exact.runs
+        assert np.array_equal(np.asarray(got.position), np.asarray(exact.position))
+        assert np.array_equal(np.asarray(got.frame), np.asarray(exact.frame))
+    assert exact.counts["lost"] > 0 and exact.counts["corrupt"] > 0 and exact.counts["duplicated"] > 0
+
+
+@pytest.fixture
+def forced_long(monkeypatch):
+    """The long-run code on a 20 000-sample run: blocks of ~1 000 samples."""
+    monkeypatch.setattr(report, "SMALL", 1000)
+    monkeypatch.setattr(report, "SCAN_BLOCK", 1024)
+    monkeypatch.setattr(replay, "REPLAY_BLOCK", 1500)
+
+
+def _close(a, b, rel, path=""):
+    """Equal dicts of numbers: floats to ``rel``, everything else exactly."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _close(a[k], b[k], rel, f"{path}.{k}")
+    elif isinstance(a, float) and not (math.isnan(a) and math.isnan(b)):
+        assert b == pytest.approx(a, rel=rel, abs=1e-300), path
+    else:
+        assert a == b, path
+
+
+def test_the_long_run_scan_is_the_whole_array_report(forced_long, monkeypatch):
+    """Table 2, Table 4 (with a commanded speed too), the pairs and the noise bands of the scan
+    against the whole arrays. Tolerance 1e-12 relative for the moments: Chan's merge of block
+    means and squared deviations against numpy's pairwise sum, both exact to a few ulps of the
+    sum (rel. ~1e-16 times the number of blocks); 1e-9 for the noise bands: the Welch segments
+    summed in another order and without removing the whole series' mean first (each segment's own
+    is removed, as scipy does). Peaks, settling times and counts exactly."""
+    _, run = recording.load(REF)
+    w = metrics.Window(start_s=0.3)
+    monkeypatch.setattr(report, "SMALL", 10**9)
+    whole = report.summary(run, w, 6.0)
+    monkeypatch.setattr(report, "SMALL", 1000)
+    run.__dict__.pop("_report_scans", None)
+    scan = report.summary(run, w, 6.0)
+    assert report._scan_names(run) == ("type2", "type3", "atan")
+    for key in ("metrics",):
+        _close(whole[key], scan[key], 1e-12)
+    for name, m in whole["metrics"].items():  # exactly what needs no rounding
+        for k in ("pos_peak", "vel_peak", "settling_pos_s", "settling_vel_s", "samples"):
+            assert scan["metrics"][name][k] == m[k] or (math.isnan(m[k]) and math.isnan(scan["metrics"][name][k])), (name, k)
+    _close(whole["without_truth"]["velocity"], scan["without_truth"]["velocity"], 1e-12)
+    _close(whole["without_truth"]["pairs"], scan["without_truth"]["pairs"], 1e-12)
+    _close(whole["without_truth"]["noise_bands"], scan["without_truth"]["noise_bands"], 1e-9)
+    assert whole["latency"] == scan["latency"] and whole["frame_stats"] == scan["frame_stats"]
+
+
+def test_the_scan_s_figures_are_the_whole_arrays(forced_long, tmp_path):
+    """The envelopes are the whole arrays' min and max per column exactly; the histograms are the
+    whole arrays' to within the fine bins' split (each of the figure's 100 bins covers >= 80 fine
+    ones, so an edge moves a bin's count by < 1/40 of it, and by less where the density is smooth);
+    the figures are written."""
+    _, run = recording.load(REF)
+    w = run_window = metrics.Window(start_s=0.3)
+    data = report._figure_data(run, w)
+    fs, t0 = run.sample_rate_hz, report.first_sample(run)
+    for name, stream in run.estimates.items():
+        k, th, om, th_hat, om_hat = report.aligned(run, stream)
+        pe, ve = metrics.errors(th, om, th_hat, om_hat)
+        t = (k - t0) / fs
+        for got, y in zip(data["errors"][name], (pe, ve)):
+            tt, lo, hi = report.minmax_envelope(t, y)
+            assert np.array_equal(got[0], tt) and np.array_equal(got[1], lo) and np.array_equal(got[2], hi), name
+            assert got[3] == float(np.abs(y[t >= w.start_s]).max())
+        for got, y in zip(data["estimates"][name], (th_hat, om_hat)):
+            assert np.array_equal(got[1], report.minmax_envelope(t, y)[1]) and np.array_equal(got[2], report.minmax_envelope(t, y)[2])
+        for (dens, edges), y in zip(data["histograms"][name], (pe, ve)):
+            ref, ref_edges = np.histogram(y[t >= w.start_s], bins=100, density=True)
+            assert np.allclose(edges, ref_edges, rtol=0, atol=1e-15 * np.abs(ref_edges).max())
+            width = edges[1] - edges[0]
+            assert np.abs(dens - ref).sum() * width < 0.05  # of a total probability of 1
+    paths = report.figures(run, tmp_path, run_window)
+    assert set(paths) == {"errors", "estimates", "histograms", "spectra"} and all(Path(p).stat().st_size > 10_000 for p in paths.values())
+
+
+def test_the_exact_mod_is_numpy_s_bit_for_bit():
+    """np.mod(x, 2 pi) and hil.core.metrics.wrap_pi, against the report's faster forms, on random
+    values of every scale and sign, exact multiples of 2 pi and their neighbours (where the float
+    quotient rounds to the next whole number), zeros of both signs, and the non-finite."""
+    rng = np.random.default_rng(11)
+    y = 2 * math.pi
+    k = rng.integers(-10**7, 10**7, 200_000).astype(float)
+    cases = [rng.uniform(-s, s, 200_000) for s in (1e-3, 3.0, 7.0, 13.0, 1e3, 1e6, 4e8, 1e9)]
+    cases += [k * y, np.nextafter(k * y, np.inf), np.nextafter(k * y, -np.inf), np.abs(k) * y, np.nextafter(np.abs(k) * y, 0.0),
+              np.array([0.0, -0.0, y, -y, 2 * y, -2 * y, np.nextafter(y, 0), np.nextafter(-y, 0), 1e-320, -1e-320]),
+              np.array([np.nan, 1.0]), np.array([np.inf, -1.0])]
+    with np.errstate(invalid="ignore"):
+        for x in cases:
+            for ours, theirs in ((report._mod_2pi(x), np.mod(x, y)), (report._wrap(x), metrics.wrap_pi(x))):
+                same = (ours == theirs) | (np.isnan(ours) & np.isnan(theirs))
+                assert same.all() and np.array_equal(np.signbit(ours), np.signbit(theirs))
+
+
+def _replay_numbers(res) -> dict:
+    return {"identical": res.identical, "compared": res.compared_frames, "metrics": res.metrics, "path": res.path}
+
+
+def test_the_block_replay_is_the_batch_demodulation_bit_for_bit(forced_long, monkeypatch):
+    """keep=True (the estimates held) against offline.demodulate_all on the whole arrays: the same
+    floats; keep=False in one process and in two (forked): the same flags and metrics, which are
+    the held estimates' compare() to 1e-12 (the moments' merge, as the scan)."""
+    rec, run = recording.load(REF)
+    scn = rec.scenario()
+    held = replay.offline(rec, run)
+    ref = offline.demodulate_all(scn, dataclasses.replace(run, y_s=np.asarray(run.y_s), y_c=np.asarray(run.y_c)))
+    for name, e in ref.items():
+        s = held.run.estimates[name]
+        assert np.array_equal(s.theta_rad, e.theta_rad) and np.array_equal(s.omega_rad_s, e.omega_rad_s) and np.array_equal(s.status, e.flags)
+    assert held.identical == {"type2": True, "type3": True, "atan": True} and held.path == "batch"
+    w = scn.window
+    monkeypatch.setattr(replay, "WORKERS", 1)
+    one = replay.offline(rec, run, keep=False, window=w)
+    monkeypatch.setattr(replay, "WORKERS", 2)
+    two = replay.offline(rec, run, keep=False, window=w)
+    assert _replay_numbers(one) == _replay_numbers(two) and one.run.estimates == {}
+    assert one.identical == held.identical and one.compared_frames == held.compared_frames
+    monkeypatch.setattr(report, "SMALL", 10**9)
+    _close(report.compare(held.run, w), one.metrics, 1e-12)
+    rows = replay.ab_table(run, one, w)
+    assert all(r["identical"] for r in rows.values()) and rows["type3"]["replayed"] == one.metrics["type3"]
+
+
+def test_a_changed_estimate_is_not_identical(forced_long, monkeypatch):
+    """The raw comparison sees one LSB: a recorded angle one count off in one frame."""
+    rec, run = recording.load(REF)
+    rows = rec.channels["ESTIMATE_1"].data.copy()
+    pos0 = rows[4321, 4:8].view("<i4")
+    pos0 += 1
+    est = run.estimates["type3"]
+    bad = recording._pairs(rows, wire.estimate_name(1), "EstPosition0", "EstPosition1")
+    run.estimates["type3"] = dataclasses.replace(est, theta_rad=bad)
+    got = replay.offline(rec, run, keep=False, window=rec.scenario().window)
+    assert got.identical == {"type2": True, "type3": False, "atan": True}
+
+
+def test_progress_is_reported_as_the_file_and_the_blocks_go(forced_long, tmp_path):
+    calls = {"read": [], "report": [], "replay": []}
+    rec, run = recording.load(REF, progress=lambda d, t: calls["read"].append((d, t)))
+    report.write(run, tmp_path, rec.scenario().window, progress=lambda d, t: calls["report"].append((d, t)))
+    replay.offline(rec, run, keep=False, window=rec.scenario().window, progress=lambda d, t: calls["replay"].append((d, t)))
+    for name, c in calls.items():
+        done = [d for d, _ in c]
+        assert c and done == sorted(done) and c[-1][0] == c[-1][1], name
+    assert calls["read"][-1] == (REF.stat().st_size, REF.stat().st_size) and len(calls["read"]) > 10
+
+
+def test_a_selection_over_the_budget_is_refused_or_dropped(monkeypatch):
+    sel = recording.selection()
+    need = mcap_io.read_channels(REF, sel)
+    held = sum(getattr(f, c).nbytes for f in need.channels.values() for c in ("t_ns", "flags", "length", "data", "before")
+               if getattr(f, c) is not None)
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: held // 2)
+    with pytest.raises(Exception) as e:
+        mcap_io.read_channels(REF, sel)
+    assert "memory budget" in str(e.value) and "\n" not in str(e.value)
+    got = mcap_io.read_channels(REF, sel, over_budget="drop")
+    assert got.channels is None and got.over_budget > held // 2
+    _same_counts(got.counts, need.counts)  # every frame still counted
+
+
+def test_a_frames_batch_unpacks_as_before_and_refuses_what_it_did():
+    rng = np.random.default_rng(2)
+    n = 300
+    length = rng.integers(0, 65, n)
+    payloads = [bytes(rng.integers(0, 256, int(k), dtype=np.uint8)) for k in length]
+    buf = framebatch.pack(rng.integers(0, 2**62, n), rng.integers(0, 2**29, n), rng.integers(0, 16, n), payloads)
+    t, ids, fl, ln, flat = framebatch.unpack_columns(memoryview(buf))
+    assert np.array_equal(ln, length) and bytes(flat) == b"".join(payloads)
+    for bad, says in ((buf[:11], "bad magic"), (b"HILX" + buf[4:], "bad magic"), (buf[:4] + b"\x02" + buf[5:], "version"),
+                      (buf[:8] + struct.pack("<I", 2**32 - 1) + buf[12:], "needs at least"), (buf[:-1], "do not match")):
+        with pytest.raises(framebatch.BatchError, match=says):
+            framebatch.unpack_columns(bad)
+
+
+def test_the_crc_check_of_every_row_is_the_one_the_reader_uses():
+    """The ENVELOPE validity the reader computes a span at a time is e2e.valid_rows over all rows."""
+    rec, _ = recording.load(REF)
+    env = rec.channels[wire.ENVELOPE]
+    whole = e2e.valid_rows(env.data[:, :8], env.length, wire.envelope_data_id()) & ((env.flags & framebatch.FLAG_FD) == 0)
+    seq = recording.envelope_sequence(rec.channels, 10_000.0, None)
+    assert seq.counts["corrupt"] == int(np.count_nonzero(~whole)) == 0 and seq.counts["processed"] == len(env)
