@@ -18,6 +18,7 @@ own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import resource
@@ -144,10 +145,16 @@ def measure(path: Path, out_dir: Path) -> dict:
     s = report.write(run, out_dir / "report", window)
     out["report_s"], out["report_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
     t = time.perf_counter()
-    res = replay.offline(rec, run, keep=False, window=window)
+    if "keep" in inspect.signature(replay.offline).parameters:
+        res = replay.offline(rec, run, keep=False, window=window)
+    else:  # the code before issue 13 (PYTHONPATH=an older checkout), for the figures before
+        res = replay.offline(rec, run)
     rows = replay.ab_table(run, res, window)
     out["replay_offline_s"], out["replay_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
-    out["replay_children_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out["replay_children_rss_mb"] = children.ru_maxrss / 1024  # a forked replay process (its pages mostly the parent's, shared)
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    out["cpu_s"] = me.ru_utime + me.ru_stime + children.ru_utime + children.ru_stime
     out["replay_identical"] = res.identical
     out["replay_path"] = res.path
     out["end_to_end_s"] = out["read_decode_s"] + out["replay_offline_s"] + out["report_s"]
@@ -157,10 +164,10 @@ def measure(path: Path, out_dir: Path) -> dict:
     return out
 
 
-def _timed(cmd: list[str]) -> dict:
+def _timed(cmd: list[str], env=None) -> dict:
     """Wall time and peak RSS of one command (its own process)."""
     t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT, env=env)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     p.returncode = os.waitstatus_to_exitcode(status)
@@ -178,6 +185,8 @@ def main() -> None:
     ap.add_argument("--no-cli", action="store_true", help="skip timing the hil report and hil replay commands")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # the child: the steps on this file, JSON out
+    ap.add_argument("--code", type=Path, help="measure the hil package in this checkout instead (an older commit, for the "
+                                              "figures before): put first on the child's PYTHONPATH")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
     if args.measure:
@@ -195,14 +204,15 @@ def main() -> None:
         out["synthesise_s"] = time.perf_counter() - t
         out["synthesised"] = True
     out["bytes"] = path.stat().st_size
-    child = subprocess.run([sys.executable, __file__, "--measure", str(path)], capture_output=True, text=True, cwd=ROOT)
+    env = dict(os.environ, PYTHONPATH=str(args.code)) if args.code else None
+    child = subprocess.run([sys.executable, __file__, "--measure", str(path)], capture_output=True, text=True, cwd=ROOT, env=env)
     if child.returncode != 0:
         raise SystemExit(f"measuring failed: {child.stderr.strip()}")
     out.update(json.loads(child.stdout.strip().splitlines()[-1]))
     if not args.no_cli:
         hil = [sys.executable, "-m", "hil"]
-        out["cli_report"] = _timed(hil + ["report", str(path), "--out", str(Path(tmp.name) / "cli-report")])
-        out["cli_replay"] = _timed(hil + ["replay", str(path), "--offline"])
+        out["cli_report"] = _timed(hil + ["report", str(path), "--out", str(Path(tmp.name) / "cli-report")], env)
+        out["cli_replay"] = _timed(hil + ["replay", str(path), "--offline"], env)
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -213,7 +223,7 @@ def main() -> None:
     print(f"  offline replay     {out['replay_offline_s']:7.2f} s  ({out['replay_path']} path; identical to recorded: "
           f"{all(out['replay_identical'].values())})   peak RSS {out['replay_rss_mb']:6.0f} MB")
     print(f"  report + figures   {out['report_s']:7.2f} s   peak RSS {out['report_rss_mb']:6.0f} MB")
-    print(f"  end to end         {out['end_to_end_s']:7.2f} s")
+    print(f"  end to end         {out['end_to_end_s']:7.2f} s   ({out['cpu_s']:.1f} CPU seconds in all)")
     for name in ("cli_report", "cli_replay"):
         if name in out:
             print(f"  hil {name[4:]:14} {out[name]['s']:7.2f} s   peak RSS {out[name]['peak_rss_mb']:6.0f} MB (own process)")

@@ -21,6 +21,7 @@ the frames of ids nobody asked for are counted and never held.
 
 from __future__ import annotations
 
+import functools
 import mmap
 import struct
 from dataclasses import dataclass, field
@@ -318,11 +319,18 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None) -> Piec
     odd = bool(ids.size) and (int(ids.max()) > 2047 or bool(np.bitwise_or.reduce(flags) & (FLAG_EXTENDED | FLAG_ERROR)))
     counts = _counts(ids, flags, odd)
     counts.first_t_ns = int(t[0]) if t.size else None
-    code = np.take(table, ids & 2047)
     if odd:
+        code = np.take(table, ids & 2047)
         code[(ids > 2047) | ((flags & (FLAG_EXTENDED | FLAG_ERROR)) != 0)] = NONE
+        per = np.bincount(code, minlength=NONE + 1)
+    else:  # every frame a plain standard one: the channels' sizes are the counts of their ids
+        code = np.take(table, ids)
+        per = np.zeros(NONE + 1, np.int64)
+        for k, c in enumerate(sel.channels):
+            per[k] = int(counts.standard[list(c.ids)].sum())
+        per[NONE] = ids.size - int(per[:NONE].sum())
     order = np.argsort(code, kind="stable")  # the frames of each channel together, in recording order
-    edges = np.concatenate([[0], np.cumsum(np.bincount(code, minlength=NONE + 1))])
+    edges = np.concatenate([[0], np.cumsum(per)])
     start = None
     anchor = None if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
     a_at = order[edges[anchor]:edges[anchor + 1]] if anchor is not None else None
@@ -332,7 +340,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None) -> Piec
             out.append(_empty(c))
             continue
         if start is None:
-            start = np.cumsum(length, dtype=np.int64)
+            start = np.cumsum(length.astype(np.int64))  # (a cumsum that casts each uint8 as it goes is twice as slow)
             start -= length
         at = order[edges[k]:edges[k + 1]]
         ln = length[at]
@@ -350,7 +358,9 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None) -> Piec
     return Piece(out, 0 if a_at is None else int(a_at.size), counts)
 
 
+@functools.cache
 def _empty(c: Channel) -> Frames:
+    """A channel with no frames (one per channel, shared: nothing ever writes into it)."""
     return Frames(np.zeros(0, np.int64) if c.times else None, np.zeros(0, np.uint32), np.zeros(0, np.uint8) if c.meta else None,
                   np.zeros(0, np.uint8) if c.meta else None, np.zeros((0, c.width), np.uint8),
                   np.zeros(0, np.int64) if c.ordered else None)
