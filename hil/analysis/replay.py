@@ -282,7 +282,7 @@ def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None
     Table 2 errors where the run has truth, else the Table 4 velocity statistics (the replayed
     ones as :func:`offline` computed them with ``keep=False``, for the same window).
     ``progress(done, total)``: the blocks of a long run's scan of the recorded estimates."""
-    report._scan(run, window, report.ANY if run.truth is not None else commanded_rad_s, progress)
+    report._scan(run, window, report.ANY if run.truth is not None else commanded_rad_s, progress, spectra=False)
     if run.truth is not None:
         live = compare(run, window)
         new = replayed.metrics if replayed.metrics is not None else compare(replayed.run, window)

@@ -106,7 +106,7 @@ def compare(run: Run, window: metrics_mod.Window) -> dict:
 
     The window is in seconds of sample time from the first sample received (:func:`first_sample`).
     """
-    scan = _scan(run, window)
+    scan = _scan(run, window, spectra=False)
     out = {}
     for name, stream in run.estimates.items():
         if scan is not None and name in scan.names:
@@ -152,7 +152,7 @@ def _windowed_streams(run: Run, window: metrics_mod.Window, skip=()) -> dict:
 
 def velocity_stats(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, streams=None) -> dict:
     """The paper's Table 4 per demodulator over the metric window: {name: VelocityStats.as_dict()}."""
-    scan = _scan(run, window, commanded_rad_s) if streams is None else None
+    scan = _scan(run, window, commanded_rad_s, spectra=False) if streams is None else None
     skip = scan.names if scan is not None else ()
     streams = _windowed_streams(run, window, skip) if streams is None else streams
     out = {}
@@ -532,18 +532,22 @@ def _scan_names(run: Run) -> tuple:
 ANY = object()
 
 
-def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=None, figures: bool = False):
+def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=None, figures: bool = False, spectra: bool = True):
     """The long-run scan of ``run`` for this window (kept on the run: the summary, the figures
-    and replay's comparison read the same one), or None when the run is computed whole."""
+    and replay's comparison read the same one), or None when the run is computed whole.
+    ``spectra`` False: a caller that needs only Tables 2 and 4 (replay's comparison) is spared
+    the Welch segments (an hour's are a third of the scan)."""
     names = _scan_names(run)
     if not names:
         return None
     cache = run.__dict__.setdefault("_report_scans", {})
     got = cache.get(window)
-    fits = got is not None and (commanded_rad_s is ANY or got.commanded == commanded_rad_s) and (got.with_figures or not figures)
+    fits = (got is not None and (commanded_rad_s is ANY or got.commanded == commanded_rad_s) and (got.with_figures or not figures)
+            and (got.with_spectra or not spectra))
     if not fits:
         c = None if commanded_rad_s is ANY else commanded_rad_s
-        got = cache[window] = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures))
+        got = cache[window] = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures),
+                                    spectra or (got is not None and got.with_spectra))
     return got
 
 
@@ -553,11 +557,12 @@ class _Scan:
     and spectra (Welch, a segment at a time in a worker thread) and, with ``figures``, the error
     and estimate envelopes, the error histograms and the zoom of the error figure."""
 
-    def __init__(self, run: Run, names: tuple, window: metrics_mod.Window, commanded_rad_s: float | None, progress, figures: bool):
+    def __init__(self, run: Run, names: tuple, window: metrics_mod.Window, commanded_rad_s: float | None, progress, figures: bool,
+                 spectra: bool = True):
         fs = run.sample_rate_hz
         k = run.sample_index
         n = len(k)
-        self.names, self.with_figures, self.commanded = names, figures, commanded_rad_s
+        self.names, self.with_figures, self.with_spectra, self.commanded = names, figures, spectra, commanded_rad_s
         streams = {nm: run.estimates[nm] for nm in names}
         truth = run.truth
         w0, w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
@@ -584,7 +589,7 @@ class _Scan:
         pool = ThreadPoolExecutor(1, thread_name_prefix="report-welch")
         try:
             welch = _Welch(pool)
-            if w1 - w0 >= 256:
+            if spectra and w1 - w0 >= 256:
                 idx = streams[names[0]].sample_index
                 step = 1.0 if isinstance(idx, Arange) else float(np.median(np.diff(np.asarray(idx[w0:w1]))))
                 for nm in names:  # stream_rate_hz of the windowed stream
