@@ -164,10 +164,11 @@ def measure(path: Path, out_dir: Path) -> dict:
     return out
 
 
-def _timed(cmd: list[str], env=None) -> dict:
-    """Wall time and peak RSS of one command (its own process)."""
+def _timed(cmd: list[str], code: Path | None = None) -> dict:
+    """Wall time and peak RSS of one command (its own process), of the hil in ``code`` if given
+    (``python -m`` puts its working directory first on the path)."""
     t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT, env=env)
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=code or ROOT)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     p.returncode = os.waitstatus_to_exitcode(status)
@@ -211,8 +212,8 @@ def main() -> None:
     out.update(json.loads(child.stdout.strip().splitlines()[-1]))
     if not args.no_cli:
         hil = [sys.executable, "-m", "hil"]
-        out["cli_report"] = _timed(hil + ["report", str(path), "--out", str(Path(tmp.name) / "cli-report")], env)
-        out["cli_replay"] = _timed(hil + ["replay", str(path), "--offline"], env)
+        out["cli_report"] = _timed(hil + ["report", str(path.resolve()), "--out", str(Path(tmp.name) / "cli-report")], args.code)
+        out["cli_replay"] = _timed(hil + ["replay", str(path.resolve()), "--offline"], args.code)
     if args.json:
         print(json.dumps(out, indent=2))
         return
