@@ -51,16 +51,19 @@ def hil(*args, cwd=ROOT):
     (["tune", "paper-case1", "--grid", "ripple_db=1,nan"], "--grid ripple_db: expected 1 to 10000 finite values"),
     # outputs checked before the work starts
     (["report", REF, "--out", "FILE"], "--out: expected a directory to write into, but"),
+    (["report", "", "--truth", "scenario"], "recording: expected an MCAP recording, but '' is empty"),  # fuzz regression-15
+    (["report", "dir"], "recording: expected an MCAP recording, but 'dir' is a directory"),
     (["bench", "--out-dir", "FILE"], "--out-dir: expected a directory to write into, but"),
     (["log", "-o", "/proc/version", "-i", "virtual", "--duration", "0.1"], "recording: expected a new file to write"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
     (tmp_path / "FILE").write_text("not a directory")
+    (tmp_path / "dir").mkdir()
     r = hil(*args, cwd=tmp_path)
     lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("WARNING")]
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]  # nothing written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE", "dir"]  # nothing written
 
 
 def test_a_non_utf8_scenario_is_named(tmp_path):

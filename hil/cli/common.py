@@ -88,6 +88,20 @@ def output_dir(flag: str, path) -> Path:
     return p
 
 
+def input_file(flag: str, path, what: str = "a file") -> Path:
+    """An input file checked before any path is derived from it (an empty name is the directory
+    '.', whose name has no suffix to replace)."""
+    p = Path(path)
+    try:
+        ok = str(path) != "" and p.is_file()
+    except OSError as e:
+        raise UsageError(f"{flag}: expected {what}, but {str(path)!r} cannot be one ({e.strerror})") from None
+    if not ok:
+        why = "is empty" if str(path) == "" else "is a directory" if p.is_dir() else "does not exist"
+        raise UsageError(f"{flag}: expected {what}, but {str(path)!r} {why}")
+    return p
+
+
 def output_file(flag: str, path, what: str = "a file name") -> Path:
     """An output file checked before any work: not a directory, in a directory that exists and is
     writable, a name the system accepts (a name that is taken is not an error here: recorders

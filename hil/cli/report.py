@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from hil.analysis import report
-from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, metrics_table, output_dir, truth_from_args, velocity_table
+from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, input_file, metrics_table, output_dir, truth_from_args, velocity_table
 from hil.cli.progress import progress_bar
 from hil.core.metrics import Window
 from hil.recording import reader as recording
@@ -27,7 +27,8 @@ def add_subparser(sub) -> None:
 
 def run(args) -> int:
     cmd = args.commanded_speed
-    out = output_dir("--out", args.out or Path(args.recording).with_suffix(""))
+    src = input_file("recording", args.recording, "an MCAP recording")
+    out = output_dir("--out", args.out or src.with_suffix(""))
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p))
     scn = rec.scenario(args.overrides)
