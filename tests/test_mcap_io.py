@@ -40,6 +40,29 @@ def test_recording_is_complete_after_keyboard_interrupt(tmp_path):
     assert s["compression"] == {"zstd"}
 
 
+def test_a_signal_while_the_summary_is_written_is_delivered_after_it(tmp_path, monkeypatch):
+    # SIGTERM arriving inside close() neither cuts the file short nor is lost: it reaches the
+    # process's own handler once the file is whole (ignoring it would leave a node running)
+    path = tmp_path / "r.mcap"
+    seen = []
+    old = signal.signal(signal.SIGTERM, lambda sig, _f: seen.append((sig, mcap_io.read_summary(path)["complete"])))
+    try:
+        rec = mcap_io.Recorder(path, {"hil": {"hil": "test"}}, {})
+        for f in _frames():
+            rec.write(f)
+        finish = rec._writer.finish
+
+        def finish_under_a_signal():
+            signal.raise_signal(signal.SIGTERM)
+            assert seen == []  # held while the summary is written
+            finish()
+        monkeypatch.setattr(rec._writer, "finish", finish_under_a_signal)
+        rec.close()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert seen == [(signal.SIGTERM, True)]  # once, and the file it saw was complete
+
+
 def test_frames_within_a_record_span_share_one_frames_message(tmp_path):
     path = tmp_path / "r.mcap"
     with mcap_io.Recorder(path, decoded="all") as rec:  # frames 1-3 us apart: one 50 ms record

@@ -217,14 +217,24 @@ class Recorder:
 
 
 def _hold_signals():
+    """Defer SIGINT/SIGTERM while the summary is written: a signal then would leave a file with
+    no summary. The signals that arrive are kept and raised again once the file is whole, so a
+    stop is delayed, never lost."""
     if threading.current_thread() is not threading.main_thread():
         return None
-    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    pending: list[int] = []
+    held = {s: signal.signal(s, lambda sig, _frame: pending.append(sig)) for s in (signal.SIGINT, signal.SIGTERM)}
+    return held, pending
 
 
-def _release_signals(held) -> None:
-    for s, h in (held or {}).items():
+def _release_signals(state) -> None:
+    if state is None:
+        return
+    held, pending = state
+    for s, h in held.items():
         signal.signal(s, h)
+    for s in dict.fromkeys(pending):  # each signal once, in the order they came
+        signal.raise_signal(s)
 
 
 # --- reading ---------------------------------------------------------------------------------
