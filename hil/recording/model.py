@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.core.resolver import electrical
+
 
 class Column(np.lib.mixins.NDArrayOperatorsMixin):
     """A 1-D array computed a slice at a time (subclasses define ``_range(a, b)``, the elements
@@ -198,17 +200,18 @@ class _Evaluated:
     """A trajectory at the times of a sample-index column, evaluated once per block for both of
     its outputs (the report reads theta and omega of a block in turn)."""
 
-    def __init__(self, trajectory, sample_index, sample_rate_hz: float):
+    def __init__(self, trajectory, sample_index, sample_rate_hz: float, pole_pairs: int = 1):
         self.trajectory, self.index, self.rate = trajectory, sample_index, float(sample_rate_hz)
+        self.pole_pairs = pole_pairs
         self._last: tuple | None = None
 
     def range(self, a: int, b: int) -> tuple:
         if self._last is None or self._last[0] != (a, b):
-            self._last = ((a, b), self.trajectory.evaluate(np.asarray(self.index[a:b]) / self.rate))
+            self._last = ((a, b), electrical(self.pole_pairs, *self.trajectory.evaluate(np.asarray(self.index[a:b]) / self.rate)))
         return self._last[1]
 
     def take(self, k: np.ndarray) -> tuple:
-        return self.trajectory.evaluate(np.asarray(self.index[k]) / self.rate)
+        return electrical(self.pole_pairs, *self.trajectory.evaluate(np.asarray(self.index[k]) / self.rate))
 
 
 class TrajectoryColumn(Column):
@@ -227,9 +230,11 @@ class TrajectoryColumn(Column):
         return self.e.take(k)[self.which]
 
 
-def trajectory_columns(trajectory, sample_index, sample_rate_hz: float) -> tuple[Column, Column]:
-    """(theta, omega) of ``trajectory`` at ``sample_index / sample_rate_hz``, as columns."""
-    e = _Evaluated(trajectory, sample_index, sample_rate_hz)
+def trajectory_columns(trajectory, sample_index, sample_rate_hz: float, pole_pairs: int = 1) -> tuple[Column, Column]:
+    """(theta, omega) of ``trajectory`` at ``sample_index / sample_rate_hz``, as columns: the
+    electrical truth, ``pole_pairs`` times the trajectory's mechanical angle and speed (the
+    scenario's ``resolver.pole_pairs``; what TRUTH frames carry and a demodulator estimates)."""
+    e = _Evaluated(trajectory, sample_index, sample_rate_hz, pole_pairs)
     return TrajectoryColumn(e, 0), TrajectoryColumn(e, 1)
 
 

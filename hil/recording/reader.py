@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil import scenario as scenario_mod
+from hil.core.resolver import electrical
 from hil.errors import UsageError
 from hil.protocol import columns, counters, e2e, sequence, wire
 from hil.recording import framebatch
@@ -498,19 +499,19 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
     stats = {**es.counts, "first_index": int(k0[0]) if n_acc else None, "last_index": int(k0[-1]) if n_acc else None}
     truth_stream, source = None, "none"
     if model is not None:  # a model the caller named: its trajectory at every sample
-        th, om = trajectory_columns(model.trajectory, idx, rate)
+        th, om = trajectory_columns(model.trajectory, idx, rate, model.resolver.pole_pairs)
         truth_stream = Stream(idx, th, om)
         source = f"scenario {model.name} ({'attached' if truth == 'scenario' else 'given'}), named as truth"
     elif truth == "frames" and tframes is not None:
         agrees = False
         if scn is not None:  # the attached trajectory, where the TRUTH frames vouch for it, gives every sample exactly
-            dev = tframes.deviation(scn.trajectory, scn.sample_rate_hz)
+            dev = tframes.deviation(scn.trajectory, scn.sample_rate_hz, scn.resolver.pole_pairs)
             agrees = not (dev is not None and dev > 2 * wire.angle_lsb_rad())
             if not agrees:
                 warnings.append(f"recorded TRUTH differs from the scenario's trajectory by up to {dev:.3g} rad: "
                                 "truth from the TRUTH frames alone")
         if agrees:
-            th, om = trajectory_columns(scn.trajectory, idx, scn.sample_rate_hz)
+            th, om = trajectory_columns(scn.trajectory, idx, scn.sample_rate_hz, scn.resolver.pole_pairs)
             truth_stream, source = Stream(idx, th, om), f"TRUTH frames (every sample from scenario {scn.name}, which they match)"
         else:
             truth_rec = tframes.samples()
@@ -603,14 +604,15 @@ class _TruthFrames:
         lay = columns._signal(wire.TRUTH, signal)
         return columns.raw_signal(wire.TRUTH, self.rows[a:b], signal).astype(np.int64) * lay.scale + lay.offset
 
-    def deviation(self, trajectory, sample_rate_hz: float) -> float | None:
-        """The largest angle between the recorded truth and ``trajectory`` at its samples (None: no samples)."""
+    def deviation(self, trajectory, sample_rate_hz: float, pole_pairs: int = 1) -> float | None:
+        """The largest angle between the recorded truth (electrical) and ``trajectory`` (mechanical,
+        times ``pole_pairs``) at its samples (None: no samples)."""
         worst = None
         n = self.index.size
         for a in range(0, n, SPAN):
             b = min(n, a + SPAN)
             for off, signal in ((0, "TruthTheta0"), (1, "TruthTheta1")):
-                th_r, _ = trajectory.evaluate((self.index[a:b] + off) / sample_rate_hz)
+                th_r, _ = electrical(pole_pairs, *trajectory.evaluate((self.index[a:b] + off) / sample_rate_hz))
                 dev = np.abs(math.pi - np.mod(math.pi - (th_r - self._physical(signal, a, b)), 2 * math.pi))
                 if dev.size:
                     worst = float(dev.max()) if worst is None else max(worst, float(dev.max()))
