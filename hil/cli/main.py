@@ -16,7 +16,7 @@ from hil.errors import HilError
 
 #: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
 SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "log", "bench", "firmware", "board", "conformance",
-               "replay", "report", "info", "export", "import_log", "faults", "regress", "control"]
+               "replay", "report", "info", "export", "import_log", "faults", "regress", "control", "calibrate", "study"]
 
 
 #: errors of a path the user gave, as opposed to faults of the machine
