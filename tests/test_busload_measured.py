@@ -68,5 +68,15 @@ def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
     for name, c in whole["channels"].items():
         assert streamed["channels"][name]["frames"] == c["frames"]
         assert streamed["channels"][name]["load"] == pytest.approx(c["load"], rel=1e-9)
+    # beside each stream, the DBC's budget for the run the recording says it was
+    budget = {f"0x{r.frame_id:03x}": r for r in busload.stream_loads(out["sample_rate_hz"], len(out["slots"]))}
+    for k, row in streamed["by_id"].items():
+        if k in budget:
+            assert row["budget_rate_hz"] == budget[k].frames_per_s and row["budget_load"] == pytest.approx(budget[k].load(1e6, 5e6))
+        else:
+            assert "budget_rate_hz" not in row, k  # no budget for a stream the DBC's bench run does not have
+    env = streamed["by_id"][f"0x{wire.frame_id(wire.ENVELOPE):03x}"]
+    assert env["rate_hz"] == pytest.approx(env["budget_rate_hz"], rel=0.01)
+    assert all("budget_load" in c for c in streamed["channels"].values())
     text = info.bus_text(streamed)
-    assert "ENVELOPE" in text and "error frames 0" in text
+    assert "ENVELOPE" in text and "error frames 0" in text and "budget" in text

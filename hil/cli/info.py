@@ -92,7 +92,7 @@ def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data
         by[m.name if m else f"0x{i:03x} (not in the DBC)"] = n
     out["messages"] = by
     out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in seen.gaps]
-    out["bus"] = seen.bus.result()
+    out["bus"] = _with_budget(seen.bus.result(), f.metadata)
     if f.channels is None:
         why = (f"not decoded: holding the frames decoding reads needs more than {f.over_budget / 1e6:.0f} MB, over the memory "
                f"budget of {budget / 1e6:.0f} MB (half this machine's memory); counts and gaps were streamed")
@@ -101,6 +101,21 @@ def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data
         return out
     out.update(_decoded(f, warnings))
     return out
+
+
+def _with_budget(bus: dict, metadata: dict) -> dict:
+    """The measured bus beside the DBC's budget for the run the recording says it is (its sample
+    rate and demodulator slots; TRUTH and ESTIMATE at the bench's default decimation). A recording
+    that does not say (an imported log) has no budget to stand beside."""
+    scn = metadata.get("scenario", {})
+    try:
+        rate = float(scn["sample_rate_hz"])
+        slots = len([x for x in str(scn["demodulator_slots"]).split(",") if x])  # "0=type2,1=type3,2=atan"
+    except (KeyError, TypeError, ValueError):
+        return bus
+    if not (rate > 0 and 0 <= slots <= wire.MAX_ESTIMATE_SLOTS):
+        return bus
+    return busload.beside_budget(bus, busload.stream_loads(rate, slots))
 
 
 def _decoded(f, warnings: list) -> dict:
@@ -169,9 +184,14 @@ def bus_text(b: dict) -> str:
     """The measured bus beside the DBC's budget (hil protocol's worst-case bits per frame)."""
     lines = [f"bus, measured over {b['span_s']:.3f} s (worst-case bits with stuffing, as hil protocol counts them):"]
     for name, c in b["channels"].items():
-        lines.append(f"  {name:15} {c['frames']:>10} frames, load {100 * (c['load'] or 0):.2f} % at {c['bitrate'] / 1e6:g} Mbit/s"
+        lines.append(f"  {name:15} {c['frames']:>10} frames, load {100 * (c['load'] or 0):.2f} %"
+                     + (f" (budget {100 * c['budget_load']:.2f} %)" if "budget_load" in c else "")
+                     + f" at {c['bitrate'] / 1e6:g} Mbit/s"
                      + (f" ({c['data_bitrate'] / 1e6:g} Mbit/s data phase)" if name == "bench-internal" else ""))
-    lines.append(f"  {'message':15} {'frames':>10} {'rate Hz':>10} {'load %':>8} {'period':>10} {'jitter p99':>11} {'jitter max':>11}")
+    if any("budget_load" in c for c in b["channels"].values()):
+        lines.append("  (budget: the DBC's streams at the recording's sample rate, TRUTH and ESTIMATE at the bench's default decimation)")
+    lines.append(f"  {'message':15} {'frames':>10} {'rate Hz':>10} {'budget Hz':>10} {'load %':>8} {'period':>10} {'jitter p99':>11} "
+                 f"{'jitter max':>11}")
     for fid, r in b["by_id"].items():
         m = wire.lookup(int(fid, 16))
         name = m.name if m else fid
@@ -179,6 +199,7 @@ def bus_text(b: dict) -> str:
         jp = f"{1e6 * r['jitter_p99_s']:.0f} us" if "jitter_p99_s" in r else "-"
         jm = f"{1e6 * r['jitter_max_s']:.0f} us" if "jitter_max_s" in r else "-"
         rate = f"{r['rate_hz']:.1f}" if r["rate_hz"] else "-"
-        lines.append(f"  {name:15} {r['frames']:>10} {rate:>10} {100 * (r['load'] or 0):>8.3f} {per:>10} {jp:>11} {jm:>11}")
+        budget = f"{r['budget_rate_hz']:.1f}" if "budget_rate_hz" in r else "-"
+        lines.append(f"  {name:15} {r['frames']:>10} {rate:>10} {budget:>10} {100 * (r['load'] or 0):>8.3f} {per:>10} {jp:>11} {jm:>11}")
     lines.append(f"  error frames {b['error_frames']}, controller state changes {b['state_changes']}, bus-off {b['bus_off']}")
     return "\n".join(lines)

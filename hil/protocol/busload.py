@@ -193,3 +193,25 @@ def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_b
     m = MeasuredBus(bitrate, data_bitrate, internal_ids)
     m.add(t_ns, frame_id, length, fd, extended, error)
     return m.result()
+
+
+def beside_budget(m: dict, loads: list[StreamLoad]) -> dict:
+    """``m`` (:meth:`MeasuredBus.result`) with the DBC's budget beside what was measured: each
+    message's budgeted rate and load (``stream_loads``, at the bit rates ``m`` was measured at) and
+    each channel's budgeted load (of the streams the recording has), so a stream sent too often or
+    too seldom stands out."""
+    out = dict(m, by_id={k: dict(v) for k, v in m["by_id"].items()}, channels={k: dict(v) for k, v in m["channels"].items()})
+    rates = next(iter(m["channels"].values()), None)
+    if rates is None:
+        return out
+    bitrate, data_bitrate = rates["bitrate"], rates["data_bitrate"]
+    # only the streams the recording has: a run without a board has no board's frames to budget
+    seen = [r for r in loads if f"0x{r.frame_id:03x}" in out["by_id"]]
+    for r in seen:
+        row = out["by_id"][f"0x{r.frame_id:03x}"]
+        row["budget_rate_hz"] = r.frames_per_s
+        row["budget_load"] = r.load(bitrate, data_bitrate)
+    for name, board in (("board-facing", True), ("bench-internal", False)):
+        if name in out["channels"]:
+            out["channels"][name]["budget_load"] = sum(r.load(bitrate, data_bitrate) for r in seen if r.board_facing == board)
+    return out
