@@ -49,17 +49,18 @@ def simulate_with_faults(scn: Scenario, start: int = 0, n: int | None = None) ->
 def demodulate_all(scn: Scenario, samples) -> dict:
     """Every configured demodulator over ``samples`` (anything with ``sample_index``, ``y_s`` and
     ``y_c``: Samples, or a recording's Run), sample indices increasing. Where indices are missing
-    each demodulator coasts through the gap with ``demod.coast(n)`` exactly as the live
+    each demodulator (after the scenario's ``[correction]``, when it has one) coasts through the
+    gap with ``demod.coast(n)`` exactly as the live
     :class:`hil.live.demodulator.DemodulatorNode` does, so live == offline bit for bit on any set of
     received samples; a gap-free run is one batch call."""
     out = {}
     pieces = runs(samples.sample_index)
     for name, cfg in scn.demodulators.items():
-        d = build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection)
+        d = build_demodulator(cfg, scn.sample_rate_hz, name, scn.detection, scn.correction)
         if len(pieces) == 1 and pieces[0][2] == 0:
             out[name] = d.process(samples.y_s, samples.y_c)
             continue
-        th, om, fl = [], [], []
+        th, om, fl, al = [], [], [], []
         for a, b, missing in pieces:
             if missing > 0:
                 d.coast(missing)
@@ -67,8 +68,10 @@ def demodulate_all(scn: Scenario, samples) -> dict:
             th.append(e.theta_rad)
             om.append(e.omega_rad_s)
             fl.append(e.flags)
+            al.append(e.alpha_rad_s2)
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.empty(0, dt))
-        out[name] = Estimates(cat(th, float), cat(om, float), cat(fl, np.uint16))
+        alpha = cat(al, float) if al and all(a is not None for a in al) else None
+        out[name] = Estimates(cat(th, float), cat(om, float), cat(fl, np.uint16), alpha)
     return out
 
 

@@ -460,7 +460,7 @@ def test_demodulator_estimate_payloads_equal_estimate_payload():
             n = pos[2 * j]
             fl = a[f"flags.{name}"][n:n + 2]
             ref = wire.estimate_payload(2 * j, v["EstStatus"], a[f"theta_rad.{name}"][n:n + 2], a[f"omega_rad_s.{name}"][n:n + 2],
-                                        wire.est_faults(fl))
+                                        wire.est_faults(fl), a[f"alpha_rad_s2.{name}"][n:n + 2])
             assert data == ref, (name, j)
             seen_faults += v["EstFaults"] != 0
             seen_clip += bool(v["EstStatus"] & wire.EST_FLAGS["ADC_CLIP"])

@@ -128,7 +128,7 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
     :func:`hil.protocol.wire.estimate_raw`) where that stream has the run's samples, and,
     without ``keep``, its metrics added as it goes. Returns {name: {"identical", "compared",
     "metrics", "theta", "omega", "flags"}}."""
-    demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection) for n in names]
+    demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection, scn.correction) for n in names]
     bank = DemodulatorBank(demods)
     n = run.n_samples
     recorded = {nm: run.estimates.get(nm) for nm in names}
@@ -247,7 +247,8 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
         jobs = [(scn, g, run, not stream, window, commanded_rad_s, progress if i == 0 else None) for i, g in enumerate(groups)]
         results = None
         if len(jobs) > 1:
-            DemodulatorBank([build_demodulator(c, scn.sample_rate_hz, None, scn.detection) for c in scn.demodulators.values()]).process(
+            DemodulatorBank([build_demodulator(c, scn.sample_rate_hz, None, scn.detection, scn.correction)
+                             for c in scn.demodulators.values()]).process(
                 np.zeros(2), np.ones(2))  # load the compiled kernels here once, not in every child
             results = _forked(_batch_group, jobs)
         if results is None:

@@ -6,7 +6,13 @@ the estimate for sample k uses samples < k for the loops (a causal prediction, s
 :mod:`hil.core.loops`) and samples <= k for the arctangent method. Feeding a signal in blocks gives
 bit-identical results to feeding it whole. ``demodulate(config, ...)`` is the batch form.
 
-Positions are wrapped to (-pi, pi] rad; velocities are rad/s.
+Positions are wrapped to (-pi, pi] rad; velocities are rad/s; accelerations rad/s^2 (the type
+III loop's third state; the type II loop's velocity differenced and low-passed; the arctangent
+method's low-passed velocity differenced, which is its low-passed second difference).
+
+A demodulator built with a :class:`hil.core.correction.Correction` that changes anything runs the
+envelope through its own :class:`~hil.core.correction.Corrector` first (shared by all three kinds,
+like the fault detector); one built without (the default) runs exactly as it always did.
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ from typing import Protocol
 import numpy as np
 import scipy.signal
 
-from hil.core import faults, kernels
+from hil.core import ad2s1210, faults, kernels
+from hil.core import correction as correction_mod
 from hil.core.loops import (
     DiscreteLoop,
     TrackingLoop,
@@ -32,14 +39,21 @@ NORMALIZATIONS = ("none", "nominal", "instantaneous")
 INITS = ("atan2", "zero")
 
 
+#: the low-pass of the type II loop's differenced velocity (its acceleration estimate): the
+#: velocity bandwidth of the paper's loops, as the arctangent method's default cut-off
+ALPHA_CUTOFF_HZ = 601.0 / (2.0 * math.pi)
+
+
 @dataclass(frozen=True)
 class Estimates:
-    """Per-sample estimates: ``theta_rad`` wrapped to (-pi, pi], ``omega_rad_s``, and the fault
-    ``flags`` of each sample (bits of :data:`hil.core.faults.FLAGS`)."""
+    """Per-sample estimates: ``theta_rad`` wrapped to (-pi, pi], ``omega_rad_s``, the fault
+    ``flags`` of each sample (bits of :data:`hil.core.faults.FLAGS`) and, where the demodulator
+    gives one, the acceleration ``alpha_rad_s2``."""
 
     theta_rad: np.ndarray
     omega_rad_s: np.ndarray
     flags: np.ndarray | None = None
+    alpha_rad_s2: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.theta_rad.size
@@ -88,15 +102,35 @@ class LoopOptions:
 
 @dataclass(frozen=True)
 class Type2Config:
-    """The conventional type II tracking loop, AD2S1210 model (eq. 5-7), paper defaults."""
+    """The conventional type II tracking loop, AD2S1210 model (eq. 5-7), paper defaults.
+
+    ``resolution_bits`` (10, 12, 14 or 16; 0 = off): the AD2S1210's loop at that resolution
+    (:mod:`hil.core.ad2s1210`: its Ka, t1, t2 in place of the three fields, Ka divided by the
+    detector gain at the nominal amplitude so the loop at that amplitude has the datasheet's
+    response), with the chip's output: position quantised to its LSB with 1 LSB of hysteresis,
+    velocity to its LSB and saturated at the mode's tracking rate."""
 
     ka_per_s2: float = 46.3e3
     t1_s: float = 8e-3
     t2_s: float = 728e-6
     loop: LoopOptions = field(default_factory=LoopOptions)
     kind: str = "type2"
+    resolution_bits: int = 0
+
+    def __post_init__(self):
+        b = self.resolution_bits
+        expect(isinstance(b, int) and not isinstance(b, bool) and (b == 0 or b in ad2s1210.PRESETS), "resolution_bits", b,
+               f"0 (off) or an AD2S1210 resolution, one of {sorted(ad2s1210.PRESETS)}")
+
+    @property
+    def preset(self) -> ad2s1210.Preset | None:
+        return ad2s1210.PRESETS.get(self.resolution_bits)
 
     def tracking_loop(self) -> TrackingLoop:
+        p = self.preset
+        if p is not None:
+            gain = self.loop.detector_gain(self.loop.nominal_amplitude_v)
+            return type2_loop(p.ka_per_s2 / gain, p.t1_s, p.t2_s)
         return type2_loop(self.ka_per_s2, self.t1_s, self.t2_s)
 
 
@@ -136,11 +170,45 @@ class AtanConfig:
 DemodulatorConfig = Type2Config | Type3Config | AtanConfig
 
 
+class _Differentiator:
+    """alpha_k = f_s (omega_k - omega_(k-1)), optionally through a second-order Butterworth
+    low-pass (``cutoff_hz``), state carried: the acceleration of a demodulator whose velocity is
+    its last state. The first sample (nothing to difference) gives 0."""
+
+    def __init__(self, sample_rate_hz: float, cutoff_hz: float | None):
+        self.rate = float(sample_rate_hz)
+        self.ba = None
+        if cutoff_hz is not None and cutoff_hz < sample_rate_hz / 2.0:
+            self.ba = scipy.signal.butter(2, cutoff_hz, fs=sample_rate_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self.last = math.nan
+        self.zi = np.zeros(2)
+
+    def run(self, omega: np.ndarray) -> np.ndarray:
+        if not omega.size:
+            return np.empty(0)
+        prev = np.empty(omega.size)
+        prev[0] = omega[0] if math.isnan(self.last) else self.last
+        prev[1:] = omega[:-1]
+        raw = (omega - prev) * self.rate
+        self.last = float(omega[-1])
+        if self.ba is None:
+            return raw
+        out, self.zi = scipy.signal.lfilter(self.ba[0], self.ba[1], raw, zi=self.zi)
+        return out
+
+    def hold(self, omega_last: float) -> None:
+        """A gap whose velocity was held at ``omega_last``: the next difference starts from it."""
+        self.last = float(omega_last)
+
+
 class LoopDemodulator:
     """A tracking loop (type II or type III) run at ``sample_rate_hz``."""
 
     def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None,
-                 detection: faults.Detection = faults.Detection()):
+                 detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None):
         self.config = config
         self.name = name or config.kind
         self.sample_rate_hz = float(sample_rate_hz)
@@ -149,12 +217,25 @@ class LoopDemodulator:
         # Stability is checked at the nominal detector gain (unity after normalisation).
         gain = config.loop.detector_gain(config.loop.nominal_amplitude_v)
         self.discrete: DiscreteLoop = discretize(config.tracking_loop(), sample_rate_hz, gain)
+        self.corrector = correction_mod.corrector(correction, sample_rate_hz)
+        # a type III (or higher) loop's third state is its acceleration; a type II loop's is its
+        # compensator's, so its velocity is differenced instead
+        self.alpha_state = config.kind != "type2" and self.discrete.loop.order >= 3
+        self._diff = None if self.alpha_state else _Differentiator(sample_rate_hz, ALPHA_CUTOFF_HZ)
+        preset = getattr(config, "preset", None)
+        self.output = ad2s1210.Output(preset, self.discrete.loop.params) if preset is not None else None
         self.reset()
 
     def reset(self) -> None:
         self.x = np.zeros(self.discrete.loop.order)
         self.fault_state = faults.new_state()
         self.started = False
+        if self.corrector is not None:
+            self.corrector.reset()
+        if self._diff is not None:
+            self._diff.reset()
+        if self.output is not None:
+            self.output.reset()
 
     @property
     def state(self) -> dict:
@@ -168,15 +249,19 @@ class LoopDemodulator:
         n = int(n)
         theta, omega = np.empty(n), np.empty(n)
         m = min(n, self.detection.coast_max_samples) if self.started else 0
+        alpha = np.full(n, self.x[2]) if self.alpha_state else None
         kernels.coast(self.discrete.phi, self.x, m, theta, omega)
         theta[m:], omega[m:] = self.x[0], self.x[1]
         if n > m and self.started:
             self.fault_state[faults.S_REACQUIRE] = 1.0
-        return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16))
+        if self._diff is not None and n:
+            alpha = self._diff.run(omega)
+        if self.output is not None:
+            theta, omega = self.output.apply(theta, omega)
+        return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16), alpha)
 
-    def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
-        y_s = np.ascontiguousarray(y_s, dtype=np.float64)
-        y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+    def _raw(self, y_s: np.ndarray, y_c: np.ndarray):
+        """The loop over a block of (corrected) samples: theta, omega, flags (int64), its third states."""
         theta = np.empty(y_s.size)
         omega = np.empty(y_s.size)
         if y_s.size and not self.started:
@@ -185,9 +270,22 @@ class LoopDemodulator:
             self.started = True
         opts = self.config.loop
         flags = np.empty(y_s.size, dtype=np.int64)
+        third = np.empty(y_s.size) if self.alpha_state else None
         kernels.track(y_s, y_c, self.discrete.phi, self.discrete.gamma, opts.mode, opts.scale, self.x,
-                      self.fault_params, self.fault_state, theta, omega, flags)
-        return Estimates(theta, omega, flags.astype(np.uint16))
+                      self.fault_params, self.fault_state, theta, omega, flags, third)
+        return theta, omega, flags, third
+
+    def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
+        y_s = np.ascontiguousarray(y_s, dtype=np.float64)
+        y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+        if self.corrector is not None:
+            y_s, y_c = self.corrector.process(y_s, y_c)
+        theta, omega, flags, alpha = self._raw(y_s, y_c)
+        if self._diff is not None:
+            alpha = self._diff.run(omega)
+        if self.output is not None:
+            theta, omega = self.output.apply(theta, omega)
+        return Estimates(theta, omega, flags.astype(np.uint16), alpha)
 
 
 class AtanDemodulator:
@@ -197,8 +295,11 @@ class AtanDemodulator:
     started = True
 
     def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None,
-                 detection: faults.Detection = faults.Detection()):
+                 detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None):
         self.config = config
+        self.corrector = correction_mod.corrector(correction, sample_rate_hz)
+        self._diff = _Differentiator(sample_rate_hz, None)  # the velocity is low-passed already
+        self.output = None
         self.name = name or config.kind
         self.sample_rate_hz = float(sample_rate_hz)
         self.detection = detection
@@ -216,6 +317,9 @@ class AtanDemodulator:
         self.fault_state = faults.new_state()
         self.zi = np.zeros((self.sos.shape[0], 2))
         self.last_omega = 0.0
+        if self.corrector is not None:
+            self.corrector.reset()
+        self._diff.reset()
 
     @property
     def state(self) -> dict:
@@ -259,16 +363,20 @@ class AtanDemodulator:
         theta = np.asarray(math.pi - np.mod(math.pi - (self.unwrap_state[0] + self.last_omega * k / self.sample_rate_hz), 2 * math.pi))
         if n and self.unwrap_state[1] > 0.0:
             self.unwrap_state[0] = float(theta[-1])
-        return Estimates(theta, np.full(n, self.last_omega), np.full(n, faults.FLAGS["COAST"], dtype=np.uint16))
+        omega = np.full(n, self.last_omega)
+        return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16), self._diff.run(omega))
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
         y_c = np.ascontiguousarray(y_c, dtype=np.float64)
+        if self.corrector is not None:
+            y_s, y_c = self.corrector.process(y_s, y_c)
         theta = np.empty(y_s.size)
         raw = np.empty(y_s.size)
         flags = np.empty(y_s.size, dtype=np.int64)
         kernels.atan_track(y_s, y_c, self.sample_rate_hz, self.unwrap_state, self.fault_params, self.fault_state, theta, raw, flags)
-        return Estimates(theta, self._filter(raw), flags.astype(np.uint16))
+        omega = self._filter(raw)
+        return Estimates(theta, omega, flags.astype(np.uint16), self._diff.run(omega))
 
 
 class Demodulator(Protocol):
@@ -286,17 +394,19 @@ class Demodulator(Protocol):
 
 
 def build_demodulator(config: DemodulatorConfig, sample_rate_hz: float, name: str | None = None,
-                      detection: faults.Detection = faults.Detection()) -> Demodulator:
-    """Make a fresh streaming demodulator for ``config`` with the shared fault ``detection``."""
+                      detection: faults.Detection = faults.Detection(),
+                      correction: correction_mod.Correction | None = None) -> Demodulator:
+    """Make a fresh streaming demodulator for ``config`` with the shared fault ``detection`` and
+    the shared envelope ``correction`` (None or one that changes nothing: none)."""
     if isinstance(config, AtanConfig):
-        return AtanDemodulator(config, sample_rate_hz, name, detection)
-    return LoopDemodulator(config, sample_rate_hz, name, detection)
+        return AtanDemodulator(config, sample_rate_hz, name, detection, correction)
+    return LoopDemodulator(config, sample_rate_hz, name, detection, correction)
 
 
 def demodulate(config: DemodulatorConfig, y_s: np.ndarray, y_c: np.ndarray, sample_rate_hz: float,
-               detection: faults.Detection = faults.Detection()) -> Estimates:
+               detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None) -> Estimates:
     """Batch form: run a fresh demodulator over whole arrays."""
-    return build_demodulator(config, sample_rate_hz, detection=detection).process(y_s, y_c)
+    return build_demodulator(config, sample_rate_hz, detection=detection, correction=correction).process(y_s, y_c)
 
 
 def config_dict(config: DemodulatorConfig) -> dict:
@@ -317,20 +427,35 @@ class DemodulatorBank:
     of its row, so ``process``, ``coast`` and ``reset`` on a demodulator itself stay valid between
     bank calls (a state array a demodulator replaced, as ``reset`` does, is taken in again on the
     next call). A bank it cannot run in one call (a loop of another order than 3, a low-pass of
-    more than one section) runs its demodulators one by one.
+    more than one section, an AD2S1210 output stage) runs its demodulators one by one.
+
+    Correction: demodulators built with the same :class:`~hil.core.correction.Correction` have
+    correctors in the same state as long as they are fed the same samples; the bank corrects each
+    block once (the first one's corrector) and gives the others its state, and where their states
+    differ (one was fed on its own) runs them one by one. ``acceleration``: each call also leaves
+    every demodulator's acceleration in :attr:`alpha` (P, N), as its own ``process`` gives it.
     """
 
-    def __init__(self, demods):
+    def __init__(self, demods, acceleration: bool = False):
         self.demods = list(demods)
-        self.one_call = all((isinstance(d, LoopDemodulator) and d.x.size == 3) or (isinstance(d, AtanDemodulator) and d.sos.shape[0] == 1)
-                            for d in self.demods)
+        self.acceleration = bool(acceleration)
+        self.one_call = all((isinstance(d, LoopDemodulator) and d.x.size == 3 and d.output is None)
+                            or (isinstance(d, AtanDemodulator) and d.sos.shape[0] == 1) for d in self.demods)
+        self._correctors = [d.corrector for d in self.demods]
+        if all(c is None for c in self._correctors):
+            self._correctors = []
+        elif any(c is None or c.correction != self._correctors[0].correction for c in self._correctors):
+            self.one_call = False  # different corrections: each demodulator corrects its own samples
         self._atan = [(p, d) for p, d in enumerate(self.demods) if isinstance(d, AtanDemodulator)]
         self._loops = [d for d in self.demods if isinstance(d, LoopDemodulator)]
+        self._differenced = [(p, d._diff) for p, d in enumerate(self.demods) if d._diff is not None]
         #: (demodulator, attribute) of every state array the bank keeps, and the arrays it pointed them at
         self._attrs = [(d, a) for d in self.demods
                        for a in (("x", "fault_state") if isinstance(d, LoopDemodulator) else ("unwrap_state", "fault_state", "zi"))]
         self._rows: list | None = None
         self._started = False  # every loop has taken its first sample
+        self._none = np.empty((len(self.demods), 0))
+        self.alpha: np.ndarray | None = None
 
     def _adopted(self) -> bool:
         rows = self._rows
@@ -384,6 +509,32 @@ class DemodulatorBank:
         for p, d in self._atan:
             d.last_omega = float(self.f[p, kernels.BANK_LAST])
 
+    def _in_step(self) -> bool:
+        """Whether one corrector can correct the block for every demodulator."""
+        c = self._correctors
+        return not c or all(x is c[0] or x.same_as(c[0]) for x in c[1:])
+
+    def _correct(self, y_s: np.ndarray, y_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = self._correctors
+        if not c:
+            return y_s, y_c
+        y_s, y_c = c[0].process(y_s, y_c)
+        for x in c[1:]:
+            x.copy_state_from(c[0])
+        return y_s, y_c
+
+    def _state2(self, n: int) -> np.ndarray:
+        if not self.acceleration:
+            return self._none
+        self.alpha = np.empty((len(self.demods), n))
+        return self.alpha
+
+    def _alpha_rows(self, omega: np.ndarray) -> None:
+        """The accelerations the kernel does not leave: the differenced velocities."""
+        if self.acceleration:
+            for p, diff in self._differenced:
+                self.alpha[p] = diff.run(np.ascontiguousarray(omega[p]))
+
     def process(self, y_s: np.ndarray, y_c: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(theta (P, N), omega (P, N), flags (P, N) uint16): row p is ``demods[p].process(y_s, y_c)``.
         ``out``: three such arrays to write into instead (views of larger arrays will do), returned."""
@@ -393,15 +544,21 @@ class DemodulatorBank:
         if out is None:
             out = (np.empty((P, n)), np.empty((P, n)), np.empty((P, n), np.uint16))
         theta, omega, flags = out
-        if not self.one_call:
+        if not self.one_call or not self._in_step():
+            if self.acceleration:
+                self.alpha = np.zeros((P, n))
             for p, d in enumerate(self.demods):
                 e = d.process(y_s, y_c)
                 theta[p], omega[p], flags[p] = e.theta_rad, e.omega_rad_s, e.flags
+                if self.acceleration and e.alpha_rad_s2 is not None:
+                    self.alpha[p] = e.alpha_rad_s2
             return out
         if n:
+            y_s, y_c = self._correct(y_s, y_c)
             self._before(float(y_s[0]), float(y_c[0]))
-            kernels.track_bank(y_s, y_c, self.f, self.i, theta, omega, flags)
+            kernels.track_bank(y_s, y_c, self.f, self.i, theta, omega, flags, self._state2(n))
             self._after()
+            self._alpha_rows(omega)
         return out
 
     def process_codes(self, fields: np.ndarray, rows: np.ndarray, ispec: np.ndarray, fspec: np.ndarray, ints_out, est_out, flags_out,
@@ -410,15 +567,35 @@ class DemodulatorBank:
         ``fields`` to volts, through the bank, into the given outputs (see there; ``ispec`` and
         ``fspec`` name the code columns, the first sample, the ADC and the fixed-point LSBs).
         Returns how many samples carry a detector flag. Bit-identical to :meth:`process` on the
-        same volts (tested)."""
+        same volts (tested). A bank with correction, or one run one by one, converts the codes
+        here and calls :meth:`process`."""
         if not rows.size:
             return 0
-        if not self.one_call:
-            raise ValueError("process_codes: this bank runs its demodulators one by one (use process)")
+        if not self.one_call or self._correctors:
+            return self._process_codes_stepwise(fields, rows, ispec, fspec, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out)
         r0 = int(rows[0])
         mid, lsb = int(ispec[5]), float(fspec[0])
         self._before(float(int(fields[r0, ispec[0]]) - mid) * lsb, float(int(fields[r0, ispec[2]]) - mid) * lsb)
         flagged = kernels.track_bank_codes(fields, rows, ispec, fspec, self.f, self.i, ints_out, est_out, flags_out, fixed_out,
-                                           pair_flags_out, clip_out)
+                                           pair_flags_out, clip_out, self._state2(2 * rows.size))
         self._after()
+        self._alpha_rows(est_out[1])
         return int(flagged)
+
+    def _process_codes_stepwise(self, fields, rows, ispec, fspec, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out) -> int:
+        k = rows.size
+        sel = fields[rows]
+        codes_s = np.empty(2 * k, np.int64)
+        codes_c = np.empty(2 * k, np.int64)
+        codes_s[0::2], codes_s[1::2] = sel[:, ispec[0]], sel[:, ispec[1]]
+        codes_c[0::2], codes_c[1::2] = sel[:, ispec[2]], sel[:, ispec[3]]
+        ints_out[0] = int(ispec[4]) + np.arange(2 * k, dtype=np.int64)
+        ints_out[1], ints_out[2] = codes_s, codes_c
+        lo, hi = int(ispec[6]), int(ispec[7])
+        four = sel[:, [ispec[0], ispec[1], ispec[2], ispec[3]]]
+        clip_out[:] = ((four == lo) | (four == hi)).any(axis=1)
+        mid, lsb = int(ispec[5]), float(fspec[0])
+        self.process((codes_s - mid) * lsb, (codes_c - mid) * lsb, out=(est_out[0], est_out[1], flags_out))
+        kernels.fixed_point(est_out[0], est_out[1], fspec[1], fspec[2], fixed_out[0], fixed_out[1])
+        pair_flags_out[:] = flags_out[:, 0::2] | flags_out[:, 1::2]
+        return int(np.count_nonzero(flags_out))

@@ -114,8 +114,11 @@ def _wrap_state(th):
 
 
 @numba.njit(cache=True)
-def _track3(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
-    """Three-state loops (type II and type III), state held in registers."""
+def _track3(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out, state2_out):  # pragma: no cover - compiled
+    """Three-state loops (type II and type III), state held in registers. ``state2_out``: the
+    third state of each sample (a type III loop's acceleration) where it has the block's size,
+    nothing where it is empty."""
+    want2 = state2_out.size != 0
     x0, x1, x2 = x[0], x[1], x[2]
     p00, p01, p02 = phi[0, 0], phi[0, 1], phi[0, 2]
     p10, p11, p12 = phi[1, 0], phi[1, 1], phi[1, 2]
@@ -136,6 +139,8 @@ def _track3(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, 
         theta_out[k] = x0
         omega_out[k] = x1
         flags_out[k] = flags
+        if want2:
+            state2_out[k] = x2
         if hold:
             continue
         e = _gain(ys * c0 - yc * s0, amp, mode, scale)
@@ -148,8 +153,9 @@ def _track3(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, 
 
 
 @numba.njit(cache=True)
-def _trackn(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
+def _trackn(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out, state2_out):  # pragma: no cover - compiled
     """Loops of any order n (the same arithmetic, with the state in an array)."""
+    want2 = state2_out.size != 0
     n = x.size
     nxt = np.empty(n)
     for k in range(y_s.size):
@@ -167,6 +173,8 @@ def _trackn(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, 
         theta_out[k] = x[0]
         omega_out[k] = x[1]
         flags_out[k] = flags
+        if want2:
+            state2_out[k] = x[2]
         if hold:
             continue
         e = _gain(ys * c0 - yc * s0, amp, mode, scale)
@@ -181,11 +189,17 @@ def _trackn(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, 
         x[0] = _wrap_state(x[0])
 
 
-def track(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out):
+def track(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out, state2_out=None):
     """Run the ZOH-discretised loop over a block; ``x`` (state, theta first) and ``fs`` (fault
     detector state) are updated in place. The estimate written for sample k is the state before
-    sample k is used; flags_out[k] holds the fault flags of sample k."""
-    (_track3 if x.size == 3 else _trackn)(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out)
+    sample k is used; flags_out[k] holds the fault flags of sample k, ``state2_out[k]`` (when
+    given) its third state."""
+    if state2_out is None:
+        state2_out = _EMPTY
+    (_track3 if x.size == 3 else _trackn)(y_s, y_c, phi, gamma, mode, scale, x, fp, fs, theta_out, omega_out, flags_out, state2_out)
+
+
+_EMPTY = np.empty(0)
 
 
 @numba.njit(cache=True)
@@ -266,10 +280,11 @@ def sweep_track(y_s, y_c, theta_true, omega_true, phi, gamma, mode, scale, x, fp
         flags = np.empty(y_s.size, np.int64)
         fs = np.zeros(9)
         xp = x[p].copy()
+        none = np.empty(0)
         if n == 3:
-            _track3(y_s, y_c, phi[p], gamma[p], mode[p], scale[p], xp, fp, fs, th_hat, om_hat, flags)
+            _track3(y_s, y_c, phi[p], gamma[p], mode[p], scale[p], xp, fp, fs, th_hat, om_hat, flags, none)
         else:
-            _trackn(y_s, y_c, phi[p], gamma[p], mode[p], scale[p], xp, fp, fs, th_hat, om_hat, flags)
+            _trackn(y_s, y_c, phi[p], gamma[p], mode[p], scale[p], xp, fp, fs, th_hat, om_hat, flags, none)
         x[p] = xp
         if k_start >= y_s.size:
             continue
@@ -340,13 +355,14 @@ def lowpass_section(raw, b, a, zi, last, omega_out):  # pragma: no cover - compi
 
 
 @numba.njit(cache=True)
-def _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
+def _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out, state2_out):  # pragma: no cover - compiled
     raw = np.empty(y_s.size)
     for p in range(bank_f.shape[0]):
         f = bank_f[p]
         if bank_i[p, BANK_KIND] == BANK_LOOP3:
             _track3(y_s, y_c, f[BANK_PHI:BANK_PHI + 9].reshape((3, 3)), f[BANK_GAMMA:BANK_GAMMA + 3], bank_i[p, BANK_MODE], f[BANK_SCALE],
-                    f[BANK_X:BANK_X + 3], f[BANK_FP:BANK_FS], f[BANK_FS:BANK_FLOATS], theta_out[p], omega_out[p], flags_out[p])
+                    f[BANK_X:BANK_X + 3], f[BANK_FP:BANK_FS], f[BANK_FS:BANK_FLOATS], theta_out[p], omega_out[p], flags_out[p],
+                    state2_out[p])
         else:
             atan_track(y_s, y_c, f[BANK_RATE], f[BANK_UNWRAP:BANK_UNWRAP + 3], f[BANK_FP:BANK_FS], f[BANK_FS:BANK_FLOATS], theta_out[p], raw,
                        flags_out[p])
@@ -354,16 +370,18 @@ def _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out):  # pragma:
 
 
 @numba.njit(cache=True)
-def track_bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out):  # pragma: no cover - compiled
+def track_bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out, state2_out):  # pragma: no cover - compiled
     """Demodulator p of a bank over one block: its float row ``bank_f[p]`` (parameters and state at the
     BANK_* columns) and int row ``bank_i[p]`` (kind, gain mode); BANK_LOOP3 runs :func:`_track3`,
     BANK_ATAN :func:`atan_track` then :func:`lowpass_section`. The state in ``bank_f`` is updated in
-    place and row p of the outputs (P, N) written, exactly as the demodulators' own calls would."""
-    _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out)
+    place and row p of the outputs (P, N) written, exactly as the demodulators' own calls would;
+    ``state2_out`` (P, N) the loops' third states, or (P, 0) for none."""
+    _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out, state2_out)
 
 
 @numba.njit(cache=True)
-def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out):  # pragma: no cover
+def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out,
+                     state2_out):  # pragma: no cover
     """A bank over the samples of frames of ADC codes, in one call: the live demodulator's tick.
 
     ``fields`` (M, >= 5) int64: decoded frames (columns ``ispec[0:4]``: sin of the first and second
@@ -374,7 +392,8 @@ def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_o
     Written: ``ints_out`` (3, 2K) sample index, sin code, cos code; ``est_out`` (2, P, 2K) theta
     and omega; ``flags_out`` (P, 2K); ``fixed_out`` (2, P, 2K) the estimates as :func:`fixed_point`
     counts; ``pair_flags_out`` (P, K) the OR of each frame's two samples' flags; ``clip_out`` (K)
-    1 where a frame has a code at the lowest or highest. Returns how many samples carry a flag."""
+    1 where a frame has a code at the lowest or highest; ``state2_out`` as :func:`track_bank`'s.
+    Returns how many samples carry a flag."""
     k_frames = rows.size
     n = 2 * k_frames
     y_s = np.empty(n)
@@ -395,7 +414,7 @@ def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_o
         y_c[2 * i] = (c0 - mid) * lsb
         y_c[2 * i + 1] = (c1 - mid) * lsb
         clip_out[i] = 1 if (s0 == lo or s1 == lo or c0 == lo or c1 == lo or s0 == hi or s1 == hi or c0 == hi or c1 == hi) else 0
-    _bank(y_s, y_c, bank_f, bank_i, est_out[0], est_out[1], flags_out)
+    _bank(y_s, y_c, bank_f, bank_i, est_out[0], est_out[1], flags_out, state2_out)
     fixed_point(est_out[0], est_out[1], fspec[1], fspec[2], fixed_out[0], fixed_out[1])
     flagged = 0
     for p in range(flags_out.shape[0]):
@@ -445,3 +464,192 @@ def crc8_fields(payload, row_bytes, table, cspec, starts, masks, valid_out, fiel
             word |= np.uint64(payload[base + b]) << np.uint64(8 * b)
         for f in range(starts.size):
             fields_out[i, f] = np.int64((word >> np.uint64(starts[f])) & np.uint64(masks[f]))
+
+
+# --- online correction of the envelope ahead of the loops (hil.core.correction) -------------
+
+#: the online estimator's state vector: samples and angle gone round in the current window, the
+#: previous corrected angle (and whether there is one), the fits made so far, the window's sums
+#: for the conic's normal equations (15 of the symmetric 5 x 5 matrix, then 5 of the right-hand
+#: side), and the estimates in force (offsets, amplitudes, sin of the quadrature error)
+CS_N, CS_ANGLE, CS_PREV, CS_HAVE_PREV, CS_FITS, CS_SUMS = 0, 1, 2, 3, 4, 5
+CS_EST = CS_SUMS + 20
+CS_OS, CS_OC, CS_AS, CS_AC, CS_SINPHI = CS_EST, CS_EST + 1, CS_EST + 2, CS_EST + 3, CS_EST + 4
+CS_SIZE = CS_EST + 5
+#: its parameters: sample rate, time constant across windows (0: each window's fit as it is),
+#: the amplitude the corrected pair is scaled to (0: the mean of the two estimated), the fewest
+#: samples a window holds before it is fitted
+CP_RATE, CP_TAU, CP_AMPLITUDE, CP_MIN_SAMPLES = 0, 1, 2, 3
+CP_SIZE = 4
+
+
+@numba.njit(cache=True)
+def _conic_fit(sums, out):  # pragma: no cover - compiled
+    """Solve the 5 x 5 normal equations of the conic P s^2 + Q s c + R c^2 + D s + E c = 1 (Gaussian
+    elimination, partial pivots) and read the ellipse s = o_s + A sin(t + phi), c = o_c + B cos(t)
+    from it into ``out`` = [o_s, o_c, A, B, sin phi]. Returns False for a window that does not
+    determine an ellipse (too few distinct angles, or not an ellipse)."""
+    m = np.empty((5, 6))
+    idx = 0
+    for i in range(5):
+        for j in range(i, 5):
+            m[i, j] = sums[idx]
+            m[j, i] = sums[idx]
+            idx += 1
+    for i in range(5):
+        m[i, 5] = sums[15 + i]
+    scale = 0.0
+    for i in range(5):
+        scale = max(scale, abs(m[i, i]))
+    if not scale > 0.0:
+        return False
+    for col in range(5):
+        piv = col
+        for r in range(col + 1, 5):
+            if abs(m[r, col]) > abs(m[piv, col]):
+                piv = r
+        if abs(m[piv, col]) <= 1e-12 * scale:
+            return False
+        if piv != col:
+            for j in range(6):
+                t = m[col, j]
+                m[col, j] = m[piv, j]
+                m[piv, j] = t
+        for r in range(col + 1, 5):
+            f = m[r, col] / m[col, col]
+            for j in range(col, 6):
+                m[r, j] -= f * m[col, j]
+    x = np.empty(5)
+    for i in range(4, -1, -1):
+        acc = m[i, 5]
+        for j in range(i + 1, 5):
+            acc -= m[i, j] * x[j]
+        x[i] = acc / m[i, i]
+    p, q, r, d, e = x[0], x[1], x[2], x[3], x[4]
+    det = 4.0 * p * r - q * q
+    if not (p > 0.0 and r > 0.0 and det > 0.0):
+        return False
+    # the centre, where the conic's gradient vanishes
+    o_s = (q * e - 2.0 * r * d) / det
+    o_c = (q * d - 2.0 * p * e) / det
+    k = 1.0 - 0.5 * (d * o_s + e * o_c)  # 1 - F(centre): the centred conic is p x^2 + q x y + r y^2 = k
+    if not k > 0.0:
+        return False
+    sin_phi = -q / (2.0 * math.sqrt(p * r))
+    cos2 = 1.0 - sin_phi * sin_phi
+    if not (abs(sin_phi) < 0.5 and cos2 > 0.0):
+        return False
+    out[0] = o_s
+    out[1] = o_c
+    out[2] = math.sqrt(k / (p * cos2))
+    out[3] = math.sqrt(k / (r * cos2))
+    out[4] = sin_phi
+    return True
+
+
+@numba.njit(cache=True)
+def correct_online(y_s, y_c, params, state, out_s, out_c):  # pragma: no cover - compiled
+    """Online offset, gain and quadrature correction of a block (hil.core.correction).
+
+    Each sample is corrected with the estimates in force before it (identity until the first
+    fit): u = (s - o_s)/A, v = (c - o_c)/B, sin t = (u - v sin phi)/cos phi, cos t = v, scaled to
+    the output amplitude. The raw samples are added to the window's least-squares sums of the
+    conic through them; once the corrected angle has gone a whole turn round (signed, so a rotor
+    at rest or rocking never completes one) in at least ``CP_MIN_SAMPLES`` samples, the conic is
+    fitted, its ellipse taken (the first fit as it is, later ones through a first-order filter of
+    time constant ``CP_TAU`` over the window's duration) and the window started again. A conic
+    fit does not depend on how the samples are spread round the ellipse, so a speed that varies
+    within the turn or a spatial harmonic (which moves the samples along a circle) does not bias
+    it. The same operations whatever the block size."""
+    rate = params[CP_RATE]
+    tau = params[CP_TAU]
+    amp_out = params[CP_AMPLITUDE]
+    min_n = params[CP_MIN_SAMPLES]
+    fit = np.empty(5)
+    for k in range(y_s.size):
+        s = y_s[k]
+        c = y_c[k]
+        if state[CS_FITS] > 0.0:
+            a_s = state[CS_AS]
+            a_c = state[CS_AC]
+            sp = state[CS_SINPHI]
+            cp = math.sqrt(1.0 - sp * sp)
+            u = (s - state[CS_OS]) / a_s
+            v = (c - state[CS_OC]) / a_c
+            g = amp_out if amp_out > 0.0 else 0.5 * (a_s + a_c)
+            cs = g * (u - v * sp) / cp
+            cc = g * v
+        else:
+            cs = s
+            cc = c
+        out_s[k] = cs
+        out_c[k] = cc
+        # the window's sums of z z^T and z, z = (s^2, s c, c^2, s, c)
+        z0 = s * s
+        z1 = s * c
+        z2 = c * c
+        b = CS_SUMS
+        state[b] += z0 * z0
+        state[b + 1] += z0 * z1
+        state[b + 2] += z0 * z2
+        state[b + 3] += z0 * s
+        state[b + 4] += z0 * c
+        state[b + 5] += z1 * z1
+        state[b + 6] += z1 * z2
+        state[b + 7] += z1 * s
+        state[b + 8] += z1 * c
+        state[b + 9] += z2 * z2
+        state[b + 10] += z2 * s
+        state[b + 11] += z2 * c
+        state[b + 12] += s * s
+        state[b + 13] += s * c
+        state[b + 14] += c * c
+        state[b + 15] += z0
+        state[b + 16] += z1
+        state[b + 17] += z2
+        state[b + 18] += s
+        state[b + 19] += c
+        state[CS_N] += 1.0
+        ang = math.atan2(cs, cc)
+        if state[CS_HAVE_PREV] > 0.0:
+            state[CS_ANGLE] += wrap_pi(ang - state[CS_PREV])
+        state[CS_PREV] = ang
+        state[CS_HAVE_PREV] = 1.0
+        if abs(state[CS_ANGLE]) >= TWO_PI and state[CS_N] >= min_n:
+            if _conic_fit(state[CS_SUMS:CS_SUMS + 20], fit):
+                if state[CS_FITS] == 0.0 or tau <= 0.0:
+                    w = 1.0
+                else:
+                    w = 1.0 - math.exp(-state[CS_N] / (rate * tau))
+                for i in range(5):
+                    state[CS_EST + i] += w * (fit[i] - state[CS_EST + i])
+                state[CS_FITS] += 1.0
+            for i in range(20):
+                state[CS_SUMS + i] = 0.0
+            state[CS_N] = 0.0
+            state[CS_ANGLE] = 0.0
+
+
+@numba.njit(cache=True)
+def quantise_hysteresis(theta, lsb, counts, state, out):  # pragma: no cover - compiled
+    """Angles to a whole number of ``lsb`` with one LSB of hysteresis (the AD2S1210's): the output
+    count q moves only when the angle is a whole LSB or more away from it (modulo ``counts`` per
+    turn), and then to the nearest count, so a ramp steps one LSB at a time and a dither of less
+    than one LSB peak to peak about a code boundary does not toggle it. ``state`` = [q, have q]."""
+    q = state[0]
+    have = state[1]
+    half = 0.5 * counts
+    for k in range(theta.size):
+        r = theta[k] / lsb
+        if have == 0.0:
+            q = float(np.rint(r))
+            have = 1.0
+        else:
+            d = r - q
+            d = d - counts * math.floor((d + half) / counts)  # wrapped into [-counts/2, counts/2)
+            if abs(d) >= 1.0:
+                q = float(np.rint(q + d))
+                q = q - counts * math.floor((q + half) / counts)
+        out[k] = wrap_pi(q * lsb)
+    state[0] = q
+    state[1] = have

@@ -1,6 +1,7 @@
 """``DemodulatorNode``: decodes ENVELOPE frames by the DBC and runs every configured demodulator
-(:func:`hil.core.demodulators.build_demodulator`, unchanged) on each frame as it arrives;
-publishes one ESTIMATE_k frame per demodulator per envelope frame (every ``estimate_every``-th).
+(:func:`hil.core.demodulators.build_demodulator`, unchanged, with the scenario's ``[correction]``)
+on each frame as it arrives; publishes one ESTIMATE_k frame per demodulator per envelope frame
+(every ``estimate_every``-th), with each sample's position, velocity and acceleration.
 
 Acceptance: :class:`hil.protocol.sequence.Sequence`, the state machine the recording reader
 runs too, so this node's counts and ``hil report``'s agree. A frame with a wrong DLC or E2E CRC is
@@ -63,7 +64,7 @@ LATENCY_BATCH = 256
 #: the ENVELOPE signals an intact frame is read into, in this order
 ENVELOPE_FIELDS = ("EnvCounter", "Sin0", "Sin1", "Cos0", "Cos1")
 #: the ESTIMATE_k signals, in the order they are packed (the DBC's: by start bit)
-ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")
+ESTIMATE_FIELDS = wire.ESTIMATE_FIELDS
 #: the senders whose STATUS counts the ENVELOPE frames they produced
 SENDERS = ("SIM", "BOARD")
 
@@ -92,7 +93,8 @@ class Accepted(NamedTuple):
 class _Store:
     """Growing per-sample arrays: sample index and codes (rows of ``ints``), and the estimates of
     demodulator p (``est[0, p]`` theta, ``est[1, p]`` omega, ``flags[p]``), laid out as the
-    compiled tick writes them (:meth:`hil.core.demodulators.DemodulatorBank.process_codes`)."""
+    compiled tick writes them (:meth:`hil.core.demodulators.DemodulatorBank.process_codes`),
+    and its accelerations (``alpha[p]``)."""
 
     def __init__(self, names, capacity: int):
         self.n = 0
@@ -100,6 +102,7 @@ class _Store:
         self.ints = np.empty((3, capacity), np.int64)
         self.est = np.empty((2, len(self.names), capacity))
         self.flags = np.empty((len(self.names), capacity), np.uint16)
+        self.alpha = np.empty((len(self.names), capacity))
 
     index = property(lambda self: self.ints[0])
     code_s = property(lambda self: self.ints[1])
@@ -107,7 +110,7 @@ class _Store:
 
     def _grow(self, need: int) -> None:
         cap = max(need, 2 * self.ints.shape[1])
-        for attr in ("ints", "est", "flags"):
+        for attr in ("ints", "est", "flags", "alpha"):
             a = getattr(self, attr)
             b = np.empty(a.shape[:-1] + (cap,), a.dtype)
             b[..., :self.n] = a[..., :self.n]
@@ -129,6 +132,7 @@ class _Store:
             out[f"theta_rad.{k}"] = self.est[0, p, :self.n]
             out[f"omega_rad_s.{k}"] = self.est[1, p, :self.n]
             out[f"flags.{k}"] = self.flags[p, :self.n]
+            out[f"alpha_rad_s2.{k}"] = self.alpha[p, :self.n]
         return out
 
 
@@ -175,7 +179,7 @@ class DemodulatorNode(Node):
         self.adc = scn.resolver.adc
         self.estimate_every = estimate_every
         self.slots = list(scn.demodulators)  # slot k = k-th demodulator in file order
-        self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection) for n in self.slots]
+        self.demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection, scn.correction) for n in self.slots]
         self._est_ids = [wire.frame_id(wire.estimate_name(k)) for k in range(len(self.slots))]
         self._est_struct, fields = wire.row_struct(wire.estimate_name(0))  # every ESTIMATE_k has one layout
         if fields != ESTIMATE_FIELDS:
@@ -213,7 +217,7 @@ class DemodulatorNode(Node):
     def _reset_run(self, expected_sample: int | None = None) -> None:
         for d in self.demods:
             d.reset()
-        self.bank = DemodulatorBank(self.demods)
+        self.bank = DemodulatorBank(self.demods, acceleration=True)  # EstAcceleration0/1
         self.seq = sequence.Sequence(wire.SAMPLES_PER_ENVELOPE * 1e9 / self.scn.sample_rate_hz, wire.envelope_counter_bits(),
                                      None if expected_sample is None else expected_sample // wire.SAMPLES_PER_ENVELOPE)
         self.processed = 0  # frames demodulated
@@ -270,7 +274,8 @@ class DemodulatorNode(Node):
                 self.faults |= wire.FAULTS["CONFIG_ERROR"]
             elif rate and rate != self.scn.sample_rate_hz:
                 try:
-                    demods = [build_demodulator(self.scn.demodulators[n], rate, n, self.scn.detection) for n in self.slots]
+                    demods = [build_demodulator(self.scn.demodulators[n], rate, n, self.scn.detection, self.scn.correction)
+                              for n in self.slots]
                 except UsageError as e:
                     log.warning("DEMOD: CONFIGURE %g Hz refused: %s", rate, e)
                     self.faults |= wire.FAULTS["CONFIG_ERROR"]
@@ -506,6 +511,7 @@ class DemodulatorNode(Node):
         flagged = self.bank.process_codes(fields, rows, self._ispec, self._fspec, ints, est, flags, sc.fixed[:, :, :n],
                                           sc.pair_flags[:, :m], sc.clip[:m])
         if store is not None:
+            store.alpha[:, sl] = self.bank.alpha
             store.commit(n)
         clip = sc.clip[:m].tolist()
         if 1 in clip:  # a code at a rail: ADC_CLIP on its frame
@@ -516,15 +522,17 @@ class DemodulatorNode(Node):
         every = self.estimate_every
         send = ([i for i in range(m) if (self.processed + i) % every == 0] if every > 1 else range(m)) if self.fd else ()
         if send:
-            self._estimates(first_index, status, send, sc.fixed[:, :, :n], sc.pair_flags[:, :m] if flagged else None, out)
+            self._estimates(first_index, status, send, sc.fixed[:, :, :n], sc.pair_flags[:, :m] if flagged else None, out,
+                            wire.acceleration_raw(self.bank.alpha))
         self.estimates_sent += len(send) * len(self.demods)
         self.processed += m
         self.batches += 1
         self._pending += t_ns
 
-    def _estimates(self, first_index: int, status: list, send, fixed, pair_flags, out: list) -> None:
+    def _estimates(self, first_index: int, status: list, send, fixed, pair_flags, out: list, accel) -> None:
         """The ESTIMATE_k frames of frames ``send`` of a run (positions in it), every demodulator's:
-        ``fixed`` the run's estimates as the DBC's raw counts (angle, velocity), ``pair_flags``
+        ``fixed`` the run's estimates as the DBC's raw counts (angle, velocity), ``accel`` the
+        accelerations' raw counts (P, 2 m), ``pair_flags``
         each frame's OR of its samples' detector flags (None: none set); each payload one
         ``struct`` call laid out by the DBC (:func:`hil.protocol.wire.row_struct`): the same bytes
         as :func:`hil.protocol.wire.estimate_payload` frame by frame (tested). Demodulator by
@@ -537,10 +545,10 @@ class DemodulatorNode(Node):
             table = self._est_faults_list
             faults = [[table[f] for f in row] for row in pair_flags.tolist()]
         counters = [(first_index + 2 * i) & 0xFFFF for i in range(len(status))]
-        for fid, a, v, f in zip(self._est_ids, angles, speeds, faults):
+        for fid, a, v, f, g in zip(self._est_ids, angles, speeds, faults, accel.tolist()):
             for i in send:
                 j = 2 * i
-                out.append(Out(fid, pack(counters[i], status[i], f[i], a[j], v[j], a[j + 1], v[j + 1]), True))
+                out.append(Out(fid, pack(counters[i], status[i], f[i], a[j], v[j], a[j + 1], v[j + 1], g[j], g[j + 1]), True))
 
     def after_send(self, now_ns: int, wall_ns: int) -> None:
         if self._pending:

@@ -9,6 +9,8 @@
                     normalization, nominal_amplitude_v, init
     [metrics]       start_s, end_s, settle_pos_rad, settle_vel_rad_s
     [detection]     fault thresholds shared by every demodulator (hil.core.faults.Detection)
+    [correction]    the envelope correction ahead of every demodulator (hil.core.correction:
+                    online offset/gain/quadrature, excitation phase, harmonic table), all off by default
     [faults]        the fault timeline (hil.scenario.faults), applied live and offline
 
 Every key is checked: an unknown key, a wrong type or an out-of-range value is a
@@ -32,6 +34,7 @@ import numpy as np
 
 from hil import resources
 from hil.core import trajectories
+from hil.core.correction import Correction
 from hil.core.demodulators import AtanConfig, LoopOptions, Type2Config, Type3Config
 from hil.core.faults import Detection
 from hil.core.metrics import Window
@@ -61,6 +64,7 @@ class Scenario:
     data: dict = field(default_factory=dict)  # the merged TOML data, for recordings and reports
     source_text: str = ""
     detection: Detection = field(default_factory=Detection)
+    correction: Correction = field(default_factory=Correction)
 
     @property
     def n_samples(self) -> int:
@@ -248,7 +252,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "detection")
+TOP_LEVEL = ("scenario", "trajectory", "resolver", "demodulators", "metrics", "detection", "correction")
 
 #: a scenario's name becomes part of file names (recordings, summaries): letters, digits, space,
 #: '.', '_' and '-', starting with a letter or digit, so it can never name another directory
@@ -329,8 +333,10 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
     if window.start_s >= duration_s:
         raise UsageError(f"metrics.start_s: expected a start before the end of the run ({duration_s} s), but got {window.start_s!r}")
     detection = _build(Detection, data.get("detection", {}), "detection")
+    correction = _build(Correction, data.get("correction", {}), "correction")
     sections = {k: SECTION_VALIDATORS[k](data.get(k, {})) for k in SECTION_VALIDATORS}
-    return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text, detection)
+    return Scenario(name, duration_s, rate, traj, resolver, demods, window, description, sections, data, source_text, detection,
+                    correction)
 
 
 def _is_file(path: Path) -> bool:
