@@ -54,9 +54,10 @@ def test_board_estimates_are_classic_decodable_and_equal_the_float32_loop(run):
     ref = Float32Loop(scn.demodulators["type3"], scn.sample_rate_hz).process(s.y_s, s.y_c)
     theta = np.array([v["EbPosition"] for v in decoded])
     omega = np.array([v["EbVelocity"] for v in decoded])
-    # quantisation by the DBC (LSB 2 pi / 2^24 and 0.001 rad/s), rounded in float32 on the board:
+    # quantisation by the DBC (LSB 2 pi / 2^24 and 1/32 rad/s), rounded in float32 on the board:
     # the product theta * 2^24 / (2 pi) reaches 2^23, where a float32 step is 1, so one LSB in all
-    lsb_pos, lsb_vel = wire.message("ESTIMATE_BOARD").get_signal_by_name("EbPosition").scale, 0.001
+    eb = wire.message("ESTIMATE_BOARD")
+    lsb_pos, lsb_vel = eb.get_signal_by_name("EbPosition").scale, eb.get_signal_by_name("EbVelocity").scale
     d_pos = np.abs(np.angle(np.exp(1j * (theta - ref.theta_rad[counters]))))
     assert d_pos.max() <= 1.0 * lsb_pos + 1e-12
     assert np.abs(omega - ref.omega_rad_s[counters]).max() <= 1.0 * lsb_vel + 1e-9

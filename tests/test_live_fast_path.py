@@ -276,7 +276,9 @@ def test_bank_from_adc_codes_equals_volts_then_process_then_the_dbc_s_counts():
 def test_fixed_point_counts_equal_the_dbc_quantisation_at_the_edges():
     lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
     theta = np.array([[np.pi, -np.pi, 0.5 * lsb_a, 1.5 * lsb_a, -0.5 * lsb_a, -2.5 * lsb_a, 0.0, -0.0, 3.0, -3.0, 1e-300, (2**31 - 0.5) * lsb_a]])
-    omega = np.array([[1e9, -1e9, 0.5 * lsb_v, 1.5 * lsb_v, -0.5 * lsb_v, 2147.4836475, -2147.4836485, 0.0, 1.0, -1.0, 1e-300, 2147.48364]])
+    top = 2**31 * lsb_v  # the int32 range's edge in rad/s (21 474.83648 at 1e-5 rad/s)
+    omega = np.array([[1e9, -1e9, 0.5 * lsb_v, 1.5 * lsb_v, -0.5 * lsb_v, top - 0.5 * lsb_v, -top - 0.5 * lsb_v, 0.0, 1.0, -1.0, 1e-300,
+                       top - 7 * lsb_v]])
     a, v = wire.estimate_raw(theta, omega)
     assert np.array_equal(a, wire.angle_raw(theta)) and np.array_equal(v, wire.velocity_raw(omega))
     assert [wire._angle1(x) for x in theta[0]] == a[0].tolist() and [wire._vel1(x) for x in omega[0]] == v[0].tolist()
@@ -326,7 +328,8 @@ def test_row_struct_packs_as_pack_fast():
     rng = np.random.default_rng(2)
     for _ in range(500):
         raw = {"EstCounter": int(rng.integers(0, 1 << 16)), "EstStatus": int(rng.integers(0, 256)), "EstFaults": int(rng.integers(0, 256))}
-        raw.update({k: int(rng.integers(-(1 << 31), 1 << 31)) for k in ("EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")})
+        raw.update({k: int(rng.integers(-(1 << 31), 1 << 31)) for k in ("EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1",
+                                                                         "EstAcceleration0", "EstAcceleration1")})
         assert st.pack(*[raw[f] for f in fields]) == wire.pack_fast(wire.estimate_name(0), raw)
     with pytest.raises(ValueError):
         wire.row_struct(wire.ENVELOPE)  # 12-bit signals: not whole bytes

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import run_in_netns
 
+from hil.protocol import wire
+
 ROOT = Path(__file__).resolve().parent.parent
 
 SCRIPT = """
@@ -48,10 +50,12 @@ def test_a_board_run_without_simulator_or_truth_gives_table_4(tmp_path):
     s = json.loads(r.stdout)
     assert s["metrics"] == {} and s["truth"] == "none"
     vel = s["without_truth"]["velocity"]["type3"]
-    assert math.isclose(vel["vel_avg"], c["velocity"]["type3"]["live"]["vel_avg"], abs_tol=2 * 2147.483648 / 2**31)  # wire LSB
+    assert math.isclose(vel["vel_avg"], c["velocity"]["type3"]["live"]["vel_avg"], abs_tol=2 * wire.velocity_lsb_rad_s())  # wire LSB
     # the board's own float32 type III loop (ESTIMATE_BOARD, classic CAN) against the PC's float64
     # one on the samples it names: the same loop on the same codes, so they differ by float32
-    # rounding and the wire's quantisation (LSB 3.7e-7 rad, 1e-3 rad/s), not by noise (0.05 rad/s)
+    # rounding and the wire's quantisation (LSB 3.7e-7 rad, 1/32 rad/s), not by noise (0.05 rad/s)
     assert "board" in s["without_truth"]["velocity"]
     pair = s["without_truth"]["pairs"]["type3 - board"]
-    assert pair["samples"] >= 150 and pair["pos_diff_std"] < 2e-6 and pair["vel_diff_std"] < 2e-3
+    # the board's velocity LSB (1/32 rad/s) rounds to a uniform error of LSB / sqrt(12) = 0.009 rad/s; 1.5 x it leaves the float32 difference room
+    eb_lsb = wire.message("ESTIMATE_BOARD").get_signal_by_name("EbVelocity").scale
+    assert pair["samples"] >= 150 and pair["pos_diff_std"] < 2e-6 and pair["vel_diff_std"] < 1.5 * eb_lsb / math.sqrt(12)

@@ -106,7 +106,7 @@ def test_angle_quantisation_resolves_1e_7_rad_and_wraps():
 def test_estimate_payload_round_trips_through_the_dbc():
     theta, omega = np.array([1.2345678, -3.0]), np.array([6.283185, -12.5])
     data = wire.estimate_payload(65537, 1, theta, omega)
-    assert len(data) == 20
+    assert len(data) == 32
     name, v = wire.decode(0x203, data)
     assert name == "ESTIMATE_3" and v["EstCounter"] == 1 and v["EstStatus"] == 1
     assert abs(v["EstPosition0"] - theta[0]) <= wire.angle_lsb_rad() / 2 + 1e-15

@@ -373,7 +373,7 @@ bool hil_estimate_board_eb_velocity_is_in_range(int32_t value)
 
 bool hil_estimate_board_eb_velocity_is_in_phys_range(double value)
 {
-    return ((value >= -524.288) && (value <= 524.287));
+    return ((value >= -16384.0) && (value <= 16383.96875));
 }
 
 bool hil_estimate_board_eb_flags_is_in_range(uint8_t value)

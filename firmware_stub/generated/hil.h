@@ -291,10 +291,10 @@ struct hil_estimate_board_t {
     int32_t eb_position;
 
     /**
-     * Estimated velocity, LSB 0.001 rad/s, saturated at the range.
+     * Estimated (electrical) velocity, LSB 1/32 rad/s, +-16 384 rad/s (2500 rev/s is 15 708 rad/s), saturated at the range.
      *
-     * Range: -524288..524287 (-524.288..524.287 rad/s)
-     * Scale: 0.001
+     * Range: -524288..524287 (-16384..16383.96875 rad/s)
+     * Scale: 0.03125
      * Offset: 0
      */
     int32_t eb_velocity;

@@ -20,10 +20,11 @@
 
 #define RING_MASK (HIL_BOARD_RING_FRAMES - 1u)
 
-/* ESTIMATE_BOARD's raw units (protocols/hil.dbc): EbPosition LSB 2 pi / 2^24, EbVelocity 0.001 rad/s */
+/* ESTIMATE_BOARD's raw units (protocols/hil.dbc): EbPosition LSB 2 pi / 2^24, EbVelocity 1/32 rad/s
+ * (+-16 384 rad/s: 2500 rev/s electrical, 15 708 rad/s, fits; a power of two, exact in float32) */
 #define EB_POS_PER_RAD 2670176.8f     /* 2^24 / (2 pi), float32 */
 #define EB_POS_HALF_TURN 8388608L     /* 2^23: +pi, which the signed 24-bit field holds as -pi */
-#define EB_VEL_PER_RAD_S 1000.0f
+#define EB_VEL_PER_RAD_S 32.0f
 #define EB_VEL_MAX 524287L            /* 20 bits, signed */
 
 /*

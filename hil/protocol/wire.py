@@ -152,7 +152,22 @@ def angle_lsb_rad() -> float:
 
 @functools.cache
 def velocity_lsb_rad_s() -> float:
+    """LSB of TRUTH's and ESTIMATE_k's velocity signals (1e-5 rad/s: +-21 474 rad/s in 32 bits)."""
     return _scale(estimate_name(0), "EstVelocity0")
+
+
+@functools.cache
+def acceleration_lsb_rad_s2() -> float:
+    """LSB of ESTIMATE_k's acceleration signals (0.005 rad/s^2: +-1.07e7 rad/s^2 in 32 bits)."""
+    return _scale(estimate_name(0), "EstAcceleration0")
+
+
+@functools.cache
+def velocity_range_rad_s(name: str, signal: str) -> tuple[float, float]:
+    """(lowest, highest) velocity a signal carries without saturating: its raw range times its LSB."""
+    s = message(name).get_signal_by_name(signal)
+    lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+    return lo * s.scale + s.offset, hi * s.scale + s.offset
 
 
 @functools.cache
@@ -193,6 +208,15 @@ def angle_raw(theta_rad) -> np.ndarray:
 def velocity_raw(omega_rad_s) -> np.ndarray:
     """Raw int32 velocity values: round(omega / LSB), saturated at the int32 range."""
     r = np.rint(np.asarray(omega_rad_s, dtype=np.float64) / velocity_lsb_rad_s())
+    return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
+
+
+def acceleration_raw(alpha_rad_s2) -> np.ndarray:
+    """Raw int32 acceleration values: round(alpha / LSB), saturated at the int32 range (0 where
+    ``alpha_rad_s2`` is None: a demodulator that gives no acceleration)."""
+    if alpha_rad_s2 is None:
+        return np.zeros(0, np.int64)
+    r = np.rint(np.asarray(alpha_rad_s2, dtype=np.float64) / acceleration_lsb_rad_s2())
     return np.clip(r, -(1 << 31), (1 << 31) - 1).astype(np.int64)
 
 
@@ -267,9 +291,11 @@ def packer(name: str, fields: tuple):
         raise ValueError(f"{name}: expected the fields {sorted(by_name)}, but got {sorted(fields)}")
     spec = sorted((by_name[f] + (i,)) for i, f in enumerate(fields))  # (start, mask, n, position), by start bit
     aligned = all(n in _STRUCT_CODES and start == sum(s[2] for s in spec[:j]) for j, (start, _m, n, _i) in enumerate(spec))
-    if not aligned or sum(s[2] for s in spec) != 8 * length:
+    covered = sum(s[2] for s in spec)
+    if not aligned or covered > 8 * length:
         return lambda *vals: pack_fast(name, dict(zip(fields, vals)))
-    st = struct.Struct("<" + "".join(_STRUCT_CODES[n] for _s, _m, n, _i in spec))
+    pad = f"{length - covered // 8}x" if covered < 8 * length else ""  # reserved bytes after the last signal: zeros
+    st = struct.Struct("<" + "".join(_STRUCT_CODES[n] for _s, _m, n, _i in spec) + pad)
     order = [(i, m) for _s, m, _n, i in spec]
     return lambda *vals: st.pack(*[int(vals[i]) & m for i, m in order])
 
@@ -330,10 +356,11 @@ def row_struct(name: str) -> tuple[struct.Struct, tuple]:
         if s.start != at or s.length not in _STRUCT_CODES or s.is_float:
             raise ValueError(f"{name}.{s.name}: not a whole-byte integer signal following the one before it")
         at += s.length
-    if at != 8 * length:
+    if at > 8 * length:
         raise ValueError(f"{name}: its signals cover {at} of its {8 * length} bits")
     codes = "".join(_STRUCT_CODES[s.length].lower() if s.signed else _STRUCT_CODES[s.length] for s in spec)
-    return struct.Struct("<" + codes), tuple(s.name for s in spec)
+    pad = f"{length - at // 8}x" if at < 8 * length else ""  # reserved bytes after the last signal go as zeros
+    return struct.Struct("<" + codes + pad), tuple(s.name for s in spec)
 
 
 def _code(c) -> int:
@@ -477,6 +504,46 @@ def envelope_layout_matches(dbc_text: str) -> bool:
     return other.length == message(ENVELOPE).length and sig(other) == sig(message(ENVELOPE)) and did == envelope_data_id()
 
 
+@functools.cache
+def dbc_version() -> str:
+    """The DBC's VERSION string (hil-3: the speed range of issue 15)."""
+    return str(database().version or "")
+
+
+#: the messages a recording is decoded by: a recording whose DBC lays any of them out otherwise
+#: is of another wire version
+DECODED_MESSAGES = (ENVELOPE, TRUTH, "ESTIMATE_BOARD") + tuple(f"ESTIMATE_{k}" for k in range(MAX_ESTIMATE_SLOTS))
+
+
+def other_layout(dbc_text: str) -> str | None:
+    """None when a DBC (e.g. the one a recording carries) lays every decoded message
+    (:data:`DECODED_MESSAGES`) out as this one does; else its VERSION and the first difference,
+    one line ("hil-2: TRUTH.TruthOmega0 scale 1e-06, here 1e-05"). A text that does not load is
+    "not a DBC"."""
+    try:
+        other = cantools.database.load_string(dbc_text, database_format="dbc", strict=False)
+    except (cantools.errors.Error, KeyError, ValueError, IndexError, TypeError):
+        return "not a DBC"
+    version = other.version or "no VERSION"
+    for name in DECODED_MESSAGES:
+        mine = message(name)
+        try:
+            theirs = other.get_message_by_frame_id(mine.frame_id)
+        except KeyError:
+            return f"{version}: no {name}"
+        if theirs.length != mine.length:
+            return f"{version}: {name} of {theirs.length} bytes, here {mine.length}"
+        by_name = {s.name: s for s in theirs.signals}
+        for s in mine.signals:
+            t = by_name.get(s.name)
+            if t is None:
+                return f"{version}: no {name}.{s.name}"
+            for attr in ("start", "length", "is_signed", "scale", "offset"):
+                if getattr(t, attr) != getattr(s, attr):
+                    return f"{version}: {name}.{s.name} {attr} {getattr(t, attr)}, here {getattr(s, attr)}"
+    return None
+
+
 def _angle1(theta: float) -> int:
     """:func:`angle_raw` of one value, without numpy (hot path; same rounding: half to even)."""
     r = round(float(theta) / angle_lsb_rad())
@@ -485,6 +552,11 @@ def _angle1(theta: float) -> int:
 
 def _vel1(omega: float) -> int:
     r = round(float(omega) / velocity_lsb_rad_s())
+    return min(max(r, -(1 << 31)), (1 << 31) - 1)
+
+
+def _acc1(alpha: float) -> int:
+    r = round(float(alpha) / acceleration_lsb_rad_s2())
     return min(max(r, -(1 << 31)), (1 << 31) - 1)
 
 
@@ -520,14 +592,18 @@ def est_faults_of(flags: int) -> int:
     return _fault_codes()[flags]
 
 
-_ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1")
+#: ESTIMATE_k's signals in the order of their bits (what :func:`row_struct` packs positionally)
+ESTIMATE_FIELDS = ("EstCounter", "EstStatus", "EstFaults", "EstPosition0", "EstVelocity0", "EstPosition1", "EstVelocity1",
+                   "EstAcceleration0", "EstAcceleration1")
 
 
-def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s, faults: int = 0) -> bytes:
+def estimate_payload(counter: int, status: int, theta_rad, omega_rad_s, faults: int = 0, alpha_rad_s2=None) -> bytes:
     """ESTIMATE_k payload for two samples (any slot: all ESTIMATE_k share one layout); ``faults``
-    is the EstFaults byte (:func:`est_faults`)."""
-    return packer(estimate_name(0), _ESTIMATE_FIELDS)(counter, status, faults, _angle1(theta_rad[0]), _vel1(omega_rad_s[0]),
-                                                      _angle1(theta_rad[1]), _vel1(omega_rad_s[1]))
+    is the EstFaults byte (:func:`est_faults`); ``alpha_rad_s2`` the two samples' accelerations
+    (None: 0, a demodulator that gives none)."""
+    a0, a1 = (0, 0) if alpha_rad_s2 is None else (_acc1(alpha_rad_s2[0]), _acc1(alpha_rad_s2[1]))
+    return packer(estimate_name(0), ESTIMATE_FIELDS)(counter, status, faults, _angle1(theta_rad[0]), _vel1(omega_rad_s[0]),
+                                                     _angle1(theta_rad[1]), _vel1(omega_rad_s[1]), a0, a1)
 
 
 def truth_payload(index: int, theta_rad, omega_rad_s) -> bytes:

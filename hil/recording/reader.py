@@ -16,7 +16,8 @@ frame's 32-bit index when nothing else says where the stream starts; ESTIMATE's 
 are unwrapped against the previous one.
 
 A recording made with the ENVELOPE layout before the E2E protection (a 16-bit sample counter, no
-CRC) carries that DBC as its attachment: it is refused with a one-line error, not mis-decoded.
+CRC), or with another layout of TRUTH or ESTIMATE (hil-2's velocity range), carries that DBC as its
+attachment: it is refused with a one-line error, not mis-decoded.
 """
 
 from __future__ import annotations
@@ -152,12 +153,22 @@ def _rows(fr: Frames, name: str) -> np.ndarray:
 
 def check_envelope_layout(rec: Recording) -> None:
     """UsageError when the recording carries a DBC whose ENVELOPE is not this one's (the layout
-    before the E2E protection: a 16-bit sample counter in bytes 0-1, no CRC)."""
+    before the E2E protection: a 16-bit sample counter in bytes 0-1, no CRC), or that lays any
+    other message decoding reads out otherwise (:func:`hil.protocol.wire.other_layout`: hil-2's
+    velocity scale)."""
     dbc = rec.attachments.get("hil.dbc")
-    if dbc is None or wire.envelope_layout_matches(dbc.decode("utf-8", "replace")):
+    if dbc is None:
         return
-    raise UsageError(f"{rec.path}: uses the old ENVELOPE layout (a 16-bit sample counter, no CRC, by its attached hil.dbc); "
-                     "expected the E2E-protected layout of this hil (docs/wire-integrity.md)")
+    text = dbc.decode("utf-8", "replace")
+    if not wire.envelope_layout_matches(text):
+        raise UsageError(f"{rec.path}: uses the old ENVELOPE layout (a 16-bit sample counter, no CRC, by its attached hil.dbc); "
+                         "expected the E2E-protected layout of this hil (docs/wire-integrity.md)")
+    # the rest of what decoding reads: hil-2 carried velocities at 1e-6 rad/s (+-2147 rad/s) and no
+    # acceleration; read by today's scales they would be ten times too large
+    other = wire.other_layout(text)
+    if other is not None:
+        raise UsageError(f"{rec.path}: uses an old wire layout ({other}, by its attached hil.dbc); "
+                         f"expected {wire.dbc_version()}'s (protocols/README.md)")
 
 
 @dataclass
