@@ -149,3 +149,50 @@ def test_cli_errors_are_one_line(recording, tmp_path, capsys):
     assert main(["calibrate", recording, "--end-s", "0.3"]) == 2  # 0.3 turns: too short for a harmonic fit
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("error: ") for line in err)
+
+
+HARMONIC = ["resolver.harmonic_orders=[2]", "resolver.harmonic_amplitudes_deg=[0.5]", "resolver.harmonic_phases_deg=[30.0]"]
+
+
+@pytest.fixture(scope="module")
+def harmonic_recordings(tmp_path_factory):
+    """Two in-process bench recordings of a resolver with a 0.5 degree second spatial harmonic: the
+    first to calibrate on (seed 1, 3 pi rad/s), the second to correct (seed 2, 5 pi rad/s, another
+    start angle); 1.2 s each (1.8 and 3 turns) through the 12-bit ADC, with TRUTH frames."""
+    from hil.live import bench
+
+    d = tmp_path_factory.mktemp("harm")
+    common = ["scenario.duration_s=1.2", *HARMONIC]
+    a = bench.run(bench.BenchOptions(overrides=common + ["resolver.seed=1", f"trajectory.omega_rad_s={3 * math.pi!r}"], bus=None,
+                                     out_dir=d / "a"))
+    b = bench.run(bench.BenchOptions(overrides=common + ["resolver.seed=2", f"trajectory.omega_rad_s={5 * math.pi!r}",
+                                                         "trajectory.theta0_rad=0.7"], bus=None, out_dir=d / "b"))
+    return a["recording"], b["recording"]
+
+
+def test_table_from_one_recording_removes_90_percent_of_the_harmonic_on_another(harmonic_recordings, tmp_path, capsys):
+    from hil.analysis import replay
+    from hil.core.metrics import wrap_pi
+    from hil.recording import reader
+
+    first, second = harmonic_recordings
+    table = tmp_path / "table.json"
+    assert main(["calibrate", first, "-o", str(table)]) == 0  # no truth
+    capsys.readouterr()
+    cal = json.loads(table.read_text())
+    assert cal["method"] == "constant speed, no truth"
+    assert cal["table"]["harmonic_amplitudes_deg"][1] == pytest.approx(0.5, rel=0.02)  # order 2; the ADC's LSB is 0.034 degree
+    rec, run = reader.load(second)
+    assert run.truth is not None  # the second recording's TRUTH frames score the correction
+    off = replay.offline(rec, run).run
+    on = replay.offline(rec, run, cal["overrides"]).run
+    k0 = 3000  # from 0.3 s: the loops' start-up transient (0.1 s) is over
+    truth = np.asarray(run.truth.theta_rad)[k0:]
+    removed = {}
+    for name in ("type2", "type3", "atan"):
+        e_off = wrap_pi(truth - np.asarray(off.estimates[name].theta_rad)[k0:])
+        e_on = wrap_pi(truth - np.asarray(on.estimates[name].theta_rad)[k0:])
+        before, after = component_amplitude_rad(truth, e_off, 2), component_amplitude_rad(truth, e_on, 2)
+        assert before == pytest.approx(math.radians(0.5), rel=0.05), name  # the loops pass 7.5 Hz unchanged to 5 %
+        removed[name] = 1 - after / before
+    assert all(r >= 0.9 for r in removed.values()), removed
