@@ -6,6 +6,9 @@ Frame j carries samples 2j and 2j+1 and is due when its second sample has been t
 t_start + (2j + 1) / sample_rate. The pacing error of a frame is how late it left against that
 schedule (measured after the send returns). Samples come from :func:`hil.core.resolver.sample` in
 blocks, as ADC codes: the ENVELOPE frame carries 12-bit codes, so the scenario's ADC must be on.
+The resolver model is the offline one, whole (docs/resolver-model.md: pole pairs, spatial
+harmonics, the carrier's lag and the ADC's sample instant), and TRUTH carries its truth: the
+electrical angle and speed, p times the trajectory's (hil-3 carries +-21 474 rad/s unsaturated).
 
 Faults (the scenario's ``[faults]`` section, :mod:`hil.scenario.faults`): signal-level faults are
 applied to each block of samples, bus-level faults to the outgoing ENVELOPE frames (frames held
