@@ -369,12 +369,15 @@ def test_a_selection_over_the_budget_is_refused_or_dropped(monkeypatch):
     need = mcap_io.read_channels(REF, sel)
     held = sum(getattr(f, c).nbytes for f in need.channels.values() for c in ("t_ns", "flags", "length", "data", "before")
                if getattr(f, c) is not None)
-    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: held // 2)
+    # two thirds of what the channels hold: less than they need, more than one chunk decompressed
+    # (hil-3's 32-byte ESTIMATE frames make a chunk of the reference ~0.58 of the channels)
+    budget = held * 2 // 3
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: budget)
     with pytest.raises(Exception) as e:
         mcap_io.read_channels(REF, sel)
     assert "memory budget" in str(e.value) and "\n" not in str(e.value)
     got = mcap_io.read_channels(REF, sel, over_budget="drop")
-    assert got.channels is None and got.over_budget > held // 2
+    assert got.channels is None and got.over_budget > budget
     _same_counts(got.counts, need.counts)  # every frame still counted
 
 
