@@ -18,9 +18,11 @@ The closed-loop bandwidths these parameters give (:func:`closed_loop_bandwidth_h
 data sheet's typical-characteristics figures (18, 19: magnitude and phase per resolution) were
 not in the sources available here as numbers, so the bandwidths are computed, not quoted.
 
-The chip runs its loop at a rate of MHz; a software loop at the envelope rate (10 or 20 kHz) can
-run only the presets whose loop is stable at that rate (the 10-bit loop is not at either; see
-docs/correction.md): building one that is not is a UsageError naming the rate.
+The chip runs its loop at a rate of MHz; here the loop runs at the envelope rate, discretised as
+every loop is (:mod:`hil.core.loops`). Every preset is stable at 10 kHz (closed-loop spectral
+radius 0.83 for 10 bits, 0.98 for 16), but the sampling delay raises the wider loops' bandwidth
+(12 bits: 1692 Hz at 10 kHz against 1541 Hz continuous; docs/correction.md has the table); a rate
+at which a loop would be unstable is a UsageError naming the rate, as for any loop.
 """
 
 from __future__ import annotations

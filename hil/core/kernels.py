@@ -650,6 +650,7 @@ def quantise_hysteresis(theta, lsb, counts, state, out):  # pragma: no cover - c
             if abs(d) >= 1.0:
                 q = float(np.rint(q + d))
                 q = q - counts * math.floor((q + half) / counts)
-        out[k] = wrap_pi(q * lsb)
+        # q is kept in [-counts/2, counts/2): its angle is q LSBs exactly, -pi given as +pi
+        out[k] = q * lsb if q > -half else half * lsb
     state[0] = q
     state[1] = have
