@@ -64,7 +64,8 @@ def test_position_output_steps_one_lsb_at_a_time():
     steps = np.diff(counts)
     steps = (steps + 2048) % 4096 - 2048  # across the wrap at +-pi
     assert set(np.unique(steps)) == {0.0, 1.0} and int(steps.sum()) == 4096  # from -pi back round to +pi: a whole turn
-    assert np.max(np.abs(q - theta)) <= lsb + 1e-12  # never more than the hysteresis behind
+    behind = np.abs(np.angle(np.exp(1j * (q - theta))))
+    assert behind.max() <= lsb + 1e-12  # never more than the hysteresis behind (wrapped: +pi is -pi)
 
 
 def test_hysteresis_suppresses_a_half_lsb_dither():
