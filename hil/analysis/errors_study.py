@@ -27,6 +27,7 @@ the reason, never a number.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -84,24 +85,44 @@ def harmonic_overrides(amplitude_deg: float, order: int = 2, phase_deg: float = 
             f"resolver.harmonic_phases_deg=[{phase_deg!r}]"]
 
 
-def unavailable(overrides) -> str | None:
-    """Why a scenario with ``overrides`` cannot be run in this hil (None: it can)."""
+@functools.lru_cache(maxsize=256)
+def _load(base: str, overrides: tuple):
+    """The scenario, or the one line saying why not (loading checks every demodulator can be
+    built, which discretises its loop: the study asks for each case twice)."""
     try:
-        scenario.load(BASE, list(overrides))
+        return scenario.load(base, list(overrides))
     except UsageError as e:
         return str(e)
     except ImportError as e:  # a part of hil being rebuilt
         return f"{type(e).__name__}: {e}"
-    return None
+
+
+def load(overrides, base: str = BASE) -> scenario.Scenario:
+    got = _load(base, tuple(overrides))
+    if isinstance(got, str):
+        raise UsageError(got)
+    return got
+
+
+def unavailable(overrides) -> str | None:
+    """Why a scenario with ``overrides`` cannot be run in this hil (None: it can)."""
+    got = _load(BASE, tuple(overrides))
+    return got if isinstance(got, str) else None
 
 
 def summarise(m: metrics_mod.Metrics) -> dict:
-    return {"pos_peak_rad": m.pos_peak, "pos_rms_rad": math.hypot(m.pos_avg, m.pos_std),
+    return {"pos_mean_rad": m.pos_avg, "pos_peak_rad": m.pos_peak, "pos_rms_rad": math.hypot(m.pos_avg, m.pos_std),
             "vel_peak_rad_s": m.vel_peak, "vel_rms_rad_s": math.hypot(m.vel_avg, m.vel_std)}
 
 
-def run(overrides, base: str = BASE) -> offline.OfflineResult:
-    return offline.run(scenario.load(base, list(overrides)))
+def run(overrides, base: str = BASE, ramp_to_rad_s: float | None = None) -> offline.OfflineResult:
+    """The base case with ``overrides``; ``ramp_to_rad_s``: the speed ramped from standstill over
+    1 s (a loop cannot lock onto a fast rotor from rest in one step) and held, metrics from 1.5 s."""
+    scn = load(overrides, base)
+    if ramp_to_rad_s is not None:
+        scn = dataclasses.replace(scn, trajectory=RampHold(ramp_to_rad_s, 1.0), duration_s=3.0,
+                                  window=dataclasses.replace(scn.window, start_s=1.5))
+    return offline.run(scn)
 
 
 def position_error(result: offline.OfflineResult, name: str) -> np.ndarray:
@@ -125,7 +146,7 @@ def order_amplitude_rad(result: offline.OfflineResult, name: str, order: int = 2
 def learn_table(overrides, seed: int, omega_rad_s: float, orders=calibrate_mod.DEFAULT_ORDERS) -> calibrate_mod.Calibration:
     """``hil calibrate``'s table from a separate constant-speed run (its own seed and speed), fitted
     without truth from the run's envelope, as from a recording."""
-    scn = scenario.load(BASE, list(overrides) + [f"resolver.seed={seed}", f"trajectory.omega_rad_s={omega_rad_s!r}"])
+    scn = load(list(overrides) + [f"resolver.seed={seed}", f"trajectory.omega_rad_s={omega_rad_s!r}"])
     run_ = model.from_offline(offline.run(scn))
     return calibrate_mod.calibrate(run_, orders, "none", getattr(scn.resolver, "pole_pairs", 1))
 
@@ -243,33 +264,43 @@ def case_harmonic(amplitude_deg: float = 0.5) -> dict:
     return out
 
 
-def case_sample_instant(delta_deg: float = 20.0) -> dict:
+def case_sample_instant(delta_deg: float = 20.0, omega_rad_s: float | None = None) -> dict:
     """The ADC sampling 20 degrees of carrier after the excitation peak: errors without and with the
-    excitation-phase compensation."""
+    excitation-phase compensation, and sampled at the peak for reference. At the base case's
+    2 pi rad/s, or ramped up to ``omega_rad_s`` (the rotor's angle at the late instant leads the
+    truth at the peak by omega delta / (2 pi f_s), which grows with speed: see pos_mean_rad)."""
     ov = [f"resolver.sample_instant_deg={delta_deg!r}"]
     cov = [f"correction.sample_instant_deg={delta_deg!r}"]
-    out = {"case": f"sample instant {delta_deg:g} deg of carrier off the peak; excitation-phase compensation", "overrides": ov,
-           "correction_overrides": cov}
+    speed = "2 pi rad/s" if omega_rad_s is None else f"{omega_rad_s:.6g} rad/s ({omega_rad_s / (2 * math.pi):.5g} rev/s, ramped)"
+    out = {"case": f"sample instant {delta_deg:g} deg of carrier off the peak at {speed}; excitation-phase compensation", "overrides": ov,
+           "correction_overrides": cov, "omega_rad_s": omega_rad_s}
     why = unavailable(ov)
     if why is not None:
         return {**out, "available": False, "reason": why}
-    off = run(ov)
-    ref = run([])
+    off = run(ov, ramp_to_rad_s=omega_rad_s)
+    ref = run([], ramp_to_rad_s=omega_rad_s)
+    fs = off.scenario.sample_rate_hz
+    w = 2 * math.pi if omega_rad_s is None else omega_rad_s
     out["available"] = True
+    out["lead_rad"] = w * delta_deg / 360.0 / fs  # what the late instant alone makes of the angle
     out["demodulators"] = {n: {"off": summarise(off.metrics[n]), "at_peak": summarise(ref.metrics[n])} for n in off.estimates}
     why = unavailable(ov + cov)
     if why is not None:
         out.update(corrected=False, reason=f"correction not available: {why}")
         return out
-    on = run(ov + cov)
+    on = run(ov + cov, ramp_to_rad_s=omega_rad_s)
     for n, d in out["demodulators"].items():
         d["on"] = summarise(on.metrics[n])
     out["corrected"] = True
     return out
 
 
+#: 2500 rev/s of the electrical angle, the issue's top speed
+TOP_SPEED_RAD_S = 2500 * 2 * math.pi
+
+
 def must_show() -> list[dict]:
-    return [case_online(), case_harmonic(), case_sample_instant()]
+    return [case_online(), case_harmonic(), case_sample_instant(), case_sample_instant(omega_rad_s=TOP_SPEED_RAD_S)]
 
 
 # --- the highest constant speed each loop holds -----------------------------------------------------
@@ -414,9 +445,19 @@ def max_speeds(rates_hz=(10_000.0, 20_000.0), base: str = BASE, with_presets: bo
 
 # --- the whole study ---------------------------------------------------------------------------------
 
-def study(with_max_speed: bool = True, progress=None) -> dict:
+def select_sources(text: str) -> tuple:
+    """``imbalance,noise`` -> those sources; one line naming the unknown name otherwise."""
+    by_name = {s.name: s for s in SOURCES}
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    bad = [n for n in names if n not in by_name]
+    if bad or not names:
+        raise UsageError(f"--sources: expected names from {','.join(by_name)}, but got {text!r}")
+    return tuple(by_name[n] for n in dict.fromkeys(names))
+
+
+def study(with_max_speed: bool = True, progress=None, sources=SOURCES) -> dict:
     t0 = time.perf_counter()
-    out = {"base": BASE, "demodulators": list(DEMODULATORS), "rows": sweep(progress=progress), "must_show": must_show()}
+    out = {"base": BASE, "demodulators": list(DEMODULATORS), "rows": sweep(sources, progress=progress), "must_show": must_show()}
     if with_max_speed:
         out["max_speed"] = max_speeds()
         out["max_speed_rule"] = {"ramp_s": RAMP_S, "alpha_max_rad_s2": ALPHA_MAX_RAD_S2, "settle_s": SETTLE_S, "hold_s": HOLD_S,
@@ -457,7 +498,9 @@ def markdown(s: dict) -> str:
                 if "removed" in d:
                     extra += f" ({d['removed']:.1%} removed)"
             if "at_peak" in d:
-                extra = f"sampled at the peak: pos peak {_fmt(d['at_peak']['pos_peak_rad'])}, vel RMS {_fmt(d['at_peak']['vel_rms_rad_s'])}"
+                extra = (f"pos mean off {_fmt(d['off']['pos_mean_rad'])}, on {_fmt(on.get('pos_mean_rad'))}; sampled at the peak: pos peak "
+                         f"{_fmt(d['at_peak']['pos_peak_rad'])}, pos mean {_fmt(d['at_peak']['pos_mean_rad'])}, "
+                         f"vel RMS {_fmt(d['at_peak']['vel_rms_rad_s'])}")
             lines.append(f"| {n} | {_fmt(d['off']['pos_peak_rad'])} | {_fmt(on.get('pos_peak_rad'))} | {_fmt(d['off']['pos_rms_rad'])} | "
                          f"{_fmt(on.get('pos_rms_rad'))} | {_fmt(d['off']['vel_rms_rad_s'])} | {_fmt(on.get('vel_rms_rad_s'))} | {extra} |")
         if c.get("passed") is not None and "criterion" in c:

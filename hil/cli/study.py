@@ -18,14 +18,17 @@ def add_subparser(sub) -> None:
     p.add_argument("--out", type=Path, help="directory for study.md, study.json and figures (default: print only)")
     p.add_argument("--no-figures", action="store_true", help="numbers only")
     p.add_argument("--no-max-speed", action="store_true", help="leave out the highest-speed search (about half the run)")
+    p.add_argument("--sources", metavar="NAME,...", help="sweep only these sources (default all: "
+                   + ",".join(s.name for s in errors_study.SOURCES) + ")")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     out = output_dir("--out", args.out) if args.out is not None else None
+    sources = errors_study.select_sources(args.sources) if args.sources is not None else errors_study.SOURCES
     with progress_bar("study", args.json, unit="case") as p:
-        s = errors_study.study(with_max_speed=not args.no_max_speed, progress=p)
+        s = errors_study.study(with_max_speed=not args.no_max_speed, progress=p, sources=sources)
     md = errors_study.markdown(s)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
