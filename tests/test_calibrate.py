@@ -17,7 +17,8 @@ FS_HZ = 10_000.0
 
 
 def synthetic_run(omega_rad_s=2 * math.pi, seconds=3.0, table=HarmonicTable((2,), (math.radians(0.5),), (0.8,)), seed=1,
-                  noise_v=9.42e-4, amplitude_v=2.5, theta0_rad=0.3, alpha_rad_s2=0.0, drop=None):
+                  noise_v=9.42e-4, amplitude_v=2.5, theta0_rad=0.3, alpha_rad_s2=0.0, drop=None, imbalance=0.0, offset_v=0.0,
+                  quadrature_rad=0.0):
     """A Run whose windings carry theta + e(theta) (p = 1), with white noise, as a recording decodes."""
     rng = np.random.default_rng(seed)
     k = np.arange(int(seconds * FS_HZ), dtype=np.int64)
@@ -26,8 +27,8 @@ def synthetic_run(omega_rad_s=2 * math.pi, seconds=3.0, table=HarmonicTable((2,)
     t = k / FS_HZ
     theta = theta0_rad + omega_rad_s * t + 0.5 * alpha_rad_s2 * t ** 2
     e = sum(a * np.sin(o * theta + ph) for o, a, ph in zip(table.orders, table.amplitudes_rad, table.phases_rad)) if table.orders else 0.0
-    y_s = amplitude_v * np.sin(theta + e) + rng.normal(0, noise_v, k.size)
-    y_c = amplitude_v * np.cos(theta + e) + rng.normal(0, noise_v, k.size)
+    y_s = amplitude_v * np.sin(theta + e + quadrature_rad) + offset_v + rng.normal(0, noise_v, k.size)
+    y_c = amplitude_v * (1 + imbalance) * np.cos(theta + e) + offset_v + rng.normal(0, noise_v, k.size)
     truth = Stream(k, np.remainder(theta, 2 * np.pi), omega_rad_s + alpha_rad_s2 * t)
     return Run(FS_HZ, k, y_s, y_c, truth=truth, truth_source="made by the test")
 
@@ -87,6 +88,24 @@ def test_gaps_are_crossed_at_the_mean_speed():
     cal = calibrate.calibrate(run)
     assert cal.table.amplitude_rad(2) == pytest.approx(math.radians(0.5), rel=0.01)
     assert cal.speed_rad_s == pytest.approx(6 * math.pi, rel=1e-5)
+
+
+def test_envelope_errors_are_corrected_ahead_of_the_fit_when_the_scenario_asks():
+    from hil.core.correction import Correction
+
+    run = synthetic_run(seconds=4.0, imbalance=0.02, offset_v=0.02, quadrature_rad=math.radians(1.0))
+    raw = calibrate.calibrate(run)
+    # imbalance and quadrature are electrical order 2 as well (0.57 and 0.5 degree): learnt as harmonics
+    assert abs(raw.table.amplitude_rad(2) - math.radians(0.5)) > math.radians(0.2)
+    assert raw.precorrection == "none"
+    cal = calibrate.calibrate(run, correction=Correction(online=True))
+    assert cal.precorrection == "online offset/gain/quadrature"
+    # fitted after the online stage's first turn (1 s at 1 rev/s) and 5 time constants of 0.1 s
+    assert cal.start_s == pytest.approx(1.5, abs=0.05) and any("settled" in w for w in cal.warnings)
+    assert cal.table.amplitude_rad(2) == pytest.approx(math.radians(0.5), rel=0.03)
+    assert cal.table.amplitude_rad(1) < math.radians(0.01)  # the offsets (order 1) are gone too
+    with pytest.raises(UsageError, match="online correction to complete a fit"):
+        calibrate.calibrate(synthetic_run(seconds=0.9, omega_rad_s=2 * math.pi), correction=Correction(online=True))
 
 
 def test_window_and_orders_are_checked():

@@ -19,8 +19,14 @@ advance plus the wrapped remainder, so a gap of any length unwraps right at cons
 
 Envelope errors that are not spatial harmonics look like them to this fit: amplitude imbalance
 and quadrature error are electrical order 2, offsets electrical order 1 (mechanical orders ``p``
-and ``2p``). Calibrate with the online correction converged, or with those errors small; the
-study in :mod:`hil.analysis.errors_study` uses recordings without them.
+and ``2p``). So the envelope is fitted as the harmonic stage of the correction will see it: after
+the scenario's other stages (``[correction]``'s excitation-phase compensation and online
+offset/gain/quadrature estimation, :class:`hil.core.correction.Corrector`), when the recording's
+scenario (with ``--set`` overrides) switches them on. The online stage passes samples unchanged
+until its first whole-turn fit: the window then starts ``PRECORRECTION_SETTLE_TAUS`` time constants
+after that fit. Calibrating a resolver with envelope errors but no online stage learns them as
+harmonics (which is right when the table alone will correct them, and double-counts them when the
+online stage is switched on later).
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ from hil.errors import UsageError, expect
 SEGMENTS = 8
 SPEED_TOLERANCE = 0.01
 DEFAULT_ORDERS = (1, 2, 3, 4)
+#: after the online stage's first fit, its filter has settled to exp(-5) = 0.7 % of the first fit's error
+PRECORRECTION_SETTLE_TAUS = 5.0
+PRECORRECTION_BLOCK = 256
 
 
 @dataclass(frozen=True)
@@ -50,12 +59,13 @@ class Calibration:
     segment_speeds_rad_s: tuple  # each eighth's speed (constant-speed method only)
     residual_rms_rad: float  # what the fit leaves of the angle
     warnings: list = field(default_factory=list)
+    precorrection: str = "none"  # the correction stages applied ahead of the fit
 
     def as_dict(self) -> dict:
         return {
             "method": self.method, "samples": self.samples, "start_s": self.start_s, "end_s": self.end_s,
             "speed_rad_s": self.speed_rad_s, "segment_speeds_rad_s": list(self.segment_speeds_rad_s),
-            "residual_rms_rad": self.residual_rms_rad, "table": self.table.to_degrees(),
+            "residual_rms_rad": self.residual_rms_rad, "precorrection": self.precorrection, "table": self.table.to_degrees(),
             "overrides": overrides(self.table), "warnings": list(self.warnings),
         }
 
@@ -111,20 +121,59 @@ def segment_speeds(t_s: np.ndarray, residual_rad: np.ndarray, speed_rad_s: float
     return np.asarray(out)
 
 
+def precorrect(run, correction) -> tuple[np.ndarray, np.ndarray, float | None, str]:
+    """The run's envelope through ``correction``'s stages other than the harmonic table, a block at
+    a time; (y_s, y_c, time from which it is settled or None, what was applied)."""
+    y_s = np.asarray(run.y_s, dtype=float)
+    y_c = np.asarray(run.y_c, dtype=float)
+    if correction is None:
+        return y_s, y_c, 0.0, "none"
+    import dataclasses
+
+    from hil.core.correction import corrector
+
+    c = dataclasses.replace(correction, harmonic_orders=(), harmonic_amplitudes_deg=(), harmonic_phases_deg=())
+    cor = corrector(c, run.sample_rate_hz)
+    if cor is None:
+        return y_s, y_c, 0.0, "none"
+    applied = ", ".join(x for x, on in (("excitation-phase compensation", c.carrier_shifted), ("online offset/gain/quadrature", c.online)) if on)
+    out_s, out_c = np.empty_like(y_s), np.empty_like(y_c)
+    settled_k = 0 if not c.online else None
+    for i in range(0, y_s.size, PRECORRECTION_BLOCK):
+        j = min(i + PRECORRECTION_BLOCK, y_s.size)
+        out_s[i:j], out_c[i:j] = cor.process(y_s[i:j], y_c[i:j])
+        if settled_k is None and cor.fits:
+            settled_k = j
+    if settled_k is None:
+        return out_s, out_c, None, applied
+    idx = np.asarray(run.sample_index, dtype=np.int64)
+    t_fit = (idx[min(settled_k, idx.size - 1)] - idx[0]) / run.sample_rate_hz
+    return out_s, out_c, t_fit + (PRECORRECTION_SETTLE_TAUS * c.online_time_constant_s if c.online else 0.0), applied
+
+
 def calibrate(run, orders=DEFAULT_ORDERS, truth: str = "none", pole_pairs: int = 1, start_s: float = 0.0,
-              end_s: float | None = None, speed_tolerance: float = SPEED_TOLERANCE) -> Calibration:
-    """The harmonic table of ``run`` (a :class:`hil.recording.model.Run`) over [start_s, end_s]."""
+              end_s: float | None = None, speed_tolerance: float = SPEED_TOLERANCE, correction=None) -> Calibration:
+    """The harmonic table of ``run`` (a :class:`hil.recording.model.Run`) over [start_s, end_s],
+    its envelope first through ``correction``'s other stages (a :class:`hil.core.correction.Correction`:
+    the recording's scenario's; None: as recorded)."""
     expect(truth in ("none", "frames"), "--truth", truth, "none or frames")
     expect(isinstance(speed_tolerance, float) and 0 < speed_tolerance < 1, "--speed-tolerance", speed_tolerance, "a fraction in (0, 1)")
+    ys_all, yc_all, settled_s, applied = precorrect(run, correction)
+    warnings = []
+    if settled_s is None:
+        raise UsageError("recording: expected the online correction to complete a fit of a whole electrical turn, but it never did "
+                         "in this recording; calibrate a longer run or without it (--set correction.online=false)")
+    if settled_s > start_s:
+        warnings.append(f"the window starts at {settled_s:.3g} s, once the online correction has settled")
+        start_s = settled_s
     idx, a, b = _window(run, start_s, end_s)
     k = idx[a:b]
     t = (k - idx[0]) / run.sample_rate_hz
-    y_s = np.asarray(run.y_s[a:b], dtype=float)
-    y_c = np.asarray(run.y_c[a:b], dtype=float)
+    y_s = ys_all[a:b]
+    y_c = yc_all[a:b]
     expect(bool(np.all(np.isfinite(y_s)) and np.all(np.isfinite(y_c))), "recording", "non-finite envelope samples", "finite samples")
     amp = np.hypot(y_s, y_c)
     expect(float(np.median(amp)) > 0, "recording", "an envelope of zero amplitude", "a resolver signal on both windings")
-    warnings = []
     low = amp < 0.5 * float(np.median(amp))
     if np.any(low):
         warnings.append(f"{int(low.sum())} samples with the envelope under half its median amplitude (a fault?) are left out")
@@ -144,7 +193,7 @@ def calibrate(run, orders=DEFAULT_ORDERS, truth: str = "none", pole_pairs: int =
         resid -= resid.mean()
         w = float(np.polyfit(t[ok], np.unwrap(tru), 1)[0])
         return Calibration(table, "against TRUTH frames", int(ok.sum()), float(t[0]), float(t[-1]), w, (),
-                           float(np.sqrt(np.mean(resid ** 2))), warnings)
+                           float(np.sqrt(np.mean(resid ** 2))), warnings, applied)
     table = fit_constant_speed(t[keep], theta[keep], orders, pole_pairs)
     line = theta[keep] - table.error_rad(theta[keep] - math.floor(theta[keep][0] / (2 * math.pi)) * 2 * math.pi)
     c1, c0 = np.polyfit(t[keep], line, 1)
@@ -156,7 +205,7 @@ def calibrate(run, orders=DEFAULT_ORDERS, truth: str = "none", pole_pairs: int =
                          f"speed {c1:.4g} rad/s), but got speeds from {speeds.min():.4g} to {speeds.max():.4g} rad/s; choose a "
                          f"constant-speed window with --start-s/--end-s or fit against truth with --truth frames")
     return Calibration(table, "constant speed, no truth", int(keep.sum()), float(t[0]), float(t[-1]), float(c1),
-                       tuple(float(s) for s in speeds), float(np.sqrt(np.mean(resid ** 2))), warnings)
+                       tuple(float(s) for s in speeds), float(np.sqrt(np.mean(resid ** 2))), warnings, applied)
 
 
 def _toml_list(xs, sep: str = ", ") -> str:
@@ -174,7 +223,7 @@ def overrides(table: HarmonicTable) -> list[str]:
 def toml_fragment(cal: Calibration, source: str = "") -> str:
     d = cal.table.to_degrees()
     head = f"# hil calibrate {source}: {cal.method}, {cal.samples} samples, {cal.start_s:g}..{cal.end_s:g} s, " \
-           f"{cal.speed_rad_s:.6g} rad/s; fit residual {cal.residual_rms_rad:.3g} rad RMS\n"
+           f"{cal.speed_rad_s:.6g} rad/s; fit residual {cal.residual_rms_rad:.3g} rad RMS; ahead of the fit: {cal.precorrection}\n"
     body = "".join(f"{key} = {_toml_list(d[key]) if isinstance(d[key], list) else d[key]}\n"
                    for key in ("harmonic_orders", "harmonic_amplitudes_deg", "harmonic_phases_deg", "pole_pairs"))
     return head + "[correction]\n" + body

@@ -1,6 +1,8 @@
 """``hil calibrate REC [--orders 1,2,3,4] [--truth none|frames] [-o table.toml|json] [--json]``: learn the
 resolver's spatial-harmonic table from a recording at constant speed, print it and the ``--set``
-overrides that apply it in a scenario's ``[correction]``."""
+overrides that apply it in a scenario's ``[correction]``. The envelope is fitted after the
+recording's scenario's other correction stages (``--set correction.online=true`` switches the online
+one on): what the harmonic stage will see."""
 
 from __future__ import annotations
 
@@ -40,18 +42,19 @@ def run(args) -> int:
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, args.overrides, "frames" if args.truth == "frames" else "none", progress=megabytes(p),
                                 estimates=False)
+    scn = rec.scenario(args.overrides)
     pole_pairs = args.pole_pairs
     if pole_pairs is None:
-        scn = rec.scenario(args.overrides)
         pole_pairs = int(getattr(scn.resolver, "pole_pairs", 1)) if scn is not None else 1
-    cal = calibrate.calibrate(r, orders, args.truth, pole_pairs, args.start_s, args.end_s, float(args.speed_tolerance))
+    correction = getattr(scn, "correction", None) if scn is not None else None
+    cal = calibrate.calibrate(r, orders, args.truth, pole_pairs, args.start_s, args.end_s, float(args.speed_tolerance), correction)
     if args.output is not None:
         calibrate.write(cal, args.output, str(args.recording))
     if args.json:
         print(json.dumps(cal.as_dict(), indent=2))
         return 0
     print(f"{args.recording}: {cal.method}, {cal.samples} samples, {cal.start_s:g}..{cal.end_s:g} s at {cal.speed_rad_s:.6g} rad/s "
-          f"(electrical); fit residual {cal.residual_rms_rad:.3g} rad RMS")
+          f"(electrical); fit residual {cal.residual_rms_rad:.3g} rad RMS; ahead of the fit: {cal.precorrection}")
     for w in cal.warnings:
         print(f"warning: {w}")
     d = cal.table.to_degrees()
