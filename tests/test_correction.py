@@ -259,3 +259,38 @@ def test_harmonic_stage_counts_electrical_turns_for_pole_pairs():
     raw = np.angle(np.exp(1j * (np.arctan2(s.y_s, s.y_c) - s.theta_rad)))
     assert np.abs(raw).max() == pytest.approx(math.radians(0.5), rel=1e-3)
     assert np.abs(err).max() < 0.01 * np.abs(raw).max()
+
+
+def test_live_demodulator_with_correction_equals_offline_on_the_received_samples():
+    """The live node's compiled tick, with [correction] on, against hil.offline.demodulate_all on
+    the samples it received (a gap of lost frames included): bit for bit, positions, velocities
+    and accelerations, and its ESTIMATE frames carry them."""
+    from hil.bus.interface import Frame
+    from hil.live.demodulator import DemodulatorNode
+    from hil.protocol import wire
+
+    extra = ["scenario.duration_s=2.5", "correction.online=true", "correction.online_time_constant_s=0.2", "correction.sample_instant_deg=10.0",
+             "resolver.amplitude_imbalance=0.02", "resolver.offset_sin_v=0.02", "resolver.phase_shift_rad=0.0174"]
+    scn = loader.load("bench-default", extra)
+    assert scn.correction.online
+    s = offline.simulate(scn)
+    env = wire.frame_id(wire.ENVELOPE)
+    t0, period = 10 * 1_000_000_000, int(2e9 / scn.sample_rate_hz)
+    frames = [Frame(env, wire.envelope_payload(2 * j, s.code_s[2 * j:2 * j + 2], s.code_c[2 * j:2 * j + 2]), False, t0 + j * period)
+              for j in range(s.y_s.size // 2) if not 3000 <= j < 3005]  # five frames lost
+    node = DemodulatorNode(scn, warm_up=False)
+    node.update(t0 - 1, [Frame(wire.frame_id(wire.CONTROL), wire.control_payload("START"), False, t0 - 1)])
+    out = []
+    for i in range(0, len(frames), 7):
+        out += node.update(frames[min(i + 6, len(frames) - 1)].t_ns, frames[i:i + 7])
+    a = node.store.arrays()
+    received = type(s)(a["sample_index"], s.t_s[a["sample_index"]], s.theta_rad[a["sample_index"]], s.omega_rad_s[a["sample_index"]],
+                       scn.resolver.adc.to_volts(a["code_s"]), scn.resolver.adc.to_volts(a["code_c"]))
+    ref = offline.demodulate_all(scn, received)
+    for name, e in ref.items():
+        assert np.array_equal(a[f"theta_rad.{name}"], e.theta_rad), name
+        assert np.array_equal(a[f"omega_rad_s.{name}"], e.omega_rad_s), name
+        assert np.array_equal(a[f"alpha_rad_s2.{name}"], e.alpha_rad_s2), name
+    est0 = [d for fid, d, _ in out if fid == wire.frame_id(wire.estimate_name(0))]
+    v = wire.unpack_fast(wire.estimate_name(0), est0[-1])
+    assert v["EstAcceleration0"] == int(wire.acceleration_raw(a[f"alpha_rad_s2.{node.slots[0]}"][-2:])[0])
