@@ -541,6 +541,9 @@ def markdown(s: dict) -> str:
     return "\n".join(lines)
 
 
+CONVERGENCE_BLOCK_S = 0.01
+
+
 def figures(s: dict, out_dir) -> dict:
     """One figure of the sweeps (position peak and velocity RMS against each source's value, each
     demodulator without (solid) and with (dashed) correction) and one of the online correction's
@@ -556,6 +559,8 @@ def figures(s: dict, out_dir) -> dict:
         fig, axes = plt.subplots(len(srcs), 2, figsize=(11, 2.6 * len(srcs)), squeeze=False)
         for (ax_p, ax_v), src in zip(axes, srcs):
             rows = [r for r in s["rows"] if r["source"] == src.name and r.get("available")]
+            if src.name == "noise":  # without noise the errors are round-off (1e-15): off a log scale
+                rows = [r for r in rows if r["value"] > 0] or rows
             x = [r["value"] for r in rows]
             for i, n in enumerate(DEMODULATORS):
                 color = f"C{i}"
@@ -577,14 +582,18 @@ def figures(s: dict, out_dir) -> dict:
     if case is not None:
         off, on = run(case["overrides"]), run(case["overrides"] + case["correction_overrides"])
         fig, ax = plt.subplots(1, 1, figsize=(9, 4))
-        t = off.samples.t_s
+        block = max(1, int(round(CONVERGENCE_BLOCK_S * off.scenario.sample_rate_hz)))
+        n_blocks = off.samples.t_s.size // block
+        t = off.samples.t_s[:n_blocks * block:block] + CONVERGENCE_BLOCK_S / 2
         for i, n in enumerate(DEMODULATORS):
             if n in off.estimates:
-                ax.plot(t, np.abs(position_error(off, n)), color=f"C{i}", lw=0.6, alpha=0.5, label=f"{LABELS.get(n, n)} off")
-                ax.plot(t, np.abs(position_error(on, n)), color=f"C{i}", lw=0.6, label=f"{LABELS.get(n, n)} online correction")
+                for res, style, what in ((off, ":", "off"), (on, "-", "online correction")):
+                    peak = np.abs(position_error(res, n)[:n_blocks * block]).reshape(n_blocks, block).max(axis=1)
+                    ax.plot(t, peak, style, color=f"C{i}", lw=1.0, label=f"{LABELS.get(n, n)} {what}")
+        ax.axvline(off.scenario.window.start_s, color="k", lw=0.6, alpha=0.5)
         ax.set_yscale("log")
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("|position error| (rad)")
+        ax.set_ylabel(f"|position error|, max per {CONVERGENCE_BLOCK_S * 1e3:g} ms (rad)")
         ax.set_title("2 % imbalance, 20 mV offsets, 1 deg quadrature at 2 pi rad/s")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
