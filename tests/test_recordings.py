@@ -135,7 +135,7 @@ def test_bus_replay_into_a_live_demodulator_reproduces_the_recorded_estimates(fr
             est[fid].append(data)
     for k, name in enumerate(["type2", "type3", "atan"]):
         recorded = rec.frames.select(rec.frames.id == 0x200 + k)
-        assert [bytes(recorded.data[i, :20]) for i in range(len(recorded))] == est[0x200 + k], name
+        assert [bytes(recorded.data[i, :recorded.length[i]]) for i in range(len(recorded))] == est[0x200 + k], name
 
 
 def test_bus_replay_keeps_the_recorded_timing():
