@@ -204,3 +204,27 @@ def test_a_recording_of_the_hil_2_layout_is_refused_in_one_line(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert str(path) in lines[0] and "old wire layout (hil-2" in lines[0] and "hil-3" in lines[0]
+
+
+def test_a_demodulator_node_sends_2500_rev_s_in_its_estimates():
+    """The simulator's frames at 15 708 rad/s into the live demodulator node (made-up time): the
+    arctangent method's velocity in ESTIMATE_0 is the speed (1.57 rad a sample, under pi, so
+    the angle's difference unwraps), where hil-2's field railed at 2147 rad/s. The loops (type II,
+    III) need a ramp to acquire this speed: the study's highest-speed search (hil study) does that."""
+    from hil.live.demodulator import DemodulatorNode
+
+    base = scenario.load("bench-default")
+    data = {**base.data, "scenario": {**base.data["scenario"], "duration_s": 0.1},
+            "trajectory": {**base.data["trajectory"], "omega_rad_s": TOP_RAD_S},
+            "demodulators": {"atan": base.data["demodulators"]["atan"]}, "metrics": {**base.data.get("metrics", {}), "start_s": 0.05}}
+    scn = scenario.from_dict(data, None, "")
+    dem = DemodulatorNode(scn, warm_up=False)
+    out = []
+    for t, fid, payload, fd in _sim_frames(scn, truth_every=0):
+        out += dem.update(t, [Frame(fid, payload, fd, t)])
+    est_id = wire.frame_id(wire.estimate_name(0))
+    vel = np.array([wire.decode(est_id, d)[1]["EstVelocity1"] for fid, d, _fd in out if fid == est_id])
+    assert len(vel) == scn.n_samples // 2
+    # after the atan low-pass (95.65 Hz, 2nd order) settles, 50 ms: the noise (9.4e-4 V of 2.5 V)
+    # differenced and low-passed is ~0.05 rad/s; 1 rad/s bounds it with room
+    assert np.max(np.abs(vel[len(vel) // 2:] - TOP_RAD_S)) < 1.0
