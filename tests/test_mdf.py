@@ -94,6 +94,10 @@ def test_import_gives_the_frames_back(exported, tmp_path, capsys):
     assert main(["import", str(path), "-o", str(back)]) == 0
     f2 = mcap_io.read_recording(back).frames
     assert len(f2) == len(frames)
+    # the frames come back in time order: the file keeps a group per payload width, merged by time as
+    # python-can's and asammdf's readers merge them (the recording's last STATUS pages arrive a little
+    # out of time order)
+    frames = frames.select(np.argsort(frames.t_ns, kind="stable"))
     np.testing.assert_array_equal(f2.id, frames.id)
     np.testing.assert_array_equal(f2.length, frames.length)
     np.testing.assert_array_equal(f2.flags & 7, frames.flags & 7)

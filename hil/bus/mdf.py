@@ -1,8 +1,8 @@
 """ASAM MDF4 (.mf4) bus logging, written in batches (asammdf, the only asammdf import; the
 optional extra ``hil[mdf]``).
 
-The layout is the ASAM CAN bus-logging one (:data:`DATA_FRAME`: a ``CAN_DataFrame`` channel
-group on a CAN bus source, with the DBC attached to it), field for field the one python-can's MF4
+The layout is the ASAM CAN bus-logging one (:func:`data_frame`: ``CAN_DataFrame`` channel
+groups on a CAN bus source, one per payload width, with the DBC attached to it), field for field the one python-can's MF4
 writer and reader use (tests/test_mdf.py reads our files with python-can's reader), so asammdf's own ``extract_bus_logging`` with the DBC decodes every
 signal, CANape and asammdf's GUI show the bus as a bus, and ``hil import F.mf4`` reads it back
 (vectorised, a channel group at a time). python-can writes one frame per asammdf call, which takes hours for an hour
@@ -22,11 +22,27 @@ import numpy as np
 from hil.errors import UsageError
 
 EXTRA = "pip install 'hil[mdf]'"
-#: one CAN data frame of the ASAM MDF4 bus-logging layout
-DATA_FRAME = np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"), ("CAN_DataFrame.IDE", "<u1"),
-                       ("CAN_DataFrame.DLC", "<u1"), ("CAN_DataFrame.DataLength", "<u1"), ("CAN_DataFrame.DataBytes", "(64,)u1"),
-                       ("CAN_DataFrame.Dir", "<u1"), ("CAN_DataFrame.EDL", "<u1"), ("CAN_DataFrame.BRS", "<u1"),
-                       ("CAN_DataFrame.ESI", "<u1")])
+#: the payload widths of the CAN_DataFrame groups: a frame goes to the narrowest that holds it (the
+#: CAN FD lengths from 8 on), so an 8-byte ENVELOPE frame costs 25 bytes a record, not 81; each
+#: message id (one length in a DBC) lands in one group, and readers merge the groups by time as
+#: python-can's MF4 reader and asammdf's extract_bus_logging do
+WIDTHS = (8, 12, 16, 20, 24, 32, 48, 64)
+#: samples of a decoded group handed to asammdf at a time
+GROUP_SLICE = 1 << 20
+#: frames gathered per width before one asammdf call: each call costs ~0.7 ms whatever its size
+#: (measured: 14 454 calls of ~500 frames took 11 s of a 0.1 h export), so a recording's
+#: /can/frames batches (~1000 frames) are handed over 128 Ki frames at a time (~5 MB)
+FRAME_BATCH = 1 << 17
+
+
+def data_frame(width: int) -> np.dtype:
+    """One CAN data frame of the ASAM MDF4 bus-logging layout, with ``width`` data bytes."""
+    return np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"), ("CAN_DataFrame.IDE", "<u1"),
+                     ("CAN_DataFrame.DLC", "<u1"), ("CAN_DataFrame.DataLength", "<u1"), ("CAN_DataFrame.DataBytes", f"({width},)u1"),
+                     ("CAN_DataFrame.Dir", "<u1"), ("CAN_DataFrame.EDL", "<u1"), ("CAN_DataFrame.BRS", "<u1"),
+                     ("CAN_DataFrame.ESI", "<u1")])
+
+
 #: CAN FD payload lengths -> DLC codes (ISO 11898-1)
 _FD_DLC = np.zeros(65, np.uint8)
 for _dlc, _n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)):
@@ -58,12 +74,22 @@ class MF4Writer:
         self.start_ns = int(start_ns)
         self._mdf = am.MDF(version="4.10")
         self._mdf.header.start_time = datetime.fromtimestamp(self.start_ns / 1e9, UTC)
-        dbc = Path(dbc_path).read_bytes()
+        self._dbc = Path(dbc_path).read_bytes()
+        self._dbc_name = Path(dbc_path).name
         self._source = am.Source(name="hil", path="hil", comment="hil bench", source_type=c.SOURCE_BUS, bus_type=c.BUS_TYPE_CAN)
-        self._mdf.append(am.Signal(name="CAN_DataFrame", samples=np.array([], dtype=DATA_FRAME),
-                                   timestamps=np.array([], dtype="<f8"),
-                                   attachment=(dbc, Path(dbc_path).name, hashlib.md5(dbc).digest()), source=self._source))
+        self._groups: dict[int, int] = {}  # payload width -> channel group index
+        self._pending: dict[int, list] = {}  # payload width -> [(t_s, records)] not yet handed to asammdf
+        self._pending_n: dict[int, int] = {}
         self.frames = 0
+
+    def _group(self, width: int) -> int:
+        if width not in self._groups:
+            # the DBC is attached to the first group's frame channel (where python-can's writer puts it)
+            attachment = (self._dbc, self._dbc_name, hashlib.md5(self._dbc).digest()) if not self._groups else None
+            self._mdf.append(self._am.Signal(name="CAN_DataFrame", samples=np.array([], dtype=data_frame(width)),
+                                             timestamps=np.array([], dtype="<f8"), attachment=attachment, source=self._source))
+            self._groups[width] = len(self._mdf.groups) - 1
+        return self._groups[width]
 
     def __enter__(self):
         return self
@@ -80,35 +106,65 @@ class MF4Writer:
             return
         fd_bit, brs_bit, ext_bit = self._flags
         flags = np.asarray(flags)
-        length = np.asarray(length).astype(np.int64)
-        fd = (flags & fd_bit) != 0
-        rec = np.zeros(n, dtype=DATA_FRAME)
-        rec["CAN_DataFrame.BusChannel"] = 1
-        rec["CAN_DataFrame.ID"] = np.asarray(frame_id, np.uint32)
-        rec["CAN_DataFrame.IDE"] = (flags & ext_bit) != 0
-        rec["CAN_DataFrame.DataLength"] = length
-        rec["CAN_DataFrame.DLC"] = np.where(fd, _FD_DLC[np.clip(length, 0, 64)], length)
-        width = min(np.asarray(data).shape[1], 64)
-        rec["CAN_DataFrame.DataBytes"][:, :width] = np.asarray(data)[:, :width]
-        rec["CAN_DataFrame.EDL"] = fd
-        rec["CAN_DataFrame.BRS"] = fd & ((flags & brs_bit) != 0)
+        length = np.clip(np.asarray(length).astype(np.int64), 0, 64)
+        frame_id, data = np.asarray(frame_id, np.uint32), np.asarray(data)
         t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
-        self._mdf.extend(0, [(t_s, None), (rec, None)])
+        cls = np.searchsorted(WIDTHS, length)  # the narrowest width that holds each frame
+        for k in np.unique(cls).tolist():
+            sel = np.flatnonzero(cls == k)
+            width = WIDTHS[k]
+            f, n_k = flags[sel], sel.size
+            fd = (f & fd_bit) != 0
+            rec = np.zeros(n_k, dtype=data_frame(width))
+            rec["CAN_DataFrame.BusChannel"] = 1
+            rec["CAN_DataFrame.ID"] = frame_id[sel]
+            rec["CAN_DataFrame.IDE"] = (f & ext_bit) != 0
+            rec["CAN_DataFrame.DataLength"] = length[sel]
+            rec["CAN_DataFrame.DLC"] = np.where(fd, _FD_DLC[length[sel]], length[sel])
+            w = min(data.shape[1], width)
+            rec["CAN_DataFrame.DataBytes"][:, :w] = data[sel, :w]
+            rec["CAN_DataFrame.EDL"] = fd
+            rec["CAN_DataFrame.BRS"] = fd & ((f & brs_bit) != 0)
+            self._pending.setdefault(width, []).append((t_s[sel], rec))
+            self._pending_n[width] = self._pending_n.get(width, 0) + n_k
+            if self._pending_n[width] >= FRAME_BATCH:
+                self._flush(width)
         self.frames += n
 
+    def _flush(self, width: int) -> None:
+        parts = self._pending.pop(width, [])
+        self._pending_n.pop(width, None)
+        if parts:
+            t_s = np.concatenate([p[0] for p in parts])
+            rec = np.concatenate([p[1] for p in parts])
+            self._mdf.extend(self._group(width), [(t_s, None), (rec, None)])
+
+    def _flush_all(self) -> None:
+        for width in sorted(self._pending):
+            self._flush(width)
+
     def add_group(self, name: str, t_ns, channels: dict, comment: str = "") -> None:
-        """One channel group of decoded values on its own time base (receive times, ns)."""
+        """One channel group of decoded values on its own time base (receive times, ns), handed to
+        asammdf a slice at a time: a whole hour at once would be copied into one record array."""
         t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
-        sigs = [self._am.Signal(samples=np.asarray(v), timestamps=t_s, name=f"{name}.{ch}", unit=unit)
-                for ch, (v, unit) in channels.items()]
-        if sigs and t_s.size:
-            self._mdf.append(sigs, comment=comment or name, common_timebase=True)
+        if not channels or not t_s.size:
+            return
+        self._flush_all()  # the bus's groups first, in the order they were made
+        cols = [(f"{name}.{ch}", np.asarray(v), unit) for ch, (v, unit) in channels.items()]
+        first = slice(0, GROUP_SLICE)
+        self._mdf.append([self._am.Signal(samples=v[first], timestamps=t_s[first], name=n, unit=unit) for n, v, unit in cols],
+                         comment=comment or name, common_timebase=True)
+        gi = len(self._mdf.groups) - 1
+        for a in range(GROUP_SLICE, t_s.size, GROUP_SLICE):
+            part = slice(a, a + GROUP_SLICE)
+            self._mdf.extend(gi, [(t_s[part], None)] + [(v[part], None) for _, v, _ in cols])
 
     def attach_json(self, name: str, value) -> None:
         data = json.dumps(value, indent=1, default=str).encode()
         self._mdf.attach(data, file_name=name, comment=name, embedded=True)
 
     def close(self) -> None:
+        self._flush_all()
         # deflate (1): measured on a 0.25 h recording, smaller (439 MB) and faster (7 s) than
         # transposition + deflate (2: 557 MB, 30 s); none (0) writes the 64-byte frames as they are (1.5 GB)
         self._mdf.save(self.path, overwrite=True, compression=1)
