@@ -215,3 +215,34 @@ def test_table_from_one_recording_removes_90_percent_of_the_harmonic_on_another(
         assert before == pytest.approx(math.radians(0.5), rel=0.05), name  # the loops pass 7.5 Hz unchanged to 5 %
         removed[name] = 1 - after / before
     assert all(r >= 0.9 for r in removed.values()), removed
+
+
+def test_pole_pairs_orders_that_are_multiples_apply_anywhere_the_others_from_the_same_sector():
+    """p = 2, 0.3 degree at mechanical order 1 (eccentricity) and 0.5 at order 2: calibrated without
+    truth on one run, applied to runs starting in the same electrical turn and in the other
+    mechanical half (theta0 = pi + 0.5). Order 2 is a multiple of p and removed in both; order 1
+    is removed in the first and doubled in the second: the mechanical angle's sector is not in an
+    electrical angle (hil.core.harmonics)."""
+    from hil import offline, scenario
+    from hil.core.metrics import wrap_pi
+    from hil.recording import model
+
+    h = ["resolver.pole_pairs=2", "resolver.harmonic_orders=[1,2]", "resolver.harmonic_amplitudes_deg=[0.3,0.5]",
+         "resolver.harmonic_phases_deg=[20.0,30.0]", "scenario.duration_s=6.0", "metrics.start_s=1.0"]
+    first = offline.run(scenario.load("errors-base", h + ["resolver.seed=5", "trajectory.omega_rad_s=8.0"]))
+    cal = calibrate.calibrate(model.from_offline(first), pole_pairs=2)
+    assert cal.table.pole_pairs == 2
+    assert cal.table.amplitude_rad(1) == pytest.approx(math.radians(0.3), rel=0.01)
+    assert cal.table.amplitude_rad(2) == pytest.approx(math.radians(0.5), rel=0.01)
+    left = {}
+    for theta0 in (0.5, math.pi + 0.5):
+        ov = h + ["resolver.seed=6", f"trajectory.omega_rad_s={4 * math.pi!r}", f"trajectory.theta0_rad={theta0!r}"]
+        off = offline.run(scenario.load("errors-base", ov))
+        on = offline.run(scenario.load("errors-base", ov + calibrate.overrides(cal.table)))
+        tr = off.samples.theta_rad[10_000:]  # from 1 s: 10 whole mechanical turns
+        e_off = wrap_pi(tr - off.estimates["type3"].theta_rad[10_000:])
+        e_on = wrap_pi(tr - on.estimates["type3"].theta_rad[10_000:])
+        left[theta0] = [component_amplitude_rad(tr, e_on, k, 2) / component_amplitude_rad(tr, e_off, k, 2) for k in (1, 2)]
+    assert left[0.5][0] < 0.01 and left[0.5][1] < 0.01
+    assert left[math.pi + 0.5][1] < 0.01
+    assert left[math.pi + 0.5][0] == pytest.approx(2.0, rel=0.02)  # sin(x + pi) = -sin(x): the correction adds it
