@@ -69,3 +69,14 @@ def test_offline_run_carries_acceleration_across_gaps():
     for name, e in est.items():
         assert e.alpha_rad_s2 is not None and e.alpha_rad_s2.size == keep.sum(), name
         assert np.all(np.isfinite(e.alpha_rad_s2)), name
+
+
+def test_compiled_acceleration_counts_equal_the_dbc_quantisation():
+    from hil.core import kernels
+    from hil.protocol import wire
+
+    lsb = wire.acceleration_lsb_rad_s2()
+    alpha = np.array([[0.5 * lsb, 1.5 * lsb, -0.5 * lsb, -2.5 * lsb, 0.0, 1e12, -1e12, 31.4159, (2**31 - 0.5) * lsb, -(2**31 + 0.5) * lsb]])
+    out = np.empty(alpha.shape, np.int64)
+    kernels.saturated_counts(alpha, lsb, out)
+    assert np.array_equal(out[0], wire.acceleration_raw(alpha[0]))

@@ -172,36 +172,25 @@ DemodulatorConfig = Type2Config | Type3Config | AtanConfig
 
 class _Differentiator:
     """alpha_k = f_s (omega_k - omega_(k-1)), optionally through a second-order Butterworth
-    low-pass (``cutoff_hz``), state carried: the acceleration of a demodulator whose velocity is
-    its last state. The first sample (nothing to difference) gives 0."""
+    low-pass (``cutoff_hz``), state carried (:func:`hil.core.kernels.difference`): the
+    acceleration of a demodulator whose velocity is its last state. The first sample (nothing to
+    difference) gives 0."""
 
     def __init__(self, sample_rate_hz: float, cutoff_hz: float | None):
         self.rate = float(sample_rate_hz)
-        self.ba = None
-        if cutoff_hz is not None and cutoff_hz < sample_rate_hz / 2.0:
-            self.ba = scipy.signal.butter(2, cutoff_hz, fs=sample_rate_hz)
+        self.filtered = cutoff_hz is not None and cutoff_hz < sample_rate_hz / 2.0
+        self.b, self.a = scipy.signal.butter(2, cutoff_hz, fs=sample_rate_hz) if self.filtered else (np.zeros(3), np.zeros(3))
         self.reset()
 
     def reset(self) -> None:
-        self.last = math.nan
-        self.zi = np.zeros(2)
+        self.state = np.zeros(4)
 
-    def run(self, omega: np.ndarray) -> np.ndarray:
-        if not omega.size:
-            return np.empty(0)
-        prev = np.empty(omega.size)
-        prev[0] = omega[0] if math.isnan(self.last) else self.last
-        prev[1:] = omega[:-1]
-        raw = (omega - prev) * self.rate
-        self.last = float(omega[-1])
-        if self.ba is None:
-            return raw
-        out, self.zi = scipy.signal.lfilter(self.ba[0], self.ba[1], raw, zi=self.zi)
+    def run(self, omega: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        omega = np.ascontiguousarray(omega, dtype=np.float64)
+        if out is None:
+            out = np.empty(omega.size)
+        kernels.difference(omega, self.rate, self.filtered, self.b, self.a, self.state, out)
         return out
-
-    def hold(self, omega_last: float) -> None:
-        """A gap whose velocity was held at ``omega_last``: the next difference starts from it."""
-        self.last = float(omega_last)
 
 
 class LoopDemodulator:
@@ -533,7 +522,7 @@ class DemodulatorBank:
         """The accelerations the kernel does not leave: the differenced velocities."""
         if self.acceleration:
             for p, diff in self._differenced:
-                self.alpha[p] = diff.run(np.ascontiguousarray(omega[p]))
+                diff.run(omega[p], self.alpha[p])
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(theta (P, N), omega (P, N), flags (P, N) uint16): row p is ``demods[p].process(y_s, y_c)``.

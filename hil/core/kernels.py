@@ -654,3 +654,41 @@ def quantise_hysteresis(theta, lsb, counts, state, out):  # pragma: no cover - c
         out[k] = q * lsb if q > -half else half * lsb
     state[0] = q
     state[1] = have
+
+
+@numba.njit(cache=True)
+def difference(omega, rate, filtered, b, a, state, out):  # pragma: no cover - compiled
+    """alpha_k = rate (omega_k - omega_(k-1)) (0 for the very first sample), then, where
+    ``filtered``, one second-order section ``b``, ``a`` computed as scipy's ``lfilter`` computes it
+    (as :func:`lowpass_section`). ``state`` = [last omega, have it, z0, z1], carried."""
+    last = state[0]
+    have = state[1]
+    z0 = state[2]
+    z1 = state[3]
+    for k in range(omega.size):
+        w = omega[k]
+        x = (w - last) * rate if have > 0.0 else 0.0
+        last = w
+        have = 1.0
+        if filtered:
+            y = z0 + b[0] * x
+            z0 = z1 + x * b[1] - y * a[1]
+            z1 = x * b[2] - y * a[2]
+            out[k] = y
+        else:
+            out[k] = x
+    state[0] = last
+    state[1] = have
+    state[2] = z0
+    state[3] = z1
+
+
+@numba.njit(cache=True)
+def saturated_counts(x, lsb, out):  # pragma: no cover - compiled
+    """Values as signed 32-bit counts of ``lsb``: rounded (half to even) and saturated, element by
+    element, the integers numpy's ``rint`` and ``clip`` give (the rate half of :func:`fixed_point`)."""
+    lo, hi = -2147483648.0, 2147483647.0
+    for p in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            r = np.rint(x[p, k] / lsb)
+            out[p, k] = np.int64(min(max(r, lo), hi))

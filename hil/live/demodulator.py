@@ -47,6 +47,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hil.core import faults as core_faults
+from hil.core import kernels
 from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.errors import UsageError
 from hil.live.node import Node, Out
@@ -195,6 +196,7 @@ class DemodulatorNode(Node):
         # per run), the ADC's mid-scale code and rails; the ADC's and the DBC's LSBs
         self._ispec = np.array([1, 2, 3, 4, 0, 1 << (self.adc.bits - 1), 0, self.adc.max_code], dtype=np.int64)
         self._fspec = np.array([self.adc.lsb_v, wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()])
+        self._acc_lsb = wire.acceleration_lsb_rad_s2()
         self._sender_ids = {wire.frame_id(wire.status_name(n)): n for n in SENDERS}
         self.keep = keep
         self._capacity = max(scn.n_samples, 1024)
@@ -522,8 +524,9 @@ class DemodulatorNode(Node):
         every = self.estimate_every
         send = ([i for i in range(m) if (self.processed + i) % every == 0] if every > 1 else range(m)) if self.fd else ()
         if send:
-            self._estimates(first_index, status, send, sc.fixed[:, :, :n], sc.pair_flags[:, :m] if flagged else None, out,
-                            wire.acceleration_raw(self.bank.alpha))
+            accel = np.empty(self.bank.alpha.shape, np.int64)  # as wire.acceleration_raw, compiled (tested)
+            kernels.saturated_counts(self.bank.alpha, self._acc_lsb, accel)
+            self._estimates(first_index, status, send, sc.fixed[:, :, :n], sc.pair_flags[:, :m] if flagged else None, out, accel)
         self.estimates_sent += len(send) * len(self.demods)
         self.processed += m
         self.batches += 1
