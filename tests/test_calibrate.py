@@ -113,7 +113,9 @@ def test_window_and_orders_are_checked():
     with pytest.raises(UsageError, match="--end-s"):
         calibrate.calibrate(run, start_s=0.5, end_s=0.2)
     with pytest.raises(UsageError, match="at least 100 samples"):
-        calibrate.calibrate(run, start_s=0.999)
+        calibrate.calibrate(run, start_s=0.995)
+    with pytest.raises(UsageError, match="--start-s: expected a time inside the recording"):
+        calibrate.calibrate(run, start_s=5.0)
     with pytest.raises(UsageError, match="at least one mechanical turn"):
         calibrate.calibrate(run, end_s=0.5)  # half a turn at 1 rev/s
     with pytest.raises(UsageError, match="--orders"):

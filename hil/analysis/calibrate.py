@@ -85,6 +85,7 @@ def _window(run, start_s: float, end_s: float | None) -> tuple[np.ndarray, int, 
     idx = np.asarray(run.sample_index, dtype=np.int64)
     expect(idx.size > 0, "recording", "no envelope samples", "a recording with envelope samples")
     t = (idx - idx[0]) / run.sample_rate_hz
+    expect(start_s < float(t[-1]), "--start-s", start_s, f"a time inside the recording's {float(t[-1]):g} s")
     end = float(t[-1]) if end_s is None else end_s
     expect(end > start_s, "--end-s", end_s, f"a time after --start-s ({start_s:g} s)")
     a = int(np.searchsorted(t, start_s, "left"))
