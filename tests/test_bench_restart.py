@@ -59,6 +59,7 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
     # and the frames the killed instance never demodulated (read from the JSON: communicate() and
     # the reader thread share stderr, so its last lines may be either's)
     assert p.returncode == 1, "".join(err_lines[-30:])
+    assert out.strip(), "".join(err_lines[-30:])  # the report, not only a one-line error
     r = json.loads(out)
     assert any("never demodulated" in f for f in r["failed_checks"]), r["failed_checks"]
     assert any(f.startswith("demod: restarted mid-run") for f in r["failed_checks"]), r["failed_checks"]
@@ -110,6 +111,7 @@ def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_p
             p.wait(10)
     t.join(10)
     assert p.returncode == 1, "".join(err_lines[-30:])
+    assert out.strip(), "".join(err_lines[-30:])  # the report, not only a one-line error
     r = json.loads(out)
     files = r["reports"]["log"]["files"]
     assert len(files) == 2 and [Path(f["path"]).name for f in files] == [Path(r["recording"]).name,
