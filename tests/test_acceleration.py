@@ -80,3 +80,24 @@ def test_compiled_acceleration_counts_equal_the_dbc_quantisation():
     out = np.empty(alpha.shape, np.int64)
     kernels.saturated_counts(alpha, lsb, out)
     assert np.array_equal(out[0], wire.acceleration_raw(alpha[0]))
+
+
+def test_replay_keeps_the_accelerations_of_the_batch_and_the_process_paths(monkeypatch):
+    """hil replay's held estimates carry each demodulator's acceleration: on the batch path
+    (blocks through a bank) and the process path (the live node) alike, equal to the offline
+    demodulation of the recording's samples, bit for bit."""
+    import dataclasses
+
+    from hil.analysis import replay
+    from hil.recording import reader as recording
+    from tests.test_fast_read import REF
+
+    monkeypatch.setattr(replay, "REPLAY_BLOCK", 1500)  # several blocks
+    rec, run = recording.load(REF)
+    scn = rec.scenario()
+    ref = offline.demodulate_all(scn, dataclasses.replace(run, y_s=np.asarray(run.y_s), y_c=np.asarray(run.y_c)))
+    for force in (False, True):
+        got = replay.offline(rec, run, force_process=force)
+        assert got.path == ("process" if force else "batch")
+        for name, e in ref.items():
+            assert np.array_equal(got.alpha[name], e.alpha_rad_s2), (name, got.path)

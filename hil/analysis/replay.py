@@ -48,6 +48,7 @@ class Replayed:
     identical: dict  # name -> True/False (raw equality with the recorded estimates), absent for new ones
     compared_frames: dict  # name -> recorded estimate samples compared
     metrics: dict | None = None  # keep=False: name -> the replayed stream's Table 2 metrics (Table 4 without truth)
+    alpha: dict | None = None  # keep=True: name -> the replayed acceleration estimates (rad/s^2), per sample of its stream
 
 
 def _clean(run: Run) -> bool:
@@ -94,7 +95,7 @@ def _process(scn, rec: Recording, chunk: int = 64) -> dict:
             node.update(batch[-1].t_ns, batch)
             batch = []
     a = node.store.arrays()
-    return {"sample_index": a["sample_index"], **{n: (a[f"theta_rad.{n}"], a[f"omega_rad_s.{n}"]) for n in node.slots}}
+    return {"sample_index": a["sample_index"], **{n: (a[f"theta_rad.{n}"], a[f"omega_rad_s.{n}"], a[f"alpha_rad_s2.{n}"]) for n in node.slots}}
 
 
 def _compare(new: Stream, recorded: Stream) -> tuple[bool, int]:
@@ -129,14 +130,15 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
     without ``keep``, its metrics added as it goes. Returns {name: {"identical", "compared",
     "metrics", "theta", "omega", "flags"}}."""
     demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection, scn.correction) for n in names]
-    bank = DemodulatorBank(demods)
+    bank = DemodulatorBank(demods, acceleration=keep)
     n = run.n_samples
     recorded = {nm: run.estimates.get(nm) for nm in names}
     inline = {nm: r is not None and same_index(r.sample_index, run.sample_index) for nm, r in recorded.items()}
     lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
     tables = None if keep else {nm: report.Tables(run, window, commanded_rad_s) for nm in names}
     truth = run.truth if (tables is not None and run.truth is not None and same_index(run.truth.sample_index, run.sample_index)) else None
-    out = {nm: ({"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16)} if keep else {}) for nm in names}
+    out = {nm: ({"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16), "alpha": np.empty(n)} if keep else {})
+           for nm in names}
     same = dict.fromkeys(names, True)
     spans = list(blocks(n, REPLAY_BLOCK))
     for i, (a, b) in enumerate(spans):
@@ -146,7 +148,7 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
         for p, nm in enumerate(names):
             if keep:
                 o = out[nm]
-                o["theta"][a:b], o["omega"][a:b], o["flags"][a:b] = th[p], om[p], fl[p]
+                o["theta"][a:b], o["omega"][a:b], o["flags"][a:b], o["alpha"][a:b] = th[p], om[p], fl[p], bank.alpha[p]
             if inline[nm] and same[nm]:
                 same[nm] = (np.array_equal(angle[p], _recorded_raw(recorded[nm].theta_rad, a, b, lsb_a))
                             and np.array_equal(rate[p], _recorded_raw(recorded[nm].omega_rad_s, a, b, lsb_v)))
@@ -255,13 +257,15 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
             results = [_batch_group(*job) for job in jobs]
         got = {nm: r for res in results for nm, r in res.items()}
         streams = {} if stream else {n: Stream(idx, r["theta"], r["omega"], r["flags"]) for n, r in got.items()}
+        alpha = None if stream else {n: r["alpha"] for n, r in got.items()}
         if stream:
             metrics = {n: r["metrics"] for n, r in got.items() if r["metrics"] is not None}
         path = "batch"
     else:
         out = _process(scn, rec)
         pidx = out.pop("sample_index")
-        streams = {n: Stream(pidx, th, om) for n, (th, om) in out.items()}
+        streams = {n: Stream(pidx, th, om) for n, (th, om, _al) in out.items()}
+        alpha = {n: al for n, (_th, _om, al) in out.items()}
         got = {}
         path = "process"
     identical, compared = {}, {}
@@ -275,7 +279,7 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
     if not keep and metrics is None:  # held after all (a short run, or one the blocks cannot follow): its metrics now
         metrics = compare(replayed, window) if run.truth is not None else velocity_stats(replayed, window, commanded_rad_s)
         replayed = dataclasses.replace(replayed, estimates={})
-    return Replayed(replayed, path, identical, compared, metrics)
+    return Replayed(replayed, path, identical, compared, metrics, alpha if keep else None)
 
 
 def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None = None, progress=None) -> dict:
