@@ -59,10 +59,10 @@ def test_sweep_rows_are_the_offline_metrics():
 def test_a_missing_correction_is_not_available_never_a_number(monkeypatch):
     real = es.unavailable
 
-    def without_correction(overrides):
-        if any(o.startswith("correction.") for o in overrides):
+    def without_correction(overrides, base=es.BASE):
+        if any(o.startswith("correction.") for o in overrides) or base == es.ENVELOPE_CASE:
             return "correction: unknown section"
-        return real(overrides)
+        return real(overrides, base)
 
     monkeypatch.setattr(es, "unavailable", without_correction)
     (row,) = es.sweep([es.Source("offsets", "DC offsets", "V", (0.02,), "online")])

@@ -104,9 +104,9 @@ def load(overrides, base: str = BASE) -> scenario.Scenario:
     return got
 
 
-def unavailable(overrides) -> str | None:
+def unavailable(overrides, base: str = BASE) -> str | None:
     """Why a scenario with ``overrides`` cannot be run in this hil (None: it can)."""
-    got = _load(BASE, tuple(overrides))
+    got = _load(base, tuple(overrides))
     return got if isinstance(got, str) else None
 
 
@@ -201,20 +201,23 @@ def sweep(sources=SOURCES, progress=None) -> list[dict]:
 
 # --- the issue's three cases ----------------------------------------------------------------------
 
-MUST_ENVELOPE = ("resolver.amplitude_imbalance=0.02", "resolver.offset_sin_v=0.02", "resolver.offset_cos_v=0.02",
-                 f"resolver.phase_shift_rad={math.radians(1.0)!r}")
+#: the issue's first case as a shipped scenario: errors-base with 2 % imbalance, 20 mV offsets and
+#: 1 degree quadrature, the online correction on
+ENVELOPE_CASE = "errors-envelope"
+OFF = ("correction.online=false",)
 
 
 def case_online() -> dict:
-    """2 % imbalance, 20 mV offsets, 1 degree quadrature at 2 pi rad/s: the online correction's
-    reduction of the position error peak (metric window, after convergence; at least 10x asked) and
-    its convergence time: when |position error| last leaves a tenth of the uncorrected peak."""
-    out = {"case": "imbalance 2 %, offsets 20 mV, quadrature 1 deg at 2 pi rad/s; online correction",
-           "overrides": list(MUST_ENVELOPE), "correction_overrides": list(ONLINE), "criterion": "peak reduced >= 10x"}
-    why = unavailable(MUST_ENVELOPE + ONLINE)
+    """2 % imbalance, 20 mV offsets, 1 degree quadrature at 2 pi rad/s (``errors-envelope``): the
+    online correction's reduction of the position error peak (metric window, after convergence; at
+    least 10x asked) and its convergence time: when |position error| last leaves a tenth of the
+    uncorrected peak."""
+    out = {"case": "imbalance 2 %, offsets 20 mV, quadrature 1 deg at 2 pi rad/s; online correction", "base": ENVELOPE_CASE,
+           "overrides": list(OFF), "correction_overrides": [], "criterion": "peak reduced >= 10x"}
+    why = unavailable(OFF, ENVELOPE_CASE) or unavailable((), ENVELOPE_CASE)
     if why is not None:
         return {**out, "available": False, "reason": why}
-    off, on = run(MUST_ENVELOPE), run(MUST_ENVELOPE + ONLINE)
+    off, on = run(OFF, ENVELOPE_CASE), run((), ENVELOPE_CASE)
     fs = off.scenario.sample_rate_hz
     out["available"] = True
     out["window_start_s"] = off.scenario.window.start_s
@@ -580,7 +583,8 @@ def figures(s: dict, out_dir) -> dict:
         files["sweeps"] = str(_save(fig, out_dir / "sweeps.png"))
     case = next((c for c in s["must_show"] if c.get("available") and "peak_ratio" in next(iter(c["demodulators"].values()), {})), None)
     if case is not None:
-        off, on = run(case["overrides"]), run(case["overrides"] + case["correction_overrides"])
+        base = case.get("base", BASE)
+        off, on = run(case["overrides"], base), run(case["correction_overrides"], base)
         fig, ax = plt.subplots(1, 1, figsize=(9, 4))
         block = max(1, int(round(CONVERGENCE_BLOCK_S * off.scenario.sample_rate_hz)))
         n_blocks = off.samples.t_s.size // block
