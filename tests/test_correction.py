@@ -261,18 +261,24 @@ def test_harmonic_stage_counts_electrical_turns_for_pole_pairs():
     assert np.abs(err).max() < 0.01 * np.abs(raw).max()
 
 
-def test_live_demodulator_with_correction_equals_offline_on_the_received_samples():
-    """The live node's compiled tick, with [correction] on, against hil.offline.demodulate_all on
-    the samples it received (a gap of lost frames included): bit for bit, positions, velocities
-    and accelerations, and its ESTIMATE frames carry them."""
+LIVE_CASES = {
+    "correction": ["correction.online=true", "correction.online_time_constant_s=0.2", "correction.sample_instant_deg=10.0",
+                   "resolver.amplitude_imbalance=0.02", "resolver.offset_sin_v=0.02", "resolver.phase_shift_rad=0.0174"],
+    "ad2s1210-12bit": ["demodulators.type2.resolution_bits=12"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(LIVE_CASES))
+def test_live_demodulator_with_correction_equals_offline_on_the_received_samples(case):
+    """The live node's tick, with [correction] on (or an AD2S1210 preset: both take the tick's
+    numpy path), against hil.offline.demodulate_all on the samples it received (a gap of lost
+    frames included): bit for bit, positions, velocities and accelerations, and its ESTIMATE
+    frames carry them."""
     from hil.bus.interface import Frame
     from hil.live.demodulator import DemodulatorNode
     from hil.protocol import wire
 
-    extra = ["scenario.duration_s=2.5", "correction.online=true", "correction.online_time_constant_s=0.2", "correction.sample_instant_deg=10.0",
-             "resolver.amplitude_imbalance=0.02", "resolver.offset_sin_v=0.02", "resolver.phase_shift_rad=0.0174"]
-    scn = loader.load("bench-default", extra)
-    assert scn.correction.online
+    scn = loader.load("bench-default", ["scenario.duration_s=2.5", *LIVE_CASES[case]])
     s = offline.simulate(scn)
     env = wire.frame_id(wire.ENVELOPE)
     t0, period = 10 * 1_000_000_000, int(2e9 / scn.sample_rate_hz)
