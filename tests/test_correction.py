@@ -300,3 +300,32 @@ def test_live_demodulator_with_correction_equals_offline_on_the_received_samples
     est0 = [d for fid, d, _ in out if fid == wire.frame_id(wire.estimate_name(0))]
     v = wire.unpack_fast(wire.estimate_name(0), est0[-1])
     assert v["EstAcceleration0"] == int(wire.acceleration_raw(a[f"alpha_rad_s2.{node.slots[0]}"][-2:])[0])
+
+
+def test_a_window_with_the_signal_lost_is_not_fitted_and_a_gap_drops_the_window():
+    s = sample(Resolver(**ERRORS), tr.ConstantSpeed(), 0, 25000, FS)
+    c = Corrector(Correction(online=True, online_time_constant_s=0.0), FS)
+    c.process(s.y_s[:10500], s.y_c[:10500])
+    good = c.estimates()
+    assert good["fits"] == 1
+    for broken in ("lost", "weak", "sin stuck"):
+        k = Corrector(Correction(online=True, online_time_constant_s=0.0), FS)
+        k.process(s.y_s[:10500], s.y_c[:10500])
+        # the second turn with a quarter of it broken: its conic is no resolver's ellipse (the
+        # residual, or the shape), so the estimates in force stay
+        ys, yc = s.y_s[10500:21000].copy(), s.y_c[10500:21000].copy()
+        part = slice(2000, 4500)
+        if broken == "lost":
+            ys[part] = yc[part] = 0.0
+        elif broken == "weak":
+            ys[part] *= 0.1
+            yc[part] *= 0.1
+        else:
+            ys[part] = 0.0
+        k.process(ys, yc)
+        assert k.estimates() == good, broken
+    # a gap: the window in progress is dropped, so its turn starts again with the next sample
+    c.process(s.y_s[10500:13000], s.y_c[10500:13000])
+    assert c.state[0] > 0
+    c.gap()
+    assert c.state[0] == 0 and c.fits == good["fits"]

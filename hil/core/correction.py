@@ -24,7 +24,10 @@ multiplied by 1), applied in this order to each block of (y_s, y_c) before any l
    the cos channel leaves a constant angle offset, which no correction without truth can see).
    The first fit is taken as it is; later fits through a first-order filter of time constant
    ``online_time_constant_s``. Until the first turn is complete the samples pass unchanged: the
-   convergence time is one turn of the rotor's electrical angle plus a few time constants.
+   convergence time is one turn of the rotor's electrical angle plus a few time constants. A fit
+   that is no resolver's ellipse (amplitudes more than a factor of 2 apart, a centre off by half
+   an amplitude, a quadrature error of 30 degrees or more: a window with the signal lost or
+   clipped) is refused, and a gap in the samples drops the window in progress.
 3. **Harmonic compensation** from a table (``harmonic_orders``, ``harmonic_amplitudes_deg``,
    ``harmonic_phases_deg``, ``pole_pairs``: what ``hil calibrate`` writes): the pair is rotated by
    -e(theta) with theta its own angle and e :meth:`hil.core.harmonics.HarmonicTable.error_rad`,
@@ -152,6 +155,13 @@ class Corrector:
         return (other.correction == self.correction and other.sample_rate_hz == self.sample_rate_hz and other.turns == self.turns
                 and np.array_equal(other.state, self.state) and (other.last_angle == self.last_angle
                                                                   or (math.isnan(other.last_angle) and math.isnan(self.last_angle))))
+
+    def gap(self) -> None:
+        """Samples were lost: the online stage's window so far is dropped (its turn would count
+        the jump across the gap) and starts again with the next sample; the estimates in force stay."""
+        s = self.state
+        s[kernels.CS_N] = s[kernels.CS_ANGLE] = s[kernels.CS_HAVE_PREV] = 0.0
+        s[kernels.CS_SUMS:kernels.CS_SUMS + 20] = 0.0
 
     def copy_state_from(self, other: Corrector) -> None:
         self.state[:] = other.state

@@ -236,6 +236,8 @@ class LoopDemodulator:
         flagged COAST. Beyond ``detection.coast_max_samples`` the estimates are held instead and the
         next real sample re-acquires from atan2."""
         n = int(n)
+        if self.corrector is not None and n:
+            self.corrector.gap()
         theta, omega = np.empty(n), np.empty(n)
         m = min(n, self.detection.coast_max_samples) if self.started else 0
         alpha = np.full(n, self.x[2]) if self.alpha_state else None
@@ -348,6 +350,8 @@ class AtanDemodulator:
         unwrap state moves on with it, so the first real sample after the gap differences against
         where the rotor should be, not against the last sample before the gap."""
         n = int(n)
+        if self.corrector is not None and n:
+            self.corrector.gap()
         k = np.arange(1, n + 1)
         theta = np.asarray(math.pi - np.mod(math.pi - (self.unwrap_state[0] + self.last_omega * k / self.sample_rate_hz), 2 * math.pi))
         if n and self.unwrap_state[1] > 0.0:

@@ -483,8 +483,14 @@ CP_RATE, CP_TAU, CP_AMPLITUDE, CP_MIN_SAMPLES = 0, 1, 2, 3
 CP_SIZE = 4
 
 
+#: the largest RMS of a window's algebraic residual (the conic's value minus 1, about twice the
+#: relative radial error) a fit is taken with: noise of 1 % of the amplitude gives ~0.02; a
+#: window that mixes two ellipses (the signal weak or lost for part of it) gives far more
+CONIC_MAX_RESIDUAL = 0.05
+
+
 @numba.njit(cache=True)
-def _conic_fit(sums, out):  # pragma: no cover - compiled
+def _conic_fit(sums, n, out):  # pragma: no cover - compiled
     """Solve the 5 x 5 normal equations of the conic P s^2 + Q s c + R c^2 + D s + E c = 1 (Gaussian
     elimination, partial pivots) and read the ellipse s = o_s + A sin(t + phi), c = o_c + B cos(t)
     from it into ``out`` = [o_s, o_c, A, B, sin phi]. Returns False for a window that does not
@@ -525,6 +531,17 @@ def _conic_fit(sums, out):  # pragma: no cover - compiled
         for j in range(i + 1, 5):
             acc -= m[i, j] * x[j]
         x[i] = acc / m[i, i]
+    # the residual sum of squares from the sums: x^T M x - 2 x^T b + n
+    rss = float(n)
+    idx = 0
+    for i in range(5):
+        for j in range(i, 5):
+            rss += (1.0 if i == j else 2.0) * x[i] * x[j] * sums[idx]
+            idx += 1
+    for i in range(5):
+        rss -= 2.0 * x[i] * sums[15 + i]
+    if not rss < CONIC_MAX_RESIDUAL * CONIC_MAX_RESIDUAL * n:
+        return False
     p, q, r, d, e = x[0], x[1], x[2], x[3], x[4]
     det = 4.0 * p * r - q * q
     if not (p > 0.0 and r > 0.0 and det > 0.0):
@@ -539,10 +556,16 @@ def _conic_fit(sums, out):  # pragma: no cover - compiled
     cos2 = 1.0 - sin_phi * sin_phi
     if not (abs(sin_phi) < 0.5 and cos2 > 0.0):
         return False
+    a_s = math.sqrt(k / (p * cos2))
+    a_c = math.sqrt(k / (r * cos2))
+    # a resolver's ellipse: amplitudes within a factor of 2 of each other, its centre inside it
+    # (anything else is a window the signal was lost or clipped in, not an error to correct)
+    if not (0.5 * a_c < a_s < 2.0 * a_c and abs(o_s) < 0.5 * a_s and abs(o_c) < 0.5 * a_c):
+        return False
     out[0] = o_s
     out[1] = o_c
-    out[2] = math.sqrt(k / (p * cos2))
-    out[3] = math.sqrt(k / (r * cos2))
+    out[2] = a_s
+    out[3] = a_c
     out[4] = sin_phi
     return True
 
@@ -616,7 +639,7 @@ def correct_online(y_s, y_c, params, state, out_s, out_c):  # pragma: no cover -
         state[CS_PREV] = ang
         state[CS_HAVE_PREV] = 1.0
         if abs(state[CS_ANGLE]) >= TWO_PI and state[CS_N] >= min_n:
-            if _conic_fit(state[CS_SUMS:CS_SUMS + 20], fit):
+            if _conic_fit(state[CS_SUMS:CS_SUMS + 20], state[CS_N], fit):
                 if state[CS_FITS] == 0.0 or tau <= 0.0:
                     w = 1.0
                 else:
