@@ -329,3 +329,24 @@ def test_a_window_with_the_signal_lost_is_not_fitted_and_a_gap_drops_the_window(
     assert c.state[0] > 0
     c.gap()
     assert c.state[0] == 0 and c.fits == good["fits"]
+
+
+def test_a_bank_whose_correctors_were_fed_apart_runs_them_one_by_one():
+    """One demodulator of a bank fed a block on its own: the correctors are no longer in step,
+    so the bank runs each through its own corrector, and every row is still that demodulator's
+    own process (bit for bit)."""
+    s = sample(Resolver(noise_std_v=1e-3, seed=8, **ERRORS), tr.ConstantSpeed(), 0, 24000, FS)
+    corr = Correction(online=True)
+    mk = lambda: [build_demodulator(c, FS, correction=corr) for c in (Type2Config(), Type3Config(), AtanConfig())]
+    banked, alone = mk(), mk()
+    bank = DemodulatorBank(banked)
+    a, b = np.array_split(s.y_s, 3), np.array_split(s.y_c, 3)
+    bank.process(a[0], b[0])
+    for d in alone:
+        d.process(a[0], b[0])
+    banked[1].process(a[1][:500], b[1][:500])  # fed apart
+    alone[1].process(a[1][:500], b[1][:500])
+    assert not bank._in_step()
+    th, _, _ = bank.process(a[2], b[2])
+    for p, d in enumerate(alone):
+        assert np.array_equal(th[p], d.process(a[2], b[2]).theta_rad)

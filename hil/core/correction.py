@@ -57,6 +57,7 @@ MIN_WINDOW_SAMPLES = 64
 #: the smallest carrier factor cos(delta - phi) compensated: nearer the carrier's zero the
 #: envelope is mostly noise and dividing by it would amplify that
 MIN_CARRIER_FACTOR = 0.1
+_SERIAL = 0  # the last serial number given to a corrector's state
 
 
 def _number(name, v, lo=-math.inf, hi=math.inf, what="a finite number"):
@@ -145,10 +146,17 @@ class Corrector:
         self.reset()
 
     def reset(self) -> None:
+        self._touch()
         self.state = np.zeros(kernels.CS_SIZE)
         #: the harmonic stage's electrical turn count (mod pole_pairs) and last angle in [0, 2 pi)
         self.turns = 0
         self.last_angle = math.nan
+
+    def _touch(self) -> None:
+        """A new serial number: this corrector's state may have changed (a bank compares them)."""
+        global _SERIAL
+        _SERIAL += 1
+        self.serial = _SERIAL
 
     def same_as(self, other: Corrector) -> bool:
         """Whether ``other`` has this configuration and state (so one can correct for both)."""
@@ -159,11 +167,13 @@ class Corrector:
     def gap(self) -> None:
         """Samples were lost: the online stage's window so far is dropped (its turn would count
         the jump across the gap) and starts again with the next sample; the estimates in force stay."""
+        self._touch()
         s = self.state
         s[kernels.CS_N] = s[kernels.CS_ANGLE] = s[kernels.CS_HAVE_PREV] = 0.0
         s[kernels.CS_SUMS:kernels.CS_SUMS + 20] = 0.0
 
     def copy_state_from(self, other: Corrector) -> None:
+        self._touch()
         self.state[:] = other.state
         self.turns, self.last_angle = other.turns, other.last_angle
 
@@ -182,6 +192,7 @@ class Corrector:
                 "quadrature_rad": math.asin(float(s[kernels.CS_SINPHI]))}
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self._touch()
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
         y_c = np.ascontiguousarray(y_c, dtype=np.float64)
         c = self.correction

@@ -448,6 +448,7 @@ class DemodulatorBank:
         self._rows: list | None = None
         self._started = False  # every loop has taken its first sample
         self._none = np.empty((len(self.demods), 0))
+        self._serials: list | None = None  # the correctors' serial numbers when the bank last put them in step
         self.alpha: np.ndarray | None = None
 
     def _adopted(self) -> bool:
@@ -503,9 +504,16 @@ class DemodulatorBank:
             d.last_omega = float(self.f[p, kernels.BANK_LAST])
 
     def _in_step(self) -> bool:
-        """Whether one corrector can correct the block for every demodulator."""
+        """Whether one corrector can correct the block for every demodulator: none was changed
+        since the bank last put them in step (their serial numbers say so), or their states are
+        equal."""
         c = self._correctors
-        return not c or all(x is c[0] or x.same_as(c[0]) for x in c[1:])
+        if not c or [x.serial for x in c] == self._serials:
+            return True
+        if all(x is c[0] or x.same_as(c[0]) for x in c[1:]):
+            self._serials = [x.serial for x in c]
+            return True
+        return False
 
     def _correct(self, y_s: np.ndarray, y_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = self._correctors
@@ -514,6 +522,7 @@ class DemodulatorBank:
         y_s, y_c = c[0].process(y_s, y_c)
         for x in c[1:]:
             x.copy_state_from(c[0])
+        self._serials = [x.serial for x in c]
         return y_s, y_c
 
     def _state2(self, n: int) -> np.ndarray:
@@ -576,19 +585,8 @@ class DemodulatorBank:
         return int(flagged)
 
     def _process_codes_stepwise(self, fields, rows, ispec, fspec, ints_out, est_out, flags_out, fixed_out, pair_flags_out, clip_out) -> int:
-        k = rows.size
-        sel = fields[rows]
-        codes_s = np.empty(2 * k, np.int64)
-        codes_c = np.empty(2 * k, np.int64)
-        codes_s[0::2], codes_s[1::2] = sel[:, ispec[0]], sel[:, ispec[1]]
-        codes_c[0::2], codes_c[1::2] = sel[:, ispec[2]], sel[:, ispec[3]]
-        ints_out[0] = int(ispec[4]) + np.arange(2 * k, dtype=np.int64)
-        ints_out[1], ints_out[2] = codes_s, codes_c
-        lo, hi = int(ispec[6]), int(ispec[7])
-        four = sel[:, [ispec[0], ispec[1], ispec[2], ispec[3]]]
-        clip_out[:] = ((four == lo) | (four == hi)).any(axis=1)
-        mid, lsb = int(ispec[5]), float(fspec[0])
-        self.process((codes_s - mid) * lsb, (codes_c - mid) * lsb, out=(est_out[0], est_out[1], flags_out))
-        kernels.fixed_point(est_out[0], est_out[1], fspec[1], fspec[2], fixed_out[0], fixed_out[1])
-        pair_flags_out[:] = flags_out[:, 0::2] | flags_out[:, 1::2]
-        return int(np.count_nonzero(flags_out))
+        n = 2 * rows.size
+        y_s, y_c = np.empty(n), np.empty(n)
+        kernels.codes_to_volts(fields, rows, ispec, fspec, ints_out, clip_out, y_s, y_c)
+        self.process(y_s, y_c, out=(est_out[0], est_out[1], flags_out))
+        return int(kernels.estimates_out(est_out, flags_out, fspec, rows.size, fixed_out, pair_flags_out))

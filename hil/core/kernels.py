@@ -398,9 +398,18 @@ def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_o
     n = 2 * k_frames
     y_s = np.empty(n)
     y_c = np.empty(n)
+    codes_to_volts(fields, rows, ispec, fspec, ints_out, clip_out, y_s, y_c)
+    _bank(y_s, y_c, bank_f, bank_i, est_out[0], est_out[1], flags_out, state2_out)
+    return estimates_out(est_out, flags_out, fspec, k_frames, fixed_out, pair_flags_out)
+
+
+@numba.njit(cache=True)
+def codes_to_volts(fields, rows, ispec, fspec, ints_out, clip_out, y_s, y_c):  # pragma: no cover - compiled
+    """The first half of :func:`track_bank_codes`: the frames' codes into ``ints_out`` and
+    ``clip_out``, and their volts into ``y_s``, ``y_c`` (2 K each)."""
     mid, lo, hi = ispec[5], ispec[6], ispec[7]
     lsb = fspec[0]
-    for i in range(k_frames):
+    for i in range(rows.size):
         r = rows[i]
         s0, s1, c0, c1 = fields[r, ispec[0]], fields[r, ispec[1]], fields[r, ispec[2]], fields[r, ispec[3]]
         ints_out[0, 2 * i] = ispec[4] + 2 * i
@@ -414,7 +423,12 @@ def track_bank_codes(fields, rows, ispec, fspec, bank_f, bank_i, ints_out, est_o
         y_c[2 * i] = (c0 - mid) * lsb
         y_c[2 * i + 1] = (c1 - mid) * lsb
         clip_out[i] = 1 if (s0 == lo or s1 == lo or c0 == lo or c1 == lo or s0 == hi or s1 == hi or c0 == hi or c1 == hi) else 0
-    _bank(y_s, y_c, bank_f, bank_i, est_out[0], est_out[1], flags_out, state2_out)
+
+
+@numba.njit(cache=True)
+def estimates_out(est_out, flags_out, fspec, k_frames, fixed_out, pair_flags_out):  # pragma: no cover - compiled
+    """The second half of :func:`track_bank_codes`: the estimates as fixed-point counts, each
+    frame's OR of its two samples' flags; returns how many samples carry a flag."""
     fixed_point(est_out[0], est_out[1], fspec[1], fspec[2], fixed_out[0], fixed_out[1])
     flagged = 0
     for p in range(flags_out.shape[0]):
