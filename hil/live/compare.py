@@ -11,6 +11,7 @@ says (raw integers equal). Each injected fault is listed beside what was detecte
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +94,7 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
         "live_metrics": {n: m.as_dict() for n, m in offline.score(scn, samples, live["estimates"]).items()} if enough else {},
         "offline_metrics": full.metrics_dict(),
     }
-    out["metrics_equal"] = out["live_metrics"] == out["offline_metrics"]
+    out["metrics_equal"] = same_values(out["live_metrics"], out["offline_metrics"])
     if not enough:
         out["live_metrics_note"] = (f"{samples.sample_index.size} samples received: fewer than the metric window's start "
                                     f"({scn.window.start_s:g} s) skips")
@@ -102,6 +103,18 @@ def compare(scn, dump: dict, recording: Path | None, slots: list, verify_wire: b
     if faults.of(scn).events:
         out["faults"] = detections(scn, dump, demod_report)
     return out
+
+
+def same_values(a, b) -> bool:
+    """``a == b`` for nested dicts and lists of numbers, where NaN equals NaN: a metric that is
+    undefined in both (a settling time that never came) is the same in both."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_values(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same_values(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
 
 
 @dataclasses.dataclass(frozen=True)
