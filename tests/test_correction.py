@@ -350,3 +350,26 @@ def test_a_bank_whose_correctors_were_fed_apart_runs_them_one_by_one():
     th, _, _ = bank.process(a[2], b[2])
     for p, d in enumerate(alone):
         assert np.array_equal(th[p], d.process(a[2], b[2]).theta_rad)
+
+
+def test_replay_with_correction_equals_offline_on_both_paths(monkeypatch):
+    """hil replay with [correction] switched on by override (--set): the batch path (blocks
+    through a bank) and the process path (the live node) both give the offline demodulation of
+    the recording's samples with that correction, bit for bit."""
+    from hil.analysis import replay
+    from hil.recording import reader as recording
+    from tests.test_fast_read import REF
+
+    monkeypatch.setattr(replay, "REPLAY_BLOCK", 1500)
+    over = ["correction.online=true", "correction.online_time_constant_s=0.05", "correction.harmonic_orders=[2]",
+            "correction.harmonic_amplitudes_deg=[0.2]", "correction.harmonic_phases_deg=[10.0]"]
+    rec, run = recording.load(REF)
+    scn = rec.scenario(over)
+    assert scn.correction.online and scn.correction.harmonics
+    ref = offline.demodulate_all(scn, dataclasses.replace(run, y_s=np.asarray(run.y_s), y_c=np.asarray(run.y_c)))
+    for force in (False, True):
+        got = replay.offline(rec, run, over, force_process=force)
+        for name, e in ref.items():
+            s = got.run.estimates[name]
+            assert np.array_equal(s.theta_rad, e.theta_rad) and np.array_equal(s.omega_rad_s, e.omega_rad_s), (name, got.path)
+        assert not any(got.identical.values())  # the recording was made without it: the replay differs from it
