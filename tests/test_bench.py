@@ -116,9 +116,9 @@ def test_bench_across_processes_on_udp_multicast_in_a_private_namespace(tmp_path
 def test_bench_across_processes_on_vcan0(tmp_path):
     # the VM is emulated (15-20x slower): a short run at 1 kHz
     cmd = [sys.executable, "-m", "hil", "bench", "-i", "socketcan", "-c", "vcan0", "--set", "scenario.duration_s=0.6",
-           "--set", "scenario.sample_rate_hz=1000.0", "--internal-channel", "vcan1", "--ready-timeout", "400",
+           "--set", "scenario.sample_rate_hz=1000.0", "--internal-channel", "vcan1", "--ready-timeout", "900",
            "--out-dir", str(tmp_path), "--json"]
-    rc, out, err = _run_bench_process(cmd, 800)
+    rc, out, err = _run_bench_process(cmd, 1500)
     assert rc == 0, err[-3000:]
     res = json.loads(out)
     assert res["mode"] == "processes" and res["bus"]["interface"] == "socketcan"

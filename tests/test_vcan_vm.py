@@ -31,9 +31,12 @@ def test_socketcan_tests_pass_inside_the_vcan_vm():
     here = Path(__file__).name
     files = sorted(str(p) for p in (ROOT / "tests").glob("test_*.py") if p.name != here and "mark.vcan" in p.read_text())
     assert files, "no vcan-marked tests found"
-    cmd = [str(VM), "--timeout", "900", "--", sys.executable, "-m", "pytest", "-m", "vcan", "-q", "-p", "no:cacheprovider",
+    # the emulated guest starts Python 15-20x slower, and four processes importing numpy, scipy,
+    # python-can (which imports asammdf where it is installed) and cantools at once share its two
+    # CPUs: the bench's start-up alone measured 280 s on a quiet host; a loaded host is slower still
+    cmd = [str(VM), "--timeout", "1800", "--", sys.executable, "-m", "pytest", "-m", "vcan", "-q", "-p", "no:cacheprovider",
            "-o", "addopts=", *files]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1000)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1900)
     out = r.stdout + r.stderr
     assert r.returncode == 0, out[-4000:]
     # pytest's closing line (the console may end lines with \r alone): at least one SocketCAN test
