@@ -373,3 +373,39 @@ def test_replay_with_correction_equals_offline_on_both_paths(monkeypatch):
             s = got.run.estimates[name]
             assert np.array_equal(s.theta_rad, e.theta_rad) and np.array_equal(s.omega_rad_s, e.omega_rad_s), (name, got.path)
         assert not any(got.identical.values())  # the recording was made without it: the replay differs from it
+
+
+@pytest.mark.parametrize("omega, kinds", [(2000.0, ("type2", "type3", "atan")), (15708.0, ("type3", "atan"))], ids=["2000", "2500rev/s"])
+def test_sample_delay_compensation_takes_the_late_instants_lead_out(omega, kinds):
+    """Sampled 20 deg of carrier late at 10 kHz, the rotor has turned omega x 5.56 us further
+    than at t_k (0.0873 rad at 2500 rev/s electrical): every demodulator's position leads the
+    truth by that. With sample_delay_compensation each takes omega_hat x 5.56 us back out: the
+    mean error is below 1e-6 rad at constant speed (the velocity estimates' error times the delay;
+    noise-free). The type II loop acquires from rest only up to ~2800 rad/s, so it is checked at
+    2000 rad/s."""
+    text = f"""
+[scenario]
+name = "late"
+duration_s = 0.6
+sample_rate_hz = 10000.0
+[trajectory]
+kind = "constant_speed"
+omega_rad_s = {omega}
+[resolver]
+sample_instant_deg = 20.0
+[metrics]
+start_s = 0.4
+""" + "".join(f'[demodulators.{k}]\nkind = "{k}"\n' for k in kinds)
+    lead = omega * 20.0 / 360.0 / 1e4
+    plain = offline.run(loader.loads(text + "[correction]\nsample_instant_deg = 20.0\n"))
+    fixed = offline.run(loader.loads(text + "[correction]\nsample_instant_deg = 20.0\nsample_delay_compensation = true\n"))
+    for k in kinds:
+        assert plain.metrics[k].pos_avg == pytest.approx(-lead, rel=1e-3), k  # truth minus a leading estimate
+        assert abs(fixed.metrics[k].pos_avg) < 1e-6, (k, fixed.metrics[k].pos_avg)
+    # the same in a bank and in blocks as whole
+    scn = loader.loads(text + "[correction]\nsample_instant_deg = 20.0\nsample_delay_compensation = true\n")
+    s = offline.simulate(scn)
+    bank = DemodulatorBank([build_demodulator(c, FS, n, scn.detection, scn.correction) for n, c in scn.demodulators.items()])
+    th = np.concatenate([bank.process(a, b)[0] for a, b in zip(np.array_split(s.y_s, 5), np.array_split(s.y_c, 5))], axis=1)
+    for p, k in enumerate(kinds):
+        assert np.array_equal(th[p], fixed.estimates[k].theta_rad), k

@@ -10,9 +10,11 @@ multiplied by 1), applied in this order to each block of (y_s, y_c) before any l
    channel is divided by its factor. A factor common to both channels is also what the online
    gain correction (stage 2) removes when it scales the pair to ``online_amplitude_v``; what only
    this stage removes is the difference between the channels when stage 2 is off, and the
-   common factor before stage 2 has converged. The rotor angle at the delayed sample instant
-   (delta / (2 pi f_s) late) is a position lag of omega times that delay: not a gain, and not
-   corrected here.
+   common factor before stage 2 has converged. The rotor's angle at the late sample instant
+   (delta / (2 pi f_s) after t_k) leads the truth at t_k by omega times that delay: not a gain.
+   With ``sample_delay_compensation = true`` each demodulator takes it out of its position
+   estimate, theta_hat - omega_hat delta / (2 pi f_s) (its own velocity estimate; the loop itself
+   runs on the samples as they are).
 2. **Online offset, gain and quadrature** (``online = true``), in the manner of the resolver
    peripherals that estimate them while running (TI's AM26x RDC: "DC offset auto estimation",
    "phase gain auto estimation and correction" on the sin/cos samples; the PGA411-Q1 likewise):
@@ -79,6 +81,8 @@ class Correction:
     excitation_phase_deg: float = 0.0
     excitation_phase_diff_deg: float = 0.0
     sample_instant_deg: float = 0.0
+    #: take the late instant's lead out of each demodulator's position: theta - omega_hat delta / (2 pi f_s)
+    sample_delay_compensation: bool = False
     #: stage 3: the harmonic table (orders of the mechanical angle, electrical degrees)
     harmonic_orders: tuple = ()
     harmonic_amplitudes_deg: tuple = ()
@@ -87,6 +91,8 @@ class Correction:
 
     def __post_init__(self):
         expect(isinstance(self.online, bool), "correction.online", self.online, "true or false")
+        expect(isinstance(self.sample_delay_compensation, bool), "correction.sample_delay_compensation", self.sample_delay_compensation,
+               "true or false")
         _number("online_time_constant_s", self.online_time_constant_s, 0.0, 1e6, "a time constant from 0 to 1e6 s")
         _number("online_amplitude_v", self.online_amplitude_v, 0.0, 1e3, "an amplitude from 0 to 1000 V (0: keep the estimated)")
         for n in ("excitation_phase_deg", "excitation_phase_diff_deg", "sample_instant_deg"):
@@ -122,8 +128,12 @@ class Correction:
 
     @property
     def active(self) -> bool:
-        """Whether any stage changes the samples."""
-        return self.online or self.carrier_shifted or self.harmonics
+        """Whether any stage changes the samples or the estimates."""
+        return self.online or self.carrier_shifted or self.harmonics or self.delay_compensated
+
+    @property
+    def delay_compensated(self) -> bool:
+        return self.sample_delay_compensation and self.sample_instant_deg != 0.0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -143,6 +153,8 @@ class Corrector:
         self.params[kernels.CP_AMPLITUDE] = correction.online_amplitude_v
         self.params[kernels.CP_MIN_SAMPLES] = MIN_WINDOW_SAMPLES
         self.table = correction.harmonic_table() if correction.harmonics else None
+        #: the late sample instant's delay taken out of the estimates (s; 0: none)
+        self.delay_s = correction.sample_instant_deg / 360.0 / self.sample_rate_hz if correction.delay_compensated else 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -226,6 +238,12 @@ class Corrector:
         e = self.table.error_rad(self._electrical_angle(y_s, y_c))
         ce, se = np.cos(e), np.sin(e)
         return y_s * ce - y_c * se, y_c * ce + y_s * se
+
+
+def shift_back(theta_rad: np.ndarray, omega_rad_s: np.ndarray, delay_s: float) -> np.ndarray:
+    """Positions ``delay_s`` earlier at the estimated velocity, wrapped to (-pi, pi]."""
+    x = np.asarray(theta_rad) - np.asarray(omega_rad_s) * delay_s
+    return math.pi - np.mod(math.pi - x, 2.0 * math.pi)
 
 
 def corrector(correction: Correction | None, sample_rate_hz: float) -> Corrector | None:

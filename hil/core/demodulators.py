@@ -193,8 +193,19 @@ class _Differentiator:
         return out
 
 
+def _delay_method(self, theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """The position estimates with the late sample instant's lead taken out (as they are without
+    a corrector that compensates it)."""
+    c = self.corrector
+    if c is None or not c.delay_s:
+        return theta
+    return correction_mod.shift_back(theta, omega, c.delay_s)
+
+
 class LoopDemodulator:
     """A tracking loop (type II or type III) run at ``sample_rate_hz``."""
+
+    _delay = _delay_method
 
     def __init__(self, config: Type2Config | Type3Config, sample_rate_hz: float, name: str | None = None,
                  detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None):
@@ -247,6 +258,7 @@ class LoopDemodulator:
             self.fault_state[faults.S_REACQUIRE] = 1.0
         if self._diff is not None and n:
             alpha = self._diff.run(omega)
+        theta = self._delay(theta, omega)
         if self.output is not None:
             theta, omega = self.output.apply(theta, omega)
         return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16), alpha)
@@ -274,6 +286,7 @@ class LoopDemodulator:
         theta, omega, flags, alpha = self._raw(y_s, y_c)
         if self._diff is not None:
             alpha = self._diff.run(omega)
+        theta = self._delay(theta, omega)
         if self.output is not None:
             theta, omega = self.output.apply(theta, omega)
         return Estimates(theta, omega, flags.astype(np.uint16), alpha)
@@ -284,6 +297,7 @@ class AtanDemodulator:
 
     #: no loop to acquire: a gap is always coasted at the held velocity (:meth:`coast`)
     started = True
+    _delay = _delay_method
 
     def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None,
                  detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None):
@@ -357,7 +371,7 @@ class AtanDemodulator:
         if n and self.unwrap_state[1] > 0.0:
             self.unwrap_state[0] = float(theta[-1])
         omega = np.full(n, self.last_omega)
-        return Estimates(theta, omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16), self._diff.run(omega))
+        return Estimates(self._delay(theta, omega), omega, np.full(n, faults.FLAGS["COAST"], dtype=np.uint16), self._diff.run(omega))
 
     def process(self, y_s: np.ndarray, y_c: np.ndarray) -> Estimates:
         y_s = np.ascontiguousarray(y_s, dtype=np.float64)
@@ -369,7 +383,7 @@ class AtanDemodulator:
         flags = np.empty(y_s.size, dtype=np.int64)
         kernels.atan_track(y_s, y_c, self.sample_rate_hz, self.unwrap_state, self.fault_params, self.fault_state, theta, raw, flags)
         omega = self._filter(raw)
-        return Estimates(theta, omega, flags.astype(np.uint16), self._diff.run(omega))
+        return Estimates(self._delay(theta, omega), omega, flags.astype(np.uint16), self._diff.run(omega))
 
 
 class Demodulator(Protocol):
@@ -561,6 +575,8 @@ class DemodulatorBank:
             kernels.track_bank(y_s, y_c, self.f, self.i, theta, omega, flags, self._state2(n))
             self._after()
             self._alpha_rows(omega)
+            if self._correctors and self._correctors[0].delay_s:
+                theta[:] = correction_mod.shift_back(theta, omega, self._correctors[0].delay_s)
         return out
 
     def process_codes(self, fields: np.ndarray, rows: np.ndarray, ispec: np.ndarray, fspec: np.ndarray, ints_out, est_out, flags_out,
