@@ -29,7 +29,7 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
     ok, why = netns_available()
     if not ok:
         pytest.skip(why)
-    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
+    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path), "--ready-timeout", "180",
            "--set", f"scenario.duration_s={RUN_S}"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines, pids, started = [], {}, threading.Event()
@@ -45,19 +45,24 @@ def test_bench_restarts_a_killed_demodulator_and_reports_it(tmp_path):
 
     t = threading.Thread(target=read_err, daemon=True)
     t.start()
+    # stdout in a thread of its own: communicate() would read stderr too, beside read_err
+    outs: list[str] = []
+    t_out = threading.Thread(target=lambda: outs.append(p.stdout.read()), daemon=True)
+    t_out.start()
     try:
         assert started.wait(120), "".join(err_lines[-20:])
         time.sleep(2.0)  # mid-run: 2 s into it
         os.kill(pids["demod"], signal.SIGKILL)  # the first demodulator this bench started
-        out, _ = p.communicate(timeout=300)
+        p.wait(timeout=300)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait(10)
     t.join(10)
+    t_out.join(10)
+    out = outs[0] if outs else ""
     # the run is reported in full, and the bench says what it did not do: exit 1 naming the restart
-    # and the frames the killed instance never demodulated (read from the JSON: communicate() and
-    # the reader thread share stderr, so its last lines may be either's)
+    # and the frames the killed instance never demodulated (read from the JSON)
     assert p.returncode == 1, "".join(err_lines[-30:])
     assert out.strip(), "".join(err_lines[-30:])  # the report, not only a one-line error
     r = json.loads(out)
@@ -84,7 +89,7 @@ def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_p
     ok, why = netns_available()
     if not ok:
         pytest.skip(why)
-    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path),
+    cmd = [sys.executable, "-m", "hil", "-v", "bench", "--netns", "--restart", "--json", "--out-dir", str(tmp_path), "--ready-timeout", "180",
            "--set", f"scenario.duration_s={RUN_S}"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines, pids, started = [], {}, threading.Event()
@@ -100,16 +105,22 @@ def test_bench_restarts_a_killed_logger_and_reports_both_files_and_the_gap(tmp_p
 
     t = threading.Thread(target=read_err, daemon=True)
     t.start()
+    # stdout in a thread of its own: communicate() would read stderr too, beside read_err
+    outs: list[str] = []
+    t_out = threading.Thread(target=lambda: outs.append(p.stdout.read()), daemon=True)
+    t_out.start()
     try:
         assert started.wait(120), "".join(err_lines[-20:])
         time.sleep(2.0)
         os.kill(pids["log"], signal.SIGKILL)
-        out, _ = p.communicate(timeout=300)
+        p.wait(timeout=300)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait(10)
     t.join(10)
+    t_out.join(10)
+    out = outs[0] if outs else ""
     assert p.returncode == 1, "".join(err_lines[-30:])
     assert out.strip(), "".join(err_lines[-30:])  # the report, not only a one-line error
     r = json.loads(out)

@@ -119,6 +119,7 @@ class _Children:
         self.restart = restart
         self.cmds: dict[str, list[str]] = {}
         self.restarts: dict[str, int] = {}
+        self.restarted_at: dict[str, float] = {}  # monotonic time of each node's last restart
         self.events: list[dict] = []  # what happened to the nodes: restarts by the bench, restarts seen on the bus
         self.t_start: float | None = None  # monotonic time of START
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -167,6 +168,7 @@ class _Children:
                 first = Path(self.cmds[name][k])
                 cmd[k] = str(first.with_name(f"{first.stem}-{n}{first.suffix}"))
         p = self.start(name, cmd, log_path)
+        self.restarted_at[name] = time.monotonic()
         self.events.append({"event": "restarted by the bench", "node": name, "exit_code": rc, "at_s": self.at_s(), "new_pid": p.pid})
         log.warning("%s exited with code %s mid-run; started again (pid %d)", name, rc, p.pid)
         return True
@@ -230,7 +232,7 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
                     children.events.append({"event": "restart seen on the bus (heartbeat uptime fell)", "node": hb.node,
                                             "uptime_before_s": node["HbUptime"], "uptime_after_s": hb.uptime_s,
                                             "at_s": children.at_s()})
-                node.update(HbUptime=hb.uptime_s, HbCtlSeq=hb.ctl_seq, HbFaults=hb.faults, state=hb.state)
+                node.update(HbUptime=hb.uptime_s, HbCtlSeq=hb.ctl_seq, HbFaults=hb.faults, state=hb.state, heard_at=time.monotonic())
             elif f.frame_id in st_ids:
                 _, v = wire.decode(f.frame_id, f.data)
                 status.setdefault(st_ids[f.frame_id], {}).update(v)
@@ -240,6 +242,21 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
             if p.poll() is not None and p.returncode != 0 and not children.try_restart(name):
                 raise BenchError(f"{name}: expected it to run, but it exited with code {p.returncode}: {children.tail(name)}")
     return until(status)
+
+
+#: the node each restartable child is on the bus
+NODE_OF = {"demod": "DEMOD", "log": "LOGGER"}
+
+
+def _await_restarted(bus, children: _Children, status: dict, timeout_s: float) -> None:
+    """Wait until every node the bench restarted has been heard since (its heartbeat): a node
+    still starting up (python, its imports) has no signal handler yet, and a SIGTERM then would
+    kill it with neither its file finished nor its report written."""
+    def ready(s) -> bool:
+        return all(s.get(NODE_OF[n], {}).get("heard_at", 0.0) > t for n, t in children.restarted_at.items())
+    if children.restarted_at and not _watch(bus, ready, timeout_s, children, status):
+        late = [n for n, t in children.restarted_at.items() if status.get(NODE_OF[n], {}).get("heard_at", 0.0) <= t]
+        raise BenchError(f"{', '.join(late)}: expected a HEARTBEAT within {timeout_s:g} s of the restart, but heard none")
 
 
 def _settle(bus, node: str, signal_name: str, children, status: dict, idle_per_s: float = 1000.0,
@@ -328,6 +345,7 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
             timing["drain_s"] = time.monotonic() - t_drain
             _settle(bus, "LOGGER", "StFramesReceived", children, status)
             timing["run_s"] = t_sim_end - t_start
+            _await_restarted(bus, children, status, opts.ready_timeout_s)
         # stop the demodulator first (its last STATUS is recorded), then the logger
         rc_demod = children.stop("demod")
         rc_log = children.stop("log")
