@@ -353,6 +353,22 @@ def test_a_changed_estimate_is_not_identical(forced_long, monkeypatch):
     assert got.identical == {"type2": True, "type3": False, "atan": True}
 
 
+def test_a_changed_acceleration_is_not_identical(forced_long):
+    """The recorded accelerations are compared too: one count off in one frame's EstAcceleration1,
+    positions and velocities untouched."""
+    rec, run = recording.load(REF)
+    assert all(s.alpha_rad_s2 is not None for n, s in run.estimates.items())
+    assert replay.offline(rec, run, keep=False, window=rec.scenario().window).identical == {"type2": True, "type3": True, "atan": True}
+    rows = rec.channels["ESTIMATE_1"].data.copy()
+    acc1 = rows[4321, 24:28].view("<i4")  # EstAcceleration1 (bits 192..223)
+    acc1 += 1
+    est = run.estimates["type3"]
+    bad = recording._pairs(rows, wire.estimate_name(1), "EstAcceleration0", "EstAcceleration1")
+    run.estimates["type3"] = dataclasses.replace(est, alpha_rad_s2=bad)
+    got = replay.offline(rec, run, keep=False, window=rec.scenario().window)
+    assert got.identical == {"type2": True, "type3": False, "atan": True}
+
+
 def test_progress_is_reported_as_the_file_and_the_blocks_go(forced_long, tmp_path):
     calls = {"read": [], "report": [], "replay": []}
     rec, run = recording.load(REF, progress=lambda d, t: calls["read"].append((d, t)))

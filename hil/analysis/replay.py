@@ -130,11 +130,13 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
     without ``keep``, its metrics added as it goes. Returns {name: {"identical", "compared",
     "metrics", "theta", "omega", "flags"}}."""
     demods = [build_demodulator(scn.demodulators[n], scn.sample_rate_hz, n, scn.detection, scn.correction) for n in names]
-    bank = DemodulatorBank(demods, acceleration=keep)
     n = run.n_samples
     recorded = {nm: run.estimates.get(nm) for nm in names}
     inline = {nm: r is not None and same_index(r.sample_index, run.sample_index) for nm, r in recorded.items()}
-    lsb_a, lsb_v = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s()
+    # the recorded accelerations are compared too, where the frames carry them
+    with_alpha = {nm: inline[nm] and recorded[nm].alpha_rad_s2 is not None for nm in names}
+    bank = DemodulatorBank(demods, acceleration=keep or any(with_alpha.values()))
+    lsb_a, lsb_v, lsb_acc = wire.angle_lsb_rad(), wire.velocity_lsb_rad_s(), wire.acceleration_lsb_rad_s2()
     tables = None if keep else {nm: report.Tables(run, window, commanded_rad_s) for nm in names}
     truth = run.truth if (tables is not None and run.truth is not None and same_index(run.truth.sample_index, run.sample_index)) else None
     out = {nm: ({"theta": np.empty(n), "omega": np.empty(n), "flags": np.empty(n, np.uint16), "alpha": np.empty(n)} if keep else {})
@@ -151,7 +153,9 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
                 o["theta"][a:b], o["omega"][a:b], o["flags"][a:b], o["alpha"][a:b] = th[p], om[p], fl[p], bank.alpha[p]
             if inline[nm] and same[nm]:
                 same[nm] = (np.array_equal(angle[p], _recorded_raw(recorded[nm].theta_rad, a, b, lsb_a))
-                            and np.array_equal(rate[p], _recorded_raw(recorded[nm].omega_rad_s, a, b, lsb_v)))
+                            and np.array_equal(rate[p], _recorded_raw(recorded[nm].omega_rad_s, a, b, lsb_v))
+                            and (not with_alpha[nm] or np.array_equal(wire.acceleration_raw(bank.alpha[p]),
+                                                                      _recorded_raw(recorded[nm].alpha_rad_s2, a, b, lsb_acc))))
             if tables is not None:
                 tables[nm].add(a, th[p], om[p], *tt)
         if progress is not None:

@@ -270,6 +270,7 @@ class Stream:
     omega_rad_s: np.ndarray
     status: np.ndarray | None = None  # uint8 flags per sample (estimates only)
     t_ns: np.ndarray | None = None  # receive time of the frame that carried each sample, where kept
+    alpha_rad_s2: np.ndarray | None = None  # acceleration estimates, where the frames carry them (ESTIMATE_k)
 
 
 @dataclass

@@ -547,7 +547,8 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         rows = _rows(est, msg)
         ek, si = _estimate_index(columns.raw_signal(msg, rows, "EstCounter"), k_first, k0, idx)
         estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1"), _pairs(rows, msg, "EstVelocity0", "EstVelocity1"),
-                                 _pairs(rows, msg, "EstStatus", "EstStatus", physical=False))
+                                 _pairs(rows, msg, "EstStatus", "EstStatus", physical=False),
+                                 alpha_rad_s2=_pairs(rows, msg, "EstAcceleration0", "EstAcceleration1"))
         if k == 0:  # bus-observed latency: estimate frame time minus its envelope frame's time
             lat = _latency(est.t_ns, ek, k0, env_t)
     # the board's own loop (ESTIMATE_BOARD, classic CAN): one sample every BOARD_ESTIMATE_EVERY frames
