@@ -87,7 +87,7 @@ def stream_loads(sample_rate_hz: float = 10e3, n_demodulators: int = 3, truth_ev
     add(wire.TRUTH, env_fps / truth_every, False, "CAN FD, bench-internal: 32-bit angle+speed x2 do not fit 8 bytes; " + _every(truth_every))
     for k in range(n_demodulators):
         add(wire.estimate_name(k), env_fps / estimate_every, False,
-            "CAN FD, bench-internal: 32-bit position+velocity x2 per frame; " + _every(estimate_every))
+            "CAN FD, bench-internal: 32-bit position+velocity+acceleration x2 per 32-byte frame; " + _every(estimate_every))
     for node in ("DEMOD", "LOGGER"):  # BENCH sends only CONTROL; SIM is not on the bus when a board is
         add(wire.heartbeat_name(node), status_hz, False, "classic, PC node: on the internal channel")
         add(wire.status_name(node), status_hz * len(wire.status_pages(node)), False,
