@@ -44,6 +44,10 @@ def test_sample_instant_rows_carry_the_lead_the_late_instant_makes():
     for name, d in c["demodulators"].items():
         assert d["off"]["pos_mean_rad"] == pytest.approx(-c["lead_rad"], rel=0.01), name  # truth minus a leading estimate
         assert abs(d["at_peak"]["pos_mean_rad"]) < 1e-4, name
+        # the gain alone leaves the lead; with the lead taken out the mean error is the peak-sampled
+        # run's (1e-4 rad: the loops' own mean error at this speed, ~1/900 of the lead)
+        assert d["gain_only"]["pos_mean_rad"] == pytest.approx(-c["lead_rad"], rel=0.01), name
+        assert abs(d["on"]["pos_mean_rad"]) < 1e-4, name
 
 
 def test_sweep_rows_are_the_offline_metrics():

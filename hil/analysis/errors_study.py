@@ -156,7 +156,7 @@ def correction_overrides(src: Source, v: float) -> tuple[list[str], dict]:
     if src.correction == "online":
         return list(ONLINE), {}
     if src.correction == "compensation":
-        return [f"correction.sample_instant_deg={v!r}"], {}
+        return [f"correction.sample_instant_deg={v!r}", "correction.sample_delay_compensation=true"], {}
     cal = learn_table(src.overrides(v), seed=101, omega_rad_s=3 * math.pi)
     return calibrate_mod.overrides(cal.table), {"table": cal.table.to_degrees(), "learnt_from": "seed 101 at 3 pi rad/s, no truth"}
 
@@ -269,11 +269,13 @@ def case_harmonic(amplitude_deg: float = 0.5) -> dict:
 
 def case_sample_instant(delta_deg: float = 20.0, omega_rad_s: float | None = None) -> dict:
     """The ADC sampling 20 degrees of carrier after the excitation peak: errors without and with the
-    excitation-phase compensation, and sampled at the peak for reference. At the base case's
+    excitation-phase compensation (the envelopes' gain and the position's lead: ``on``; the gain
+    alone: ``gain_only``), and sampled at the peak for reference. At the base case's
     2 pi rad/s, or ramped up to ``omega_rad_s`` (the rotor's angle at the late instant leads the
     truth at the peak by omega delta / (2 pi f_s), which grows with speed: see pos_mean_rad)."""
     ov = [f"resolver.sample_instant_deg={delta_deg!r}"]
-    cov = [f"correction.sample_instant_deg={delta_deg!r}"]
+    gain = [f"correction.sample_instant_deg={delta_deg!r}"]  # each envelope's cos(delta - phi) divided out
+    cov = gain + ["correction.sample_delay_compensation=true"]  # and the late instant's lead taken out of the position
     speed = "2 pi rad/s" if omega_rad_s is None else f"{omega_rad_s:.6g} rad/s ({omega_rad_s / (2 * math.pi):.5g} rev/s, ramped)"
     out = {"case": f"sample instant {delta_deg:g} deg of carrier off the peak at {speed}; excitation-phase compensation", "overrides": ov,
            "correction_overrides": cov, "omega_rad_s": omega_rad_s}
@@ -292,8 +294,10 @@ def case_sample_instant(delta_deg: float = 20.0, omega_rad_s: float | None = Non
         out.update(corrected=False, reason=f"correction not available: {why}")
         return out
     on = run(ov + cov, ramp_to_rad_s=omega_rad_s)
+    gain_only = run(ov + gain, ramp_to_rad_s=omega_rad_s)
     for n, d in out["demodulators"].items():
         d["on"] = summarise(on.metrics[n])
+        d["gain_only"] = summarise(gain_only.metrics[n])
     out["corrected"] = True
     return out
 
