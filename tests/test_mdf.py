@@ -85,6 +85,9 @@ def test_decoded_groups_hold_the_recording_s_estimates_and_truth(exported):
         for name, st in run.estimates.items():
             np.testing.assert_array_equal(m.get(f"hil.{name}.position").samples, st.theta_rad)
             np.testing.assert_array_equal(m.get(f"hil.{name}.velocity").samples, st.omega_rad_s)
+            np.testing.assert_array_equal(m.get(f"hil.{name}.acceleration").samples, st.alpha_rad_s2)
+            # stored as the frames carry them: raw integers with their LSB as MDF's conversion
+            assert m.get(f"hil.{name}.position", raw=True).samples.dtype == np.int32
         np.testing.assert_array_equal(m.get("hil.truth.theta").samples, run.truth.theta_rad)
 
 

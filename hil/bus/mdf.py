@@ -65,7 +65,7 @@ def require() -> None:
 class MF4Writer:
     """``with MF4Writer(path, dbc_path, start_ns) as w: w.write_frames(t_ns, id, flags, length, data)``
     for each batch (columns as :class:`hil.recording.framebatch.Frames` holds them), then
-    ``w.add_group(name, t_ns, {channel: (values, unit)})`` for decoded values."""
+    ``w.add_group(name, t_ns, {channel: (values, unit) or (raw, unit, lsb)})`` for decoded values."""
 
     def __init__(self, path, dbc_path, start_ns: int, flag_fd: int, flag_brs: int, flag_extended: int):
         am, c = _asammdf()
@@ -150,14 +150,18 @@ class MF4Writer:
         if not channels or not t_s.size:
             return
         self._flush_all()  # the bus's groups first, in the order they were made
-        cols = [(f"{name}.{ch}", np.asarray(v), unit) for ch, (v, unit) in channels.items()]
+        # (values, unit) or (raw integers, unit, LSB): the latter stored as the wire carries them,
+        # with MDF's linear conversion to the physical value (half the bytes of a float64)
+        cols = [(f"{name}.{ch}", np.asarray(spec[0]), spec[1], spec[2] if len(spec) > 2 else None) for ch, spec in channels.items()]
         first = slice(0, GROUP_SLICE)
-        self._mdf.append([self._am.Signal(samples=v[first], timestamps=t_s[first], name=n, unit=unit) for n, v, unit in cols],
+        self._mdf.append([self._am.Signal(samples=v[first], timestamps=t_s[first], name=n, unit=unit,
+                                          conversion=None if lsb is None else {"a": float(lsb), "b": 0.0})
+                          for n, v, unit, lsb in cols],
                          comment=comment or name, common_timebase=True)
         gi = len(self._mdf.groups) - 1
         for a in range(GROUP_SLICE, t_s.size, GROUP_SLICE):
             part = slice(a, a + GROUP_SLICE)
-            self._mdf.extend(gi, [(t_s[part], None)] + [(v[part], None) for _, v, _ in cols])
+            self._mdf.extend(gi, [(t_s[part], None)] + [(v[part], None) for _, v, _, _ in cols])
 
     def attach_json(self, name: str, value) -> None:
         data = json.dumps(value, indent=1, default=str).encode()

@@ -18,6 +18,7 @@ from hil.cli.progress import progress_bar
 from hil.cli.report import megabytes
 from hil.errors import UsageError
 from hil.recording import framebatch, mcap_io
+from hil.recording.model import Pairs
 
 
 def add_subparser(sub) -> None:
@@ -139,14 +140,32 @@ def _decoded_groups(w, reader, path) -> list[str]:
     for name, st in run.estimates.items():
         if st.sample_index.size == 0:
             continue
-        ch = {"position": (st.theta_rad, "rad"), "velocity": (st.omega_rad_s, "rad/s"), "sample_index": (st.sample_index, "")}
+        ch = {"position": _wire_values(st.theta_rad, "rad"), "velocity": _wire_values(st.omega_rad_s, "rad/s"),
+              "sample_index": (_index(st.sample_index), "")}
+        if st.alpha_rad_s2 is not None:
+            ch["acceleration"] = _wire_values(st.alpha_rad_s2, "rad/s^2")
         if st.status is not None:
-            ch["status"] = (st.status, "")
+            ch["status"] = (np.asarray(st.status).astype(np.uint8), "")
         w.add_group(f"hil.{name}", at(st.sample_index), ch, comment=f"demodulator {name}: estimates as the ESTIMATE frames carry them")
         names.append(name)
     tr = run.truth
     if tr is not None and tr.sample_index.size:
-        w.add_group("hil.truth", at(tr.sample_index), {"theta": (tr.theta_rad, "rad"), "omega": (tr.omega_rad_s, "rad/s"),
-                                           "sample_index": (tr.sample_index, "")}, comment=f"truth: {run.truth_source}")
+        w.add_group("hil.truth", at(tr.sample_index), {"theta": _wire_values(tr.theta_rad, "rad"), "omega": _wire_values(tr.omega_rad_s, "rad/s"),
+                                           "sample_index": (_index(tr.sample_index), "")}, comment=f"truth: {run.truth_source}")
         names.append("truth")
     return names
+
+
+def _wire_values(col, unit: str) -> tuple:
+    """A decoded column as the frames carry it where it is made from them (raw integers and their
+    LSB: :class:`hil.recording.model.Pairs`), else its float64 values."""
+    if isinstance(col, Pairs) and col.scale is not None and col.offset == 0 and len(col):
+        raw = col.raw(0, len(col))
+        if raw.size and -(1 << 31) <= int(raw.min()) and int(raw.max()) < (1 << 31):
+            return raw.astype(np.int32), unit, col.scale
+    return np.asarray(col, np.float64), unit
+
+
+def _index(sample_index) -> np.ndarray:
+    k = np.asarray(sample_index, np.int64)
+    return k.astype(np.uint32) if k.size and 0 <= int(k.min()) and int(k.max()) < (1 << 32) else k
