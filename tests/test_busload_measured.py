@@ -54,7 +54,7 @@ def test_error_frames_and_state_changes_are_counted():
 
 def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
     """hil info measures batch by batch (any length of recording): the same numbers as at once."""
-    from hil.cli import info
+    from hil.cli import common, info
 
     out, f = default_run
     whole = busload.measured(f.t_ns, f.id, f.length, (f.flags & framebatch.FLAG_FD) != 0, (f.flags & framebatch.FLAG_EXTENDED) != 0,
@@ -78,5 +78,22 @@ def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
     env = streamed["by_id"][f"0x{wire.frame_id(wire.ENVELOPE):03x}"]
     assert env["rate_hz"] == pytest.approx(env["budget_rate_hz"], rel=0.01)
     assert all("budget_load" in c for c in streamed["channels"].values())
-    text = info.bus_text(streamed)
+    text = common.bus_text(streamed)
     assert "ENVELOPE" in text and "error frames 0" in text and "budget" in text
+
+
+def test_hil_report_measures_the_bus_as_hil_info_does(default_run, tmp_path):
+    """The report reads the recording once and measures every frame on the way: the same figures
+    as hil info, in its JSON and its summary.md."""
+    from hil.analysis import report
+    from hil.cli import info
+    from hil.recording import reader
+
+    out, _f = default_run
+    _rec, run = reader.load(out["recording"], bus_bitrates=(1e6, 5e6))
+    assert run.bus == info.info(out["recording"])["bus"]
+    s = report.write(run, tmp_path, report.metrics_mod.Window(start_s=0.5))
+    assert s["bus"] == run.bus
+    md = (tmp_path / "summary.md").read_text()
+    assert "## The bus, measured" in md and "| ENVELOPE |" in md
+    assert reader.load(out["recording"])[1].bus is None  # only when asked

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.core import metrics as metrics_mod
+from hil.protocol import wire
 from hil.recording.model import Arange, Column, Run, Stream, blocks, same_index
 
 PLOT_COLUMNS = 2000
@@ -668,7 +669,7 @@ def summary(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None 
         "frame_stats": run.frame_stats,
         "latency": latency_summary(run.latency_ns),
         "warnings": list(run.warnings),
-    }
+    } | ({"bus": run.bus} if run.bus is not None else {})
 
 
 # --- figures ----------------------------------------------------------------------------------
@@ -876,6 +877,8 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
                   "| statistic | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in fs.items() if not isinstance(v, dict)]
         if fs.get("frames_by_id"):
             lines += ["", "| id | frames |", "|---|---|"] + [f"| {k} | {v} |" for k, v in fs["frames_by_id"].items()]
+    if s.get("bus"):
+        lines += ["", "## The bus, measured", "", bus_markdown(s["bus"])]
     lat = s["latency"]
     if lat.get("count"):
         lines += ["", "## Latency (envelope arrival to estimate sent)", "",
@@ -884,6 +887,29 @@ def markdown(s: dict, figure_paths: dict | None = None, title: str = "Bench run 
     if figure_paths:
         lines += ["", "## Figures", ""] + [f"- {k}: ![{k}]({Path(v).name})" for k, v in figure_paths.items()]
     lines.append("")
+    return "\n".join(lines)
+
+
+def bus_markdown(b: dict) -> str:
+    """The measured bus (:meth:`hil.protocol.busload.MeasuredBus.result`, beside the DBC's budget
+    where the recording says which run it is) as Markdown tables."""
+    lines = [f"Over {b['span_s']:.3f} s, worst-case bits with stuffing as `hil protocol` counts them; the budget: the DBC's "
+             "streams at the recording's sample rate, TRUTH and ESTIMATE at the bench's default decimation.", "",
+             "| channel | frames | load | budget | bit rate |", "|---|---|---|---|---|"]
+    for name, c in b["channels"].items():
+        budget = f"{100 * c['budget_load']:.2f} %" if "budget_load" in c else "-"
+        rate = f"{c['bitrate'] / 1e6:g} Mbit/s" + (f" ({c['data_bitrate'] / 1e6:g} data)" if name == "bench-internal" else "")
+        lines.append(f"| {name} | {c['frames']} | {100 * (c['load'] or 0):.2f} % | {budget} | {rate} |")
+    lines += ["", "| message | frames | rate (Hz) | budget (Hz) | load | period | jitter p99 | jitter max |",
+              "|---|---|---|---|---|---|---|---|"]
+    for fid, r in b["by_id"].items():
+        m = wire.lookup(int(fid, 16))
+        lines.append(f"| {m.name if m else fid} | {r['frames']} | {r['rate_hz'] or 0:.1f} | "
+                     + (f"{r['budget_rate_hz']:.1f}" if "budget_rate_hz" in r else "-")
+                     + f" | {100 * (r['load'] or 0):.3f} % | "
+                     + (f"{1e3 * r['period_median_s']:.3f} ms | {1e6 * r['jitter_p99_s']:.0f} us | {1e6 * r['jitter_max_s']:.0f} us |"
+                        if "period_median_s" in r else "- | - | - |"))
+    lines += ["", f"Error frames {b['error_frames']}, controller state changes {b['state_changes']}, bus-off {b['bus_off']}."]
     return "\n".join(lines)
 
 

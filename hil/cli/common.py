@@ -13,6 +13,7 @@ import numpy as np
 from hil import scenario
 from hil.bus import config as bus_config
 from hil.errors import UsageError
+from hil.protocol import wire
 
 TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"),
                   ("vel_std", "vel STD (rad/s)"), ("pos_peak", "pos peak"), ("vel_peak", "vel peak"))
@@ -221,3 +222,39 @@ class flag_errors:
             if m and m.group(1) in self.flags:
                 raise UsageError(self.flags[m.group(1)] + str(e)[m.end():]) from None
         return False
+
+
+DEFAULT_BITRATE, DEFAULT_DATA_BITRATE = 1_000_000.0, 5_000_000.0  # the board's bus, and the bench's CAN FD data phase
+
+
+def add_measured_bus_arguments(p) -> None:
+    """The bit rates the bus measured from a recording is loaded against (hil info, hil report)."""
+    p.add_argument("--bitrate", type=number("a bit rate from 10 kbit/s to 1 Mbit/s", 1e4, 1e6), default=DEFAULT_BITRATE,
+                   help="the bus's nominal bit rate for the measured load (default 1 Mbit/s, the board's)")
+    p.add_argument("--data-bitrate", type=number("a bit rate from 10 kbit/s to 12 Mbit/s", 1e4, 1.2e7), default=DEFAULT_DATA_BITRATE,
+                   help="the CAN FD data-phase bit rate (default 5 Mbit/s)")
+
+
+def bus_text(b: dict) -> str:
+    """The measured bus beside the DBC's budget (hil protocol's worst-case bits per frame)."""
+    lines = [f"bus, measured over {b['span_s']:.3f} s (worst-case bits with stuffing, as hil protocol counts them):"]
+    for name, c in b["channels"].items():
+        lines.append(f"  {name:15} {c['frames']:>10} frames, load {100 * (c['load'] or 0):.2f} %"
+                     + (f" (budget {100 * c['budget_load']:.2f} %)" if "budget_load" in c else "")
+                     + f" at {c['bitrate'] / 1e6:g} Mbit/s"
+                     + (f" ({c['data_bitrate'] / 1e6:g} Mbit/s data phase)" if name == "bench-internal" else ""))
+    if any("budget_load" in c for c in b["channels"].values()):
+        lines.append("  (budget: the DBC's streams at the recording's sample rate, TRUTH and ESTIMATE at the bench's default decimation)")
+    lines.append(f"  {'message':15} {'frames':>10} {'rate Hz':>10} {'budget Hz':>10} {'load %':>8} {'period':>10} {'jitter p99':>11} "
+                 f"{'jitter max':>11}")
+    for fid, r in b["by_id"].items():
+        m = wire.lookup(int(fid, 16))
+        name = m.name if m else fid
+        per = f"{1e3 * r['period_median_s']:.3f} ms" if "period_median_s" in r else "-"
+        jp = f"{1e6 * r['jitter_p99_s']:.0f} us" if "jitter_p99_s" in r else "-"
+        jm = f"{1e6 * r['jitter_max_s']:.0f} us" if "jitter_max_s" in r else "-"
+        rate = f"{r['rate_hz']:.1f}" if r["rate_hz"] else "-"
+        budget = f"{r['budget_rate_hz']:.1f}" if "budget_rate_hz" in r else "-"
+        lines.append(f"  {name:15} {r['frames']:>10} {rate:>10} {budget:>10} {100 * (r['load'] or 0):>8.3f} {per:>10} {jp:>11} {jm:>11}")
+    lines.append(f"  error frames {b['error_frames']}, controller state changes {b['state_changes']}, bus-off {b['bus_off']}")
+    return "\n".join(lines)

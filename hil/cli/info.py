@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 
-from hil.cli.common import number
+from hil.cli.common import DEFAULT_BITRATE, DEFAULT_DATA_BITRATE, add_measured_bus_arguments, bus_text, number
 from hil.cli.progress import progress_bar
 from hil.cli.report import megabytes
 from hil.protocol import busload, wire
@@ -22,15 +22,11 @@ def add_subparser(sub) -> None:
     p.add_argument("recording", help="MCAP file")
     p.add_argument("--gap-ms", type=number("a time in ms > 0 and at most 3.6e6", 0.0, 3.6e6, lo_open=True), default=50.0,
                    help="report arrival gaps longer than this (default 50 ms)")
-    p.add_argument("--bitrate", type=number("a bit rate from 10 kbit/s to 1 Mbit/s", 1e4, 1e6), default=DEFAULT_BITRATE,
-                   help="the bus's nominal bit rate for the measured load (default 1 Mbit/s, the board's)")
-    p.add_argument("--data-bitrate", type=number("a bit rate from 10 kbit/s to 12 Mbit/s", 1e4, 1.2e7), default=DEFAULT_DATA_BITRATE,
-                   help="the CAN FD data-phase bit rate (default 5 Mbit/s)")
+    add_measured_bus_arguments(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
-DEFAULT_BITRATE, DEFAULT_DATA_BITRATE = 1_000_000.0, 5_000_000.0  # the board's bus, and the bench's CAN FD data phase
 #: arrival gaps listed, at most (the first ones)
 MAX_GAPS = 20
 
@@ -47,11 +43,11 @@ class _Stream:
         self.gaps: list = []  # (time of the frame before the gap, gap ns), in arrival order
 
     def visit(self, batches: list) -> None:
-        batches = [b for b in batches if b[0].size]
-        if not batches:
+        cols = framebatch.joined(batches)
+        if cols is None:
             return
-        t, ids, fl, ln = (batches[0][k] if len(batches) == 1 else np.concatenate([b[k] for b in batches]) for k in range(4))
-        self.bus.add(t, ids, ln, (fl & framebatch.FLAG_FD) != 0, (fl & framebatch.FLAG_EXTENDED) != 0, (fl & framebatch.FLAG_ERROR) != 0)
+        t, ids, fl, ln = cols
+        framebatch.add_to_bus(self.bus, t, ids, fl, ln)
         lo, hi = int(t.min()), int(t.max())
         if len(self.gaps) < MAX_GAPS:
             # in time order throughout (the common case): one difference over the chunk's frames;
@@ -92,7 +88,7 @@ def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data
         by[m.name if m else f"0x{i:03x} (not in the DBC)"] = n
     out["messages"] = by
     out["arrival_gaps"] = [{"after_s": (t0 - t_min) / 1e9, "gap_ms": g / 1e6} for t0, g in seen.gaps]
-    out["bus"] = _with_budget(seen.bus.result(), f.metadata)
+    out["bus"] = recording.beside_budget(seen.bus.result(), f.metadata)
     if f.channels is None:
         why = (f"not decoded: holding the frames decoding reads needs more than {f.over_budget / 1e6:.0f} MB, over the memory "
                f"budget of {budget / 1e6:.0f} MB (half this machine's memory); counts and gaps were streamed")
@@ -101,21 +97,6 @@ def info(path: str, gap_ms: float = 50.0, bitrate: float = DEFAULT_BITRATE, data
         return out
     out.update(_decoded(f, warnings))
     return out
-
-
-def _with_budget(bus: dict, metadata: dict) -> dict:
-    """The measured bus beside the DBC's budget for the run the recording says it is (its sample
-    rate and demodulator slots; TRUTH and ESTIMATE at the bench's default decimation). A recording
-    that does not say (an imported log) has no budget to stand beside."""
-    scn = metadata.get("scenario", {})
-    try:
-        rate = float(scn["sample_rate_hz"])
-        slots = len([x for x in str(scn["demodulator_slots"]).split(",") if x])  # "0=type2,1=type3,2=atan"
-    except (KeyError, TypeError, ValueError):
-        return bus
-    if not (rate > 0 and 0 <= slots <= wire.MAX_ESTIMATE_SLOTS):
-        return bus
-    return busload.beside_budget(bus, busload.stream_loads(rate, slots))
 
 
 def _decoded(f, warnings: list) -> dict:
@@ -177,29 +158,3 @@ def run(args) -> int:
                 print(f"  {name}.{k} = {v}")
     print("attachments: " + ", ".join(f"{k} ({v} bytes)" for k, v in r["attachments"].items()))
     return 0
-
-
-
-def bus_text(b: dict) -> str:
-    """The measured bus beside the DBC's budget (hil protocol's worst-case bits per frame)."""
-    lines = [f"bus, measured over {b['span_s']:.3f} s (worst-case bits with stuffing, as hil protocol counts them):"]
-    for name, c in b["channels"].items():
-        lines.append(f"  {name:15} {c['frames']:>10} frames, load {100 * (c['load'] or 0):.2f} %"
-                     + (f" (budget {100 * c['budget_load']:.2f} %)" if "budget_load" in c else "")
-                     + f" at {c['bitrate'] / 1e6:g} Mbit/s"
-                     + (f" ({c['data_bitrate'] / 1e6:g} Mbit/s data phase)" if name == "bench-internal" else ""))
-    if any("budget_load" in c for c in b["channels"].values()):
-        lines.append("  (budget: the DBC's streams at the recording's sample rate, TRUTH and ESTIMATE at the bench's default decimation)")
-    lines.append(f"  {'message':15} {'frames':>10} {'rate Hz':>10} {'budget Hz':>10} {'load %':>8} {'period':>10} {'jitter p99':>11} "
-                 f"{'jitter max':>11}")
-    for fid, r in b["by_id"].items():
-        m = wire.lookup(int(fid, 16))
-        name = m.name if m else fid
-        per = f"{1e3 * r['period_median_s']:.3f} ms" if "period_median_s" in r else "-"
-        jp = f"{1e6 * r['jitter_p99_s']:.0f} us" if "jitter_p99_s" in r else "-"
-        jm = f"{1e6 * r['jitter_max_s']:.0f} us" if "jitter_max_s" in r else "-"
-        rate = f"{r['rate_hz']:.1f}" if r["rate_hz"] else "-"
-        budget = f"{r['budget_rate_hz']:.1f}" if "budget_rate_hz" in r else "-"
-        lines.append(f"  {name:15} {r['frames']:>10} {rate:>10} {budget:>10} {100 * (r['load'] or 0):>8.3f} {per:>10} {jp:>11} {jm:>11}")
-    lines.append(f"  error frames {b['error_frames']}, controller state changes {b['state_changes']}, bus-off {b['bus_off']}")
-    return "\n".join(lines)

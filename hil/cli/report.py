@@ -7,7 +7,18 @@ import json
 from pathlib import Path
 
 from hil.analysis import report
-from hil.cli.common import SECONDS, add_set_argument, add_truth_arguments, input_file, metrics_table, output_dir, truth_from_args, velocity_table
+from hil.cli.common import (
+    SECONDS,
+    add_measured_bus_arguments,
+    add_set_argument,
+    add_truth_arguments,
+    bus_text,
+    input_file,
+    metrics_table,
+    output_dir,
+    truth_from_args,
+    velocity_table,
+)
 from hil.cli.progress import progress_bar
 from hil.core.metrics import Window
 from hil.recording import reader as recording
@@ -21,6 +32,7 @@ def add_subparser(sub) -> None:
     p.add_argument("--no-figures", action="store_true", help="numbers only")
     add_set_argument(p)
     add_truth_arguments(p)
+    add_measured_bus_arguments(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -30,7 +42,8 @@ def run(args) -> int:
     src = input_file("recording", args.recording, "an MCAP recording")
     out = output_dir("--out", args.out or src.with_suffix(""))
     with progress_bar("read", args.json, unit="MB") as p:
-        rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p))
+        rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
+                                bus_bitrates=(args.bitrate, args.data_bitrate))
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:
@@ -56,6 +69,8 @@ def run(args) -> int:
     print(f"frames: {f.get('received')} envelope received, lost {f.get('lost')}, duplicated {f.get('duplicated')}, "
           f"out of order {f.get('out_of_order')}, corrupt {f.get('corrupt')}, unconfirmed {f.get('unconfirmed')}, "
           f"reordered {f.get('reordered')}; {f.get('frames_total')} frames in all, {f.get('unknown_frames')} not in the DBC")
+    if s.get("bus"):
+        print(bus_text(s["bus"]))
     lat = s["latency"]
     if lat.get("count"):
         print(f"latency (envelope on the bus to estimate on the bus): p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "

@@ -496,3 +496,26 @@ def channels_of(frames: Frames, sel: Selection) -> tuple[dict, Counts]:
     col = Collector(sel)
     col.add(piece)
     return col.result(), col.counts
+
+
+def joined(batches: list) -> tuple | None:
+    """The (t_ns, id, flags, length) columns of a chunk's frame batches (a visit of
+    :func:`hil.recording.mcap_io.read_channels`) as one set of arrays; None for no frames."""
+    batches = [b for b in batches if b[0].size]
+    if not batches:
+        return None
+    return tuple(batches[0][k] if len(batches) == 1 else np.concatenate([b[k] for b in batches]) for k in range(4))
+
+
+def bus_visitor(bus):
+    """A visit for :func:`hil.recording.mcap_io.read_channels` that measures every frame read on
+    ``bus`` (:class:`hil.protocol.busload.MeasuredBus`), a chunk at a time."""
+    def visit(batches: list) -> None:
+        cols = joined(batches)
+        if cols is not None:
+            add_to_bus(bus, *cols)
+    return visit
+
+
+def add_to_bus(bus, t_ns, ids, flags, length) -> None:
+    bus.add(t_ns, ids, length, (flags & FLAG_FD) != 0, (flags & FLAG_EXTENDED) != 0, (flags & FLAG_ERROR) != 0)

@@ -288,6 +288,7 @@ class Run:
     scenario_text: str = ""
     warnings: list = field(default_factory=list)
     truth_source: str = "none"  # where ``truth`` came from: TRUTH frames, a scenario named for it, or none
+    bus: dict | None = None  # the bus measured from the recorded frames, where the reader was asked to (hil.protocol.busload)
 
     @property
     def n_samples(self) -> int:

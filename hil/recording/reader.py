@@ -32,7 +32,7 @@ import numpy as np
 from hil import scenario as scenario_mod
 from hil.core.resolver import electrical
 from hil.errors import UsageError
-from hil.protocol import columns, counters, e2e, sequence, wire
+from hil.protocol import busload, columns, counters, e2e, sequence, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
 from hil.recording.model import Arange, Column, Pairs, Run, Stepped, Stream, trajectory_columns
@@ -385,22 +385,44 @@ def envelope_sequence(frames, sample_rate_hz: float | None, anchor_frame: int | 
 TRUTH_MODES = ("frames", "scenario", "none")
 
 
-def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True) -> tuple[Recording, Run]:
+def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
+         bus_bitrates: tuple[float, float] | None = None) -> tuple[Recording, Run]:
     """Read and decode a recording file (truncated files too, with warnings). Only the channels
     decoding needs are read (:func:`selection`; ``estimates`` False leaves the ESTIMATE streams
-    out); ``progress(done, total)`` is called as the file is read (bytes)."""
+    out); ``progress(done, total)`` is called as the file is read (bytes). ``bus_bitrates``
+    (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
+    measures it, beside the DBC's budget)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_channels(path, selection(estimates), progress)
+    bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
+    f = mcap_io.read_channels(path, selection(estimates), progress, visit=None if bus is None else framebatch.bus_visitor(bus))
     rec = Recording(f.path, None, f.metadata, f.attachments, list(f.warnings), f.complete, f.channels, f.counts)
     if rec.counts.total == 0:
         raise UsageError(f"recording: expected CAN frames in {str(path)!r}, but it has none{' (' + f.warnings[0] + ')' if f.warnings else ''}")
     run = decode(rec, overrides, truth)
+    if bus is not None:
+        run.bus = beside_budget(bus.result(), f.metadata)
     for k in range(wire.MAX_ESTIMATE_SLOTS):  # slot 0's receive times were for the latency, now decoded: let them go
         name = wire.estimate_name(k)
         if name in rec.channels and rec.channels[name].t_ns is not None:
             rec.channels[name] = dataclasses.replace(rec.channels[name], t_ns=None)
     return rec, run
+
+
+def beside_budget(bus: dict, metadata: dict) -> dict:
+    """The measured bus (:meth:`hil.protocol.busload.MeasuredBus.result`) beside the DBC's budget
+    for the run the recording says it is (its sample rate and demodulator slots; TRUTH and
+    ESTIMATE at the bench's default decimation). A recording that does not say (an imported log)
+    has no budget to stand beside."""
+    scn = metadata.get("scenario", {})
+    try:
+        rate = float(scn["sample_rate_hz"])
+        slots = len([x for x in str(scn["demodulator_slots"]).split(",") if x])  # "0=type2,1=type3,2=atan"
+    except (KeyError, TypeError, ValueError):
+        return bus
+    if not (math.isfinite(rate) and rate > 0 and 0 <= slots <= wire.MAX_ESTIMATE_SLOTS):
+        return bus
+    return busload.beside_budget(bus, busload.stream_loads(rate, slots))
 
 
 class _Signal(Column):
