@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--no-cli] [--json]
 
 Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE with its E2E CRC
-and 8-bit counter, three ESTIMATE streams, TRUTH every 10th frame, the simulator's STATUS pages and
+and 8-bit counter, three ESTIMATE streams with their accelerations, TRUTH every 10th frame, the simulator's STATUS pages and
 three nodes' heartbeats at 10 Hz, as the live bench writes them: /can/frames records of 50 ms) directly through hil.recording.mcap_io.Recorder.write_record
 (writing it the live way would take the hour). ``--keep PATH`` writes it there, or reuses the file
 when it is already there with the same duration (the 1-hour file takes minutes to make).
@@ -80,7 +80,9 @@ def synthesise(path: Path, hours: float) -> dict:
                                                                 "EstPosition0": wire.angle_raw(e.theta_rad[0::2]),
                                                                 "EstVelocity0": wire.velocity_raw(e.omega_rad_s[0::2]),
                                                                 "EstPosition1": wire.angle_raw(e.theta_rad[1::2]),
-                                                                "EstVelocity1": wire.velocity_raw(e.omega_rad_s[1::2])})))
+                                                                "EstVelocity1": wire.velocity_raw(e.omega_rad_s[1::2]),
+                                                                "EstAcceleration0": wire.acceleration_raw(e.alpha_rad_s2[0::2]),
+                                                                "EstAcceleration1": wire.acceleration_raw(e.alpha_rad_s2[1::2])})))
             # the nodes' 10 Hz traffic: the simulator's STATUS pages (its frames-sent count, which the
             # reader's sequence check takes in) and the heartbeats of the simulator, demodulator and logger
             ticks = np.arange(-(-(int(t_env[0]) - t0) // TICK_NS), (int(t_env[-1]) - t0) // TICK_NS + 1) * TICK_NS + t0
