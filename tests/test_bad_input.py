@@ -49,6 +49,8 @@ def hil(*args, cwd=ROOT):
     (["tune", "paper-case1", "--grid", "ripple_db=1,2", "--top", "-1"], "--top: expected a count from 1"),
     (["tune", "paper-case1", "--grid", "ripple_db=1:2:100000000"], "--grid ripple_db: expected a count from 1 to 10000"),
     (["tune", "paper-case1", "--grid", "ripple_db=1,nan"], "--grid ripple_db: expected 1 to 10000 finite values"),
+    (["tune", "paper-case1", "--demod", "type2", "--grid", "ka_per_s2=4e4,5e4", "--set", "demodulators.type2.resolution_bits=12"],
+     "--demod: expected a loop the grid can change, but 'type2' is the AD2S1210's 12-bit preset"),
     # outputs checked before the work starts
     (["report", REF, "--out", "FILE"], "--out: expected a directory to write into, but"),
     (["report", "", "--truth", "scenario"], "recording: expected an MCAP recording, but '' is empty"),  # fuzz regression-15

@@ -15,6 +15,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from hil.core.correction import Correction, corrector
 from hil.core.demodulators import AtanConfig
 from hil.core.faults import Detection
 from hil.core.metrics import Window
@@ -65,8 +66,19 @@ class Source(NamedTuple):
     detection: Detection
 
 
-def source_of(name: str, run: Run, window: Window, detection: Detection = Detection()) -> Source:
-    return Source(name, tuple(np.ascontiguousarray(a, dtype=float) for a in signal_arrays(run)), run.sample_rate_hz, window, detection)
+def source_of(name: str, run: Run, window: Window, detection: Detection = Detection(), correction: Correction | None = None) -> Source:
+    """A run to sweep over, its envelope through the scenario's ``[correction]`` first (the stages
+    ahead of the loops are the same for every configuration of the grid, so they run once)."""
+    y_s, y_c, theta, omega = signal_arrays(run)
+    c = corrector(correction, run.sample_rate_hz)
+    if c is not None:
+        if correction.delay_compensated:
+            raise UsageError(f"{name}: expected a [correction] the sweeps can apply ahead of the loops, but "
+                             "sample_delay_compensation acts on each loop's own estimate: set correction.sample_delay_compensation=false "
+                             "to tune")
+        y_s, y_c = c.process(np.asarray(y_s, dtype=float), np.asarray(y_c, dtype=float))
+    arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (y_s, y_c, theta, omega))
+    return Source(name, arrays, run.sample_rate_hz, window, detection)
 
 
 def sweep_task(arrays: tuple, sample_rate_hz: float, configs: list, window: Window, detection: Detection) -> list[dict]:

@@ -14,6 +14,7 @@ from hil import offline, scenario
 from hil.analysis import tune
 from hil.cli.common import add_set_argument, number, parse_axis
 from hil.cli.progress import progress_bar
+from hil.core.demodulators import Type2Config
 from hil.errors import UsageError
 from hil.recording import model as run_mod
 from hil.recording import reader as recording
@@ -64,11 +65,14 @@ def run(args) -> int:
     if args.demod not in scn.demodulators:
         raise UsageError(f"--demod: expected one of {', '.join(scn.demodulators)}, but got {args.demod!r}")
     base = scn.demodulators[args.demod]
+    if isinstance(base, Type2Config) and base.resolution_bits:
+        raise UsageError(f"--demod: expected a loop the grid can change, but {args.demod!r} is the AD2S1210's "
+                         f"{base.resolution_bits}-bit preset (the chip fixes its loop): set its resolution_bits=0 to tune")
     axes = dict(parse_axis(g) for g in args.grid)
     if not axes:
         raise UsageError("--grid: expected at least one axis, e.g. --grid omega0_rad_s=200:600:41, but got none")
     constraints = [tune.parse_constraint(c) for c in args.subject_to]
-    sources = [tune.source_of(name, r, s.window, s.detection) for name, (s, r) in zip(args.source, loaded)]
+    sources = [tune.source_of(name, r, s.window, s.detection, s.correction) for name, (s, r) in zip(args.source, loaded)]
     with progress_bar("tune", args.json, unit="config") as progress:
         if args.workers is None and args.scheduler is None:
             res = tune.tune_many(sources, base, axes, args.by, constraints, progress=progress)
