@@ -138,29 +138,43 @@ class MeasuredBus:
         err = np.asarray(error, bool)
         self.t_min = int(t.min()) if self.t_min is None else min(self.t_min, int(t.min()))
         self.t_max = int(t.max()) if self.t_max is None else max(self.t_max, int(t.max()))
+        if err.any():
+            e_ids = ids[err]
+            self.error_frames += int(e_ids.size)
+            self.state_changes += int(((e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0).sum())
+            self.bus_off += int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())
+            ok = ~err
+            t, ids = t[ok], ids[ok]
+            length, fd, extended = np.asarray(length)[ok], np.asarray(fd)[ok], np.asarray(extended)[ok]
+        if t.size == 0:
+            return
         nom, dat = frame_bits(length, fd, extended)
         busy = nom / self.bitrate + dat / self.data_bitrate
-        ok = ~err
-        internal = np.isin(ids, self.internal)
-        for name, sel in (("board-facing", ok & ~internal), ("bench-internal", ok & internal)):
+        # one stable sort by id (arrival order kept within an id), then each id is a run of it
+        order = np.argsort(ids, kind="stable")
+        ids_s, t_s, busy_s = ids[order], t[order], busy[order]
+        starts = np.flatnonzero(np.r_[True, ids_s[1:] != ids_s[:-1]])
+        ends = np.r_[starts[1:], ids_s.size]
+        busy_id = np.add.reduceat(busy_s, starts)
+        internal = np.isin(ids_s[starts], self.internal)
+        counts = ends - starts
+        for name, sel in (("board-facing", ~internal), ("bench-internal", internal)):
             c = self._channels[name]
-            c[0] += int(sel.sum())
-            c[1] += float(busy[sel].sum())
-        for i in np.unique(ids[ok]).tolist():
-            sel = ok & (ids == i)
-            ti = np.sort(t[sel])
+            c[0] += int(counts[sel].sum())
+            c[1] += float(busy_id[sel].sum())
+        for i, a, b, busy_i in zip(ids_s[starts].tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
+            ti = t_s[a:b]
+            if ti.size > 1 and (ti[1:] < ti[:-1]).any():  # arrival order is time order but for the odd late frame
+                ti = np.sort(ti)
             row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": int(ti[0]), "last": None, "diffs": []})
             prev = row["last"]
-            seq = ti if prev is None else np.concatenate([[prev], ti])
-            if seq.size > 1:
-                row["diffs"].append((np.diff(seq) / 1e9).astype(np.float32))
+            if prev is not None:
+                row["diffs"].append(np.array([(int(ti[0]) - prev) / 1e9], np.float32))
+            if ti.size > 1:
+                row["diffs"].append((np.diff(ti) / 1e9).astype(np.float32))
             row["frames"] += int(ti.size)
-            row["busy_s"] += float(busy[sel].sum())
+            row["busy_s"] += busy_i
             row["last"] = int(ti[-1])
-        e_ids = ids[err]
-        self.error_frames += int(err.sum())
-        self.state_changes += int(((e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0).sum())
-        self.bus_off += int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())
 
     def result(self) -> dict:
         span_s = (self.t_max - self.t_min) / 1e9 if self.t_min is not None else 0.0
