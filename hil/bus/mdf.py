@@ -12,6 +12,7 @@ a user plots without a DBC: each demodulator's position and velocity, the truth,
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from datetime import UTC, datetime
@@ -35,6 +36,7 @@ GROUP_SLICE = 1 << 20
 FRAME_BATCH = 1 << 17
 
 
+@functools.cache
 def data_frame(width: int) -> np.dtype:
     """One CAN data frame of the ASAM MDF4 bus-logging layout, with ``width`` data bytes."""
     return np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"), ("CAN_DataFrame.IDE", "<u1"),

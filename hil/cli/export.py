@@ -96,7 +96,7 @@ def _run_mf4(args) -> int:
     first = None
     w = None
     try:
-        for fr in selected_batches(batches, args.start, args.duration, ids):
+        for fr in selected_batches(_merged(batches, MF4_BATCHES), args.start, args.duration, ids):
             if len(fr) == 0:
                 continue
             if w is None:
@@ -106,7 +106,7 @@ def _run_mf4(args) -> int:
             w.write_frames(fr.t_ns, fr.id, fr.flags, fr.length, fr.data)
         if w is None:
             raise UsageError(f"recording: expected frames to export, but {args.recording!r} has none in the selection")
-        decoded = _decoded_groups(w, reader, args.recording)
+        decoded = _decoded_groups(w, _load_decoded(reader, args.recording))
         w.close()
     except BaseException:
         if w is not None:
@@ -123,13 +123,38 @@ def _run_mf4(args) -> int:
     return 0
 
 
-def _decoded_groups(w, reader, path) -> list[str]:
+#: recorded batches (~1000 frames each) taken together for one MF4 write: the per-call costs are
+#: paid once per ~128 k frames
+MF4_BATCHES = 128
+
+
+def _merged(batches, n: int):
+    """The columns of ``n`` consecutive batches at a time as one batch's (the payloads stay one
+    concatenation in frame order, which is all :func:`hil.recording.framebatch.from_columns` reads)."""
+    group = []
+    for cols in batches:
+        if cols[0].size:
+            group.append(cols)
+        if len(group) == n:
+            yield tuple(np.concatenate([c[k] for c in group]) for k in range(5))
+            group = []
+    if group:
+        yield tuple(np.concatenate([c[k] for c in group]) for k in range(5))
+
+
+def _load_decoded(reader, path):
+    """The recording decoded (for :func:`_decoded_groups`), or the UsageError that says why not."""
+    try:
+        return reader.load(path, truth="frames")[1]
+    except UsageError as e:
+        return e
+
+
+def _decoded_groups(w, run) -> list[str]:
     """Channel groups a user plots without a DBC: each demodulator's position, velocity and flags,
     and the truth where the recording has TRUTH frames (never assumed)."""
-    try:
-        _rec, run = reader.load(path, truth="frames")
-    except UsageError as e:  # the bus is exported all the same; say why nothing is decoded
-        print(f"warning: decoded channels left out: {e}", file=sys.stderr)
+    if isinstance(run, UsageError):  # the bus is exported all the same; say why nothing is decoded
+        print(f"warning: decoded channels left out: {run}", file=sys.stderr)
         return []
     names = []
     # on the sample-time axis (counter x period, as the report reads it), from the receive time of
