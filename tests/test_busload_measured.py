@@ -3,12 +3,20 @@ costs are hil protocol's worst case, frame by frame; on a default bench run the 
 each stream is within 1 % of the load hil protocol budgets for it; jitter and error frames are
 counted from the recording."""
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from hil.bus.netns import netns_available
 from hil.live import bench
 from hil.protocol import busload, wire
 from hil.recording import framebatch, mcap_io
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_vectorised_bits_are_hil_protocol_s():
@@ -22,7 +30,21 @@ def test_vectorised_bits_are_hil_protocol_s():
 
 @pytest.fixture(scope="module")
 def default_run(tmp_path_factory):
-    out = bench.run(bench.BenchOptions(overrides=["scenario.duration_s=2"], out_dir=tmp_path_factory.mktemp("rec")))
+    """A default bench run as ``hil bench`` makes it here: the three nodes as processes in a private
+    network namespace (the in-process fallback where none can be made). The measured rates are
+    over the recording's span, so they hold the simulator's pacing: the processes keep 10 kHz to a
+    few ms over the run (under 1 % of 2 s), where one process on this shared machine was measured
+    90 ms late at its p99 (docs/live-bench.md)."""
+    out_dir = tmp_path_factory.mktemp("rec")
+    ok, _why = netns_available()
+    if ok:
+        r = subprocess.run([sys.executable, "-m", "hil", "bench", "--netns", "--json", "--out-dir", str(out_dir),
+                            "--set", "scenario.duration_s=2", "--ready-timeout", "180"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out = json.loads(r.stdout)
+    else:
+        out = bench.run(bench.BenchOptions(overrides=["scenario.duration_s=2"], out_dir=out_dir))
     return out, mcap_io.read_recording(out["recording"]).frames
 
 
@@ -64,7 +86,7 @@ def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
     for k, row in whole["by_id"].items():
         for key, v in row.items():
             # float32 inter-arrival times in the streamed path: equal to a microsecond
-            assert streamed["by_id"][k][key] == pytest.approx(v, rel=1e-6, abs=1e-6), (k, key)
+            assert streamed["by_id"][k][key] == (v if v is None else pytest.approx(v, rel=1e-6, abs=1e-6)), (k, key)
     for name, c in whole["channels"].items():
         assert streamed["channels"][name]["frames"] == c["frames"]
         assert streamed["channels"][name]["load"] == pytest.approx(c["load"], rel=1e-9)

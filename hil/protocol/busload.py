@@ -182,8 +182,13 @@ class MeasuredBus:
         for i in sorted(self._ids):
             r = self._ids[i]
             n, first, last = r["frames"], r["first"], r["last"]
-            row = {"frames": n, "rate_hz": (n - 1) / ((last - first) / 1e9) if n > 1 and last > first else None,
-                   "load": r["busy_s"] / span_s if span_s > 0 else None}
+            rate = (n - 1) / ((last - first) / 1e9) if n > 1 and last > first else None
+            # load: the stream's share of the bus while it is sent (its rate times its bits), what
+            # hil protocol budgets; share: its part of the whole recording's time (a stream that
+            # starts late, or a recording that starts before the run, makes the two differ)
+            row = {"frames": n, "rate_hz": rate,
+                   "load": rate * r["busy_s"] / n if rate is not None else (r["busy_s"] / span_s if span_s > 0 else None),
+                   "share": r["busy_s"] / span_s if span_s > 0 else None}
             if n > 2:
                 d = np.concatenate(r["diffs"]).astype(np.float64)
                 med = float(np.median(d))
@@ -200,8 +205,9 @@ class MeasuredBus:
 
 def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
              internal_ids: frozenset = frozenset()) -> dict:
-    """What a recording's frames put on the bus, measured: per message id its count, rate, load and
-    jitter (inter-arrival times against their median), per channel (board-facing, bench-internal)
+    """What a recording's frames put on the bus, measured: per message id its count, rate, load
+    while sent (rate x bits, what hil protocol budgets), share of the recording and jitter
+    (inter-arrival times against their median), per channel (board-facing, bench-internal)
     the bus load at the bit rates (worst-case bits with stuffing, as ``hil protocol`` counts
     them), and error frames and controller state changes counted."""
     m = MeasuredBus(bitrate, data_bitrate, internal_ids)
