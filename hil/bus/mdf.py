@@ -12,8 +12,10 @@ a user plots without a DBC: each demodulator's position and velocity, the truth,
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import io
 import json
 from datetime import UTC, datetime
 from pathlib import Path
@@ -49,6 +51,14 @@ def data_frame(width: int) -> np.dtype:
 _FD_DLC = np.zeros(65, np.uint8)
 for _dlc, _n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)):
     _FD_DLC[_n] = _dlc
+
+
+@contextlib.contextmanager
+def _quiet():
+    """asammdf 8.8 prints a throughput line to stdout when it reads its own data back for longer
+    than 10 s (an hour's export does): it would break ``--json``'s one JSON document."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
 
 
 def _asammdf():
@@ -173,7 +183,8 @@ class MF4Writer:
         self._flush_all()
         # deflate (1): measured on a 0.25 h recording, smaller (439 MB) and faster (7 s) than
         # transposition + deflate (2: 557 MB, 30 s); none (0) writes the 64-byte frames as they are (1.5 GB)
-        self._mdf.save(self.path, overwrite=True, compression=1)
+        with _quiet():
+            self._mdf.save(self.path, overwrite=True, compression=1)
         self._mdf.close()
 
     def abort(self) -> None:
@@ -191,7 +202,7 @@ def read_frames(path, flag_fd: int, flag_brs: int, flag_extended: int, max_frame
         mdf = am.MDF(str(p))
     except Exception as e:  # noqa: BLE001 - asammdf raises many types for a damaged file
         raise UsageError(f"MDF4: expected a readable .mf4 file, but got {type(e).__name__} in {str(p)!r}: {e}") from None
-    with mdf:
+    with mdf, _quiet():
         start_ns = int(mdf.header.start_time.timestamp() * 1e9)
         cols = []
         total = 0
