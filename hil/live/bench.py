@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -252,10 +253,16 @@ def _await_restarted(bus, children: _Children, status: dict, timeout_s: float) -
     """Wait until every node the bench restarted has been heard since (its heartbeat): a node
     still starting up (python, its imports) has no signal handler yet, and a SIGTERM then would
     kill it with neither its file finished nor its report written."""
+    def new(node: dict, t: float) -> bool:
+        # heard since the restart, and young enough to be the new instance (a heartbeat the old
+        # one sent before it died can still be queued in the socket)
+        heard = node.get("heard_at", 0.0)
+        return heard > t and node.get("HbUptime", math.inf) <= heard - t + 1.0
+
     def ready(s) -> bool:
-        return all(s.get(NODE_OF[n], {}).get("heard_at", 0.0) > t for n, t in children.restarted_at.items())
+        return all(new(s.get(NODE_OF[n], {}), t) for n, t in children.restarted_at.items())
     if children.restarted_at and not _watch(bus, ready, timeout_s, children, status):
-        late = [n for n, t in children.restarted_at.items() if status.get(NODE_OF[n], {}).get("heard_at", 0.0) <= t]
+        late = [n for n, t in children.restarted_at.items() if not new(status.get(NODE_OF[n], {}), t)]
         raise BenchError(f"{', '.join(late)}: expected a HEARTBEAT within {timeout_s:g} s of the restart, but heard none")
 
 
