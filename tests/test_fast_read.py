@@ -340,33 +340,31 @@ def test_the_block_replay_is_the_batch_demodulation_bit_for_bit(forced_long, mon
     assert all(r["identical"] for r in rows.values()) and rows["type3"]["replayed"] == one.metrics["type3"]
 
 
-def test_a_changed_estimate_is_not_identical(forced_long, monkeypatch):
-    """The raw comparison sees one LSB: a recorded angle one count off in one frame."""
+def _type3_one_count_off(byte: int, s0: str, s1: str, field: str) -> dict:
+    """Replay the reference with the recorded type III stream (ESTIMATE_1) one count off in one
+    frame's 32-bit signal at ``byte`` (``s0``/``s1`` the signal pair, ``field`` its Stream field)."""
     rec, run = recording.load(REF)
     rows = rec.channels["ESTIMATE_1"].data.copy()
-    pos0 = rows[4321, 4:8].view("<i4")
-    pos0 += 1
-    est = run.estimates["type3"]
-    bad = recording._pairs(rows, wire.estimate_name(1), "EstPosition0", "EstPosition1")
-    run.estimates["type3"] = dataclasses.replace(est, theta_rad=bad)
-    got = replay.offline(rec, run, keep=False, window=rec.scenario().window)
-    assert got.identical == {"type2": True, "type3": False, "atan": True}
+    raw = rows[4321, byte:byte + 4].view("<i4")
+    raw += 1
+    bad = recording._pairs(rows, wire.estimate_name(1), s0, s1)
+    run.estimates["type3"] = dataclasses.replace(run.estimates["type3"], **{field: bad})
+    return replay.offline(rec, run, keep=False, window=rec.scenario().window).identical
+
+
+def test_a_changed_estimate_is_not_identical(forced_long, monkeypatch):
+    """The raw comparison sees one LSB: a recorded angle one count off in one frame."""
+    assert _type3_one_count_off(4, "EstPosition0", "EstPosition1", "theta_rad") == {"type2": True, "type3": False, "atan": True}
 
 
 def test_a_changed_acceleration_is_not_identical(forced_long):
-    """The recorded accelerations are compared too: one count off in one frame's EstAcceleration1,
-    positions and velocities untouched."""
+    """The recorded accelerations are compared too: one count off in one frame's EstAcceleration1
+    (bits 192..223), positions and velocities untouched."""
     rec, run = recording.load(REF)
     assert all(s.alpha_rad_s2 is not None for n, s in run.estimates.items())
     assert replay.offline(rec, run, keep=False, window=rec.scenario().window).identical == {"type2": True, "type3": True, "atan": True}
-    rows = rec.channels["ESTIMATE_1"].data.copy()
-    acc1 = rows[4321, 24:28].view("<i4")  # EstAcceleration1 (bits 192..223)
-    acc1 += 1
-    est = run.estimates["type3"]
-    bad = recording._pairs(rows, wire.estimate_name(1), "EstAcceleration0", "EstAcceleration1")
-    run.estimates["type3"] = dataclasses.replace(est, alpha_rad_s2=bad)
-    got = replay.offline(rec, run, keep=False, window=rec.scenario().window)
-    assert got.identical == {"type2": True, "type3": False, "atan": True}
+    got = _type3_one_count_off(24, "EstAcceleration0", "EstAcceleration1", "alpha_rad_s2")
+    assert got == {"type2": True, "type3": False, "atan": True}
 
 
 def test_progress_is_reported_as_the_file_and_the_blocks_go(forced_long, tmp_path):
