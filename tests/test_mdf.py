@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
+from hil.bus import mdf
 from hil.cli.main import main
 from hil.protocol import wire
-from hil.recording import mcap_io, reader
+from hil.recording import framebatch, mcap_io, reader
 
 ROOT = Path(__file__).resolve().parent.parent
 REF = ROOT / "recordings" / "reference" / "paper-case2.mcap"
 DBC = ROOT / "protocols" / "hil.dbc"
+FLAGS = (framebatch.FLAG_FD, framebatch.FLAG_BRS, framebatch.FLAG_EXTENDED)
 
 
 @pytest.fixture(scope="module")
@@ -109,6 +111,26 @@ def test_import_gives_the_frames_back(exported, tmp_path, capsys):
     # receive times through float64 seconds from the file's start: within a microsecond
     assert np.abs(f2.t_ns - frames.t_ns).max() < 1_000
     capsys.readouterr()
+
+
+def test_deflate_keeps_every_frame_in_a_smaller_file(exported, tmp_path, capsys):
+    """--compression deflate: DZ blocks (the default writes DT), the same frames read back."""
+    path, frames = exported
+    small = tmp_path / "small.mf4"
+    assert main(["export", str(REF), "-o", str(small), "--compression", "deflate"]) == 0
+    capsys.readouterr()
+    assert small.stat().st_size < 0.8 * path.stat().st_size
+    plain, deflated = mdf.read_frames(path, *FLAGS, len(frames)), mdf.read_frames(small, *FLAGS, len(frames))
+    for a, b in zip(plain, deflated):
+        np.testing.assert_array_equal(a, b)
+    with MDF(str(small)) as m, MDF(str(path)) as m0:
+        np.testing.assert_array_equal(m.get("hil.type3.position").samples, m0.get("hil.type3.position").samples)
+
+
+def test_compression_is_for_mf4_only(tmp_path, capsys):
+    assert main(["export", str(REF), "-o", str(tmp_path / "x.log"), "--compression", "deflate"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--compression" in err and not (tmp_path / "x.log").exists()
 
 
 def test_without_the_extra_it_says_which(monkeypatch, tmp_path, capsys):

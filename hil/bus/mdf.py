@@ -6,17 +6,21 @@ groups on a CAN bus source, one per payload width, with the DBC attached to it),
 writer and reader use (tests/test_mdf.py reads our files with python-can's reader), so asammdf's own ``extract_bus_logging`` with the DBC decodes every
 signal, CANape and asammdf's GUI show the bus as a bus, and ``hil import F.mf4`` reads it back
 (vectorised, a channel group at a time). python-can writes one frame per asammdf call, which takes hours for an hour
-of bus; here each batch of frames is one call. Beside the bus, channel groups of decoded values
-a user plots without a DBC: each demodulator's position and velocity, the truth, the fault flags.
+of bus; here 128 Ki frames are one call, and every asammdf call runs in a thread of its own
+while the caller reads on. Beside the bus, channel groups of decoded values a user plots without
+a DBC (each demodulator's position, velocity, acceleration and status, the truth), handed over a
+slice at a time. The data blocks are plain by default (``COMPRESSION``).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import hashlib
 import io
 import json
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -32,9 +36,18 @@ EXTRA = "pip install 'hil[mdf]'"
 WIDTHS = (8, 12, 16, 20, 24, 32, 48, 64)
 #: samples of a decoded group handed to asammdf at a time
 GROUP_SLICE = 1 << 20
-#: frames gathered per width before one asammdf call: each call costs ~0.7 ms whatever its size
-#: (measured: 14 454 calls of ~500 frames took 11 s of a 0.1 h export), so a recording's
-#: /can/frames batches (~1000 frames) are handed over 128 Ki frames at a time (~5 MB)
+#: MDF 4.10 data blocks as asammdf's save writes them: plain (DT, what every MDF4 reader reads and
+#: asammdf's own default) or deflated (DZ). Measured on a 1 h hil-3 recording (74 M frames, the
+#: decoded groups with it), this machine quiet: none 93-97 s and 5.8 GB, deflate 121-136 s and 3.5 GB;
+#: the deflate of every block (~40 s, one thread) is most of the difference. Transposition before
+#: deflate (2) measured 4x slower at 0.25 h; zstd and LZ4 need MDF 4.30, which older readers refuse.
+COMPRESSION = {"none": 0, "deflate": 1}
+#: asammdf calls that may wait for the writer's thread (each holds ~6-60 MB of records)
+INFLIGHT = 2
+#: frames gathered before they are made records and handed to asammdf (one call per payload
+#: width): each call costs ~0.7 ms whatever its size (measured: 14 454 calls of ~500 frames took
+#: 11 s of a 0.1 h export), and so does making a batch's records (72 360 calls of ~1000 frames:
+#: 55 s of a 1 h export), so a recording's /can/frames batches are taken 128 Ki frames at a time
 FRAME_BATCH = 1 << 17
 
 
@@ -75,12 +88,15 @@ def require() -> None:
 
 
 class MF4Writer:
-    """``with MF4Writer(path, dbc_path, start_ns) as w: w.write_frames(t_ns, id, flags, length, data)``
-    for each batch (columns as :class:`hil.recording.framebatch.Frames` holds them), then
+    """``with MF4Writer(path, dbc_path, start_ns) as w: w.write_frames(t_ns, id, flags, length, payload, start)``
+    for each batch (columns as a recording's ``/can/frames`` batch stores them), then
     ``w.add_group(name, t_ns, {channel: (values, unit) or (raw, unit, lsb)})`` for decoded values."""
 
-    def __init__(self, path, dbc_path, start_ns: int, flag_fd: int, flag_brs: int, flag_extended: int):
+    def __init__(self, path, dbc_path, start_ns: int, flag_fd: int, flag_brs: int, flag_extended: int, compression: str = "none"):
+        if compression not in COMPRESSION:
+            raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSION)}")
         am, c = _asammdf()
+        self.compression = compression
         self._am, self.path = am, Path(path)
         self._flags = (flag_fd, flag_brs, flag_extended)
         self.start_ns = int(start_ns)
@@ -90,9 +106,24 @@ class MF4Writer:
         self._dbc_name = Path(dbc_path).name
         self._source = am.Source(name="hil", path="hil", comment="hil bench", source_type=c.SOURCE_BUS, bus_type=c.BUS_TYPE_CAN)
         self._groups: dict[int, int] = {}  # payload width -> channel group index
-        self._pending: dict[int, list] = {}  # payload width -> [(t_s, records)] not yet handed to asammdf
-        self._pending_n: dict[int, int] = {}
+        self._pending: list = []  # frames' columns not yet handed to asammdf
+        self._pending_n = 0
         self.frames = 0
+        # every asammdf call is made in this one thread, in order, while the caller makes the next
+        # records or reads on: an export is otherwise one core's work on a two-core machine
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="mf4-write")
+        self._inflight: collections.deque = collections.deque()
+
+    def _submit(self, fn, *args) -> None:
+        """``fn(*args)`` in the writer's thread, after what was submitted before; at most
+        INFLIGHT calls wait (each holds its records), and an error in one is raised here."""
+        self._inflight.append(self._pool.submit(fn, *args))
+        while len(self._inflight) > INFLIGHT:
+            self._inflight.popleft().result()
+
+    def _drain(self) -> None:
+        while self._inflight:
+            self._inflight.popleft().result()
 
     def _group(self, width: int) -> int:
         if width not in self._groups:
@@ -112,83 +143,107 @@ class MF4Writer:
         else:
             self.abort()
 
-    def write_frames(self, t_ns, frame_id, flags, length, data) -> None:
+    def write_frames(self, t_ns, frame_id, flags, length, payload, start) -> None:
+        """Frames as columns: receive times (ns), ids, flags, payload lengths, and their payloads as
+        one flat uint8 array with each frame's offset in it (``start``): a recording's batch as it
+        is stored, so no (frames x 64) padded copy is made on the way. The columns are copied (the
+        caller may reuse them) and turned into records FRAME_BATCH frames at a time."""
         n = int(np.asarray(t_ns).size)
         if n == 0:
             return
+        self._pending.append((np.array(t_ns, np.int64), np.array(frame_id, np.uint32), np.array(flags, np.uint8),
+                              np.minimum(np.asarray(length, np.uint8), 64), np.array(payload, np.uint8), np.array(start, np.int64)))
+        self._pending_n += n
+        self.frames += n
+        if self._pending_n >= FRAME_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        parts, self._pending, self._pending_n = self._pending, [], 0
+        if parts:
+            self._submit(self._write_parts, parts)
+
+    def _write_parts(self, parts: list) -> None:
+        """Frames' columns as CAN_DataFrame records, one asammdf call per payload width."""
+        t_ns, frame_id, flags, length = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        # the payloads one after the other, followed by 64 zeros: every frame's bytes as one item of its group's width
+        shift = np.cumsum([0] + [p[4].size for p in parts[:-1]])
+        start = np.concatenate([p[5] + o for p, o in zip(parts, shift.tolist())])
+        padded = np.concatenate([p[4] for p in parts] + [np.zeros(64, np.uint8)])
         fd_bit, brs_bit, ext_bit = self._flags
-        flags = np.asarray(flags)
-        length = np.clip(np.asarray(length).astype(np.int64), 0, 64)
-        frame_id, data = np.asarray(frame_id, np.uint32), np.asarray(data)
-        t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
+        t_s = (t_ns - self.start_ns) / 1e9
         cls = np.searchsorted(WIDTHS, length)  # the narrowest width that holds each frame
-        for k in np.unique(cls).tolist():
-            sel = np.flatnonzero(cls == k)
+        present = np.flatnonzero(np.bincount(cls, minlength=len(WIDTHS)))
+        for k in present.tolist():
+            sel = np.flatnonzero(cls == k) if present.size > 1 else slice(None)
             width = WIDTHS[k]
-            f, n_k = flags[sel], sel.size
+            f, ln = flags[sel], length[sel]
+            n_k = int(ln.size)
             fd = (f & fd_bit) != 0
             rec = np.zeros(n_k, dtype=data_frame(width))
             rec["CAN_DataFrame.BusChannel"] = 1
             rec["CAN_DataFrame.ID"] = frame_id[sel]
             rec["CAN_DataFrame.IDE"] = (f & ext_bit) != 0
-            rec["CAN_DataFrame.DataLength"] = length[sel]
-            rec["CAN_DataFrame.DLC"] = np.where(fd, _FD_DLC[length[sel]], length[sel])
-            w = min(data.shape[1], width)
-            rec["CAN_DataFrame.DataBytes"][:, :w] = data[sel, :w]
+            rec["CAN_DataFrame.DataLength"] = ln
+            rec["CAN_DataFrame.DLC"] = np.where(fd, _FD_DLC[ln], ln)
+            items = np.ndarray((padded.size - width + 1,), np.dtype((np.void, width)), padded, 0, (1,))
+            rows = items[start[sel]].view(np.uint8).reshape(n_k, width)
+            short = np.flatnonzero(ln < width)
+            if short.size:  # the item ran into the next frame's bytes: zero them, as the frame has none there
+                rows[short] = np.where(np.arange(width)[None, :] < ln[short, None], rows[short], 0)
+            rec["CAN_DataFrame.DataBytes"] = rows
             rec["CAN_DataFrame.EDL"] = fd
             rec["CAN_DataFrame.BRS"] = fd & ((f & brs_bit) != 0)
-            self._pending.setdefault(width, []).append((t_s[sel], rec))
-            self._pending_n[width] = self._pending_n.get(width, 0) + n_k
-            if self._pending_n[width] >= FRAME_BATCH:
-                self._flush(width)
-        self.frames += n
-
-    def _flush(self, width: int) -> None:
-        parts = self._pending.pop(width, [])
-        self._pending_n.pop(width, None)
-        if parts:
-            t_s = np.concatenate([p[0] for p in parts])
-            rec = np.concatenate([p[1] for p in parts])
-            self._mdf.extend(self._group(width), [(t_s, None), (rec, None)])
-
-    def _flush_all(self) -> None:
-        for width in sorted(self._pending):
-            self._flush(width)
+            self._mdf.extend(self._group(width), [(t_s[sel], None), (rec, None)])
 
     def add_group(self, name: str, t_ns, channels: dict, comment: str = "") -> None:
         """One channel group of decoded values on its own time base (receive times, ns), handed to
-        asammdf a slice at a time: a whole hour at once would be copied into one record array."""
-        t_s = (np.asarray(t_ns, np.int64) - self.start_ns) / 1e9
-        if not channels or not t_s.size:
+        asammdf a slice at a time: a whole hour at once would be copied into one record array.
+        ``t_ns`` and the values may be anything sliced to arrays (a
+        :class:`hil.recording.model.Column`): each slice is made here while the writer's thread
+        stores the one before."""
+        n = len(t_ns)
+        if not channels or not n:
             return
-        self._flush_all()  # the bus's groups first, in the order they were made
+        self._flush()  # the bus's groups first, in the order they were made
         # (values, unit) or (raw integers, unit, LSB): the latter stored as the wire carries them,
         # with MDF's linear conversion to the physical value (half the bytes of a float64)
-        cols = [(f"{name}.{ch}", np.asarray(spec[0]), spec[1], spec[2] if len(spec) > 2 else None) for ch, spec in channels.items()]
-        first = slice(0, GROUP_SLICE)
-        self._mdf.append([self._am.Signal(samples=v[first], timestamps=t_s[first], name=n, unit=unit,
-                                          conversion=None if lsb is None else {"a": float(lsb), "b": 0.0})
-                          for n, v, unit, lsb in cols],
-                         comment=comment or name, common_timebase=True)
-        gi = len(self._mdf.groups) - 1
-        for a in range(GROUP_SLICE, t_s.size, GROUP_SLICE):
+        cols = [(f"{name}.{ch}", spec[0], spec[1], spec[2] if len(spec) > 2 else None) for ch, spec in channels.items()]
+        for a in range(0, n, GROUP_SLICE):
             part = slice(a, a + GROUP_SLICE)
-            self._mdf.extend(gi, [(t_s[part], None)] + [(v[part], None) for _, v, _, _ in cols])
+            t_s = (np.asarray(t_ns[part], np.int64) - self.start_ns) / 1e9
+            values = [np.asarray(v[part]) for _, v, _, _ in cols]
+            self._submit(self._add_slice, a == 0, name, comment, cols, t_s, values)
+
+    def _add_slice(self, first: bool, name: str, comment: str, cols: list, t_s, values: list) -> None:
+        if first:
+            self._mdf.append([self._am.Signal(samples=v, timestamps=t_s, name=n, unit=unit,
+                                              conversion=None if lsb is None else {"a": float(lsb), "b": 0.0})
+                              for (n, _, unit, lsb), v in zip(cols, values)],
+                             comment=comment or name, common_timebase=True)
+            self._decoded_group = len(self._mdf.groups) - 1
+        else:
+            self._mdf.extend(self._decoded_group, [(t_s, None)] + [(v, None) for v in values])
 
     def attach_json(self, name: str, value) -> None:
         data = json.dumps(value, indent=1, default=str).encode()
+        self._flush()
+        self._drain()
         self._mdf.attach(data, file_name=name, comment=name, embedded=True)
 
     def close(self) -> None:
-        self._flush_all()
-        # deflate (1): measured on a 0.25 h recording, smaller (439 MB) and faster (7 s) than
-        # transposition + deflate (2: 557 MB, 30 s); none (0) writes the 64-byte frames as they are (1.5 GB)
+        self._flush()
+        self._drain()
+        self._pool.shutdown()
         with _quiet():
-            self._mdf.save(self.path, overwrite=True, compression=1)
+            self._mdf.save(self.path, overwrite=True, compression=COMPRESSION[self.compression])
         self._mdf.close()
 
     def abort(self) -> None:
         """Nothing written: an interrupted export leaves no partial file."""
+        for f in self._inflight:
+            f.cancel()
+        self._pool.shutdown(wait=True)  # the call under way ends before the file it writes goes
         self._mdf.close()
         self.path.unlink(missing_ok=True)
 

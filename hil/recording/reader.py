@@ -385,23 +385,41 @@ def envelope_sequence(frames, sample_rate_hz: float | None, anchor_frame: int | 
 TRUTH_MODES = ("frames", "scenario", "none")
 
 
-def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
-         bus_bitrates: tuple[float, float] | None = None) -> tuple[Recording, Run]:
-    """Read and decode a recording file (truncated files too, with warnings). Only the channels
-    decoding needs are read (:func:`selection`; ``estimates`` False leaves the ESTIMATE streams
-    out); ``progress(done, total)`` is called as the file is read (bytes). ``bus_bitrates``
-    (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
-    measures it, beside the DBC's budget)."""
+class TooLarge(UsageError):
+    """The recording's decoded channels would not fit the memory budget; with a visit, raised
+    only once every frame was visited."""
+
+
+def read(path, progress=None, estimates: bool = True, visit=None) -> Recording:
+    """Read what decoding needs of a recording file (truncated files too, with warnings): only
+    the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out);
+    ``progress(done, total)`` is called as the file is read (bytes). ``visit(batches)``: every
+    chunk's frame batches, in file order, from the same read
+    (:func:`hil.recording.mcap_io.read_channels`); the read then goes to the end whatever
+    decoding needs, and a recording whose channels are too large to hold is a
+    :class:`UsageError` only once every frame was visited."""
     from hil.recording import mcap_io
 
-    bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
-    f = mcap_io.read_channels(path, selection(estimates), progress, visit=None if bus is None else framebatch.bus_visitor(bus))
+    f = mcap_io.read_channels(path, selection(estimates), progress, visit=visit, over_budget="raise" if visit is None else "drop")
+    if f.channels is None:
+        raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
+                         f"MB (half this machine's memory), but decoding {str(path)!r} needs {f.over_budget / 1e6:.0f} MB")
     rec = Recording(f.path, None, f.metadata, f.attachments, list(f.warnings), f.complete, f.channels, f.counts)
     if rec.counts.total == 0:
         raise UsageError(f"recording: expected CAN frames in {str(path)!r}, but it has none{' (' + f.warnings[0] + ')' if f.warnings else ''}")
+    return rec
+
+
+def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
+         bus_bitrates: tuple[float, float] | None = None) -> tuple[Recording, Run]:
+    """Read (:func:`read`) and decode (:func:`decode`) a recording file. ``bus_bitrates``
+    (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
+    measures it, beside the DBC's budget)."""
+    bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
+    rec = read(path, progress, estimates, None if bus is None else framebatch.bus_visitor(bus))
     run = decode(rec, overrides, truth)
     if bus is not None:
-        run.bus = beside_budget(bus.result(), f.metadata)
+        run.bus = beside_budget(bus.result(), rec.metadata)
     for k in range(wire.MAX_ESTIMATE_SLOTS):  # slot 0's receive times were for the latency, now decoded: let them go
         name = wire.estimate_name(k)
         if name in rec.channels and rec.channels[name].t_ns is not None:
