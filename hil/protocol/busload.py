@@ -3,6 +3,7 @@ the bench's messages put on each bus at a given bit rate (``hil protocol``)."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -117,10 +118,88 @@ def frame_bits(length, fd, extended) -> tuple[np.ndarray, np.ndarray]:
     return np.where(fd, fd_nom, classic), np.where(fd, fd_data, 0)
 
 
+@functools.cache
+def _busy_table(bitrate: float, data_bitrate: float) -> np.ndarray:
+    """Seconds on the bus of a frame by (FD, extended) and payload length (:func:`frame_bits` at
+    the bit rates), looked up per frame instead of counted: the bits depend on nothing else."""
+    n = np.arange(65)
+    out = np.empty((4, 65))
+    for k, (fd, ext) in enumerate(((False, False), (False, True), (True, False), (True, True))):
+        nom, dat = frame_bits(n, np.full(65, fd), np.full(65, ext))
+        out[k] = nom / bitrate + dat / data_bitrate
+    return out
+
+
+@dataclass
+class Chunk:
+    """What a run of consecutive frames (a chunk of a recording) put on the bus: the part of
+    :class:`MeasuredBus` made from it alone, so chunks are measured where they are read (in the
+    reading threads) and joined in recording order (:meth:`MeasuredBus.merge`). ``ids``: per id,
+    (id, frames, busy seconds, first and last receive time, inter-arrival times in seconds as
+    float32, in time order)."""
+
+    t_min: int
+    t_max: int
+    error_frames: int
+    state_changes: int
+    bus_off: int
+    channels: dict
+    ids: list
+
+
+def measure_chunk(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
+                  internal: np.ndarray) -> Chunk | None:
+    """:class:`Chunk` of these frames (None for none). ``internal``: the bench-internal ids, sorted."""
+    t = np.asarray(t_ns, np.int64)
+    if t.size == 0:
+        return None
+    ids = np.asarray(frame_id, np.int64)
+    err = np.asarray(error, bool)
+    out = Chunk(int(t.min()), int(t.max()), 0, 0, 0, {}, [])
+    if err.any():
+        e_ids = ids[err]
+        out.error_frames = int(e_ids.size)
+        out.state_changes = int(((e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0).sum())
+        out.bus_off = int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())
+        ok = ~err
+        t, ids = t[ok], ids[ok]
+        length, fd, extended = np.asarray(length)[ok], np.asarray(fd)[ok], np.asarray(extended)[ok]
+        if t.size == 0:
+            return out
+    kind = 2 * np.asarray(fd, np.intp) + np.asarray(extended, np.intp)
+    busy = _busy_table(float(bitrate), float(data_bitrate))[kind, np.clip(np.asarray(length, np.intp), 0, 64)]
+    # one stable sort by id (arrival order kept within an id), then each id is a run of it
+    # (as uint16 where every id fits: numpy's stable sort is then a radix sort, ~10x faster)
+    order = np.argsort(ids.astype(np.uint16) if int(ids.max()) < (1 << 16) and int(ids.min()) >= 0 else ids, kind="stable")
+    ids_s, t_s, busy_s = ids[order], t[order], busy[order]
+    starts = np.flatnonzero(np.r_[True, ids_s[1:] != ids_s[:-1]])
+    ends = np.r_[starts[1:], ids_s.size]
+    busy_id = np.add.reduceat(busy_s, starts)
+    internal_id = np.isin(ids_s[starts], internal)
+    counts = ends - starts
+    for name, sel in (("board-facing", ~internal_id), ("bench-internal", internal_id)):
+        out.channels[name] = (int(counts[sel].sum()), float(busy_id[sel].sum()))
+    d = np.diff(t_s)  # within an id's run, its inter-arrival times (the one across two ids is never read)
+    late = np.flatnonzero(d < 0)
+    if late.size:  # arrival order is time order but for the odd late frame: those ids' times sorted
+        same = ids_s[late] == ids_s[late + 1]
+        for i in np.unique(ids_s[late[same]]).tolist():
+            a = int(np.searchsorted(ids_s, i))
+            b = int(np.searchsorted(ids_s, i, side="right"))
+            t_s[a:b] = np.sort(t_s[a:b])
+        if same.any():
+            d = np.diff(t_s)
+    d32 = (d / 1e9).astype(np.float32)
+    for i, a, b, busy_i in zip(ids_s[starts].tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
+        out.ids.append((i, b - a, busy_i, int(t_s[a]), int(t_s[b - 1]), d32[a:b - 1]))
+    return out
+
+
 class MeasuredBus:
     """:func:`measured`, a batch of frames at a time (a recording of any length is streamed): the
     per-id counts, times and bits are summed; the inter-arrival times are kept as float32
-    seconds (4 bytes a frame) for the median and percentiles."""
+    seconds (4 bytes a frame) for the median and percentiles. Batches are measured here
+    (:meth:`add`) or where they were read (:func:`measure_chunk`, then :meth:`merge` in order)."""
 
     def __init__(self, bitrate: float, data_bitrate: float, internal_ids: frozenset = frozenset()):
         self.bitrate, self.data_bitrate = bitrate, data_bitrate
@@ -130,51 +209,35 @@ class MeasuredBus:
         self._channels = {"board-facing": [0, 0.0], "bench-internal": [0, 0.0]}  # frames, busy seconds
         self.error_frames = self.state_changes = self.bus_off = 0
 
+    def measure(self, t_ns, frame_id, length, fd, extended, error) -> Chunk | None:
+        """:func:`measure_chunk` at this bus's rates (safe in any thread: it changes nothing here)."""
+        return measure_chunk(t_ns, frame_id, length, fd, extended, error, self.bitrate, self.data_bitrate, self.internal)
+
     def add(self, t_ns, frame_id, length, fd, extended, error) -> None:
-        t = np.asarray(t_ns, np.int64)
-        if t.size == 0:
+        self.merge(self.measure(t_ns, frame_id, length, fd, extended, error))
+
+    def merge(self, c: Chunk | None) -> None:
+        """The frames of ``c``, which come after every frame merged before."""
+        if c is None:
             return
-        ids = np.asarray(frame_id, np.int64)
-        err = np.asarray(error, bool)
-        self.t_min = int(t.min()) if self.t_min is None else min(self.t_min, int(t.min()))
-        self.t_max = int(t.max()) if self.t_max is None else max(self.t_max, int(t.max()))
-        if err.any():
-            e_ids = ids[err]
-            self.error_frames += int(e_ids.size)
-            self.state_changes += int(((e_ids & (CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)) != 0).sum())
-            self.bus_off += int(((e_ids & CAN_ERR_BUSOFF) != 0).sum())
-            ok = ~err
-            t, ids = t[ok], ids[ok]
-            length, fd, extended = np.asarray(length)[ok], np.asarray(fd)[ok], np.asarray(extended)[ok]
-        if t.size == 0:
-            return
-        nom, dat = frame_bits(length, fd, extended)
-        busy = nom / self.bitrate + dat / self.data_bitrate
-        # one stable sort by id (arrival order kept within an id), then each id is a run of it
-        order = np.argsort(ids, kind="stable")
-        ids_s, t_s, busy_s = ids[order], t[order], busy[order]
-        starts = np.flatnonzero(np.r_[True, ids_s[1:] != ids_s[:-1]])
-        ends = np.r_[starts[1:], ids_s.size]
-        busy_id = np.add.reduceat(busy_s, starts)
-        internal = np.isin(ids_s[starts], self.internal)
-        counts = ends - starts
-        for name, sel in (("board-facing", ~internal), ("bench-internal", internal)):
-            c = self._channels[name]
-            c[0] += int(counts[sel].sum())
-            c[1] += float(busy_id[sel].sum())
-        for i, a, b, busy_i in zip(ids_s[starts].tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
-            ti = t_s[a:b]
-            if ti.size > 1 and (ti[1:] < ti[:-1]).any():  # arrival order is time order but for the odd late frame
-                ti = np.sort(ti)
-            row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": int(ti[0]), "last": None, "diffs": []})
+        self.t_min = c.t_min if self.t_min is None else min(self.t_min, c.t_min)
+        self.t_max = c.t_max if self.t_max is None else max(self.t_max, c.t_max)
+        self.error_frames += c.error_frames
+        self.state_changes += c.state_changes
+        self.bus_off += c.bus_off
+        for name, (n, busy) in c.channels.items():
+            self._channels[name][0] += n
+            self._channels[name][1] += busy
+        for i, n, busy_i, first, last, diffs in c.ids:
+            row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": first, "last": None, "diffs": []})
             prev = row["last"]
             if prev is not None:
-                row["diffs"].append(np.array([(int(ti[0]) - prev) / 1e9], np.float32))
-            if ti.size > 1:
-                row["diffs"].append((np.diff(ti) / 1e9).astype(np.float32))
-            row["frames"] += int(ti.size)
+                row["diffs"].append(np.array([(first - prev) / 1e9], np.float32))
+            if diffs.size:
+                row["diffs"].append(diffs)
+            row["frames"] += n
             row["busy_s"] += busy_i
-            row["last"] = int(ti[-1])
+            row["last"] = last
 
     def result(self) -> dict:
         span_s = (self.t_max - self.t_min) / 1e9 if self.t_min is not None else 0.0

@@ -265,6 +265,8 @@ class Piece:
     channels: list
     anchors: int
     counts: Counts
+    #: what a reader's per-chunk work made of the chunk's frames (mcap_io.read_channels' ``work``)
+    measured: object = None
 
 
 def _counts(ids: np.ndarray, flags: np.ndarray, odd: bool) -> Counts:
@@ -309,11 +311,13 @@ def _rows(padded: np.ndarray, start: np.ndarray, length: np.ndarray, width: int)
     return rows
 
 
-def gather(parts: list, sel: Selection, table: np.ndarray | None = None) -> Piece:
+def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=None) -> Piece:
     """The frames of ``parts`` (:func:`unpack_columns` of a chunk's batches, in order) that
-    ``sel``'s channels keep, and the counts of all of them."""
+    ``sel``'s channels keep, and the counts of all of them; ``work(t_ns, id, flags, length)`` of
+    all of them, if given, as the piece's ``measured``."""
     table = sel.table if table is None else table
     t, ids, flags, length = (parts[0][k] if len(parts) == 1 else np.concatenate([p[k] for p in parts]) for k in range(4))
+    measured = None if work is None else work(t, ids, flags, length)
     padded = np.concatenate([p[4] for p in parts] + [np.zeros(MAX_PAYLOAD, np.uint8)])
     ids = ids.astype(np.uint32, copy=False)
     odd = bool(ids.size) and (int(ids.max()) > 2047 or bool(np.bitwise_or.reduce(flags) & (FLAG_EXTENDED | FLAG_ERROR)))
@@ -355,7 +359,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None) -> Piec
                     _rows(padded, start[at], ln, width),
                     np.searchsorted(a_at, at).astype(np.int64) if c.ordered and a_at is not None else None)
         out.append(fr)
-    return Piece(out, 0 if a_at is None else int(a_at.size), counts)
+    return Piece(out, 0 if a_at is None else int(a_at.size), counts, measured)
 
 
 @functools.cache
@@ -507,14 +511,13 @@ def joined(batches: list) -> tuple | None:
     return tuple(batches[0][k] if len(batches) == 1 else np.concatenate([b[k] for b in batches]) for k in range(4))
 
 
-def bus_visitor(bus):
-    """A visit for :func:`hil.recording.mcap_io.read_channels` that measures every frame read on
-    ``bus`` (:class:`hil.protocol.busload.MeasuredBus`), a chunk at a time."""
-    def visit(batches: list) -> None:
-        cols = joined(batches)
-        if cols is not None:
-            add_to_bus(bus, *cols)
-    return visit
+def bus_work(bus):
+    """A ``work`` for :func:`hil.recording.mcap_io.read_channels` that measures a chunk's frames
+    on ``bus`` (:class:`hil.protocol.busload.MeasuredBus`) in the thread that read it; merge the
+    results in order with ``bus.merge``."""
+    def work(t_ns, ids, flags, length):
+        return bus.measure(t_ns, ids, length, (flags & FLAG_FD) != 0, (flags & FLAG_EXTENDED) != 0, (flags & FLAG_ERROR) != 0)
+    return work
 
 
 def add_to_bus(bus, t_ns, ids, flags, length) -> None:

@@ -534,7 +534,8 @@ class _Opened:
     buffer: bytearray | None = None  # to hand back to the _Buffers once the records are used
 
 
-def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table, buffers: _Buffers | None = None) -> _Opened:
+def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table, buffers: _Buffers | None = None,
+                work=None) -> _Opened:
     """Decompress one chunk within its declared size, check its CRC, and take its records apart.
     Runs in a worker thread: zstandard and zlib let go of the GIL, and so do numpy's loops."""
     out = _Opened()
@@ -565,7 +566,7 @@ def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table
     if sel is not None:
         out.used = [k for k, (op, m) in enumerate(out.records) if op == Opcode.MESSAGE and isinstance(m[3], tuple)]
         if out.used:
-            out.piece = framebatch.gather([out.records[k][1][3] for k in out.used], sel, table)
+            out.piece = framebatch.gather([out.records[k][1][3] for k in out.used], sel, table, work)
     return out
 
 
@@ -635,7 +636,7 @@ class _DataCrc:
 
 
 def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Selection | None = None, messages: bool = False,
-              progress=None, with_batches: bool = False):
+              progress=None, with_batches: bool = False, work=None):
     """Read the file's records in order, chunks decompressed ahead by worker threads, filling
     ``out`` (topics, metadata, attachments, warnings, complete, compression, frame_count) as it
     goes, and yield, in file order:
@@ -717,7 +718,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
             if skip is not None:
                 pending.append(("warn", skip, state["pos"]))
                 return
-            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers)
+            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers, work)
             pending.append(("chunk", fut, where, declared + length, state["pos"]))
         else:
             pending.append(("record", op, body, where, length, state["pos"]))
@@ -784,7 +785,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                     if opened.piece is not None and [k for k, _c in batches] == opened.used:
                         yield ("piece", opened.piece, cols, done_at / size)
                     else:  # a batch on a channel that is no frames channel: gathered again without it
-                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table), cols, done_at / size)
+                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table, work), cols, done_at / size)
                 if opened.warning:
                     out.warn(opened.warning)
                 if opened.buffer is not None:
@@ -801,7 +802,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             if got is not None and got[0] == "message":
                                 yield got
                             elif got is not None:
-                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table),
+                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table, work),
                                                                                [got[1]] if with_batches else None, done_at / size)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
@@ -888,7 +889,8 @@ def read_recording(path: str | Path, topics_only: bool = False, progress=None) -
     return out
 
 
-def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, visit=None, over_budget: str = "raise") -> RecordingFile:
+def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, visit=None, over_budget: str = "raise",
+                  work=None, take=None) -> RecordingFile:
     """The frames of the ids ``sel`` names, one :class:`framebatch.Frames` per channel
     (``channels``), and the count of every frame by id (``counts``), in one pass: each chunk's
     frames are sorted into the channels as it is decompressed (by worker threads) and the rest
@@ -897,16 +899,21 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
     more than :func:`memory_budget_bytes` is a :class:`UsageError`, or with ``over_budget="drop"``
     is let go and only counted on (``channels`` None, ``over_budget`` then holds the bytes it
     needed). ``visit(batches)``: called with each chunk's frames batches (the columns of
-    :func:`framebatch.unpack_columns`), in file order, before they are let go."""
+    :func:`framebatch.unpack_columns`), in file order, before they are let go.
+    ``work(t_ns, id, flags, length)``: run on each chunk's frames in the thread that decompressed
+    it (it must change nothing it shares), its results given to ``take`` in file order."""
     f, size, out = _open(path)
     budget = memory_budget_bytes()
     col = framebatch.Collector(sel)
     counts = framebatch.Counts()
     dropped = None
     with f:
-        for _item_kind, piece, batches, fraction in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None):
+        for _item_kind, piece, batches, fraction in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None,
+                                                              work=work):
             if visit is not None:
                 visit(batches)
+            if take is not None:
+                take(piece.measured)
             if dropped is not None:
                 counts.add(piece.counts)
                 continue

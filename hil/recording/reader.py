@@ -390,17 +390,19 @@ class TooLarge(UsageError):
     only once every frame was visited."""
 
 
-def read(path, progress=None, estimates: bool = True, visit=None) -> Recording:
+def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None) -> Recording:
     """Read what decoding needs of a recording file (truncated files too, with warnings): only
     the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out);
     ``progress(done, total)`` is called as the file is read (bytes). ``visit(batches)``: every
     chunk's frame batches, in file order, from the same read
     (:func:`hil.recording.mcap_io.read_channels`); the read then goes to the end whatever
     decoding needs, and a recording whose channels are too large to hold is a
-    :class:`UsageError` only once every frame was visited."""
+    :class:`UsageError` only once every frame was visited. ``work`` and ``take``: per-chunk work
+    in the reading threads and its results in file order (as ``read_channels`` runs them)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_channels(path, selection(estimates), progress, visit=visit, over_budget="raise" if visit is None else "drop")
+    f = mcap_io.read_channels(path, selection(estimates), progress, visit=visit, over_budget="raise" if visit is None else "drop",
+                              work=work, take=take)
     if f.channels is None:
         raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
                          f"MB (half this machine's memory), but decoding {str(path)!r} needs {f.over_budget / 1e6:.0f} MB")
@@ -416,7 +418,8 @@ def load(path, overrides: list[str] | None = None, truth="frames", progress=None
     (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
     measures it, beside the DBC's budget)."""
     bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
-    rec = read(path, progress, estimates, None if bus is None else framebatch.bus_visitor(bus))
+    # the bus measured chunk by chunk in the threads that read them, merged here in order
+    rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge)
     run = decode(rec, overrides, truth)
     if bus is not None:
         run.bus = beside_budget(bus.result(), rec.metadata)
