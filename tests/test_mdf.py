@@ -138,3 +138,17 @@ def test_without_the_extra_it_says_which(monkeypatch, tmp_path, capsys):
     assert main(["export", str(REF), "-o", str(tmp_path / "x.mf4")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install 'hil[mdf]'" in err and not (tmp_path / "x.mf4").exists()
+
+
+def test_a_failed_write_leaves_no_file(monkeypatch, tmp_path, capsys):
+    """An error in the writer's thread (a full disk, say) ends the export with it, one line, and
+    no partial file; the recording is untouched."""
+    def full(self, parts):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(mdf.MF4Writer, "_write_parts", full)
+    out = tmp_path / "x.mf4"
+    before = REF.stat().st_mtime_ns, REF.stat().st_size
+    assert main(["export", str(REF), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert not out.exists() and (REF.stat().st_mtime_ns, REF.stat().st_size) == before

@@ -22,6 +22,8 @@ SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "
 #: errors of a path the user gave, as opposed to faults of the machine
 _PATH_ERRNOS = frozenset({errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES, errno.EPERM,
                           errno.EEXIST, errno.EROFS, errno.ELOOP, errno.EINVAL})
+#: a fault of the machine met while writing (no path to name): one line, exit 1
+_MACHINE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG})
 
 
 def _printable(text: str) -> str:
@@ -79,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         # a path the system refuses (too long, missing, not allowed) that no command check named
         # first: still one line naming the path; a fault of the machine (disk full, I/O) exits 1
+        if not args.debug and e.filename is None and e.errno in _MACHINE_ERRNOS:  # a full disk while writing: no traceback to read
+            print(f"error: the system refused a write: {e.strerror} (errno {e.errno})", file=sys.stderr)
+            return 1
         if args.debug or e.filename is None:
             raise
         print(f"error: {_printable(str(e.filename))}: expected a path this system accepts, but got: {e.strerror}", file=sys.stderr)
