@@ -28,6 +28,7 @@ def hil(*args):
     (["demod", "--fd", "--poll-period-us", "-3"], "but got -3.0"),
     (["sim", "--rt-priority", "100"], "--rt-priority"),
     (["bench", "--demod-rt-priority", "-1"], "--demod-rt-priority"),
+    (["bench", "--sim-rt-priority", "100"], "--sim-rt-priority"),
     (["bench", "--demod-poll-us", "-1"], "--demod-poll-us"),
     (["log", "--poll-period-us", "nan", "-o", "/nonexistent/x.mcap"], "--poll-period-us"),
 ])

@@ -17,7 +17,7 @@ import pytest
 
 from hil import offline, scenario
 from hil.bus import pycan
-from hil.bus.interface import Frame
+from hil.bus.interface import BusConfig, Frame
 from hil.core import kernels
 from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.live import runner
@@ -117,6 +117,53 @@ def test_udp_bulk_reader_stops_at_max_frames_and_leaves_the_rest_queued():
     read = pycan._udp_reader(sock, 32, True)
     assert [f.data for f in read(4, None)] == [bytes([k]) for k in range(4)]
     assert [f.data for f in read(100, None)] == [bytes([k]) for k in range(4, 10)]
+
+
+class _SendSocket:
+    def __init__(self):
+        self.sent = []
+
+    def sendto(self, data, dest):
+        self.sent.append((bytes(data), dest))
+        return len(data)
+
+
+@pytest.mark.parametrize("bus_fd", [True, False])
+def test_udp_sender_sends_what_python_can_packs(bus_fd):
+    """The direct udp_multicast send: for standard ids of each msgpack width, classic and FD
+    payloads of every length, each datagram is byte for byte python-can's ``pack_message`` of the
+    frame (what its own send puts on the socket), to python-can's destination; an FD frame on a
+    classic bus is left to python-can (which refuses it)."""
+    import types
+
+    import can
+    from can.interfaces.udp_multicast import utils
+
+    dest = ("239.74.163.9", 43113)
+    bus = types.SimpleNamespace(_multicast=types.SimpleNamespace(_send_destination=dest))
+    sock = _SendSocket()
+    send = pycan._udp_sender(bus, BusConfig("udp_multicast", dest[0], fd=bus_fd), sock)
+    rng = np.random.default_rng(3)
+    want = []
+    for fid in (0x00, 0x05, 0x7F, 0x80, 0xFF, 0x100, 0x200, 0x7FF):
+        for fd, lengths in ((False, range(9)), (True, (0, 1, 8, 12, 16, 20, 24, 32, 48, 64))):
+            for n in lengths:
+                for _ in range(2):  # the second of a key goes through its template
+                    data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+                    sent = send(fid, data, fd)
+                    assert sent == (bus_fd or not fd)
+                    if sent:
+                        want.append(utils.pack_message(can.Message(arbitration_id=fid, data=data, is_extended_id=False, is_fd=fd,
+                                                                   bitrate_switch=fd)))
+    assert [g for g, _ in sock.sent] == want and len(want) > 100
+    assert {d for _, d in sock.sent} == {dest}
+
+
+def test_udp_sender_needs_python_can_s_destination():
+    import types
+
+    bus = types.SimpleNamespace(_multicast=types.SimpleNamespace())
+    assert pycan._udp_sender(bus, BusConfig("udp_multicast", "239.74.163.9"), _SendSocket()) is None
 
 
 def test_socketcan_bulk_reader_equals_python_can_capture_message():

@@ -125,14 +125,15 @@ class Bus:
         self.send_errors = 0
         self._closed = False
         self._bulk = _bulk_reader(self._bus, config, self._rx_sock)
+        self._udp_send = _udp_sender(self._bus, config, sock) if sock is not None and config.interface == "udp_multicast" else None
 
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
         """Send one frame; False (and counted in ``send_errors``) when the backend refused it."""
-        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd)
         try:
-            self._bus.send(msg)
+            if self._udp_send is None or not self._udp_send(frame_id, data, fd):
+                self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
             return True
-        except can.CanError as e:
+        except (can.CanError, OSError) as e:
             self.send_errors += 1
             if self.send_errors in (1, 10, 100, 1000):
                 log.warning("send of 0x%x failed (%d so far): %s", frame_id, self.send_errors, e)
@@ -202,6 +203,59 @@ class Bus:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# --- sending python-can's udp_multicast datagrams without a Message per frame ----------------------
+
+def _udp_sender(bus, config: BusConfig, sock: socket.socket):
+    """``send(frame_id, data, fd) -> bool``: the datagram python-can's udp_multicast sends for that
+    frame, sent on its socket without a ``can.Message`` and a msgpack map per frame (a third of a
+    demodulator node's time at 10 kHz went there). python-can packs a frame we send (no timestamp,
+    no channel, a standard id) the same way for every payload of one (id, FD, length) but for the
+    payload bytes, so each such key's datagram is made once by python-can's own packer, split around
+    the payload, and checked against the packer with a third payload. False: not sent (a key whose
+    datagram does not split so, or a frame the backend would refuse: python-can's path then sends
+    it, or says why not). None where the socket or its destination are not where python-can kept
+    them."""
+    from can.interfaces.udp_multicast import utils
+
+    dest = getattr(getattr(bus, "_multicast", None), "_send_destination", None)
+    if not (isinstance(dest, tuple) and len(dest) == 2):
+        return None
+    sendto = sock.sendto
+    split: dict = {}  # (id, fd, length) -> (prefix, suffix), or None where it does not split
+
+    def template(frame_id: int, fd: bool, n: int):
+        def packed(payload: bytes) -> bytes:
+            return utils.pack_message(can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
+        a, b = packed(bytes(n)), packed(b"\xff" * n)
+        if len(a) != len(b):
+            return None
+        diff = [k for k in range(len(a)) if a[k] != b[k]]
+        if n == 0:
+            at = a.rfind(b"\xc4\x00")  # msgpack's empty bin: python-can's data of an empty frame
+            if at < 0:
+                return None
+            return a[:at + 2], a[at + 2:]
+        if len(diff) != n or diff[-1] - diff[0] != n - 1:
+            return None
+        pre, post = a[:diff[0]], a[diff[0] + n:]
+        probe = bytes((7 * k + 3) & 0xFF for k in range(n))
+        return (pre, post) if pre + probe + post == packed(probe) else None
+
+    def send(frame_id: int, data: bytes, fd: bool) -> bool:
+        if fd and not config.fd:
+            return False  # python-can refuses it, with its reason
+        key = (frame_id, fd, len(data))
+        t = split.get(key, False)
+        if t is False:
+            t = split[key] = template(frame_id, fd, len(data)) if 0 <= frame_id < 0x800 and len(data) <= 64 else None
+        if t is None:
+            return False
+        sendto(t[0] + bytes(data) + t[1], dest)
+        return True
+
+    return send
 
 
 # --- receiving in bulk from python-can's sockets --------------------------------------------------

@@ -58,6 +58,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--demod-rt-priority", type=int, default=bench.DEMOD_RT_PRIORITY, metavar="N",
                    help=f"SCHED_FIFO priority of the demodulator's loop (hil demod --rt-priority; default {bench.DEMOD_RT_PRIORITY} "
                         "where allowed, else normal priority with a warning; 0: normal)")
+    p.add_argument("--sim-rt-priority", type=int, default=bench.SIM_RT_PRIORITY, metavar="N",
+                   help=f"SCHED_FIFO priority of the simulator's loop (hil sim --rt-priority; default {bench.SIM_RT_PRIORITY}: normal)")
     p.add_argument("--restart", action="store_true",
                    help="start the demodulator or logger again when it dies mid-run (at most 3 times each) and report it, "
                         "instead of failing the run")
@@ -183,6 +185,7 @@ def run(args) -> int:
         return _reexec(sys.argv[1:], args)
     out_dir = output_dir("--out-dir", args.out_dir)  # before anything runs or is said
     check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
+    check_rt_priority(args.sim_rt_priority, "--sim-rt-priority")
     if args.demod_poll_us is not None:
         check_poll_us(args.demod_poll_us, "--demod-poll-us")
     scn, _, _ = bench.load_bench_scenario(args.scenario, args.overrides)  # a bad scenario is refused here, not in a namespace
@@ -218,7 +221,7 @@ def _run(args, cfg, note, out_dir, live_view, view_relay) -> int:
     opts = bench.BenchOptions(scenario=args.scenario, overrides=args.overrides, bus=cfg, out_dir=out_dir,
                               truth_every=args.truth_every, estimate_every=args.estimate_every, verify_wire=args.verify_wire,
                               ready_timeout_s=args.ready_timeout, nice=args.nice, pin=args.pin,
-                              demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority,
+                              demod_poll_us=args.demod_poll_us, demod_rt_priority=args.demod_rt_priority, sim_rt_priority=args.sim_rt_priority,
                               restart=args.restart, source=args.source, commanded_rad_s=args.commanded_speed,
                               view=live_view, view_relay=view_relay)
     out = bench.run(opts)

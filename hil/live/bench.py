@@ -49,6 +49,8 @@ STOP_TIMEOUT_S = 20.0
 #: always is): it is the node whose latency is measured (figures: docs/live-bench.md); refused, it
 #: warns and runs at normal priority
 DEMOD_RT_PRIORITY = 10
+#: the simulator's loop likewise (0: normal priority)
+SIM_RT_PRIORITY = 0
 WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 MAX_RESTARTS = 3  # per node, with --restart
 RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
@@ -77,6 +79,7 @@ class BenchOptions:
     pin: bool = False  # demodulator alone on the last CPU, the other nodes on the rest
     demod_poll_us: float | None = None  # the demodulator's tick (None: hil demod's default)
     demod_rt_priority: int = DEMOD_RT_PRIORITY  # SCHED_FIFO priority of the demodulator's loop (0: normal)
+    sim_rt_priority: int = SIM_RT_PRIORITY  # SCHED_FIFO priority of the simulator's loop (0: normal)
     restart: bool = False  # a demodulator or logger that dies mid-run is started again (else the run fails)
     source: str = "sim"  # the sample source: "sim" (started here, with truth) or "board" (on the bus already, found by its heartbeat)
     commanded_rad_s: float | None = None  # with an external source: the speed the motor was commanded to (Table 4)
@@ -305,7 +308,8 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
                                            "--dump", str(dump), "--report", str(r["demod"])], work / "demod.out")
             if not board:
                 children.start("sim", hil + ["sim", scn_path, *sets, *_bus_args(cfg), "--wait-start", "--truth-every",
-                                             str(opts.truth_every), "--report", str(r["sim"])], work / "sim.out")
+                                             str(opts.truth_every), "--rt-priority", str(opts.sim_rt_priority), "--report", str(r["sim"])],
+                               work / "sim.out")
             # an external board is found by its heartbeat; READY or STOPPED (after an earlier run) will take a START
             ready = lambda s: all(s.get(n, {}).get("state") in ("READY", "RUNNING", "STOPPED" if n == "BOARD" else "READY")
                                   for n in (source, "DEMOD", "LOGGER"))
