@@ -18,7 +18,7 @@ scenario attached) damaged at the byte level (bit flips, truncation, zeroed rang
 content written again with valid CRCs (tests/fuzz_mutate_recording.py: a payload byte, a
 counter, an id, a length, a receive time, frames dropped/repeated/reordered, a metadata value,
 the attached scenario), run as `hil info`, `hil report` (numbers only, one in ten with figures,
-some with --truth scenario or none) and `hil export -o FILE.log/.asc/.blf/.csv/.trc`.
+some with --truth scenario or none) and `hil export -o FILE.log/.asc/.blf/.csv/.trc/.mf4`.
 
 Each case runs the real command line in-process (hil.cli.main.main, as `hil` runs it) in one of
 --jobs worker processes, with its own directory, an alarm after --timeout seconds and an
@@ -57,7 +57,7 @@ CORPUS = TESTS / "fuzz_corpus"
 DEFAULT_RECORDING = CORPUS / "mcap" / "seed-scenario"
 LOG_SEED = CORPUS / "logs" / "seed-log"  # a suffix byte, then a candump log
 WORKER_MEMORY_BYTES = 4 << 30
-EXPORT_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc")
+EXPORT_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc", ".mf4")
 
 
 # --- the cases -----------------------------------------------------------------------------------
