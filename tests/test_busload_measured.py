@@ -119,3 +119,21 @@ def test_hil_report_measures_the_bus_as_hil_info_does(default_run, tmp_path):
     md = (tmp_path / "summary.md").read_text()
     assert "## The bus, measured" in md and "| ENVELOPE |" in md
     assert reader.load(out["recording"])[1].bus is None  # only when asked
+
+
+@pytest.mark.parametrize("n", [3, 4, 10, 1001, 300_001])
+def test_period_figures_in_place_equal_numpy_s_in_float64(n):
+    """The per-id period figures, computed in place on the float32 inter-arrival times, against
+    numpy's median, percentile and std on a float64 copy. The median is of the same float32 values
+    (to an ulp); the deviations are taken in float32 from the median rounded to float32, so the
+    jitter may differ by a float32 rounding of the median (~1e-11 s here, at 2e-4 s periods): 1e-4
+    relative; the std is summed in float64 a block at a time: 1e-9 relative."""
+    rng = np.random.default_rng(n)
+    d = (2e-4 + rng.normal(0, 1e-6, n)).astype(np.float32)
+    med = float(np.median(d.astype(np.float64)))
+    dev = np.abs(d.astype(np.float64) - med)
+    got = busload._period_stats({"diffs": [d[: n // 3].copy(), d[n // 3:].copy()]})
+    assert got["period_median_s"] == pytest.approx(med, rel=1e-12)  # the same two float32 values, averaged
+    assert got["jitter_p99_s"] == pytest.approx(float(np.percentile(dev, 99)), rel=1e-4)
+    assert got["jitter_max_s"] == pytest.approx(float(dev.max()), rel=1e-4)
+    assert got["period_std_s"] == pytest.approx(float(d.astype(np.float64).std()), rel=1e-9)

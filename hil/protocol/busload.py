@@ -253,17 +253,47 @@ class MeasuredBus:
                    "load": rate * r["busy_s"] / n if rate is not None else (r["busy_s"] / span_s if span_s > 0 else None),
                    "share": r["busy_s"] / span_s if span_s > 0 else None}
             if n > 2:
-                d = np.concatenate(r["diffs"]).astype(np.float64)
-                med = float(np.median(d))
-                dev = np.abs(d - med)
-                row.update({"period_median_s": med, "jitter_p99_s": float(np.percentile(dev, 99)), "jitter_max_s": float(dev.max()),
-                            "period_std_s": float(d.std())})
+                row.update(_period_stats(r))
             per_id[f"0x{i:03x}"] = row
         channels = {name: {"frames": n, "load": busy / span_s if span_s > 0 else None, "bitrate": self.bitrate,
                            "data_bitrate": self.data_bitrate}
                     for name, (n, busy) in self._channels.items() if n}
         return {"span_s": span_s, "by_id": per_id, "channels": channels, "error_frames": self.error_frames,
                 "state_changes": self.state_changes, "bus_off": self.bus_off}
+
+
+#: inter-arrival times summed in float64 this many at a time (no float64 copy of a whole stream)
+_SUM_BLOCK = 1 << 20
+
+
+def _period_stats(row: dict) -> dict:
+    """Median, standard deviation and jitter (p99 and largest deviation from the median) of an
+    id's inter-arrival times, from the float32 seconds it holds, in place: an hour's ENVELOPE
+    stream is 18 M of them (72 MB), and float64 copies for the median, the deviations and the
+    percentile took 0.5 GB more at the peak of ``hil report``. The sums are float64, a block at a
+    time; the median and the percentile are numpy's (linear) on the float32 values, found by
+    partitioning in place."""
+    d = row["diffs"][0] if len(row["diffs"]) == 1 else np.concatenate(row["diffs"])
+    row["diffs"] = []  # the concatenation is the one copy; measuring consumes it
+    n = d.size
+    blocks = range(0, n, _SUM_BLOCK)
+    mean = sum(float(np.add.reduce(d[a:a + _SUM_BLOCK], dtype=np.float64)) for a in blocks) / n
+    sq = sum(float(np.square(d[a:a + _SUM_BLOCK] - mean, dtype=np.float64).sum()) for a in blocks)
+    med = _quantile_in_place(d, 0.5)
+    np.subtract(d, np.float32(med), out=d)
+    np.abs(d, out=d)
+    return {"period_median_s": med, "jitter_p99_s": _quantile_in_place(d, 0.99), "jitter_max_s": float(d.max()),
+            "period_std_s": math.sqrt(sq / n)}
+
+
+def _quantile_in_place(x: np.ndarray, q: float) -> float:
+    """numpy's default (linear) quantile ``q`` of ``x``, partitioning ``x`` in place (no copy)."""
+    pos = q * (x.size - 1)
+    lo = int(math.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    x.partition((lo, hi) if hi != lo else lo)
+    a, b = float(x[lo]), float(x[hi])
+    return a + (b - a) * (pos - lo)
 
 
 def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
