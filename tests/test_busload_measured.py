@@ -137,3 +137,13 @@ def test_period_figures_in_place_equal_numpy_s_in_float64(n):
     assert got["jitter_p99_s"] == pytest.approx(float(np.percentile(dev, 99)), rel=1e-4)
     assert got["jitter_max_s"] == pytest.approx(float(dev.max()), rel=1e-4)
     assert got["period_std_s"] == pytest.approx(float(d.astype(np.float64).std()), rel=1e-9)
+
+
+def test_the_result_is_the_same_when_asked_again_and_ends_the_measuring():
+    m = busload.MeasuredBus(1e6, 5e6)
+    t = np.arange(0, 50) * 200_000 + 10**18
+    m.add(t, np.full(50, 0x100), np.full(50, 8), np.zeros(50, bool), np.zeros(50, bool), np.zeros(50, bool))
+    first = m.result()
+    assert first["by_id"]["0x100"]["period_median_s"] == pytest.approx(2e-4) and m.result() == first
+    with pytest.raises(RuntimeError, match="after its result"):
+        m.add(t + 10**10, np.full(50, 0x100), np.full(50, 8), np.zeros(50, bool), np.zeros(50, bool), np.zeros(50, bool))

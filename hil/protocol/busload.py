@@ -3,6 +3,7 @@ the bench's messages put on each bus at a given bit rate (``hil protocol``)."""
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -208,6 +209,7 @@ class MeasuredBus:
         self._ids: dict[int, dict] = {}
         self._channels = {"board-facing": [0, 0.0], "bench-internal": [0, 0.0]}  # frames, busy seconds
         self.error_frames = self.state_changes = self.bus_off = 0
+        self._result: dict | None = None
 
     def measure(self, t_ns, frame_id, length, fd, extended, error) -> Chunk | None:
         """:func:`measure_chunk` at this bus's rates (safe in any thread: it changes nothing here)."""
@@ -220,6 +222,8 @@ class MeasuredBus:
         """The frames of ``c``, which come after every frame merged before."""
         if c is None:
             return
+        if self._result is not None:
+            raise RuntimeError("measured bus: frames merged after its result was taken (result() ends the measuring)")
         self.t_min = c.t_min if self.t_min is None else min(self.t_min, c.t_min)
         self.t_max = c.t_max if self.t_max is None else max(self.t_max, c.t_max)
         self.error_frames += c.error_frames
@@ -240,6 +244,13 @@ class MeasuredBus:
             row["last"] = last
 
     def result(self) -> dict:
+        """What was measured (the same dict if asked again: taking it ends the measuring, as the
+        inter-arrival times are used up computing it)."""
+        if self._result is None:
+            self._result = self._compute()
+        return copy.deepcopy(self._result)
+
+    def _compute(self) -> dict:
         span_s = (self.t_max - self.t_min) / 1e9 if self.t_min is not None else 0.0
         per_id = {}
         for i in sorted(self._ids):
@@ -272,13 +283,13 @@ def _period_stats(row: dict) -> dict:
     stream is 18 M of them (72 MB), and float64 copies for the median, the deviations and the
     percentile took 0.5 GB more at the peak of ``hil report``. The sums are float64, a block at a
     time; the median and the percentile are numpy's (linear) on the float32 values, found by
-    partitioning in place."""
+    partitioning them in place (which consumes them)."""
     d = row["diffs"][0] if len(row["diffs"]) == 1 else np.concatenate(row["diffs"])
-    row["diffs"] = []  # the concatenation is the one copy; measuring consumes it
+    row["diffs"] = None  # measuring consumes them (MeasuredBus.result is the end of measuring)
     n = d.size
     blocks = range(0, n, _SUM_BLOCK)
     mean = sum(float(np.add.reduce(d[a:a + _SUM_BLOCK], dtype=np.float64)) for a in blocks) / n
-    sq = sum(float(np.square(d[a:a + _SUM_BLOCK] - mean, dtype=np.float64).sum()) for a in blocks)
+    sq = sum(float(np.square(np.subtract(d[a:a + _SUM_BLOCK], mean, dtype=np.float64)).sum()) for a in blocks)
     med = _quantile_in_place(d, 0.5)
     np.subtract(d, np.float32(med), out=d)
     np.abs(d, out=d)
