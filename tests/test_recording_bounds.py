@@ -238,6 +238,13 @@ def test_a_recording_over_the_budget_is_refused_whole_and_streamed_by_info_and_e
     code, out, err = _cli(["export", path, "-o", log], capsys)
     assert code == 0 and out.startswith("2050 frames"), err
     assert len(log.read_text().splitlines()) == 2050
+    # MDF4: every frame is written from the one read; the decoded channels, over the budget, are left out and said so
+    from hil.bus import mdf
+    mf4 = tmp_path / "all.mf4"
+    code, out, err = _cli(["export", path, "-o", mf4], capsys)
+    assert code == 0 and out.startswith("2050 frames") and "decoded: none" in out, err
+    assert "decoded channels left out" in err and "memory budget" in err
+    assert mdf.read_frames(mf4, framebatch.FLAG_FD, framebatch.FLAG_BRS, framebatch.FLAG_EXTENDED, 10_000)[0].size == 2050
     code, out, err = _cli(["report", path, "--no-figures"], capsys)  # a command that needs it whole: one line
     assert code == 2 and len(err.strip().splitlines()) == 1 and "memory budget" in err
     monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 1500)  # now a single chunk is over it
