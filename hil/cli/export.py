@@ -125,8 +125,7 @@ def _run_mf4(args) -> int:
     def visit(batches) -> None:
         nonlocal w
         for t, fid, fl, ln, payload in batches:
-            start = np.cumsum(ln, dtype=np.int64)
-            start -= ln
+            start = framebatch.payload_starts(ln)
             m = window.mask(t, fid)
             if m is not None:
                 t, fid, fl, ln, start = t[m], fid[m], fl[m], ln[m], start[m]

@@ -311,6 +311,13 @@ def _rows(padded: np.ndarray, start: np.ndarray, length: np.ndarray, width: int)
     return rows
 
 
+def payload_starts(length: np.ndarray) -> np.ndarray:
+    """Where each frame's payload starts in a batch's concatenated payloads (int64 offsets)."""
+    start = np.cumsum(length.astype(np.int64))  # (a cumsum that casts each uint8 as it goes is twice as slow)
+    start -= length
+    return start
+
+
 def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=None) -> Piece:
     """The frames of ``parts`` (:func:`unpack_columns` of a chunk's batches, in order) that
     ``sel``'s channels keep, and the counts of all of them; ``work(t_ns, id, flags, length)`` of
@@ -344,8 +351,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
             out.append(_empty(c))
             continue
         if start is None:
-            start = np.cumsum(length.astype(np.int64))  # (a cumsum that casts each uint8 as it goes is twice as slow)
-            start -= length
+            start = payload_starts(length)
         at = order[edges[k]:edges[k + 1]]
         ln = length[at]
         width = max(c.width, int(ln.max()))
@@ -521,4 +527,5 @@ def bus_work(bus):
 
 
 def add_to_bus(bus, t_ns, ids, flags, length) -> None:
-    bus.add(t_ns, ids, length, (flags & FLAG_FD) != 0, (flags & FLAG_EXTENDED) != 0, (flags & FLAG_ERROR) != 0)
+    """Measure these frames on ``bus`` here and now (:func:`bus_work`'s measure, merged at once)."""
+    bus.merge(bus_work(bus)(t_ns, ids, flags, length))
