@@ -25,7 +25,7 @@ import pytest
 from hil import offline
 from hil.analysis import replay, report
 from hil.bus.interface import Frame
-from hil.core import metrics
+from hil.core import kernels, metrics
 from hil.protocol import e2e, wire
 from hil.recording import framebatch, mcap_io, model
 from hil.recording import reader as recording
@@ -293,8 +293,8 @@ def test_the_scan_s_figures_are_the_whole_arrays(forced_long, tmp_path):
     assert set(paths) == {"errors", "estimates", "histograms", "spectra"} and all(Path(p).stat().st_size > 10_000 for p in paths.values())
 
 
-def test_the_exact_mod_is_numpy_s_bit_for_bit():
-    """np.mod(x, 2 pi) and hil.core.metrics.wrap_pi, against the report's faster forms, on random
+def test_the_compiled_wrap_is_numpy_s_bit_for_bit():
+    """hil.core.metrics.wrap_pi of a difference against the report's compiled form, on random
     values of every scale and sign, exact multiples of 2 pi and their neighbours (where the float
     quotient rounds to the next whole number), zeros of both signs, and the non-finite."""
     rng = np.random.default_rng(11)
@@ -306,9 +306,30 @@ def test_the_exact_mod_is_numpy_s_bit_for_bit():
               np.array([np.nan, 1.0]), np.array([np.inf, -1.0])]
     with np.errstate(invalid="ignore"):
         for x in cases:
-            for ours, theirs in ((report._mod_2pi(x), np.mod(x, y)), (report._wrap(x), metrics.wrap_pi(x))):
-                same = (ours == theirs) | (np.isnan(ours) & np.isnan(theirs))
-                assert same.all() and np.array_equal(np.signbit(ours), np.signbit(theirs))
+            for b in (np.zeros_like(x), rng.uniform(-math.pi, math.pi, x.size)):  # d = x - b as numpy makes it
+                # pi - d is what is reduced: these are the neighbours of multiples of 2 pi for b = 0 and pi - x = k 2pi
+                for a in (x, math.pi - x):
+                    ours, theirs = report._wrapped_difference(a, b), metrics.wrap_pi(a - b)
+                    same = (ours == theirs) | (np.isnan(ours) & np.isnan(theirs))
+                    assert same.all() and np.array_equal(np.signbit(ours), np.signbit(theirs))
+
+
+def test_the_compiled_block_statistics_are_numpy_s():
+    """The scan's compiled passes against the numpy they replace: the fine histogram's counts
+    exactly (numpy's truncation, clip and count, values on bin edges included), the squared
+    deviations to 1e-12 (four partial sums against numpy's pairwise order; both a few ulps of
+    the sum), for lengths that are and are not a multiple of the four."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(0, 1, 40_003)
+    lo, scale = float(x.min()), (1 << 10) / (float(x.max()) - float(x.min()))
+    x[:5] = lo + np.arange(5) / scale  # on the edges
+    counts = np.zeros(1 << 10, np.int64)
+    kernels.histogram_add(x, lo, scale, counts)
+    i = np.clip(((x - lo) * scale).astype(np.intp), 0, (1 << 10) - 1)
+    assert np.array_equal(counts, np.bincount(i, minlength=1 << 10))
+    for y in (x, x[:40_000], x[:3]):
+        m = float(np.mean(y))
+        assert kernels.squared_deviations(y, m) == pytest.approx(float(np.sum((y - m) ** 2)), rel=1e-12)
 
 
 def _replay_numbers(res) -> dict:

@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from hil.core import kernels
 from hil.core import metrics as metrics_mod
 from hil.protocol import wire
 from hil.recording.model import Arange, Column, Run, Stream, blocks, same_index
@@ -225,59 +227,11 @@ def minmax_envelope(t: np.ndarray, y: np.ndarray, columns: int = PLOT_COLUMNS):
 
 # --- long runs: one pass of blocks ------------------------------------------------------------
 
-_TWO_PI = 2.0 * math.pi
-#: 2 pi in two parts, the first with its 27 low mantissa bits cleared (26 significant bits), so q
-#: times it is exact for every whole q below 2^27 (Cody and Waite's reduction)
-_TWO_PI_HI = float((np.array([_TWO_PI]).view(np.uint64) & np.uint64(0xFFFFFFFFF8000000)).view(np.float64)[0])
-_TWO_PI_LO = _TWO_PI - _TWO_PI_HI
-_REDUCE_MAX = float(1 << 26) * _TWO_PI  # beyond this the products are not exact: np.mod itself
-
-
-def _mod_2pi(x: np.ndarray) -> np.ndarray:
-    """np.mod(x, 2 pi), bit for bit, at about a third of its cost for |x| below 4e8: the
-    remainder x - q 2pi for the whole quotient q is exact in floating point (fmod's remainder is
-    always representable, and the split constant makes q 2pi_hi exact and the subtraction exact
-    by Sterbenz), and numpy's adjustment of a negative remainder (one rounded addition of 2 pi,
-    +0.0 for a zero) is repeated as numpy does it. A quotient one off next to a whole number
-    (the division rounded) shows as a remainder out of range and is taken again."""
-    if x.size == 0:
-        return np.mod(x, _TWO_PI)
-    lo, hi = float(x.min()), float(x.max())
-    if not (-_REDUCE_MAX < lo and hi < _REDUCE_MAX):  # NaN and inf fail these too
-        return np.mod(x, _TWO_PI)
-    q = np.trunc(x / _TWO_PI)
-    r = x - q * _TWO_PI_HI
-    r -= q * _TWO_PI_LO
-    rmin, rmax = float(r.min()), float(r.max())
-    if not ((lo >= 0.0 and rmin >= 0.0 and rmax < _TWO_PI) or (hi < 0.0 and rmax <= 0.0 and rmin > -_TWO_PI)):
-        pos = x >= 0
-        bad = np.flatnonzero(np.where(pos, (r < 0) | (r >= _TWO_PI), (r > 0) | (r <= -_TWO_PI)))
-        if bad.size:
-            qb = q[bad] + np.where(pos[bad], np.where(r[bad] < 0, -1.0, 1.0), np.where(r[bad] > 0, 1.0, -1.0))
-            r[bad] = (x[bad] - qb * _TWO_PI_HI) - qb * _TWO_PI_LO
-    if hi < 0.0 or rmin < 0.0:  # fmod's remainder has the sign of x; numpy's has the divisor's
-        return np.where(r < 0, r + _TWO_PI, 0.0) if hi < 0.0 else np.where(r < 0, r + _TWO_PI, r + 0.0)
-    r += 0.0  # a zero remainder is +0.0 in numpy (-0.0 + 0.0 is +0.0; every other value unchanged)
-    return r
-
-
-def _wrap(d: np.ndarray) -> np.ndarray:
-    """:func:`hil.core.metrics.wrap_pi` (pi - mod(pi - d, 2 pi)), bit for bit: where pi - d is
-    already in [0, 2 pi) the modulo changes nothing and is skipped, else :func:`_mod_2pi`."""
-    e = math.pi - d
-    if not e.size:
-        return math.pi - e
-    lo, hi = float(e.min()), float(e.max())
-    if lo >= 0.0 and hi < _TWO_PI:
-        return math.pi - e
-    if lo >= -_TWO_PI and hi < 2.0 * _TWO_PI:
-        # within one turn either side (two wrapped angles' difference): fmod changes nothing, or
-        # subtracts 2 pi exactly (Sterbenz); numpy then adds 2 pi to a negative one, rounded, and
-        # a zero is +0.0 (-0.0 + 0.0)
-        r = np.where(e < 0.0, e + _TWO_PI, np.where(e >= _TWO_PI, e - _TWO_PI, e))
-        r += 0.0
-        return math.pi - r
-    return math.pi - _mod_2pi(e)
+def _wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`hil.core.metrics.wrap_pi` of a - b, bit for bit, in one compiled pass."""
+    out = np.empty(a.shape)
+    kernels.wrap_diff(a, b, out)
+    return out
 
 
 class _Moments:
@@ -293,9 +247,8 @@ class _Moments:
         nb = int(x.size)
         if nb == 0:
             return
-        mb = float(np.add.reduce(x)) / nb
-        d = x - mb
-        m2b = float(np.einsum("i,i->", d, d))  # not np.dot: OpenBLAS's threads spin after each call and slow every other thread
+        mb = float(np.add.reduce(x)) / nb  # numpy's pairwise sum, as the whole-array mean
+        m2b = kernels.squared_deviations(x, mb)
         n = self.n + nb
         delta = mb - self.mean
         self.mean += delta * nb / n
@@ -372,9 +325,7 @@ class _FineHist:
             else:
                 self.counts = np.concatenate([pair, z])
             self.width *= 2
-        i = ((x - self.lo) * (FINE_BINS / self.width)).astype(np.intp)
-        np.clip(i, 0, FINE_BINS - 1, out=i)
-        self.counts += np.bincount(i, minlength=FINE_BINS)
+        kernels.histogram_add(x, self.lo, FINE_BINS / self.width, self.counts)
 
     def density(self, bins: int = 100) -> tuple[np.ndarray, np.ndarray] | None:
         """(density, edges) on ``bins`` equal bins from the least value to the largest, as
@@ -399,32 +350,46 @@ def _welch_nper(n: int) -> int:
 class _Welch:
     """scipy.signal.welch's density (Hann window, half overlap, constant detrend, one-sided) of
     long columns, one segment at a time in one worker thread (numpy's FFT lets go of the GIL, so
-    the scan goes on beside it), the segments of a stream summed in order. The segment, its
-    spectrum and the sum are arrays made once and written again for every segment: on a virtual
-    machine a page touched the first time costs ten times a copy, and an hour's segments are 4 M
-    samples. What is kept of each stream is its noise bands and its spectrum thinned for the
-    figure (:func:`_spectrum_points`)."""
+    the scan goes on beside it), the segments of a stream summed in order; a stream the worker
+    has not begun when the scan is done is taken by the thread that asks for it (the spectra are
+    half an hour's report: both cores then). Each thread's segment, spectrum and sum are arrays
+    made once and written again for every segment (on a virtual machine a page touched the first
+    time costs ten times a copy, and an hour's segments are 4 M samples), and the window is made
+    once. What is kept of each stream is its noise bands and its spectrum thinned for the figure
+    (:func:`_spectrum_points`)."""
 
     def __init__(self, pool: ThreadPoolExecutor):
         self.pool = pool
-        self.buffers: dict = {}  # nper -> (segment, spectrum, power, sum)
+        self.buffers: dict = {}  # (thread, nper) -> (segment, spectrum, power, sum)
+        self.windows: dict = {}  # nper -> (window, the sum of its squares)
+        self.lock = threading.Lock()
         self.futures: dict = {}  # name -> future of (bands, thinned spectrum)
+        self.jobs: dict = {}  # name -> the arguments of its _stream
 
     def add(self, name: str, column, a: int, b: int, rate_hz: float) -> None:
+        self.jobs[name] = (column, a, b, rate_hz)
         self.futures[name] = self.pool.submit(self._stream, column, a, b, rate_hz)
 
-    def _stream(self, column, a: int, b: int, rate_hz: float):
+    def _window(self, nper: int) -> tuple:
         import scipy.signal
 
+        with self.lock:
+            if nper not in self.windows:
+                win = scipy.signal.get_window("hann", nper)
+                self.windows[nper] = (win, float((win * win).sum()))
+            return self.windows[nper]
+
+    def _stream(self, column, a: int, b: int, rate_hz: float):
         fs = rate_hz
         n = b - a
         nper = _welch_nper(n)
         step = nper - nper // 2
-        win = scipy.signal.get_window("hann", nper)
-        scale = 1.0 / (fs * float((win * win).sum()))
-        if nper not in self.buffers:
-            self.buffers[nper] = (np.empty(nper), np.empty(nper // 2 + 1, np.complex128), np.empty(nper // 2 + 1), np.empty(nper // 2 + 1))
-        x, spec, pw, total = self.buffers[nper]
+        win, power = self._window(nper)
+        scale = 1.0 / (fs * power)
+        key = (threading.get_ident(), nper)
+        if key not in self.buffers:
+            self.buffers[key] = (np.empty(nper), np.empty(nper // 2 + 1, np.complex128), np.empty(nper // 2 + 1), np.empty(nper // 2 + 1))
+        x, spec, pw, total = self.buffers[key]
         starts = range(a, a + n - nper + 1, step)
         total[:] = 0.0
         for s0 in starts:
@@ -447,6 +412,8 @@ class _Welch:
         return _bands(f, psd, fs), _spectrum_points(f[1:], np.sqrt(psd[1:]))
 
     def result(self, name: str):
+        if self.futures[name].cancel():  # not begun: here, beside the worker
+            return self._stream(*self.jobs[name])
         return self.futures[name].result()
 
 
@@ -490,7 +457,7 @@ class Tables:
                 self.about += float(np.einsum("i,i->", dv, dv))
         if theta is None:
             return None
-        pe = _wrap(theta - theta_hat)
+        pe = _wrapped_difference(theta, theta_hat)
         ve = omega - omega_hat
         ml, mh = max(self.m0, a) - a, min(self.m1, e) - a
         if mh > ml:
@@ -602,7 +569,7 @@ class _Scan:
                 lo, hi = max(w0, a) - a, min(w1, e) - a  # the metric window (windowed())
                 for pa, pb in pair_names:
                     if hi > lo:
-                        pmom[(pa, pb)][0].add(_wrap(th_hat[pa][lo:hi] - th_hat[pb][lo:hi]))
+                        pmom[(pa, pb)][0].add(_wrapped_difference(th_hat[pa][lo:hi], th_hat[pb][lo:hi]))
                         pmom[(pa, pb)][1].add(om_hat[pa][lo:hi] - om_hat[pb][lo:hi])
                 if figures:
                     for nm in names:
@@ -625,14 +592,17 @@ class _Scan:
                             hist[nm][0].add(pe[tl:])
                             hist[nm][1].add(ve[tl:])
                             tl_ = tail[nm]
-                            tl_[0] = max(tl_[0], float(np.abs(pe[tl:]).max()))
-                            tl_[1] = max(tl_[1], float(np.abs(ve[tl:]).max()))
+                            tl_[0] = max(tl_[0], float(pe[tl:].max()), -float(pe[tl:].min()))
+                            tl_[1] = max(tl_[1], float(ve[tl:].max()), -float(ve[tl:].min()))
                 if progress is not None:
                     progress(bi + 1, total + len(welch.futures))
-            for j, nm in enumerate(welch.futures):
-                self.noise[nm], self.spectra[nm] = welch.result(nm)
+            got = {}
+            for j, nm in enumerate(reversed(welch.futures)):  # the last first: the worker is not at it yet
+                got[nm] = welch.result(nm)
                 if progress is not None:
                     progress(total + j + 1, total + len(welch.futures))
+            for nm in welch.futures:
+                self.noise[nm], self.spectra[nm] = got[nm]
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         for nm in names:
@@ -915,8 +885,6 @@ def bus_markdown(b: dict) -> str:
 
 def _import_matplotlib():
     """Import matplotlib (Agg) in a thread of its own; the thread, to join before drawing."""
-    import threading
-
     def load():
         import matplotlib
 

@@ -729,3 +729,78 @@ def saturated_counts(x, lsb, out):  # pragma: no cover - compiled
         for k in range(x.shape[1]):
             r = np.rint(x[p, k] / lsb)
             out[p, k] = np.int64(min(max(r, lo), hi))
+
+
+# --- block statistics of a long run's report (hil.analysis.report's scan) ---------------------
+
+#: 2 pi in two parts, the first with its 27 low mantissa bits cleared, so q times either is exact
+#: for every whole q below 2^26 and x - q 2 pi is fmod's exact remainder (Cody and Waite)
+_TWO_PI_HI = float((np.array([TWO_PI]).view(np.uint64) & np.uint64(0xFFFFFFFFF8000000)).view(np.float64)[0])
+_TWO_PI_LO = TWO_PI - _TWO_PI_HI
+_REDUCE_MAX = float(1 << 26) * TWO_PI
+# Each takes one pass over a block where numpy takes several and a temporary each; ``nogil`` so
+# the report's spectra go on in their threads meanwhile.
+
+@numba.njit(cache=True, nogil=True)
+def wrap_diff(a, b, out):  # pragma: no cover - compiled
+    """out = wrap_pi(a - b), element by element: bit for bit hil.core.metrics.wrap_pi's
+    pi - np.mod(pi - d, 2 pi). numpy's remainder is fmod, then the divisor added to a negative
+    one, a zero made +0.0; fmod is slow (~10 ns), and within a turn either side of [0, 2 pi) it
+    is known: e itself (|e| < 2 pi), or e - 2 pi, exact by Sterbenz's lemma (2 pi <= e < 4 pi).
+    (numba's float % is that remainder, for the rest.)"""
+    for k in range(a.size):
+        e = math.pi - (a[k] - b[k])
+        if 0.0 <= e < TWO_PI:
+            r = e + 0.0  # -0.0 -> +0.0, anything else unchanged
+        elif -TWO_PI < e < 0.0:
+            r = e + TWO_PI
+        elif TWO_PI <= e < 2.0 * TWO_PI:
+            r = (e - TWO_PI) + 0.0
+        elif -_REDUCE_MAX < e < _REDUCE_MAX:  # an unwrapped angle: fmod by an exact reduction
+            q = math.trunc(e / TWO_PI)
+            r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
+            if (r < 0.0) if e >= 0.0 else (r > 0.0):  # the quotient rounded up to the next whole number
+                q -= 1.0 if e >= 0.0 else -1.0
+                r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
+            elif (r >= TWO_PI) if e >= 0.0 else (r <= -TWO_PI):
+                q += 1.0 if e >= 0.0 else -1.0
+                r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
+            r = r + TWO_PI if r < 0.0 else r + 0.0
+        else:  # NaN, inf, beyond 4e8
+            r = e % TWO_PI
+        out[k] = math.pi - r
+
+
+@numba.njit(cache=True, nogil=True)
+def squared_deviations(x, mean):  # pragma: no cover - compiled
+    """sum((x - mean)^2), in four interleaved partial sums (four chains of additions at once, not
+    one; the order differs from numpy's pairwise sum only by rounding)."""
+    s0 = s1 = s2 = s3 = 0.0
+    n4 = x.size - x.size % 4
+    for k in range(0, n4, 4):
+        d0 = x[k] - mean
+        d1 = x[k + 1] - mean
+        d2 = x[k + 2] - mean
+        d3 = x[k + 3] - mean
+        s0 += d0 * d0
+        s1 += d1 * d1
+        s2 += d2 * d2
+        s3 += d3 * d3
+    for k in range(n4, x.size):
+        d = x[k] - mean
+        s0 += d * d
+    return (s0 + s1) + (s2 + s3)
+
+
+@numba.njit(cache=True, nogil=True)
+def histogram_add(x, lo, scale, counts):  # pragma: no cover - compiled
+    """counts[clip(int((x - lo) * scale), 0, counts.size - 1)] += 1 for each x: numpy's
+    astype(intp) truncation, then the clip, then the count (the values are finite)."""
+    top = counts.size - 1
+    for k in range(x.size):
+        i = int((x[k] - lo) * scale)
+        if i < 0:
+            i = 0
+        elif i > top:
+            i = top
+        counts[i] += 1
