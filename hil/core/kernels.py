@@ -745,30 +745,31 @@ _REDUCE_MAX = float(1 << 26) * TWO_PI
 def wrap_diff(a, b, out):  # pragma: no cover - compiled
     """out = wrap_pi(a - b), element by element: bit for bit hil.core.metrics.wrap_pi's
     pi - np.mod(pi - d, 2 pi). numpy's remainder is fmod, then the divisor added to a negative
-    one, a zero made +0.0; fmod is slow (~10 ns), and within a turn either side of [0, 2 pi) it
-    is known: e itself (|e| < 2 pi), or e - 2 pi, exact by Sterbenz's lemma (2 pi <= e < 4 pi).
-    (numba's float % is that remainder, for the rest.)"""
+    one and a zero made +0.0; fmod is slow (~10 ns) and stops the loop being vectorised, so the
+    remainder is found by an exact reduction instead (Cody and Waite: for |e| < 2^26 2 pi, with q
+    the whole quotient, e - q 2pi_hi - q 2pi_lo is fmod's remainder exactly), branch-free, and a
+    quotient one off (the division rounded to the next whole number) taken again; what is
+    outside that range (NaN, inf, beyond 4e8) is done by numba's float %, numpy's remainder, in a
+    second pass."""
+    rare = False
     for k in range(a.size):
         e = math.pi - (a[k] - b[k])
-        if 0.0 <= e < TWO_PI:
-            r = e + 0.0  # -0.0 -> +0.0, anything else unchanged
-        elif -TWO_PI < e < 0.0:
-            r = e + TWO_PI
-        elif TWO_PI <= e < 2.0 * TWO_PI:
-            r = (e - TWO_PI) + 0.0
-        elif -_REDUCE_MAX < e < _REDUCE_MAX:  # an unwrapped angle: fmod by an exact reduction
-            q = math.trunc(e / TWO_PI)
-            r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
-            if (r < 0.0) if e >= 0.0 else (r > 0.0):  # the quotient rounded up to the next whole number
-                q -= 1.0 if e >= 0.0 else -1.0
-                r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
-            elif (r >= TWO_PI) if e >= 0.0 else (r <= -TWO_PI):
-                q += 1.0 if e >= 0.0 else -1.0
-                r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
-            r = r + TWO_PI if r < 0.0 else r + 0.0
-        else:  # NaN, inf, beyond 4e8
-            r = e % TWO_PI
+        q = math.trunc(e / TWO_PI)
+        r = (e - q * _TWO_PI_HI) - q * _TWO_PI_LO
+        pos = e >= 0.0
+        low = r < 0.0 if pos else r > 0.0  # the quotient rounded away from zero
+        high = r >= TWO_PI if pos else r <= -TWO_PI  # rounded towards zero
+        step = 1.0 if pos else -1.0
+        q2 = q - step if low else (q + step if high else q)
+        r = (e - q2 * _TWO_PI_HI) - q2 * _TWO_PI_LO
+        r = r + TWO_PI if r < 0.0 else r + 0.0  # numpy's sign and +0.0
         out[k] = math.pi - r
+        rare |= not (-_REDUCE_MAX < e < _REDUCE_MAX)
+    if rare:
+        for k in range(a.size):
+            e = math.pi - (a[k] - b[k])
+            if not (-_REDUCE_MAX < e < _REDUCE_MAX):
+                out[k] = math.pi - (e % TWO_PI)
 
 
 @numba.njit(cache=True, nogil=True)
