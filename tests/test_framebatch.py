@@ -51,3 +51,25 @@ def test_pack_arrays_equals_pack():
     flags = rng.integers(0, 4, n)
     payloads = [bytes(data[k, :length[k]]) for k in range(n)]
     assert fb.pack_arrays(t, ids, flags, length, data) == fb.pack(t, ids, flags, payloads)
+
+
+def test_a_kept_width_cuts_longer_payloads_and_pads_shorter_ones():
+    """A channel with ``keep`` holds rows of exactly that many bytes: a longer payload's first
+    ``keep`` (what the signals cover), a shorter one zero padded; a frame of the message's whole
+    length is still its first whole one (all its bytes). The reader keeps the ESTIMATE streams
+    so, without the 4 bytes of FD padding no signal covers."""
+    from hil.protocol import wire
+    from hil.recording import reader
+
+    payloads = [bytes(range(1, 33)), bytes(range(40, 60)), bytes(range(100, 164))]  # 32, 20 and 64 bytes
+    buf = fb.pack([1, 2, 3], [0x200, 0x200, 0x200], [fb.FLAG_FD] * 3, payloads)
+    sel = fb.Selection((fb.Channel("E", (0x200,), 32, times=False, meta=False, keep=28),))
+    piece = fb.gather([fb.unpack_columns(buf)], sel)
+    rows = piece.channels[0].data
+    assert rows.shape == (3, 28)
+    assert bytes(rows[0]) == payloads[0][:28] and bytes(rows[2]) == payloads[2][:28]
+    assert bytes(rows[1]) == payloads[1] + bytes(8)
+    assert piece.counts.first_whole["E"] == (0, payloads[0])
+    est = {c.name: c for c in reader.selection().channels}[wire.estimate_name(0)]
+    assert est.keep == wire.covered_bytes(wire.estimate_name(0)) == 28 and est.width == 32
+    assert wire.covered_bytes(wire.ENVELOPE) == wire.message(wire.ENVELOPE).length

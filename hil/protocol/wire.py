@@ -68,6 +68,15 @@ def message(name: str):
     return database().get_message_by_name(name)
 
 
+@functools.cache
+def covered_bytes(name: str) -> int:
+    """How many payload bytes from the first the signals of message ``name`` cover (its length,
+    or less where it ends in bytes no signal uses, as the ESTIMATE frames' FD padding)."""
+    msg = message(name)
+    ends = [(s.start + s.length - 1) // 8 + 1 if s.byte_order == "little_endian" else msg.length for s in msg.signals]
+    return min(msg.length, max(ends, default=msg.length))
+
+
 def frame_id(name: str) -> int:
     return message(name).frame_id
 

@@ -180,7 +180,11 @@ class Channel:
     padded; a longer payload widens every row of the channel, so nothing is cut). ``times``,
     ``meta`` (flags and length): whether those columns are kept (``None`` when not). ``ordered``:
     keep, for each frame, how many frames of the selection's anchor came before it
-    (:attr:`Frames.before`), to put rare frames (CONTROL, STATUS) back among the anchor's."""
+    (:attr:`Frames.before`), to put rare frames (CONTROL, STATUS) back among the anchor's.
+    ``keep``: rows of exactly this many bytes, every payload cut there or zero padded (the bytes
+    a message's signals cover: an hour's ESTIMATE rows without their 4 bytes of FD padding are
+    222 MB less); None: rows as wide as the longest payload. ``width`` stays the message's length
+    (a frame of that length is whole)."""
 
     name: str
     ids: tuple
@@ -188,6 +192,7 @@ class Channel:
     times: bool = True
     meta: bool = True
     ordered: bool = False
+    keep: int | None = None
 
 
 @dataclass(frozen=True)
@@ -354,7 +359,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
             start = payload_starts(length)
         at = order[edges[k]:edges[k + 1]]
         ln = length[at]
-        width = max(c.width, int(ln.max()))
+        width = max(c.width, int(ln.max())) if c.keep is None else c.keep
         whole = np.flatnonzero(ln == c.width)
         if whole.size:
             g = int(at[whole[0]])
@@ -372,7 +377,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
 def _empty(c: Channel) -> Frames:
     """A channel with no frames (one per channel, shared: nothing ever writes into it)."""
     return Frames(np.zeros(0, np.int64) if c.times else None, np.zeros(0, np.uint32), np.zeros(0, np.uint8) if c.meta else None,
-                  np.zeros(0, np.uint8) if c.meta else None, np.zeros((0, c.width), np.uint8),
+                  np.zeros(0, np.uint8) if c.meta else None, np.zeros((0, c.width if c.keep is None else c.keep), np.uint8),
                   np.zeros(0, np.int64) if c.ordered else None)
 
 

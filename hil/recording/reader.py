@@ -51,7 +51,8 @@ def selection(estimates: bool = True) -> framebatch.Selection:
           framebatch.Channel(wire.TRUTH, (fid(wire.TRUTH),), wire.message(wire.TRUTH).length, times=False, meta=False)]
     if estimates:
         ch += [framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
-                                  times=k == 0, meta=False) for k in range(wire.MAX_ESTIMATE_SLOTS)]
+                                  times=k == 0, meta=False, keep=wire.covered_bytes(wire.estimate_name(k)))
+               for k in range(wire.MAX_ESTIMATE_SLOTS)]
         ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False))
     return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
 
@@ -143,8 +144,9 @@ def _standard(frames: Frames) -> np.ndarray:
 
 
 def _rows(fr: Frames, name: str) -> np.ndarray:
-    """A channel's payload rows, at least as wide as message ``name`` (zero padded)."""
-    width = wire.message(name).length
+    """A channel's payload rows, at least as wide as the bytes message ``name``'s signals cover
+    (zero padded)."""
+    width = wire.covered_bytes(name)
     d = fr.data
     if d.shape[1] < width:
         d = np.pad(d, ((0, 0), (0, width - d.shape[1])))
