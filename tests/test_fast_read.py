@@ -437,3 +437,21 @@ def test_the_crc_check_of_every_row_is_the_one_the_reader_uses():
     whole = e2e.valid_rows(env.data[:, :8], env.length, wire.envelope_data_id()) & ((env.flags & framebatch.FLAG_FD) == 0)
     seq = recording.envelope_sequence(rec.channels, 10_000.0, None)
     assert seq.counts["corrupt"] == int(np.count_nonzero(~whole)) == 0 and seq.counts["processed"] == len(env)
+
+
+def test_a_read_without_the_accelerations_decodes_the_rest_the_same():
+    """``accelerations=False`` (what hil report reads): the ESTIMATE rows end before the
+    accelerations (20 bytes, not 28), the streams have none, and every other column of the run
+    is the full read's exactly."""
+    rec_all, full = recording.load(REF)
+    rec, part = recording.load(REF, accelerations=False)
+    for k in range(3):
+        assert rec.channels[wire.estimate_name(k)].data.shape[1] == 20
+        assert rec_all.channels[wire.estimate_name(k)].data.shape[1] == 28
+    assert part.estimates.keys() == full.estimates.keys()
+    for name, s in full.estimates.items():
+        p = part.estimates[name]
+        assert s.alpha_rad_s2 is not None and p.alpha_rad_s2 is None
+        for col in ("sample_index", "theta_rad", "omega_rad_s", "status"):
+            assert np.array_equal(np.asarray(getattr(p, col)), np.asarray(getattr(s, col))), (name, col)
+    assert np.array_equal(np.asarray(part.y_s), np.asarray(full.y_s)) and part.frame_stats == full.frame_stats

@@ -69,11 +69,13 @@ def message(name: str):
 
 
 @functools.cache
-def covered_bytes(name: str) -> int:
-    """How many payload bytes from the first the signals of message ``name`` cover (its length,
-    or less where it ends in bytes no signal uses, as the ESTIMATE frames' FD padding)."""
+def covered_bytes(name: str, leave_out: tuple = ()) -> int:
+    """How many payload bytes from the first the signals of message ``name`` cover, but for
+    those named in ``leave_out``: its length, or less where it ends in bytes no signal uses (the
+    ESTIMATE frames' FD padding)."""
     msg = message(name)
-    ends = [(s.start + s.length - 1) // 8 + 1 if s.byte_order == "little_endian" else msg.length for s in msg.signals]
+    ends = [(s.start + s.length - 1) // 8 + 1 if s.byte_order == "little_endian" else msg.length for s in msg.signals
+            if s.name not in leave_out]
     return min(msg.length, max(ends, default=msg.length))
 
 

@@ -41,17 +41,24 @@ from hil.recording.model import Arange, Column, Pairs, Run, Stepped, Stream, tra
 #: what decoding reads from a recording: ENVELOPE (every standard frame of its id, for the
 #: sequence check), the frames the sequence check obeys (CONTROL, the senders' STATUS) in their
 #: order among the ENVELOPE frames, TRUTH, the ESTIMATE streams (receive times only for slot 0's
-#: latency) and ESTIMATE_BOARD. Every other frame is counted, by id, and not held.
-def selection(estimates: bool = True) -> framebatch.Selection:
-    """The channels :func:`decode` reads (``estimates`` False: none of the ESTIMATE streams)."""
+#: latency; the bytes their signals cover) and ESTIMATE_BOARD. Every other frame is counted, by
+#: id, and not held.
+_ACCELERATIONS = ("EstAcceleration0", "EstAcceleration1")
+
+
+def selection(estimates: bool = True, accelerations: bool = True) -> framebatch.Selection:
+    """The channels :func:`decode` reads (``estimates`` False: none of the ESTIMATE streams;
+    ``accelerations`` False: their rows end before the accelerations, an hour's 444 MB less, for
+    a command that shows none)."""
     fid = wire.frame_id
     ch = [framebatch.Channel(wire.ENVELOPE, (fid(wire.ENVELOPE),), wire.message(wire.ENVELOPE).length),
           framebatch.Channel("EVENTS", (fid(wire.CONTROL), fid(wire.status_name("SIM")), fid(wire.status_name("BOARD"))), 8,
                              ordered=True),
           framebatch.Channel(wire.TRUTH, (fid(wire.TRUTH),), wire.message(wire.TRUTH).length, times=False, meta=False)]
     if estimates:
+        leave_out = () if accelerations else _ACCELERATIONS
         ch += [framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
-                                  times=k == 0, meta=False, keep=wire.covered_bytes(wire.estimate_name(k)))
+                                  times=k == 0, meta=False, keep=wire.covered_bytes(wire.estimate_name(k), leave_out))
                for k in range(wire.MAX_ESTIMATE_SLOTS)]
         ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False))
     return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
@@ -392,9 +399,10 @@ class TooLarge(UsageError):
     only once every frame was visited."""
 
 
-def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None) -> Recording:
+def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None, accelerations: bool = True) -> Recording:
     """Read what decoding needs of a recording file (truncated files too, with warnings): only
-    the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out);
+    the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out,
+    ``accelerations`` False their accelerations);
     ``progress(done, total)`` is called as the file is read (bytes). ``visit(batches)``: every
     chunk's frame batches, in file order, from the same read
     (:func:`hil.recording.mcap_io.read_channels`); the read then goes to the end whatever
@@ -403,7 +411,7 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
     in the reading threads and its results in file order (as ``read_channels`` runs them)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_channels(path, selection(estimates), progress, visit=visit, over_budget="raise" if visit is None else "drop",
+    f = mcap_io.read_channels(path, selection(estimates, accelerations), progress, visit=visit, over_budget="raise" if visit is None else "drop",
                               work=work, take=take)
     if f.channels is None:
         raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
@@ -415,13 +423,14 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
 
 
 def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
-         bus_bitrates: tuple[float, float] | None = None) -> tuple[Recording, Run]:
+         bus_bitrates: tuple[float, float] | None = None, accelerations: bool = True) -> tuple[Recording, Run]:
     """Read (:func:`read`) and decode (:func:`decode`) a recording file. ``bus_bitrates``
     (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
     measures it, beside the DBC's budget)."""
     bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
     # the bus measured chunk by chunk in the threads that read them, merged here in order
-    rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge)
+    rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge,
+               accelerations=accelerations)
     run = decode(rec, overrides, truth)
     if bus is not None:
         run.bus = beside_budget(bus.result(), rec.metadata)
@@ -589,11 +598,11 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         if est is None or len(est) == 0:
             continue
         msg = wire.estimate_name(k)
-        rows = _rows(est, msg)
+        rows = est.data  # exactly the bytes kept (the channel's ``keep``): with the accelerations, or read without them
         ek, si = _estimate_index(columns.raw_signal(msg, rows, "EstCounter"), k_first, k0, idx)
         estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1"), _pairs(rows, msg, "EstVelocity0", "EstVelocity1"),
                                  _pairs(rows, msg, "EstStatus", "EstStatus", physical=False),
-                                 alpha_rad_s2=_pairs(rows, msg, "EstAcceleration0", "EstAcceleration1"))
+                                 alpha_rad_s2=_pairs(rows, msg, *_ACCELERATIONS) if rows.shape[1] >= wire.covered_bytes(msg) else None)
         if k == 0:  # bus-observed latency: estimate frame time minus its envelope frame's time
             lat = _latency(est.t_ns, ek, k0, env_t)
     # the board's own loop (ESTIMATE_BOARD, classic CAN): one sample every BOARD_ESTIMATE_EVERY frames
