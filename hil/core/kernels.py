@@ -805,3 +805,59 @@ def histogram_add(x, lo, scale, counts):  # pragma: no cover - compiled
         elif i > top:
             i = top
         counts[i] += 1
+
+
+# --- frame batches (hil.recording.framebatch.gather) -----------------------------------------
+
+@numba.njit(cache=True, nogil=True)
+def longest_by_code(code, length, out):  # pragma: no cover - compiled
+    """out[c] = the longest ``length`` among the frames of code c (0 for none)."""
+    for i in range(code.size):
+        c = code[i]
+        if length[i] > out[c]:
+            out[c] = length[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def scatter_frames(code, k, anchor, t, ids, flags, length, payload, whole, out_t, out_id, out_flags, out_length, out_rows,
+                   out_before):  # pragma: no cover - compiled
+    """The frames of code ``k``, in order, into the out_ arrays (each of their number of rows, or
+    empty: not wanted): their times, ids, flags, lengths, payloads (``payload`` holds them one
+    after another; each row its first out_rows.shape[1] bytes, zero padded) and how many frames
+    of code ``anchor`` came before each. One pass, the GIL let go: what numpy did in a dozen
+    calls, a thread's share of a recording's read while the other decompresses. Returns the
+    position of the first frame of ``whole`` bytes, -1 for none."""
+    m = 0
+    seen = 0
+    s = 0
+    first = -1
+    width = out_rows.shape[1]
+    want_t = out_t.size > 0
+    want_id = out_id.size > 0
+    want_meta = out_flags.size > 0
+    want_before = out_before.size > 0
+    for i in range(code.size):
+        c = code[i]
+        ln = length[i]
+        if c == k:
+            if want_t:
+                out_t[m] = t[i]
+            if want_id:
+                out_id[m] = ids[i]
+            if want_meta:
+                out_flags[m] = flags[i]
+                out_length[m] = ln
+            w = min(ln, width)
+            for j in range(w):
+                out_rows[m, j] = payload[s + j]
+            for j in range(w, width):
+                out_rows[m, j] = 0
+            if want_before:
+                out_before[m] = seen
+            if first < 0 and ln == whole:
+                first = i
+            m += 1
+        if c == anchor:
+            seen += 1
+        s += ln
+    return first

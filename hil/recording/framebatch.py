@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hil.bus.interface import Frame
+from hil.core import kernels
 
 MAGIC = b"HILF"
 VERSION = 1
@@ -300,22 +301,6 @@ def _counts(ids: np.ndarray, flags: np.ndarray, odd: bool) -> Counts:
     return c
 
 
-def _rows(padded: np.ndarray, start: np.ndarray, length: np.ndarray, width: int) -> np.ndarray:
-    """(n, width) uint8: the payload of each frame (``start`` offsets in ``padded``, the batches'
-    payloads followed by MAX_PAYLOAD zeros), zero padded."""
-    n = int(start.size)
-    if n == 0:
-        return np.zeros((0, width), np.uint8)
-    # every byte offset as the start of a width-byte item: one item copy per frame (a sliding
-    # window of uint8 rows copies byte by byte, ~2x slower)
-    items = np.ndarray((padded.size - width + 1,), np.dtype((np.void, width)), padded, 0, (1,))
-    rows = items[start].view(np.uint8).reshape(n, width)
-    short = np.flatnonzero(length < width)
-    if short.size:  # the item ran into the next frame's bytes: zero them
-        rows[short] = np.where(np.arange(width)[None, :] < length[short, None], rows[short], 0)
-    return rows
-
-
 def payload_starts(length: np.ndarray) -> np.ndarray:
     """Where each frame's payload starts in a batch's concatenated payloads (int64 offsets)."""
     start = np.cumsum(length.astype(np.int64))  # (a cumsum that casts each uint8 as it goes is twice as slow)
@@ -330,7 +315,7 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
     table = sel.table if table is None else table
     t, ids, flags, length = (parts[0][k] if len(parts) == 1 else np.concatenate([p[k] for p in parts]) for k in range(4))
     measured = None if work is None else work(t, ids, flags, length)
-    padded = np.concatenate([p[4] for p in parts] + [np.zeros(MAX_PAYLOAD, np.uint8)])
+    payload = parts[0][4] if len(parts) == 1 else np.concatenate([p[4] for p in parts])
     ids = ids.astype(np.uint32, copy=False)
     odd = bool(ids.size) and (int(ids.max()) > 2047 or bool(np.bitwise_or.reduce(flags) & (FLAG_EXTENDED | FLAG_ERROR)))
     counts = _counts(ids, flags, odd)
@@ -345,32 +330,28 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
         for k, c in enumerate(sel.channels):
             per[k] = int(counts.standard[list(c.ids)].sum())
         per[NONE] = ids.size - int(per[:NONE].sum())
-    order = np.argsort(code, kind="stable")  # the frames of each channel together, in recording order
-    edges = np.concatenate([[0], np.cumsum(per)])
-    start = None
-    anchor = None if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
-    a_at = order[edges[anchor]:edges[anchor + 1]] if anchor is not None else None
+    anchor = NONE if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
+    longest = np.zeros(NONE + 1, np.uint8)
+    if any(c.keep is None for c in sel.channels):
+        kernels.longest_by_code(code, length, longest)
     out = []
     for k, c in enumerate(sel.channels):
-        if edges[k] == edges[k + 1]:
+        m = int(per[k])
+        if m == 0:
             out.append(_empty(c))
             continue
-        if start is None:
-            start = payload_starts(length)
-        at = order[edges[k]:edges[k + 1]]
-        ln = length[at]
-        width = max(c.width, int(ln.max())) if c.keep is None else c.keep
-        whole = np.flatnonzero(ln == c.width)
-        if whole.size:
-            g = int(at[whole[0]])
-            counts.first_whole[c.name] = (g, bytes(padded[start[g]:start[g] + c.width]))
-        fr = Frames(np.asarray(t[at], np.int64) if c.times else None,
-                    np.broadcast_to(np.uint32(c.ids[0]), at.shape) if len(c.ids) == 1 else ids[at],
-                    flags[at] if c.meta else None, ln if c.meta else None,
-                    _rows(padded, start[at], ln, width),
-                    np.searchsorted(a_at, at).astype(np.int64) if c.ordered and a_at is not None else None)
-        out.append(fr)
-    return Piece(out, 0 if a_at is None else int(a_at.size), counts, measured)
+        width = max(c.width, int(longest[k])) if c.keep is None else c.keep
+        cols = (np.empty(m, np.int64) if c.times else _NO_T, np.empty(m, np.uint32) if len(c.ids) > 1 else _NO_ID,
+                np.empty(m, np.uint8) if c.meta else _NO_U8, np.empty(m, np.uint8) if c.meta else _NO_U8, np.empty((m, width), np.uint8),
+                np.empty(m, np.int64) if c.ordered and anchor != NONE else _NO_T)
+        g = kernels.scatter_frames(code, k, anchor, t, ids, flags, length, payload, c.width, *cols)
+        if g >= 0:
+            at = int(length[:g].sum())
+            counts.first_whole[c.name] = (g, bytes(payload[at:at + c.width]))
+        ct, ci, cf, cl, rows, cb = cols
+        out.append(Frames(ct if c.times else None, ci if len(c.ids) > 1 else np.broadcast_to(np.uint32(c.ids[0]), (m,)),
+                          cf if c.meta else None, cl if c.meta else None, rows, cb if c.ordered and anchor != NONE else None))
+    return Piece(out, 0 if anchor == NONE else int(per[anchor]), counts, measured)
 
 
 @functools.cache
@@ -381,6 +362,7 @@ def _empty(c: Channel) -> Frames:
                   np.zeros(0, np.int64) if c.ordered else None)
 
 
+_NO_T, _NO_ID, _NO_U8 = np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8)  # a column not wanted
 _COLUMNS = ("t_ns", "id", "flags", "length", "data", "before")
 _MADV_POPULATE_WRITE = 23  # Linux 5.14: fault a range in with one call (mmap has no name for it in Python 3.11)
 #: bytes of a held array faulted in ahead of the rows being written

@@ -37,7 +37,6 @@ from hil.recording import framebatch
 from hil.recording.framebatch import Frames
 from hil.recording.model import Arange, Column, Pairs, Run, Stepped, Stream, trajectory_columns
 
-
 #: what decoding reads from a recording: ENVELOPE (every standard frame of its id, for the
 #: sequence check), the frames the sequence check obeys (CONTROL, the senders' STATUS) in their
 #: order among the ENVELOPE frames, TRUTH, the ESTIMATE streams (receive times only for slot 0's
