@@ -60,8 +60,12 @@ def database(path: str | None = None):
         raise UsageError(f"dbc: expected a loadable DBC file, but got {str(p)!r} ({e})") from None
 
 
+@functools.cache
 def dbc_text() -> str:
     return DBC_PATH.read_text()
+
+
+_own_dbc_text = dbc_text  # for the functions below whose argument has that name
 
 
 def message(name: str):
@@ -501,6 +505,8 @@ def envelope_layout_matches(dbc_text: str) -> bool:
     """Whether a DBC (e.g. the one a recording carries) lays ENVELOPE out as this one does: same
     signals at the same bits, same Data ID. False for the old layout (a 16-bit sample counter, no
     CRC) and for any text that does not load as a DBC."""
+    if dbc_text == _own_dbc_text():  # this very DBC (what this version records): nothing to parse
+        return True
     try:
         other = cantools.database.load_string(dbc_text, database_format="dbc", strict=False).get_message_by_frame_id(
             message(ENVELOPE).frame_id)
@@ -531,6 +537,8 @@ def other_layout(dbc_text: str) -> str | None:
     (:data:`DECODED_MESSAGES`) out as this one does; else its VERSION and the first difference,
     one line ("hil-2: TRUTH.TruthOmega0 scale 1e-06, here 1e-05"). A text that does not load is
     "not a DBC"."""
+    if dbc_text == _own_dbc_text():  # this very DBC: nothing to parse
+        return None
     try:
         other = cantools.database.load_string(dbc_text, database_format="dbc", strict=False)
     except (cantools.errors.Error, KeyError, ValueError, IndexError, TypeError):
