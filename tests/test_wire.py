@@ -206,3 +206,19 @@ def test_hil_protocol_rejects_a_bad_bitrate():
     r = subprocess.run([sys.executable, "-m", "hil", "protocol", "--bitrate", "0"], capture_output=True, text=True, timeout=60,
                        cwd=str(wire.DBC_PATH.parent.parent))
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error: --bitrate: expected")
+
+
+def test_the_compiled_validity_is_the_crc_of_every_row():
+    """e2e.valid_rows (compiled) against crc_rows (numpy) on random rows, a third with a right
+    CRC, as (N, 8) rows and as the first 8 bytes of wider ones (a view that is not contiguous),
+    with short DLCs: the same verdict for every row."""
+    rng = np.random.default_rng(3)
+    rows = rng.integers(0, 256, (5000, 12), dtype=np.uint8)
+    did = wire.envelope_data_id()
+    good = rng.random(5000) < 1 / 3
+    rows[good, 0] = e2e.crc_rows(rows[good, :8], did)
+    lengths = np.where(rng.random(5000) < 0.05, 7, 8)
+    want = (lengths == 8) & (e2e.crc_rows(rows[:, :8], did) == rows[:, 0])
+    assert want.sum() > 1000 and (~want).sum() > 1000
+    assert np.array_equal(e2e.valid_rows(rows[:, :8], lengths, did), want)
+    assert np.array_equal(e2e.valid_rows(np.ascontiguousarray(rows[:, :8]), lengths, did), want)

@@ -473,6 +473,8 @@ def crc8_fields(payload, row_bytes, table, cspec, starts, masks, valid_out, fiel
             crc = table[crc ^ payload[base + b]]
         crc = table[crc ^ cspec[2]] ^ cspec[1]
         valid_out[i] = crc == payload[base + cspec[3]]
+        if starts.size == 0:  # the CRC only
+            continue
         word = np.uint64(0)
         for b in range(row_bytes):
             word |= np.uint64(payload[base + b]) << np.uint64(8 * b)
