@@ -455,3 +455,13 @@ def test_a_read_without_the_accelerations_decodes_the_rest_the_same():
         for col in ("sample_index", "theta_rad", "omega_rad_s", "status"):
             assert np.array_equal(np.asarray(getattr(p, col)), np.asarray(getattr(s, col))), (name, col)
     assert np.array_equal(np.asarray(part.y_s), np.asarray(full.y_s)) and part.frame_stats == full.frame_stats
+
+
+def test_the_compiled_counter_steps_are_the_wrapped_differences():
+    """kernels.counter_steps_all against numpy's wrapped differences: through the 16-bit wrap,
+    with one frame missing, one repeated, and for one counter or none (vacuously true)."""
+    c = (np.arange(40_000, dtype=np.int64) * 2 + 65_000) % 65_536
+    for x, want in ((c, True), (np.delete(c, 1234), False), (np.insert(c, 99, c[99]), False), (c[:1], True), (c[:0], True)):
+        d = ((np.diff(x) + (1 << 15)) % (1 << 16)) - (1 << 15)
+        assert bool(np.all(d == 2)) == want
+        assert kernels.counter_steps_all(x.astype(np.uint16), 2, 16) == want

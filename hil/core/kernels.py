@@ -863,3 +863,16 @@ def scatter_frames(code, k, anchor, t, ids, flags, length, payload, whole, out_t
             seen += 1
         s += ln
     return first
+
+
+@numba.njit(cache=True, nogil=True)
+def counter_steps_all(counter, step, bits):  # pragma: no cover - compiled
+    """Whether every counter is the one before it plus ``step``, modulo 2^bits (the wrapped
+    difference, in (-2^(bits-1), 2^(bits-1)])."""
+    mask = (np.int64(1) << bits) - 1
+    half = (mask + 1) >> 1
+    for i in range(1, counter.size):
+        d = ((np.int64(counter[i]) - np.int64(counter[i - 1]) + half) & mask) - half  # the % 2^bits of two's complement
+        if d != step:
+            return False
+    return True

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil import scenario as scenario_mod
+from hil.core import kernels
 from hil.core.resolver import electrical
 from hil.errors import UsageError
 from hil.protocol import busload, columns, counters, e2e, sequence, wire
@@ -624,17 +625,9 @@ def _estimate_index(counter: np.ndarray, k_first: int | None, k0, idx):
     sample). Where that is every envelope frame's index in turn (the demodulator answered each
     one), the envelope's own index columns are returned, not copies."""
     n = int(counter.size)
-    if isinstance(k0, Stepped) and n == len(k0) and n and counters.nearest(int(counter[0]), k_first, 16) == k0.start:
-        half, m, prev, same = 1 << 15, 1 << 16, int(counter[0]), True
-        for a in range(0, n, SPAN):  # a block at a time: no int64 copy of the counters
-            c = counter[a:a + SPAN].astype(np.int64)
-            d = ((np.diff(c, prepend=prev) + half) % m) - half
-            if not np.all(d[1 if a == 0 else 0:] == k0.step):
-                same = False
-                break
-            prev = int(c[-1])
-        if same:
-            return k0, idx
+    if (isinstance(k0, Stepped) and n == len(k0) and n and counters.nearest(int(counter[0]), k_first, 16) == k0.start
+            and kernels.counter_steps_all(counter, k0.step, 16)):
+        return k0, idx
     ek = counters.unwrap(counter, 16, k_first)
     return ek, np.stack([ek, ek + 1], axis=1).ravel()
 
