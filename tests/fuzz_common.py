@@ -124,12 +124,14 @@ _KEEP: list = []
 
 def instrumented(enabled: bool):
     """atheris's import instrumentation for hil's modules when running as a fuzzer, else nothing
-    (pytest imports the targets to replay the corpus without atheris)."""
+    (pytest imports the targets to replay the corpus without atheris). Not the compiled kernels:
+    numba compiles a function from its bytecode, and atheris's coverage calls in it are no types
+    numba knows (the read's frame scatter and the report's passes are compiled on the way)."""
     if not enabled:
         return contextlib.nullcontext()
     import atheris
 
-    return atheris.instrument_imports(include=["hil"])
+    return atheris.instrument_imports(include=["hil"], exclude=["hil.core.kernels"])
 
 
 def fuzz(one_input, custom_mutator=None) -> None:

@@ -229,6 +229,8 @@ def minmax_envelope(t: np.ndarray, y: np.ndarray, columns: int = PLOT_COLUMNS):
 
 def _wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """:func:`hil.core.metrics.wrap_pi` of a - b, bit for bit, in one compiled pass."""
+    if a.shape != b.shape:  # what numpy's subtraction would refuse; the compiled loop would read past b
+        raise ValueError(f"operands could not be broadcast together with shapes {a.shape} {b.shape}")
     out = np.empty(a.shape)
     kernels.wrap_diff(a, b, out)
     return out
