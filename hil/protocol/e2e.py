@@ -72,6 +72,12 @@ def _compiled_table() -> np.ndarray:
     return table()
 
 
+def compiled_spec(data_id: int, crc_byte: int = 0) -> np.ndarray:
+    """:func:`hil.core.kernels.crc8_fields`' ``cspec`` for this CRC: initial value, final XOR,
+    the Data ID appended, the CRC's byte, and the bytes covered (1..7)."""
+    return np.array([INIT, XOR_OUT, data_id & 0xFF, crc_byte, 1, PAYLOAD_BYTES], np.int64)
+
+
 _NO_FIELDS = np.zeros(0, np.int64)
 
 
@@ -89,7 +95,6 @@ def valid_rows(payloads: np.ndarray, lengths: np.ndarray, data_id: int) -> np.nd
         return np.zeros(p.shape[0], bool)
     rows = np.ascontiguousarray(p[:, :PAYLOAD_BYTES])
     ok = np.empty(rows.shape[0], bool)
-    spec = np.array([INIT, XOR_OUT, data_id & 0xFF, 0, 1, PAYLOAD_BYTES], np.int64)  # the CRC in byte 0, over bytes 1..7
-    kernels.crc8_fields(rows.reshape(-1), PAYLOAD_BYTES, _compiled_table(), spec, _NO_FIELDS, _NO_FIELDS, ok,
+    kernels.crc8_fields(rows.reshape(-1), PAYLOAD_BYTES, _compiled_table(), compiled_spec(data_id), _NO_FIELDS, _NO_FIELDS, ok,
                         np.empty((rows.shape[0], 0), np.int64))
     return (n == PAYLOAD_BYTES) & ok

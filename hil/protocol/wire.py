@@ -480,7 +480,7 @@ def envelope_decoder(fields: tuple):
         raise ValueError(f"ENVELOPE: expected {e2e.PAYLOAD_BYTES} bytes and unsigned fields, but got {length} bytes, fields {fields}")
     crc_byte = by_name["EnvCrc"].start // 8
     table = e2e.table()
-    cspec = np.array([e2e.INIT, e2e.XOR_OUT, envelope_data_id() & 0xFF, crc_byte, 1, e2e.PAYLOAD_BYTES], dtype=np.int64)
+    cspec = e2e.compiled_spec(envelope_data_id(), crc_byte)
     starts = np.array([by_name[f].start for f in fields], dtype=np.int64)
     masks = np.array([by_name[f].mask for f in fields], dtype=np.int64)
 

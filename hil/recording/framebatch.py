@@ -341,16 +341,17 @@ def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=No
             out.append(_empty(c))
             continue
         width = max(c.width, int(longest[k])) if c.keep is None else c.keep
-        cols = (np.empty(m, np.int64) if c.times else _NO_T, np.empty(m, np.uint32) if len(c.ids) > 1 else _NO_ID,
-                np.empty(m, np.uint8) if c.meta else _NO_U8, np.empty(m, np.uint8) if c.meta else _NO_U8, np.empty((m, width), np.uint8),
-                np.empty(m, np.int64) if c.ordered and anchor != NONE else _NO_T)
-        g = kernels.scatter_frames(code, k, anchor, t, ids, flags, length, payload, c.width, *cols)
+        ct = np.empty(m, np.int64) if c.times else None
+        ci = np.empty(m, np.uint32) if len(c.ids) > 1 else None
+        cf, cl = (np.empty(m, np.uint8), np.empty(m, np.uint8)) if c.meta else (None, None)
+        cb = np.empty(m, np.int64) if c.ordered and anchor != NONE else None
+        rows = np.empty((m, width), np.uint8)
+        g = kernels.scatter_frames(code, k, anchor, t, ids, flags, length, payload, c.width, _or_none(ct, _NO_T), _or_none(ci, _NO_ID),
+                                   _or_none(cf, _NO_U8), _or_none(cl, _NO_U8), rows, _or_none(cb, _NO_T))
         if g >= 0:
             at = int(length[:g].sum())
             counts.first_whole[c.name] = (g, bytes(payload[at:at + c.width]))
-        ct, ci, cf, cl, rows, cb = cols
-        out.append(Frames(ct if c.times else None, ci if len(c.ids) > 1 else np.broadcast_to(np.uint32(c.ids[0]), (m,)),
-                          cf if c.meta else None, cl if c.meta else None, rows, cb if c.ordered and anchor != NONE else None))
+        out.append(Frames(ct, ci if ci is not None else np.broadcast_to(np.uint32(c.ids[0]), (m,)), cf, cl, rows, cb))
     return Piece(out, 0 if anchor == NONE else int(per[anchor]), counts, measured)
 
 
@@ -363,6 +364,11 @@ def _empty(c: Channel) -> Frames:
 
 
 _NO_T, _NO_ID, _NO_U8 = np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8)  # a column not wanted
+
+
+def _or_none(col, empty):
+    """``col``, or ``empty`` (of the same dtype) for scatter_frames where the column is not kept."""
+    return empty if col is None else col
 _COLUMNS = ("t_ns", "id", "flags", "length", "data", "before")
 _MADV_POPULATE_WRITE = 23  # Linux 5.14: fault a range in with one call (mmap has no name for it in Python 3.11)
 #: bytes of a held array faulted in ahead of the rows being written
