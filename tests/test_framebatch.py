@@ -64,8 +64,8 @@ def test_a_kept_width_cuts_longer_payloads_and_pads_shorter_ones():
     payloads = [bytes(range(1, 33)), bytes(range(40, 60)), bytes(range(100, 164))]  # 32, 20 and 64 bytes
     buf = fb.pack([1, 2, 3], [0x200, 0x200, 0x200], [fb.FLAG_FD] * 3, payloads)
     sel = fb.Selection((fb.Channel("E", (0x200,), 32, times=False, meta=False, keep=28),))
-    piece = fb.gather([fb.unpack_columns(buf)], sel)
-    rows = piece.channels[0].data
+    piece = fb.gather(*fb.batch_spans(buf), sel)
+    rows = piece.channel(0).data
     assert rows.shape == (3, 28)
     assert bytes(rows[0]) == payloads[0][:28] and bytes(rows[2]) == payloads[2][:28]
     assert bytes(rows[1]) == payloads[1] + bytes(8)

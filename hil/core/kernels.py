@@ -809,62 +809,6 @@ def histogram_add(x, lo, scale, counts):  # pragma: no cover - compiled
         counts[i] += 1
 
 
-# --- frame batches (hil.recording.framebatch.gather) -----------------------------------------
-
-@numba.njit(cache=True, nogil=True)
-def longest_by_code(code, length, out):  # pragma: no cover - compiled
-    """out[c] = the longest ``length`` among the frames of code c (0 for none)."""
-    for i in range(code.size):
-        c = code[i]
-        if length[i] > out[c]:
-            out[c] = length[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def scatter_frames(code, k, anchor, t, ids, flags, length, payload, whole, out_t, out_id, out_flags, out_length, out_rows,
-                   out_before):  # pragma: no cover - compiled
-    """The frames of code ``k``, in order, into the out_ arrays (each of their number of rows, or
-    empty: not wanted): their times, ids, flags, lengths, payloads (``payload`` holds them one
-    after another; each row its first out_rows.shape[1] bytes, zero padded) and how many frames
-    of code ``anchor`` came before each. One pass, the GIL let go: what numpy did in a dozen
-    calls, a thread's share of a recording's read while the other decompresses. Returns the
-    position of the first frame of ``whole`` bytes, -1 for none."""
-    m = 0
-    seen = 0
-    s = 0
-    first = -1
-    width = out_rows.shape[1]
-    want_t = out_t.size > 0
-    want_id = out_id.size > 0
-    want_meta = out_flags.size > 0
-    want_before = out_before.size > 0
-    for i in range(code.size):
-        c = code[i]
-        ln = length[i]
-        if c == k:
-            if want_t:
-                out_t[m] = t[i]
-            if want_id:
-                out_id[m] = ids[i]
-            if want_meta:
-                out_flags[m] = flags[i]
-                out_length[m] = ln
-            w = min(ln, width)
-            for j in range(w):
-                out_rows[m, j] = payload[s + j]
-            for j in range(w, width):
-                out_rows[m, j] = 0
-            if want_before:
-                out_before[m] = seen
-            if first < 0 and ln == whole:
-                first = i
-            m += 1
-        if c == anchor:
-            seen += 1
-        s += ln
-    return first
-
-
 @numba.njit(cache=True, nogil=True)
 def counter_steps_all(counter, step, bits):  # pragma: no cover - compiled
     """Whether every counter is the one before it plus ``step``, modulo 2^bits (the wrapped
@@ -876,3 +820,215 @@ def counter_steps_all(counter, step, bits):  # pragma: no cover - compiled
         if d != step:
             return False
     return True
+
+
+# --- the records of an MCAP chunk and the frame batches in them (hil.recording.mcap_io) ----------
+# A chunk holds ~30 records; taken apart one by one in Python they held the GIL for a few
+# microseconds each, and two reading threads then took turns instead of working side by side.
+
+@numba.njit(cache=True, nogil=True)
+def _u64(raw, p):  # pragma: no cover - compiled
+    v = np.uint64(0)
+    for j in range(8):
+        v |= np.uint64(raw[p + j]) << np.uint64(8 * j)
+    return v
+
+
+@numba.njit(cache=True, nogil=True)
+def record_spans(raw):  # pragma: no cover - compiled
+    """The records (u8 opcode, u64 length, body) one after another in ``raw``: (opcode, body
+    start, body length) of each whole one, where the walk stopped, and why: 0 the end, 1 fewer
+    than the 9 bytes of a record header left, 2 a length past the end (nothing after it can be
+    found)."""
+    end = raw.size
+    n = 0
+    pos = 0
+    why = 0
+    while pos < end:  # counted first, so nothing is sized by a length not yet checked
+        if end - pos < 9:
+            why = 1
+            break
+        ln = _u64(raw, pos + 1)
+        if ln > np.uint64(end - pos - 9):
+            why = 2
+            break
+        n += 1
+        pos += 9 + np.int64(ln)
+    op = np.empty(n, np.uint8)
+    start = np.empty(n, np.int64)
+    length = np.empty(n, np.int64)
+    p = 0
+    for i in range(n):
+        op[i] = raw[p]
+        length[i] = np.int64(_u64(raw, p + 1))
+        start[i] = p + 9
+        p += 9 + length[i]
+    return op, start, length, pos, why
+
+
+@numba.njit(cache=True, nogil=True)
+def message_batches(raw, start, length, magic, version, header, per_frame, max_payload):  # pragma: no cover - compiled
+    """For each MCAP message record body at ``start`` (``length`` bytes; u16 channel id, u32
+    sequence, u64 log time, u64 publish time, then the data): its channel id, log time, where
+    its data starts, and what the data is: -1 a body shorter than its 22-byte header, 0 not a
+    frame batch (it does not begin with ``magic``), 1 a valid batch of ``frames`` frames (version,
+    count against the bytes, payload lengths summing to the payload bytes, none over
+    ``max_payload``), 2 one that begins like a batch and is not."""
+    n = start.size
+    cid = np.zeros(n, np.int64)
+    log_time = np.zeros(n, np.uint64)
+    data = np.zeros(n, np.int64)
+    kind = np.zeros(n, np.int8)
+    frames = np.zeros(n, np.int64)
+    for i in range(n):
+        s, ln = start[i], length[i]
+        if ln < 22:
+            kind[i] = -1
+            continue
+        cid[i] = np.int64(raw[s]) | (np.int64(raw[s + 1]) << 8)
+        log_time[i] = _u64(raw, s + 6)
+        d, dl = s + 22, ln - 22
+        data[i] = d
+        if dl < 4 or raw[d] != magic[0] or raw[d + 1] != magic[1] or raw[d + 2] != magic[2] or raw[d + 3] != magic[3]:
+            continue
+        kind[i] = 2
+        if dl < header or raw[d + 4] != version:
+            continue
+        m = np.int64(raw[d + 8]) | (np.int64(raw[d + 9]) << 8) | (np.int64(raw[d + 10]) << 16) | (np.int64(raw[d + 11]) << 24)
+        fixed = header + m * per_frame
+        if dl < fixed:
+            continue
+        lo = d + header + 13 * m  # the lengths column, after t_ns, id and flags
+        total = 0
+        longest = 0
+        for j in range(m):
+            b = np.int64(raw[lo + j])
+            total += b
+            longest = max(longest, b)
+        if total == dl - fixed and longest <= max_payload:
+            kind[i] = 1
+            frames[i] = m
+    return cid, log_time, data, kind, frames
+
+
+@numba.njit(cache=True, nogil=True)
+def batch_codes(raw, data, frames, header, table, none, odd_flags, whole, code, per, every, longest, first_at, first_pos,
+                order, batch_of, payload_at):  # pragma: no cover - compiled
+    """The channel code of each frame of the valid batches whose data start at ``data`` in
+    ``raw`` (``frames`` each), in order: ``table`` of its id, ``none`` for a frame with any of
+    ``odd_flags`` or an id above 0x7FF. With, per code, its frames (``per``), its longest
+    payload (``longest``), and its first frame whose payload is ``whole`` bytes (``first_at``,
+    its number among all; ``first_pos``, where its payload starts in ``raw``; -1 for none); the
+    frames of each id below 2048 (``every``); for each frame its batch and where its payload
+    starts (``batch_of``, ``payload_at``), and the frames' numbers by code, each code's in
+    order (``order``: a counting sort, so that writing out one code's frames visits only
+    them). Returns whether any frame is such an odd one (then ``every`` counts them too, and
+    the caller counts by kind)."""
+    o = 0
+    odd = False
+    for b in range(data.size):
+        d, m = data[b], frames[b]
+        pi = d + header + 8 * m
+        pf = pi + 4 * m
+        pl = pf + m
+        pp = pl + m
+        for j in range(m):
+            fid = np.int64(raw[pi + 4 * j]) | (np.int64(raw[pi + 4 * j + 1]) << 8) | (np.int64(raw[pi + 4 * j + 2]) << 16) \
+                | (np.int64(raw[pi + 4 * j + 3]) << 24)
+            f = raw[pf + j]
+            ln = raw[pl + j]
+            if fid < 2048:
+                every[fid] += 1
+            if fid >= 2048 or (f & odd_flags) != 0:
+                odd = True
+                c = none
+            else:
+                c = table[fid]
+            code[o + j] = c
+            per[c] += 1
+            if ln > longest[c]:
+                longest[c] = ln
+            if first_at[c] < 0 and ln == whole[c]:
+                first_at[c] = o + j
+                first_pos[c] = pp
+            batch_of[o + j] = b
+            payload_at[o + j] = pp
+            pp += ln
+        o += m
+    at = np.zeros(per.size, np.int64)
+    for c in range(1, per.size):
+        at[c] = at[c - 1] + per[c - 1]
+    for i in range(o):
+        c = code[i]
+        order[at[c]] = i
+        at[c] += 1
+    return odd
+
+
+@numba.njit(cache=True, nogil=True)
+def batch_columns(raw, data, frames, header, t_bytes, id_bytes, flags, length):  # pragma: no cover - compiled
+    """The time, id, flags and length columns of the valid batches at ``data`` (``frames``
+    each), joined: ``t_bytes`` and ``id_bytes`` are the bytes of little-endian i8 and u4 arrays
+    (the batches' own byte order, copied as they are)."""
+    o = 0
+    for b in range(data.size):
+        d, m = data[b], frames[b]
+        pt = d + header
+        pi = pt + 8 * m
+        pf = pi + 4 * m
+        pl = pf + m
+        t_bytes[8 * o:8 * (o + m)] = raw[pt:pi]
+        id_bytes[4 * o:4 * (o + m)] = raw[pi:pf]
+        flags[o:o + m] = raw[pf:pl]
+        length[o:o + m] = raw[pl:pl + m]
+        o += m
+
+
+@numba.njit(cache=True, nogil=True)
+def scatter_batches(raw, data, frames, header, first, order, batch_of, payload_at, anchor_order, before0, out_t, out_id,
+                    out_flags, out_length, out_rows, out_before):  # pragma: no cover - compiled
+    """One code's frames of the valid batches at ``data`` (``frames`` each), in order, straight
+    into the out_ arrays (each of their number of rows, or empty: not wanted; views of a
+    reader's columns where these rows go): ``order`` (those frames' numbers), ``batch_of`` and
+    ``payload_at`` as :func:`batch_codes` made them, ``first`` the number of the first frame of
+    the chunk's valid batches' (each batch's first frame's number). Their times, ids, flags,
+    lengths, payloads (each row its first out_rows.shape[1] bytes, zero padded) and ``before0``
+    plus how many of the frames ``anchor_order`` numbers came before each. The GIL let go, and
+    no joined copy of the chunk's columns in between."""
+    width = out_rows.shape[1]
+    want_t = out_t.size > 0
+    want_id = out_id.size > 0
+    want_meta = out_flags.size > 0
+    want_before = out_before.size > 0
+    seen = 0
+    for r in range(order.size):
+        i = order[r]
+        b = batch_of[i]
+        m = frames[b]
+        j = i - first[b]
+        pt = data[b] + header
+        pi = pt + 8 * m
+        pf = pi + 4 * m
+        pl = pf + m
+        ln = np.int64(raw[pl + j])
+        if want_t:
+            v = np.int64(0)
+            for q in range(8):
+                v |= np.int64(raw[pt + 8 * j + q]) << (8 * q)
+            out_t[r] = v
+        if want_id:
+            out_id[r] = np.uint32(raw[pi + 4 * j]) | (np.uint32(raw[pi + 4 * j + 1]) << 8) | (np.uint32(raw[pi + 4 * j + 2]) << 16) \
+                | (np.uint32(raw[pi + 4 * j + 3]) << 24)
+        if want_meta:
+            out_flags[r] = raw[pf + j]
+            out_length[r] = ln
+        pp = payload_at[i]
+        w = min(ln, width)
+        for q in range(w):
+            out_rows[r, q] = raw[pp + q]
+        for q in range(w, width):
+            out_rows[r, q] = 0
+        if want_before:
+            while seen < anchor_order.size and anchor_order[seen] < i:
+                seen += 1
+            out_before[r] = before0 + seen

@@ -265,14 +265,54 @@ class Counts:
 
 @dataclass
 class Piece:
-    """What :func:`gather` took from one chunk: per channel a :class:`Frames` (``before`` counts
-    from the chunk's start), the anchor frames in it, and the counts of every frame."""
+    """The frames a chunk gives each channel of a selection (:func:`gather`), still where they
+    lie in the chunk's bytes: the valid batches whose data start at ``data`` in ``raw``, with
+    ``frames`` each (``first``: each batch's first frame's number among the chunk's), and where
+    each frame is (``order``: the frames' numbers by channel, in order within each, the channel
+    k's from ``starts[k]``; ``batch_of``, ``payload_at``: each frame's batch and where its
+    payload starts; all of kernels.batch_codes). :meth:`write` puts a channel's frames straight
+    into the arrays a reader holds, so they are copied once, not into a piece first and then
+    into the reader's arrays. Per channel its frames (``sizes``) and row width (``widths``); the
+    anchor frames in it; the counts of every frame. A piece is valid only while ``raw`` is (a
+    reader hands a chunk's buffer back once its piece is written)."""
 
-    channels: list
+    raw: np.ndarray
+    data: np.ndarray
+    frames: np.ndarray
+    first: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+    batch_of: np.ndarray
+    payload_at: np.ndarray
+    sel: Selection
+    sizes: list
+    widths: list
     anchors: int
     counts: Counts
     #: what a reader's per-chunk work made of the chunk's frames (mcap_io.read_channels' ``work``)
     measured: object = None
+
+    def write(self, k: int, cols: dict, before0: int = 0) -> None:
+        """Channel ``k``'s frames into ``cols`` (column name -> an array of its number of rows,
+        or None: not kept; ``data`` may be wider than the channel's rows, then zero padded);
+        ``before`` counts the anchor's frames from ``before0``."""
+        a = NONE if self.sel.anchor is None else [ch.name for ch in self.sel.channels].index(self.sel.anchor)
+        anchor = _NO_T if a == NONE else self.order[self.starts[a]:self.starts[a + 1]]
+        kernels.scatter_batches(self.raw, self.data, self.frames, HEADER, self.first, self.order[self.starts[k]:self.starts[k + 1]],
+                                self.batch_of, self.payload_at, anchor, before0, _or_none(cols["t_ns"], _NO_T),
+                                _or_none(cols["id"], _NO_ID), _or_none(cols["flags"], _NO_U8), _or_none(cols["length"], _NO_U8),
+                                cols["data"], _or_none(cols["before"], _NO_T))
+
+    def channel(self, k: int) -> Frames:
+        """Channel ``k``'s frames on their own (what a reader's arrays would hold of this piece)."""
+        c, m = self.sel.channels[k], int(self.sizes[k])
+        cols = {"t_ns": np.empty(m, np.int64) if c.times else None, "id": np.empty(m, np.uint32) if len(c.ids) > 1 else None,
+                "flags": np.empty(m, np.uint8) if c.meta else None, "length": np.empty(m, np.uint8) if c.meta else None,
+                "data": np.empty((m, self.widths[k]), np.uint8), "before": np.empty(m, np.int64) if c.ordered else None}
+        self.write(k, cols)
+        if cols["id"] is None:
+            cols["id"] = np.broadcast_to(np.uint32(c.ids[0]), (m,))
+        return Frames(**cols)
 
 
 def _counts(ids: np.ndarray, flags: np.ndarray, odd: bool) -> Counts:
@@ -308,51 +348,55 @@ def payload_starts(length: np.ndarray) -> np.ndarray:
     return start
 
 
-def gather(parts: list, sel: Selection, table: np.ndarray | None = None, work=None) -> Piece:
-    """The frames of ``parts`` (:func:`unpack_columns` of a chunk's batches, in order) that
-    ``sel``'s channels keep, and the counts of all of them; ``work(t_ns, id, flags, length)`` of
-    all of them, if given, as the piece's ``measured``."""
+_ODD = FLAG_EXTENDED | FLAG_ERROR  # frames no channel keeps, whatever their id
+
+
+def gather(raw: np.ndarray, data: np.ndarray, frames: np.ndarray, sel: Selection, table: np.ndarray | None = None,
+           work=None) -> Piece:
+    """The frames that ``sel``'s channels keep of the valid batches lying in ``raw`` (a chunk's
+    bytes, uint8), each's data starting at ``data`` and holding ``frames`` frames, and the counts
+    of all of them; ``work(t_ns, id, flags, length)`` of all of them, if given, as the piece's
+    ``measured``. Each frame's channel is found and the frames counted in one compiled pass that
+    lets go of the GIL (a few dozen numpy calls per chunk did it before, which two reading
+    threads could only take turns at); the frames stay where they are until :meth:`Piece.write`."""
     table = sel.table if table is None else table
-    t, ids, flags, length = (parts[0][k] if len(parts) == 1 else np.concatenate([p[k] for p in parts]) for k in range(4))
-    measured = None if work is None else work(t, ids, flags, length)
-    payload = parts[0][4] if len(parts) == 1 else np.concatenate([p[4] for p in parts])
-    ids = ids.astype(np.uint32, copy=False)
-    odd = bool(ids.size) and (int(ids.max()) > 2047 or bool(np.bitwise_or.reduce(flags) & (FLAG_EXTENDED | FLAG_ERROR)))
-    counts = _counts(ids, flags, odd)
-    counts.first_t_ns = int(t[0]) if t.size else None
-    if odd:
-        code = np.take(table, ids & 2047)
-        code[(ids > 2047) | ((flags & (FLAG_EXTENDED | FLAG_ERROR)) != 0)] = NONE
-        per = np.bincount(code, minlength=NONE + 1)
-    else:  # every frame a plain standard one: the channels' sizes are the counts of their ids
-        code = np.take(table, ids)
-        per = np.zeros(NONE + 1, np.int64)
-        for k, c in enumerate(sel.channels):
-            per[k] = int(counts.standard[list(c.ids)].sum())
-        per[NONE] = ids.size - int(per[:NONE].sum())
-    anchor = NONE if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
-    longest = np.zeros(NONE + 1, np.uint8)
-    if any(c.keep is None for c in sel.channels):
-        kernels.longest_by_code(code, length, longest)
-    out = []
+    n = int(frames.sum())
+    code, per, every = np.empty(n, np.uint8), np.zeros(NONE + 1, np.int64), np.zeros(2048, np.int64)
+    longest, first_at, first_pos = np.zeros(NONE + 1, np.uint8), np.full(NONE + 1, -1, np.int64), np.zeros(NONE + 1, np.int64)
+    whole = np.full(NONE + 1, -1, np.int64)
+    whole[:len(sel.channels)] = [c.width for c in sel.channels]
+    order, batch_of, payload_at = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    odd = kernels.batch_codes(raw, data, frames, HEADER, table, NONE, _ODD, whole, code, per, every, longest, first_at, first_pos,
+                              order, batch_of, payload_at)
+    measured = None
+    if odd or work is not None:  # the columns themselves: to count by kind, or for the reader's work
+        t, ids = np.empty(n, "<i8"), np.empty(n, "<u4")
+        flags, length = np.empty(n, np.uint8), np.empty(n, np.uint8)
+        kernels.batch_columns(raw, data, frames, HEADER, t.view(np.uint8), ids.view(np.uint8), flags, length)
+        t, ids = t.astype(np.int64, copy=False), ids.astype(np.uint32, copy=False)
+        if work is not None:
+            measured = work(t, ids, flags, length)
+    counts = _counts(ids, flags, True) if odd else Counts(n, standard=every, every=every.copy())
+    if n:
+        d = int(data[int(np.flatnonzero(frames)[0])]) + HEADER
+        counts.first_t_ns = int(raw[d:d + 8].view("<i8")[0])
     for k, c in enumerate(sel.channels):
-        m = int(per[k])
-        if m == 0:
-            out.append(_empty(c))
-            continue
-        width = max(c.width, int(longest[k])) if c.keep is None else c.keep
-        ct = np.empty(m, np.int64) if c.times else None
-        ci = np.empty(m, np.uint32) if len(c.ids) > 1 else None
-        cf, cl = (np.empty(m, np.uint8), np.empty(m, np.uint8)) if c.meta else (None, None)
-        cb = np.empty(m, np.int64) if c.ordered and anchor != NONE else None
-        rows = np.empty((m, width), np.uint8)
-        g = kernels.scatter_frames(code, k, anchor, t, ids, flags, length, payload, c.width, _or_none(ct, _NO_T), _or_none(ci, _NO_ID),
-                                   _or_none(cf, _NO_U8), _or_none(cl, _NO_U8), rows, _or_none(cb, _NO_T))
-        if g >= 0:
-            at = int(length[:g].sum())
-            counts.first_whole[c.name] = (g, bytes(payload[at:at + c.width]))
-        out.append(Frames(ct, ci if ci is not None else np.broadcast_to(np.uint32(c.ids[0]), (m,)), cf, cl, rows, cb))
-    return Piece(out, 0 if anchor == NONE else int(per[anchor]), counts, measured)
+        if first_at[k] >= 0:
+            counts.first_whole[c.name] = (int(first_at[k]), bytes(raw[first_pos[k]:first_pos[k] + c.width]))
+    anchor = NONE if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
+    widths = [max(c.width, int(longest[k])) if c.keep is None else c.keep for k, c in enumerate(sel.channels)]
+    starts = np.zeros(NONE + 2, np.int64)
+    np.cumsum(per, out=starts[1:])
+    first = np.cumsum(frames) - frames
+    return Piece(raw, data, frames, first, order, starts, batch_of, payload_at, sel, [int(per[k]) for k in range(len(sel.channels))],
+                 widths, 0 if anchor == NONE else int(per[anchor]), counts, measured)
+
+
+def batch_spans(buf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the bytes of ``buf`` as uint8, where its data starts, its frames) of one valid batch, for
+    :func:`gather`; raises :class:`BatchError` on anything malformed."""
+    cols = unpack_columns(buf)
+    return np.frombuffer(buf, np.uint8), np.zeros(1, np.int64), np.array([cols[0].size], np.int64)
 
 
 @functools.cache
@@ -367,7 +411,7 @@ _NO_T, _NO_ID, _NO_U8 = np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(
 
 
 def _or_none(col, empty):
-    """``col``, or ``empty`` (of the same dtype) for scatter_frames where the column is not kept."""
+    """``col``, or ``empty`` (of the same dtype) for scatter_batches where the column is not kept."""
     return empty if col is None else col
 _COLUMNS = ("t_ns", "id", "flags", "length", "data", "before")
 _MADV_POPULATE_WRITE = 23  # Linux 5.14: fault a range in with one call (mmap has no name for it in Python 3.11)
@@ -450,28 +494,21 @@ class Collector:
         return new
 
     def add(self, piece: Piece, fraction: float = 1.0) -> None:
-        """A chunk's piece; ``fraction``: the share of the recording read with it."""
-        for k, fr in enumerate(piece.channels):
-            m = len(fr)
+        """A chunk's piece, written straight into the arrays held; ``fraction``: the share of the
+        recording read with it."""
+        for k in range(len(self.sel.channels)):
+            m = piece.sizes[k]
             if m == 0:
                 continue
-            if fr.before is not None:
-                fr.before += self.anchors
             cols, n = self.cols[k], self.filled[k]
-            if cols is None or n + m > cols["data"].shape[0] or fr.data.shape[1] > cols["data"].shape[1]:
-                cols = self._grow(k, n + m, fr.data.shape[1], fraction)
-            for name in _COLUMNS:
-                col = cols[name]
-                if col is None:
-                    continue
-                self.held[k][name].reserve(n + m)
-                if name == "data":
-                    col[n:n + m, :fr.data.shape[1]] = fr.data
-                else:
-                    col[n:n + m] = getattr(fr, name)
+            if cols is None or n + m > cols["data"].shape[0] or piece.widths[k] > cols["data"].shape[1]:
+                cols = self._grow(k, n + m, piece.widths[k], fraction)
+            for name, col in cols.items():
+                if col is not None:
+                    self.held[k][name].reserve(n + m)
+            piece.write(k, {name: None if col is None else col[n:n + m] for name, col in cols.items()}, self.anchors)
             self.filled[k] = n + m
-            self.nbytes += sum(getattr(fr, name).nbytes for name in _COLUMNS
-                               if cols[name] is not None and name != "data") + m * cols["data"].shape[1]
+            self.nbytes += m * sum(col.itemsize * (col.shape[1] if col.ndim > 1 else 1) for col in cols.values() if col is not None)
         self.anchors += piece.anchors
         self.counts.add(piece.counts)
 
@@ -493,11 +530,9 @@ class Collector:
 def channels_of(frames: Frames, sel: Selection) -> tuple[dict, Counts]:
     """What reading ``sel`` from a recording would give, from frames already held whole: one
     :class:`Frames` per channel and the counts (the same as :func:`gather` over the file)."""
-    fl = np.asarray(frames.flags, np.uint8)
-    piece = gather([(np.asarray(frames.t_ns, np.int64), np.asarray(frames.id, np.uint32), fl, np.asarray(frames.length, np.uint8),
-                     frames.data[np.arange(frames.data.shape[1])[None, :] < np.asarray(frames.length)[:, None]])], sel)
+    raw, data, n = batch_spans(pack_arrays(frames.t_ns, frames.id, frames.flags, frames.length, frames.data))
     col = Collector(sel)
-    col.add(piece)
+    col.add(gather(raw, data, n, sel))
     return col.result(), col.counts
 
 

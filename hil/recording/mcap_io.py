@@ -44,11 +44,13 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Metadata
 from mcap.writer import CompressionType, Writer
 
+from hil.core import kernels
 from hil.errors import UsageError
 from hil.protocol import wire
 from hil.recording import framebatch
@@ -366,21 +368,6 @@ def _attachment(body, where: str, out: RecordingFile) -> None:
     out.attachments[att.name] = bytes(att.data)
 
 
-def _framed(buf, start: int = 0):
-    """(offset, opcode, body) of the records in ``buf`` (bytes or a memoryview: the bodies are views
-    then, not copies) from ``start``; a length past the end of ``buf`` raises (the records after
-    it cannot be found)."""
-    pos, end = start, len(buf)
-    while pos < end:
-        if end - pos < 9:
-            raise ValueError(f"{end - pos} stray bytes at the end")
-        op, length = struct.unpack_from("<BQ", buf, pos)
-        if length > end - pos - 9:
-            raise ValueError(f"record at offset {pos} declares {length} bytes, but {end - pos - 9} are left")
-        yield pos, op, buf[pos + 9:pos + 9 + length]
-        pos += 9 + length
-
-
 def _decompress(compression: str, data, limit: int) -> bytes:
     """At most ``limit + 1`` bytes of a chunk's data: one more than declared shows the declaration
     false without decompressing the rest (zstandard's one-shot decompress allocates whatever the
@@ -520,24 +507,67 @@ def _decompress_into(data, declared: int, buffers: _Buffers) -> tuple[memoryview
     return mv[:got], buf
 
 
+#: what a message's data is (kernels.message_batches)
+_SHORT, _NOT_BATCH, _BATCH, _BAD_BATCH = -1, 0, 1, 2
+_MAGIC = np.frombuffer(framebatch.MAGIC, np.uint8)
+
+
+@dataclass
+class _Messages:
+    """The message records of a chunk (or one outside chunks), taken apart in one compiled pass:
+    per message its position among the records, channel id, log time, where its data starts in
+    the chunk's bytes and how long it is, what it is (_NOT_BATCH, _BATCH, _BAD_BATCH) and its
+    frames (a valid batch's)."""
+
+    at: np.ndarray
+    cid: np.ndarray
+    log_time: np.ndarray
+    data: np.ndarray
+    size: np.ndarray
+    kind: np.ndarray
+    frames: np.ndarray
+
+    def before(self, cut: int) -> _Messages:
+        """The messages among the first ``cut`` records."""
+        k = int(np.searchsorted(self.at, cut))
+        return _Messages(*(getattr(self, f)[:k] for f in ("at", "cid", "log_time", "data", "size", "kind", "frames")))
+
+
+def _messages(raw: np.ndarray, at: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[_Messages, tuple | None]:
+    """The message records whose bodies lie at ``start`` in ``raw`` (``at``: their positions
+    among the records), up to the first too short for a message: then also (its position, why
+    it is damaged), else None."""
+    cid, log_time, data, kind, frames = kernels.message_batches(raw, start, length, _MAGIC, framebatch.VERSION, framebatch.HEADER,
+                                                                framebatch.FIXED_BYTES_PER_FRAME, framebatch.MAX_PAYLOAD)
+    m = _Messages(at, cid, log_time, data, length - _MESSAGE_HEAD.size, kind, frames)
+    short = np.flatnonzero(kind == _SHORT)
+    if not short.size:
+        return m, None
+    k = int(short[0])
+    return m.before(int(at[k])), (int(at[k]), f"message record of {int(length[k])} bytes, shorter than its {_MESSAGE_HEAD.size}-byte header")
+
+
 @dataclass
 class _Opened:
-    """A chunk decompressed and taken apart (by a worker thread): its records in order, each
-    message's frames batch already unpacked where its data is one, and with a selection, the
-    batches' frames gathered by channel (``piece``, from the messages ``used``)."""
+    """A chunk decompressed and taken apart (by a worker thread): its bytes, its channel records
+    (position among the records, Channel), its messages, and with a selection, the frames of its
+    valid batches gathered by channel (``piece``, from the messages ``used``)."""
 
-    warning: str | None = None  # the chunk was skipped, or broke off after ``records`` (damage)
+    warning: str | None = None  # the chunk was skipped, or broke off after some records (damage)
     compression: str | None = None
-    records: list = field(default_factory=list)  # (opcode, Channel) or (opcode, (channel id, log time, data, cols | BatchError | None))
+    raw: memoryview | None = None
+    channels: list = field(default_factory=list)
+    messages: _Messages | None = None
     piece: framebatch.Piece | None = None
-    used: list = field(default_factory=list)  # positions in ``records`` of the batches in ``piece``
+    used: np.ndarray | None = None  # positions in ``messages`` of the batches in ``piece``
     buffer: bytearray | None = None  # to hand back to the _Buffers once the records are used
 
 
 def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table, buffers: _Buffers | None = None,
                 work=None) -> _Opened:
     """Decompress one chunk within its declared size, check its CRC, and take its records apart.
-    Runs in a worker thread: zstandard and zlib let go of the GIL, and so do numpy's loops."""
+    Runs in a worker thread: zstandard, the CRC and the compiled record walks let go of the GIL;
+    only the rare channel record is read in Python."""
     out = _Opened()
     try:
         if comp == "zstd" and buffers is not None:
@@ -555,35 +585,37 @@ def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table
         out.warning = f"{where}: fails its CRC (damaged): skipped"
         return out
     out.compression = comp
-    try:
-        for _pos, op, rec in _framed(raw if isinstance(raw, memoryview) else memoryview(raw)):
-            if op == Opcode.CHANNEL:
-                out.records.append((op, Channel.read(_body_stream(bytes(rec)))))
-            elif op == Opcode.MESSAGE:
-                out.records.append((op, _message(rec)))
-    except Exception as e:  # noqa: BLE001 - any damage inside one record skips the rest of the chunk
-        out.warning = f"{where} is damaged ({type(e).__name__}: {e}): skipped"
-    if sel is not None:
-        out.used = [k for k, (op, m) in enumerate(out.records) if op == Opcode.MESSAGE and isinstance(m[3], tuple)]
-        if out.used:
-            out.piece = framebatch.gather([out.records[k][1][3] for k in out.used], sel, table, work)
-    return out
-
-
-def _message(rec) -> tuple:
-    """(channel id, log time, data, frames columns) of a message record: the columns where the
-    data is a frames batch (BatchError where it starts like one and is not, None otherwise)."""
-    if len(rec) < _MESSAGE_HEAD.size:
-        raise ValueError(f"message record of {len(rec)} bytes, shorter than its {_MESSAGE_HEAD.size}-byte header")
-    cid, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(rec, 0)
-    data = rec[_MESSAGE_HEAD.size:]
-    cols = None
-    if bytes(data[:4]) == framebatch.MAGIC:
+    out.raw = raw if isinstance(raw, memoryview) else memoryview(raw)
+    u8 = np.frombuffer(out.raw, np.uint8)
+    op, start, length, stop, why = kernels.record_spans(u8)
+    damage = None
+    if why == 1:
+        damage = f"{u8.size - stop} stray bytes at the end"
+    elif why == 2:
+        damage = (f"record at offset {stop} declares {int.from_bytes(out.raw[stop + 1:stop + 9], 'little')} bytes, but "
+                  f"{u8.size - stop - 9} are left")
+    is_msg = np.flatnonzero(op == Opcode.MESSAGE)
+    msgs, short = _messages(u8, is_msg, start[is_msg], length[is_msg])
+    cut = op.size
+    if short is not None:
+        cut, damage = short
+    for k in np.flatnonzero(op[:cut] == Opcode.CHANNEL):
         try:
-            cols = framebatch.unpack_columns(data)
-        except framebatch.BatchError as e:
-            cols = e
-    return cid, log_time, data, cols
+            out.channels.append((int(k), Channel.read(_body_stream(bytes(out.raw[start[k]:start[k] + length[k]])))))
+        except Exception as e:  # noqa: BLE001 - any damage inside one record skips the rest of the chunk
+            cut, damage = int(k), f"{type(e).__name__}: {e}"
+            break
+    else:
+        damage = None if damage is None else f"ValueError: {damage}"
+    out.messages = msgs.before(cut)
+    if damage is not None:
+        out.warning = f"{where} is damaged ({damage}): skipped"
+    if sel is not None:
+        m = out.messages
+        out.used = np.flatnonzero(m.kind == _BATCH)
+        if out.used.size:
+            out.piece = framebatch.gather(u8, m.data[out.used], m.frames[out.used], sel, table, work)
+    return out
 
 
 def _body_stream(body) -> ReadDataStream:
@@ -731,24 +763,49 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
         """Warnings found while reading ahead wait for the records before them."""
         pending.append(("warn", text, state["pos"]))
 
-    def on_message(m: tuple):
-        """("message", topic, log time, data), ("cols", columns) or None (counted only)."""
-        cid, log_time, data, cols = m
-        c = channels.get(cid)
-        topic = c.topic if c else f"channel {cid}"
-        out.topics[topic] = out.topics.get(topic, 0) + 1
-        if c is None:
-            return None
-        if c.message_encoding != FRAMES_ENCODING:
-            if messages:
-                return ("message", topic, log_time, data)
-            return None
-        if not isinstance(cols, tuple):
-            err = cols if isinstance(cols, framebatch.BatchError) else framebatch.BatchError("not a hil.frames.v1 batch (bad magic)")
-            out.warn(f"{topic} message at {log_time} ns skipped: {err}")
-            return None
-        out.frame_count += int(cols[0].size)
-        return ("cols", cols)
+    def on_messages(raw: memoryview, chans: list, msgs: _Messages) -> tuple[list, np.ndarray]:
+        """Count a chunk's messages by topic and take in its channel records, in record order;
+        warn of each frames message that is no valid batch. Returns the ("message", topic, log
+        time, data) of the other messages (with ``messages``) and the positions in ``msgs`` of
+        the valid batches on frames channels. Per run of messages between channel records, not
+        per message: an hour is 70 000 of them."""
+        others, batches, lo = [], [], 0
+        for at, ch in [*chans, (None, None)]:
+            hi = msgs.at.size if at is None else int(np.searchsorted(msgs.at, at))
+            if hi > lo:
+                cids, first, which, n = np.unique(msgs.cid[lo:hi], return_index=True, return_inverse=True, return_counts=True)
+                frames_of, other_of, topic_of = np.zeros(cids.size, bool), np.zeros(cids.size, bool), [""] * cids.size
+                for j in np.argsort(first, kind="stable"):  # topics in the order they first appear
+                    c = channels.get(int(cids[j]))
+                    topic_of[j] = c.topic if c else f"channel {int(cids[j])}"
+                    out.topics[topic_of[j]] = out.topics.get(topic_of[j], 0) + int(n[j])
+                    frames_of[j] = c is not None and c.message_encoding == FRAMES_ENCODING
+                    other_of[j] = c is not None and not frames_of[j]
+                on_frames = frames_of[which]
+                kind = msgs.kind[lo:hi]
+                for i in np.flatnonzero(on_frames & (kind != _BATCH)):
+                    d, size = int(msgs.data[lo + i]), int(msgs.size[lo + i])
+                    try:
+                        framebatch.unpack_columns(raw[d:d + size])
+                        err = "not a hil.frames.v1 batch (bad magic)"
+                    except framebatch.BatchError as e:
+                        err = str(e)
+                    out.warn(f"{topic_of[which[i]]} message at {int(msgs.log_time[lo + i])} ns skipped: {err}")
+                ok = np.flatnonzero(on_frames & (kind == _BATCH)) + lo
+                out.frame_count += int(msgs.frames[ok].sum())
+                batches.append(ok)
+                if messages:
+                    for i in np.flatnonzero(other_of[which]):
+                        d, size = int(msgs.data[lo + i]), int(msgs.size[lo + i])
+                        others.append(("message", topic_of[which[i]], int(msgs.log_time[lo + i]), raw[d:d + size]))
+            if ch is not None:
+                channels[ch.id] = ch
+            lo = hi
+        return others, np.concatenate(batches) if batches else np.zeros(0, np.int64)
+
+    def columns(raw: memoryview, msgs: _Messages, which: np.ndarray) -> list:
+        """The :func:`framebatch.unpack_columns` of these valid batches."""
+        return [framebatch.unpack_columns(raw[int(msgs.data[i]):int(msgs.data[i]) + int(msgs.size[i])]) for i in which]
 
     try:
         while True:
@@ -767,25 +824,20 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                 opened = item[1].result()
                 if opened.compression is not None:
                     out.compression.add(opened.compression)
-                batches = []
-                for k, (op, rec) in enumerate(opened.records):
-                    if op == Opcode.CHANNEL:
-                        channels[rec.id] = rec
-                        continue
-                    got = on_message(rec)
-                    if got is not None and got[0] == "message":
-                        yield got
-                    elif got is not None:
-                        batches.append((k, got[1]))
-                if sel is None:
-                    for _k2, cols in batches:
-                        yield ("batch", cols)
-                elif batches:
-                    cols = [c for _k2, c in batches] if with_batches else None
-                    if opened.piece is not None and [k for k, _c in batches] == opened.used:
-                        yield ("piece", opened.piece, cols, done_at / size)
-                    else:  # a batch on a channel that is no frames channel: gathered again without it
-                        yield ("piece", framebatch.gather([c for _k2, c in batches], sel, table, work), cols, done_at / size)
+                if opened.messages is not None:
+                    others, ok = on_messages(opened.raw, opened.channels, opened.messages)
+                    yield from others
+                    if sel is None:
+                        for cols in columns(opened.raw, opened.messages, ok):
+                            yield ("batch", cols)
+                    elif ok.size:
+                        cols = columns(opened.raw, opened.messages, ok) if with_batches else None
+                        if opened.piece is not None and np.array_equal(ok, opened.used):
+                            yield ("piece", opened.piece, cols, done_at / size)
+                        else:  # a batch on a channel that is no frames channel: gathered again without it
+                            m = opened.messages
+                            yield ("piece", framebatch.gather(np.frombuffer(opened.raw, np.uint8), m.data[ok], m.frames[ok], sel, table, work),
+                                   cols, done_at / size)
                 if opened.warning:
                     out.warn(opened.warning)
                 if opened.buffer is not None:
@@ -798,12 +850,18 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             ch = Channel.read(_body_stream(body))
                             channels[ch.id] = ch
                         else:
-                            got = on_message(_message(memoryview(body)))
-                            if got is not None and got[0] == "message":
-                                yield got
-                            elif got is not None:
-                                yield ("batch", got[1]) if sel is None else ("piece", framebatch.gather([got[1]], sel, table, work),
-                                                                               [got[1]] if with_batches else None, done_at / size)
+                            raw = memoryview(body)
+                            msgs, short = _messages(np.frombuffer(raw, np.uint8), np.zeros(1, np.int64), np.zeros(1, np.int64),
+                                                    np.array([len(raw)], np.int64))
+                            if short is not None:
+                                raise ValueError(short[1])
+                            others, ok = on_messages(raw, [], msgs)
+                            yield from others
+                            if ok.size and sel is None:
+                                yield ("batch", columns(raw, msgs, ok)[0])
+                            elif ok.size:
+                                yield ("piece", framebatch.gather(np.frombuffer(raw, np.uint8), msgs.data[ok], msgs.frames[ok], sel, table, work),
+                                       columns(raw, msgs, ok) if with_batches else None, done_at / size)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
                         value = crc.value()
