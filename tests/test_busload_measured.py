@@ -147,3 +147,33 @@ def test_the_result_is_the_same_when_asked_again_and_ends_the_measuring():
     assert first["by_id"]["0x100"]["period_median_s"] == pytest.approx(2e-4) and m.result() == first
     with pytest.raises(RuntimeError, match="after its result"):
         m.add(t + 10**10, np.full(50, 0x100), np.full(50, 8), np.zeros(50, bool), np.zeros(50, bool), np.zeros(50, bool))
+
+
+def _chunk_fields(c: busload.Chunk) -> tuple:
+    return (c.t_min, c.t_max, c.error_frames, c.state_changes, c.bus_off, c.channels,
+            [(i, n, busy, first, last, d.tobytes()) for i, n, busy, first, last, d in c.ids])
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_the_compiled_grouping_by_id_is_numpy_s_bit_for_bit(late, monkeypatch):
+    """Standard ids are grouped by a compiled counting sort (kernels.by_id); it gives what the
+    argsort path gives, to the bit: the bus seconds of each id summed by the same reduceat, the
+    float32 inter-arrival seconds the same casts. A frame received after a later one of its id
+    (``late``) leaves the compiled path for numpy's, which sorts that id's times."""
+    rng = np.random.default_rng(11)
+    n = 5000
+    ids = rng.choice([0x100, 0x180, 0x200, 0x201, 0x7FF, 0x010], n)
+    t = np.cumsum(rng.integers(1, 200_000, n)) + 1_700_000_000_000_000_000
+    if late:
+        t[[100, 101]] = t[[101, 100]]
+        ids[101] = ids[100]
+    length = rng.integers(0, 65, n).astype(np.uint8)
+    fd, ext = rng.random(n) < 0.5, rng.random(n) < 0.1
+    internal = np.array([0x200, 0x201], np.int64)
+    err = np.zeros(n, bool)
+    err[::997] = True
+    got = busload.measure_chunk(t, ids, length, fd, ext, err, 1e6, 5e6, internal)
+    monkeypatch.setattr(busload, "_GROUPED_IDS", 0)  # every id past the compiled grouping: numpy's argsort path
+    want = busload.measure_chunk(t, ids, length, fd, ext, err, 1e6, 5e6, internal)
+    assert _chunk_fields(got) == _chunk_fields(want)
+    assert len(got.ids) == 6 and got.error_frames == err.sum()

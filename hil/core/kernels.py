@@ -1032,3 +1032,39 @@ def scatter_batches(raw, data, frames, header, first, order, batch_of, payload_a
             while seen < anchor_order.size and anchor_order[seen] < i:
                 seen += 1
             out_before[r] = before0 + seen
+
+
+# --- the bus a recording's frames put on it (hil.protocol.busload.measure_chunk) -----------------
+
+@numba.njit(cache=True, nogil=True)
+def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_s_out, counts):  # pragma: no cover - compiled
+    """The frames of ids below ``counts.size`` grouped by id, ascending, in arrival order within
+    each (a stable counting sort): their receive times (``t_out``) and seconds on the bus
+    (``busy_out``, ``busy_table[kind, length]``), the time from each to the next as float32
+    seconds (``diff_s_out``, numpy's ``(diff / 1e9).astype(float32)``; the one across two ids is
+    never read), and the frames of each id (``counts``). Returns False, with the outputs not
+    all written, where a frame came before the one of its id received ahead of it (the caller
+    sorts those ids' times). One pass each, the GIL let go: what an argsort, three takes, a
+    difference and two casts did over every chunk's frames while reading a recording."""
+    n = t.size
+    for i in range(n):
+        counts[ids[i]] += 1
+    at = np.empty(counts.size, np.int64)
+    s = 0
+    for k in range(counts.size):
+        at[k] = s
+        s += counts[k]
+    for i in range(n):
+        p = at[ids[i]]
+        at[ids[i]] = p + 1
+        t_out[p] = t[i]
+        busy_out[p] = busy_table[kind[i], min(np.int64(length[i]), 64)]
+    s = 0
+    for k in range(counts.size):
+        for p in range(s + 1, s + counts[k]):
+            if t_out[p] < t_out[p - 1]:
+                return False
+        s += counts[k]
+    for p in range(n - 1):
+        diff_s_out[p] = np.float32((t_out[p + 1] - t_out[p]) / 1e9)
+    return True

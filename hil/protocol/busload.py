@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.core import kernels
 from hil.errors import UsageError
 from hil.protocol import wire
 
@@ -168,18 +169,20 @@ def measure_chunk(t_ns, frame_id, length, fd, extended, error, bitrate: float, d
         if t.size == 0:
             return out
     kind = 2 * np.asarray(fd, np.intp) + np.asarray(extended, np.intp)
-    busy = _busy_table(float(bitrate), float(data_bitrate))[kind, np.clip(np.asarray(length, np.intp), 0, 64)]
+    table = _busy_table(float(bitrate), float(data_bitrate))
+    if int(ids.min()) >= 0 and int(ids.max()) < _GROUPED_IDS:  # standard ids (the common case): compiled
+        t_s, busy_s, d32, counts = np.empty_like(t), np.empty(t.size), np.empty(max(t.size - 1, 0), np.float32), np.zeros(_GROUPED_IDS, np.int64)
+        if kernels.by_id(t, ids, np.asarray(length), kind, table, t_s, busy_s, d32, counts):
+            present = np.flatnonzero(counts)
+            ends = np.cumsum(counts)[present]
+            return _by_id(out, present, ends - counts[present], ends, t_s, busy_s, d32, internal)
+    busy = table[kind, np.clip(np.asarray(length, np.intp), 0, 64)]
     # one stable sort by id (arrival order kept within an id), then each id is a run of it
     # (as uint16 where every id fits: numpy's stable sort is then a radix sort, ~10x faster)
     order = np.argsort(ids.astype(np.uint16) if int(ids.max()) < (1 << 16) and int(ids.min()) >= 0 else ids, kind="stable")
     ids_s, t_s, busy_s = ids[order], t[order], busy[order]
     starts = np.flatnonzero(np.r_[True, ids_s[1:] != ids_s[:-1]])
     ends = np.r_[starts[1:], ids_s.size]
-    busy_id = np.add.reduceat(busy_s, starts)
-    internal_id = np.isin(ids_s[starts], internal)
-    counts = ends - starts
-    for name, sel in (("board-facing", ~internal_id), ("bench-internal", internal_id)):
-        out.channels[name] = (int(counts[sel].sum()), float(busy_id[sel].sum()))
     d = np.diff(t_s)  # within an id's run, its inter-arrival times (the one across two ids is never read)
     late = np.flatnonzero(d < 0)
     if late.size:  # arrival order is time order but for the odd late frame: those ids' times sorted
@@ -190,8 +193,24 @@ def measure_chunk(t_ns, frame_id, length, fd, extended, error, bitrate: float, d
             t_s[a:b] = np.sort(t_s[a:b])
         if same.any():
             d = np.diff(t_s)
-    d32 = (d / 1e9).astype(np.float32)
-    for i, a, b, busy_i in zip(ids_s[starts].tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
+    return _by_id(out, ids_s[starts], starts, ends, t_s, busy_s, (d / 1e9).astype(np.float32), internal)
+
+
+#: ids below this are grouped by a compiled counting sort (kernels.by_id): every standard one
+_GROUPED_IDS = 2048
+
+
+def _by_id(out: Chunk, ids: np.ndarray, starts: np.ndarray, ends: np.ndarray, t_s: np.ndarray, busy_s: np.ndarray, d32: np.ndarray,
+           internal: np.ndarray) -> Chunk:
+    """``out`` with its channels and ids, from the frames grouped by id: id ``ids[k]``'s are
+    ``starts[k]:ends[k]`` of the times ``t_s``, bus seconds ``busy_s`` and float32 inter-arrival
+    seconds ``d32``."""
+    busy_id = np.add.reduceat(busy_s, starts)
+    internal_id = np.isin(ids, internal)
+    counts = ends - starts
+    for name, sel in (("board-facing", ~internal_id), ("bench-internal", internal_id)):
+        out.channels[name] = (int(counts[sel].sum()), float(busy_id[sel].sum()))
+    for i, a, b, busy_i in zip(ids.tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
         out.ids.append((i, b - a, busy_i, int(t_s[a]), int(t_s[b - 1]), d32[a:b - 1]))
     return out
 
