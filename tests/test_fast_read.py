@@ -465,3 +465,24 @@ def test_the_compiled_counter_steps_are_the_wrapped_differences():
         d = ((np.diff(x) + (1 << 15)) % (1 << 16)) - (1 << 15)
         assert bool(np.all(d == 2)) == want
         assert kernels.counter_steps_all(x.astype(np.uint16), 2, 16) == want
+
+
+@pytest.mark.parametrize("n", [256, 4096, 1 << 16])
+def test_the_spectra_s_half_length_transform_is_numpy_s_real_one(n):
+    """The report's Welch segments are transformed as n/2 complex values (scipy, in place) and
+    split into the real transform's power by kernels.real_power_add: numpy's rfft power to
+    1e-12 of the largest bin (both are exact to rounding, ~1e-16), on noise with an offset (bin
+    0), tones at bins 1, n/4 and n/2 (the split's edges and its middle), and added twice (the
+    kernel adds)."""
+    import scipy.fft
+
+    rng = np.random.default_rng(n)
+    k = np.arange(n)
+    x = rng.standard_normal(n) + 2.0 + np.cos(2 * np.pi * k / n) + 3 * np.sin(2 * np.pi * k / 4 + 0.3) + np.cos(np.pi * k)
+    twiddle = np.exp(-2j * np.pi * np.arange(n // 4 + 1) / n)
+    total = np.zeros(n // 2 + 1)
+    for _ in range(2):
+        kernels.real_power_add(scipy.fft.fft(x.copy().view(np.complex128), overwrite_x=True), twiddle, total)
+    ref = 2 * np.abs(np.fft.rfft(x)) ** 2
+    assert np.max(np.abs(total - ref)) <= 1e-12 * ref.max()
+    assert ref[[0, 1, n // 4, n // 2]].min() > 1e-3 * ref.max()  # the bins the split treats apart all carry power here

@@ -378,20 +378,24 @@ class _Welch:
         with self.lock:
             if nper not in self.windows:
                 win = scipy.signal.get_window("hann", nper)
-                self.windows[nper] = (win, float((win * win).sum()))
+                twiddle = np.exp(-2j * np.pi * np.arange(nper // 4 + 1) / nper)  # kernels.real_power_add's W^k
+                self.windows[nper] = (win, float((win * win).sum()), twiddle)
             return self.windows[nper]
 
     def _stream(self, column, a: int, b: int, rate_hz: float):
+        import scipy.fft
+
         fs = rate_hz
         n = b - a
-        nper = _welch_nper(n)
+        nper = _welch_nper(n)  # a power of two (the streams given here have 256 values at least): even
         step = nper - nper // 2
-        win, power = self._window(nper)
+        win, power, twiddle = self._window(nper)
         scale = 1.0 / (fs * power)
         key = (threading.get_ident(), nper)
         if key not in self.buffers:
-            self.buffers[key] = (np.empty(nper), np.empty(nper // 2 + 1, np.complex128), np.empty(nper // 2 + 1), np.empty(nper // 2 + 1))
-        x, spec, pw, total = self.buffers[key]
+            self.buffers[key] = (np.empty(nper // 2, np.complex128), np.empty(nper // 2 + 1))
+        z, total = self.buffers[key]
+        x = z.view(np.float64)  # the segment's reals, in pairs: the complex values of a transform of half the length
         starts = range(a, a + n - nper + 1, step)
         total[:] = 0.0
         for s0 in starts:
@@ -400,11 +404,10 @@ class _Welch:
                 x[c:e] = column[s0 + c:s0 + e]
             x -= x.mean()
             x *= win
-            np.fft.rfft(x, out=spec)
-            np.multiply(spec.real, spec.real, out=pw)
-            total += pw
-            np.multiply(spec.imag, spec.imag, out=pw)
-            total += pw
+            # scipy's transform in place (numpy's rfft takes a spectrum-sized scratch array besides
+            # its output: an hour's segments are 4 M values, two threads at it); half the length
+            # and in place, it is also twice as fast here
+            kernels.real_power_add(scipy.fft.fft(z, overwrite_x=True), twiddle, total)
         psd = total * (scale / len(starts))
         if nper % 2:
             psd[1:] *= 2

@@ -1068,3 +1068,29 @@ def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_s_out, counts)
     for p in range(n - 1):
         diff_s_out[p] = np.float32((t_out[p + 1] - t_out[p]) / 1e9)
     return True
+
+
+# --- the report's spectra (hil.analysis.report._Welch) -------------------------------------------
+
+@numba.njit(cache=True, nogil=True)
+def real_power_add(z, twiddle, total):  # pragma: no cover - compiled
+    """total[k] += |X[k]|^2, k = 0..M, where X is the DFT of N = 2M real values and ``z`` the
+    length-M complex DFT of those values taken in pairs (x[2m] + i x[2m+1]): a real transform
+    done as one complex transform of half its length, its two interleaved halves split here
+    (X[k] = E[k] + W^k O[k], E and O the transforms of the even and odd values, from z[k] and
+    conj(z[M - k])). ``twiddle``: W^k = exp(-2 pi i k / N) for k = 0..M/2 (the rest by
+    W^(M-k) = -conj(W^k)). One pass, no power or spectrum array in between."""
+    m = z.size
+    z0 = z[0]
+    total[0] += (z0.real + z0.imag) * (z0.real + z0.imag)
+    total[m] += (z0.real - z0.imag) * (z0.real - z0.imag)
+    half = m // 2
+    for k in range(1, m):
+        a = z[k]
+        b = z[m - k].conjugate()
+        e = 0.5 * (a + b)
+        d = a - b
+        o = complex(0.5 * d.imag, -0.5 * d.real)  # (a - b) / 2i
+        w = twiddle[k] if k <= half else -twiddle[m - k].conjugate()
+        x = e + w * o
+        total[k] += x.real * x.real + x.imag * x.imag
