@@ -486,3 +486,24 @@ def test_the_spectra_s_half_length_transform_is_numpy_s_real_one(n):
     ref = 2 * np.abs(np.fft.rfft(x)) ** 2
     assert np.max(np.abs(total - ref)) <= 1e-12 * ref.max()
     assert ref[[0, 1, n // 4, n // 2]].min() > 1e-3 * ref.max()  # the bins the split treats apart all carry power here
+
+
+def test_the_recorded_scan_runs_while_the_forked_replay_worker_does(forced_long, monkeypatch):
+    """``hil replay --offline`` scans the recorded estimates in the parent while the forked worker
+    demodulates its (larger) group: ``meanwhile`` runs once, in the forked path, and ab_table
+    then reads that scan (no second one) and gives the same rows as without it."""
+    rec, run = recording.load(REF)
+    w = rec.scenario().window
+    monkeypatch.setattr(replay, "WORKERS", 2)
+    plain = replay.ab_table(run, replay.offline(rec, run, keep=False, window=w), w)
+    _, run = recording.load(REF)
+    calls, scans = [], []
+    real = report._Scan
+
+    def counted(*a, **k):
+        scans.append(1)
+        return real(*a, **k)
+    monkeypatch.setattr(report, "_Scan", counted)
+    res = replay.offline(rec, run, keep=False, window=w, meanwhile=lambda: calls.append(replay.recorded_scan(run, w)))
+    assert calls == [None] and len(scans) == 1 and res.path == "batch"
+    assert replay.ab_table(run, res, w) == plain and len(scans) == 1

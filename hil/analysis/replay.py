@@ -172,10 +172,11 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
 WORKERS = max(1, os.cpu_count() or 1)
 
 
-def _forked(fn, jobs: list) -> list:
+def _forked(fn, jobs: list, meanwhile=None) -> list:
     """``fn(*job)`` for each job, all but the first in forked child processes (they share the
     parent's decoded run, copy-on-write) and the first here, at the same time; the results in
-    order. None where fork is not available (the caller runs them one by one)."""
+    order. None where fork is not available (the caller runs them one by one). ``meanwhile()``,
+    if given, runs here after the first job, while the children may still be at theirs."""
     import multiprocessing
     import pickle
 
@@ -207,6 +208,8 @@ def _forked(fn, jobs: list) -> list:
         return None
     try:
         first = fn(*jobs[0])
+        if meanwhile is not None:
+            meanwhile()
         out = [first]
         for p, r in children:
             try:
@@ -226,14 +229,16 @@ def _forked(fn, jobs: list) -> list:
 
 
 def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_process: bool = False, keep: bool = True,
-            window=None, commanded_rad_s: float | None = None, progress=None) -> Replayed:
+            window=None, commanded_rad_s: float | None = None, progress=None, meanwhile=None) -> Replayed:
     """Re-run the demodulators (the recorded configuration, then ``overrides``) on the recording.
 
     ``keep`` False: the replayed estimates are not kept (``Replayed.run`` has none); instead
     ``Replayed.metrics`` holds each one's Table 2 metrics over ``window`` (Table 4 velocity
     statistics, about ``commanded_rad_s``, where the run has no truth), what :func:`ab_table`
     needs. ``progress(done, total)``: the blocks demodulated (of the first demodulator, on the
-    fast path)."""
+    fast path). ``meanwhile()``: work of the caller's that this process does while a forked
+    replay worker is still demodulating (the groups are uneven: the first, here, ends first), if
+    the replay forks one (:func:`recorded_scan`, say)."""
     scn = rec.scenario(overrides)
     if scn is None:
         raise UsageError(f"{rec.path}: expected the scenario the recording was made with (attachment), but it has none; "
@@ -256,7 +261,7 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
             DemodulatorBank([build_demodulator(c, scn.sample_rate_hz, None, scn.detection, scn.correction)
                              for c in scn.demodulators.values()]).process(
                 np.zeros(2), np.ones(2))  # load the compiled kernels here once, not in every child
-            results = _forked(_batch_group, jobs)
+            results = _forked(_batch_group, jobs, meanwhile)
         if results is None:
             results = [_batch_group(*job) for job in jobs]
         got = {nm: r for res in results for nm, r in res.items()}
@@ -286,12 +291,19 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
     return Replayed(replayed, path, identical, compared, metrics, alpha if keep else None)
 
 
+def recorded_scan(run: Run, window, commanded_rad_s: float | None = None, progress=None) -> None:
+    """The long run's scan of the recorded estimates that :func:`ab_table` reads (kept on the
+    run, so done once: here, or while a forked replay worker is at work, ``offline``'s
+    ``meanwhile``)."""
+    report._scan(run, window, report.ANY if run.truth is not None else commanded_rad_s, progress, spectra=False)
+
+
 def ab_table(run: Run, replayed: Replayed, window, commanded_rad_s: float | None = None, progress=None) -> dict:
     """Metrics of the recorded (live) estimates and of the replayed ones, side by side: the
     Table 2 errors where the run has truth, else the Table 4 velocity statistics (the replayed
     ones as :func:`offline` computed them with ``keep=False``, for the same window).
     ``progress(done, total)``: the blocks of a long run's scan of the recorded estimates."""
-    report._scan(run, window, report.ANY if run.truth is not None else commanded_rad_s, progress, spectra=False)
+    recorded_scan(run, window, commanded_rad_s, progress)
     if run.truth is not None:
         live = compare(run, window)
         new = replayed.metrics if replayed.metrics is not None else compare(replayed.run, window)

@@ -53,7 +53,8 @@ def _offline(args) -> int:
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     with progress_bar("replay", args.json, unit="block") as p:
-        res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p)
+        res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p,
+                             meanwhile=lambda: replay.recorded_scan(r, w, cmd))
     with progress_bar("compare", args.json, unit="block") as p:
         rows = replay.ab_table(r, res, w, cmd, progress=p)
     out = {"recording": args.recording, "overrides": args.overrides, "path": res.path, "identical": res.identical,
