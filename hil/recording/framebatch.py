@@ -13,10 +13,11 @@ Layout of one batch (all little-endian):
 A frame batch is what a logger buffers for ~100 ms; reading an hour back is a handful of numpy
 views per batch instead of one message per frame.
 
-A reader that needs only some ids names them in a :class:`Selection`: :func:`gather` sorts the
-frames of a chunk's batches into one :class:`Frames` per :class:`Channel` (fixed-width payload
-rows, copied straight out of the batches), and :class:`Collector` joins the chunks' pieces, so
-the frames of ids nobody asked for are counted and never held.
+A reader that needs only some ids names them in a :class:`Selection`: :func:`gather` finds each
+frame's :class:`Channel` in a chunk's batches and counts them all, and :class:`Collector` writes
+each channel's frames (fixed-width payload rows) straight from the chunk's bytes into one
+:class:`Frames` per channel, chunk after chunk, so the frames of ids nobody asked for are counted
+and never held.
 """
 
 from __future__ import annotations

@@ -470,7 +470,7 @@ class _Source:
 
 
 class _Buffers:
-    """Decompression buffers handed back once a chunk's frames are gathered (copied out), so an
+    """Decompression buffers handed back once a chunk's frames are written out (its piece), so an
     hour's 2 000 chunks reuse a few buffers instead of faulting in 2 GB of fresh pages."""
 
     def __init__(self):
