@@ -65,7 +65,9 @@ def test_a_kept_width_cuts_longer_payloads_and_pads_shorter_ones():
     buf = fb.pack([1, 2, 3], [0x200, 0x200, 0x200], [fb.FLAG_FD] * 3, payloads)
     sel = fb.Selection((fb.Channel("E", (0x200,), 32, times=False, meta=False, keep=28),))
     piece = fb.gather(*fb.batch_spans(buf), sel)
-    rows = piece.channel(0).data
+    col = fb.Collector(sel)
+    col.add(piece)
+    rows = col.result()["E"].data
     assert rows.shape == (3, 28)
     assert bytes(rows[0]) == payloads[0][:28] and bytes(rows[2]) == payloads[2][:28]
     assert bytes(rows[1]) == payloads[1] + bytes(8)

@@ -216,6 +216,11 @@ class Selection:
             raise ValueError(f"anchor {self.anchor!r}: not a channel of the selection")
 
     @property
+    def anchor_code(self) -> int:
+        """Channel number of the anchor; NONE for none."""
+        return NONE if self.anchor is None else [c.name for c in self.channels].index(self.anchor)
+
+    @property
     def table(self) -> np.ndarray:
         """Channel number (position in ``channels``) of each 11-bit id; NONE where none."""
         t = np.full(2048, NONE, np.uint8)
@@ -297,33 +302,19 @@ class Piece:
         """Channel ``k``'s frames into ``cols`` (column name -> an array of its number of rows,
         or None: not kept; ``data`` may be wider than the channel's rows, then zero padded);
         ``before`` counts the anchor's frames from ``before0``."""
-        a = NONE if self.sel.anchor is None else [ch.name for ch in self.sel.channels].index(self.sel.anchor)
+        a = self.sel.anchor_code
         anchor = _NO_T if a == NONE else self.order[self.starts[a]:self.starts[a + 1]]
         kernels.scatter_batches(self.raw, self.data, self.frames, HEADER, self.first, self.order[self.starts[k]:self.starts[k + 1]],
                                 self.batch_of, self.payload_at, anchor, before0, _or_none(cols["t_ns"], _NO_T),
                                 _or_none(cols["id"], _NO_ID), _or_none(cols["flags"], _NO_U8), _or_none(cols["length"], _NO_U8),
                                 cols["data"], _or_none(cols["before"], _NO_T))
 
-    def channel(self, k: int) -> Frames:
-        """Channel ``k``'s frames on their own (what a reader's arrays would hold of this piece)."""
-        c, m = self.sel.channels[k], int(self.sizes[k])
-        cols = {"t_ns": np.empty(m, np.int64) if c.times else None, "id": np.empty(m, np.uint32) if len(c.ids) > 1 else None,
-                "flags": np.empty(m, np.uint8) if c.meta else None, "length": np.empty(m, np.uint8) if c.meta else None,
-                "data": np.empty((m, self.widths[k]), np.uint8), "before": np.empty(m, np.int64) if c.ordered else None}
-        self.write(k, cols)
-        if cols["id"] is None:
-            cols["id"] = np.broadcast_to(np.uint32(c.ids[0]), (m,))
-        return Frames(**cols)
 
-
-def _counts(ids: np.ndarray, flags: np.ndarray, odd: bool) -> Counts:
-    """The counts of a chunk's frames; ``odd``: some are extended, error frames, or have a
-    "standard" id above 0x7FF (else every frame is a plain standard one, the common case)."""
+def _counts(ids: np.ndarray, flags: np.ndarray) -> Counts:
+    """The counts of a chunk's frames by kind, where some are extended, error frames, or have a
+    "standard" id above 0x7FF (the common case, every frame a plain standard one, is counted by
+    :func:`hil.core.kernels.batch_codes` as it finds the channels)."""
     c = Counts(int(ids.size))
-    if not odd:
-        c.standard = np.bincount(ids, minlength=2048).astype(np.int64)
-        c.every = c.standard.copy()
-        return c
     small_all = ids < 2048
     c.every = np.bincount(ids[small_all], minlength=2048).astype(np.int64)
     if not small_all.all():
@@ -377,14 +368,14 @@ def gather(raw: np.ndarray, data: np.ndarray, frames: np.ndarray, sel: Selection
         t, ids = t.astype(np.int64, copy=False), ids.astype(np.uint32, copy=False)
         if work is not None:
             measured = work(t, ids, flags, length)
-    counts = _counts(ids, flags, True) if odd else Counts(n, standard=every, every=every.copy())
+    counts = _counts(ids, flags) if odd else Counts(n, standard=every, every=every.copy())
     if n:
         d = int(data[int(np.flatnonzero(frames)[0])]) + HEADER
         counts.first_t_ns = int(raw[d:d + 8].view("<i8")[0])
     for k, c in enumerate(sel.channels):
         if first_at[k] >= 0:
             counts.first_whole[c.name] = (int(first_at[k]), bytes(raw[first_pos[k]:first_pos[k] + c.width]))
-    anchor = NONE if sel.anchor is None else [c.name for c in sel.channels].index(sel.anchor)
+    anchor = sel.anchor_code
     widths = [max(c.width, int(longest[k])) if c.keep is None else c.keep for k, c in enumerate(sel.channels)]
     starts = np.zeros(NONE + 2, np.int64)
     np.cumsum(per, out=starts[1:])

@@ -851,8 +851,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             channels[ch.id] = ch
                         else:
                             raw = memoryview(body)
-                            msgs, short = _messages(np.frombuffer(raw, np.uint8), np.zeros(1, np.int64), np.zeros(1, np.int64),
-                                                    np.array([len(raw)], np.int64))
+                            u8 = np.frombuffer(raw, np.uint8)
+                            msgs, short = _messages(u8, np.zeros(1, np.int64), np.zeros(1, np.int64), np.array([len(raw)], np.int64))
                             if short is not None:
                                 raise ValueError(short[1])
                             others, ok = on_messages(raw, [], msgs)
@@ -860,7 +860,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             if ok.size and sel is None:
                                 yield ("batch", columns(raw, msgs, ok)[0])
                             elif ok.size:
-                                yield ("piece", framebatch.gather(np.frombuffer(raw, np.uint8), msgs.data[ok], msgs.frames[ok], sel, table, work),
+                                yield ("piece", framebatch.gather(u8, msgs.data[ok], msgs.frames[ok], sel, table, work),
                                        columns(raw, msgs, ok) if with_batches else None, done_at / size)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
