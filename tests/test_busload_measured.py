@@ -85,7 +85,7 @@ def test_hil_info_streams_the_same_figures(default_run, monkeypatch):
     assert streamed["by_id"].keys() == whole["by_id"].keys()
     for k, row in whole["by_id"].items():
         for key, v in row.items():
-            # float32 inter-arrival times in the streamed path: equal to a microsecond
+            # the same histograms, merged in other places: equal but for the sums' rounding
             assert streamed["by_id"][k][key] == (v if v is None else pytest.approx(v, rel=1e-6, abs=1e-6)), (k, key)
     for name, c in whole["channels"].items():
         assert streamed["channels"][name]["frames"] == c["frames"]
@@ -121,22 +121,61 @@ def test_hil_report_measures_the_bus_as_hil_info_does(default_run, tmp_path):
     assert reader.load(out["recording"])[1].bus is None  # only when asked
 
 
-@pytest.mark.parametrize("n", [3, 4, 10, 1001, 300_001])
-def test_period_figures_in_place_equal_numpy_s_in_float64(n):
-    """The per-id period figures, computed in place on the float32 inter-arrival times, against
-    numpy's median, percentile and std on a float64 copy. The median is of the same float32 values
-    (to an ulp); the deviations are taken in float32 from the median rounded to float32, so the
-    jitter may differ by a float32 rounding of the median (~1e-11 s here, at 2e-4 s periods): 1e-4
-    relative; the std is summed in float64 a block at a time: 1e-9 relative."""
+def _intervals(d: np.ndarray, parts: int = 3) -> busload.Intervals:
+    """``d`` (integer ns) as MeasuredBus.merge gives it to an id's histogram: a chunk's
+    distinct values at a time."""
+    iv = busload.Intervals()
+    for piece in np.array_split(d, parts):
+        iv.add(*np.unique(piece, return_counts=True))
+    return iv
+
+
+@pytest.mark.parametrize("n", [2, 3, 10, 1001, 300_001])
+def test_period_figures_from_the_histogram_equal_numpy_s_on_every_interval(n):
+    """The per-id period figures, from the histogram of integer-nanosecond intervals, against
+    numpy's median, percentile and std of every interval in float64. The median and the
+    percentile are order statistics of the same integers (interpolated as numpy does): 1e-12
+    relative; the std is summed over distinct values instead of over every one: 1e-9."""
     rng = np.random.default_rng(n)
-    d = (2e-4 + rng.normal(0, 1e-6, n)).astype(np.float32)
-    med = float(np.median(d.astype(np.float64)))
-    dev = np.abs(d.astype(np.float64) - med)
-    got = busload._period_stats({"diffs": [d[: n // 3].copy(), d[n // 3:].copy()]})
-    assert got["period_median_s"] == pytest.approx(med, rel=1e-12)  # the same two float32 values, averaged
-    assert got["jitter_p99_s"] == pytest.approx(float(np.percentile(dev, 99)), rel=1e-4)
-    assert got["jitter_max_s"] == pytest.approx(float(dev.max()), rel=1e-4)
-    assert got["period_std_s"] == pytest.approx(float(d.astype(np.float64).std()), rel=1e-9)
+    d = 200_000 + np.rint(rng.normal(0, 1000, n)).astype(np.int64)
+    d[: n // 50] += 10**8  # a few gaps: the jitter's tail
+    x = d.astype(np.float64)
+    med = float(np.median(x))
+    dev = np.abs(x - med)
+    got = busload._period_stats(_intervals(d))
+    assert got["period_median_s"] == pytest.approx(med / 1e9, rel=1e-12)
+    assert got["jitter_p99_s"] == pytest.approx(float(np.percentile(dev, 99)) / 1e9, rel=1e-12)
+    assert got["jitter_max_s"] == pytest.approx(float(dev.max()) / 1e9, rel=1e-12)
+    assert got["period_std_s"] == pytest.approx(float(x.std()) / 1e9, rel=1e-9)
+    assert got["period_resolution_s"] == 1e-9
+
+
+def test_an_hour_of_one_stream_is_held_in_a_few_distinct_values():
+    """18 M intervals of a stream whose times jitter by up to a microsecond (an hour's ENVELOPE
+    frames) are held as at most 2001 values and their counts, not one value a frame."""
+    rng = np.random.default_rng(3)
+    iv = busload.Intervals()
+    for _ in range(18):
+        iv.add(*np.unique(200_000 + rng.integers(-1000, 1001, 10**6), return_counts=True))
+    iv.merge()
+    assert iv.values.size <= 2001 and int(iv.counts.sum()) == 18 * 10**6 and iv.shift == 0
+
+
+def test_a_histogram_past_its_budget_gives_up_resolution_and_says_so(monkeypatch):
+    """Past INTERVAL_VALUES distinct values the bins are merged in pairs: the figures are then
+    numpy's to within the bin width the row reports (and no more distinct values are held)."""
+    monkeypatch.setattr(busload, "INTERVAL_VALUES", 64)
+    rng = np.random.default_rng(5)
+    d = 200_000 + rng.integers(-5000, 5001, 20_000)
+    iv = _intervals(d, 7)
+    got = busload._period_stats(iv)
+    width_s = got["period_resolution_s"]
+    assert iv.values.size <= 64 and width_s == 2**iv.shift * 1e-9 and width_s >= 10_001 / 64 * 1e-9
+    x = d.astype(np.float64)
+    med = float(np.median(x))
+    assert abs(got["period_median_s"] - med / 1e9) <= width_s
+    assert abs(got["jitter_p99_s"] - float(np.percentile(np.abs(x - med), 99)) / 1e9) <= 2 * width_s
+    assert abs(got["period_std_s"] - float(x.std()) / 1e9) <= width_s
 
 
 def test_the_result_is_the_same_when_asked_again_and_ends_the_measuring():
@@ -151,14 +190,14 @@ def test_the_result_is_the_same_when_asked_again_and_ends_the_measuring():
 
 def _chunk_fields(c: busload.Chunk) -> tuple:
     return (c.t_min, c.t_max, c.error_frames, c.state_changes, c.bus_off, c.channels,
-            [(i, n, busy, first, last, d.tobytes()) for i, n, busy, first, last, d in c.ids])
+            [(i, n, busy, first, last, v.tolist(), k.tolist()) for i, n, busy, first, last, v, k in c.ids])
 
 
 @pytest.mark.parametrize("late", [False, True])
 def test_the_compiled_grouping_by_id_is_numpy_s_bit_for_bit(late, monkeypatch):
     """Standard ids are grouped by a compiled counting sort (kernels.by_id); it gives what the
     argsort path gives, to the bit: the bus seconds of each id summed by the same reduceat, the
-    float32 inter-arrival seconds the same casts. A frame received after a later one of its id
+    inter-arrival nanoseconds the same differences. A frame received after a later one of its id
     (``late``) leaves the compiled path for numpy's, which sorts that id's times."""
     rng = np.random.default_rng(11)
     n = 5000

@@ -1037,15 +1037,14 @@ def scatter_batches(raw, data, frames, header, first, order, batch_of, payload_a
 # --- the bus a recording's frames put on it (hil.protocol.busload.measure_chunk) -----------------
 
 @numba.njit(cache=True, nogil=True)
-def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_s_out, counts):  # pragma: no cover - compiled
+def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_out, counts):  # pragma: no cover - compiled
     """The frames of ids below ``counts.size`` grouped by id, ascending, in arrival order within
     each (a stable counting sort): their receive times (``t_out``) and seconds on the bus
-    (``busy_out``, ``busy_table[kind, length]``), the time from each to the next as float32
-    seconds (``diff_s_out``, numpy's ``(diff / 1e9).astype(float32)``; the one across two ids is
-    never read), and the frames of each id (``counts``). Returns False, with the outputs not
-    all written, where a frame came before the one of its id received ahead of it (the caller
-    sorts those ids' times). One pass each, the GIL let go: what an argsort, three takes, a
-    difference and two casts did over every chunk's frames while reading a recording."""
+    (``busy_out``, ``busy_table[kind, length]``), the nanoseconds from each to the next
+    (``diff_out``, numpy's ``diff``; the one across two ids is never read), and the frames of
+    each id (``counts``). Returns False, with the outputs not all written, where a frame came
+    before the one of its id received ahead of it (the caller sorts those ids' times). One pass each, the GIL let go: what an argsort, three takes, a
+    difference and a cast did over every chunk's frames while reading a recording."""
     n = t.size
     for i in range(n):
         counts[ids[i]] += 1
@@ -1066,7 +1065,7 @@ def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_s_out, counts)
                 return False
         s += counts[k]
     for p in range(n - 1):
-        diff_s_out[p] = np.float32((t_out[p + 1] - t_out[p]) / 1e9)
+        diff_out[p] = t_out[p + 1] - t_out[p]
     return True
 
 

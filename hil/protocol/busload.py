@@ -137,8 +137,8 @@ class Chunk:
     """What a run of consecutive frames (a chunk of a recording) put on the bus: the part of
     :class:`MeasuredBus` made from it alone, so chunks are measured where they are read (in the
     reading threads) and joined in recording order (:meth:`MeasuredBus.merge`). ``ids``: per id,
-    (id, frames, busy seconds, first and last receive time, inter-arrival times in seconds as
-    float32, in time order)."""
+    (id, frames, busy seconds, first and last receive time, its inter-arrival times as distinct
+    integer nanoseconds, ascending, and how often each came)."""
 
     t_min: int
     t_max: int
@@ -171,11 +171,11 @@ def measure_chunk(t_ns, frame_id, length, fd, extended, error, bitrate: float, d
     kind = 2 * np.asarray(fd, np.intp) + np.asarray(extended, np.intp)
     table = _busy_table(float(bitrate), float(data_bitrate))
     if int(ids.min()) >= 0 and int(ids.max()) < _GROUPED_IDS:  # standard ids (the common case): compiled
-        t_s, busy_s, d32, counts = np.empty_like(t), np.empty(t.size), np.empty(max(t.size - 1, 0), np.float32), np.zeros(_GROUPED_IDS, np.int64)
-        if kernels.by_id(t, ids, np.asarray(length), kind, table, t_s, busy_s, d32, counts):
+        t_s, busy_s, d, counts = np.empty_like(t), np.empty(t.size), np.empty(max(t.size - 1, 0), np.int64), np.zeros(_GROUPED_IDS, np.int64)
+        if kernels.by_id(t, ids, np.asarray(length), kind, table, t_s, busy_s, d, counts):
             present = np.flatnonzero(counts)
             ends = np.cumsum(counts)[present]
-            return _by_id(out, present, ends - counts[present], ends, t_s, busy_s, d32, internal)
+            return _by_id(out, present, ends - counts[present], ends, t_s, busy_s, d, internal)
     busy = table[kind, np.clip(np.asarray(length, np.intp), 0, 64)]
     # one stable sort by id (arrival order kept within an id), then each id is a run of it
     # (as uint16 where every id fits: numpy's stable sort is then a radix sort, ~10x faster)
@@ -193,32 +193,91 @@ def measure_chunk(t_ns, frame_id, length, fd, extended, error, bitrate: float, d
             t_s[a:b] = np.sort(t_s[a:b])
         if same.any():
             d = np.diff(t_s)
-    return _by_id(out, ids_s[starts], starts, ends, t_s, busy_s, (d / 1e9).astype(np.float32), internal)
+    return _by_id(out, ids_s[starts], starts, ends, t_s, busy_s, d, internal)
 
 
 #: ids below this are grouped by a compiled counting sort (kernels.by_id): every standard one
 _GROUPED_IDS = 2048
 
 
-def _by_id(out: Chunk, ids: np.ndarray, starts: np.ndarray, ends: np.ndarray, t_s: np.ndarray, busy_s: np.ndarray, d32: np.ndarray,
+def _by_id(out: Chunk, ids: np.ndarray, starts: np.ndarray, ends: np.ndarray, t_s: np.ndarray, busy_s: np.ndarray, d: np.ndarray,
            internal: np.ndarray) -> Chunk:
     """``out`` with its channels and ids, from the frames grouped by id: id ``ids[k]``'s are
-    ``starts[k]:ends[k]`` of the times ``t_s``, bus seconds ``busy_s`` and float32 inter-arrival
-    seconds ``d32``."""
+    ``starts[k]:ends[k]`` of the times ``t_s``, bus seconds ``busy_s`` and inter-arrival
+    nanoseconds ``d``."""
     busy_id = np.add.reduceat(busy_s, starts)
     internal_id = np.isin(ids, internal)
     counts = ends - starts
     for name, sel in (("board-facing", ~internal_id), ("bench-internal", internal_id)):
         out.channels[name] = (int(counts[sel].sum()), float(busy_id[sel].sum()))
     for i, a, b, busy_i in zip(ids.tolist(), starts.tolist(), ends.tolist(), busy_id.tolist()):
-        out.ids.append((i, b - a, busy_i, int(t_s[a]), int(t_s[b - 1]), d32[a:b - 1]))
+        out.ids.append((i, b - a, busy_i, int(t_s[a]), int(t_s[b - 1]), *np.unique(d[a:b - 1], return_counts=True)))
     return out
+
+
+#: distinct values an id's inter-arrival histogram holds exactly (16 MB); past this its bins are
+#: merged in pairs, as often as it takes (a recording whose times jitter over more than a
+#: millisecond at nanosecond resolution, for hours)
+INTERVAL_VALUES = 1 << 20
+
+
+class Intervals:
+    """An id's inter-arrival times as a histogram of integer nanoseconds (distinct values and how
+    often each came), not one value per frame: an hour's ENVELOPE stream is 18 M intervals but,
+    from a periodic sender, a few thousand distinct ones. Exact (the recording's resolution) while
+    it holds up to :data:`INTERVAL_VALUES` values; past that, ``shift`` bits of resolution are
+    given up (bins of ``2**shift`` ns). Chunks' histograms are gathered and merged every so often."""
+
+    __slots__ = ("values", "counts", "shift", "_pending", "_pending_n")
+
+    def __init__(self):
+        self.values, self.counts, self.shift = np.zeros(0, np.int64), np.zeros(0, np.int64), 0
+        self._pending: list = []
+        self._pending_n = 0
+
+    def add(self, values: np.ndarray, counts: np.ndarray) -> None:
+        """Intervals ``values`` (ns, full resolution) that came ``counts`` times."""
+        if values.size == 0:
+            return
+        self._pending.append((values >> self.shift if self.shift else values, counts))
+        self._pending_n += int(values.size)
+        if self._pending_n >= max(self.values.size, 1 << 16) or len(self._pending) >= 1024:
+            self.merge()
+
+    def merge(self) -> None:
+        """The gathered histograms merged into one (distinct values ascending)."""
+        if not self._pending:
+            return
+        v = np.concatenate([self.values] + [p[0] for p in self._pending])
+        c = np.concatenate([self.counts] + [p[1] for p in self._pending])
+        self._pending, self._pending_n = [], 0
+        while True:
+            order = np.argsort(v, kind="stable")
+            v, c = v[order], c[order]
+            first = np.flatnonzero(np.r_[True, v[1:] != v[:-1]])
+            v, c = v[first], np.add.reduceat(c, first)
+            if v.size <= INTERVAL_VALUES:
+                break
+            v >>= 1  # bins twice as wide (floor, so a negative interval stays in order)
+            self.shift += 1
+        self.values, self.counts = v, c
+
+
+def _quantile(x: np.ndarray, counts: np.ndarray, n: int, q: float) -> float:
+    """numpy's default (linear) quantile ``q`` of the ``n`` values ``x`` (ascending, distinct)
+    repeated ``counts`` times."""
+    cum = np.cumsum(counts)
+    pos = q * (n - 1)
+    lo = int(math.floor(pos))
+    hi = min(lo + 1, n - 1)
+    a, b = (float(x[j]) for j in np.searchsorted(cum, [lo, hi], side="right"))
+    return a + (b - a) * (pos - lo)
 
 
 class MeasuredBus:
     """:func:`measured`, a batch of frames at a time (a recording of any length is streamed): the
-    per-id counts, times and bits are summed; the inter-arrival times are kept as float32
-    seconds (4 bytes a frame) for the median and percentiles. Batches are measured here
+    per-id counts, times and bits are summed; the inter-arrival times are kept as a histogram of
+    integer nanoseconds (:class:`Intervals`) for the median and percentiles. Batches are measured here
     (:meth:`add`) or where they were read (:func:`measure_chunk`, then :meth:`merge` in order)."""
 
     def __init__(self, bitrate: float, data_bitrate: float, internal_ids: frozenset = frozenset()):
@@ -251,20 +310,19 @@ class MeasuredBus:
         for name, (n, busy) in c.channels.items():
             self._channels[name][0] += n
             self._channels[name][1] += busy
-        for i, n, busy_i, first, last, diffs in c.ids:
-            row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": first, "last": None, "diffs": []})
+        for i, n, busy_i, first, last, values, counts in c.ids:
+            row = self._ids.setdefault(i, {"frames": 0, "busy_s": 0.0, "first": first, "last": None, "intervals": Intervals()})
             prev = row["last"]
-            if prev is not None:
-                row["diffs"].append(np.array([(first - prev) / 1e9], np.float32))
-            if diffs.size:
-                row["diffs"].append(diffs)
+            if prev is not None:  # the interval across the two chunks
+                row["intervals"].add(np.array([first - prev], np.int64), np.ones(1, np.int64))
+            row["intervals"].add(values, counts)
             row["frames"] += n
             row["busy_s"] += busy_i
             row["last"] = last
 
     def result(self) -> dict:
-        """What was measured (the same dict if asked again: taking it ends the measuring, as the
-        inter-arrival times are used up computing it)."""
+        """What was measured (the same dict if asked again: taking it ends the measuring, and lets
+        the inter-arrival histograms go)."""
         if self._result is None:
             self._result = self._compute()
         return copy.deepcopy(self._result)
@@ -283,7 +341,8 @@ class MeasuredBus:
                    "load": rate * r["busy_s"] / n if rate is not None else (r["busy_s"] / span_s if span_s > 0 else None),
                    "share": r["busy_s"] / span_s if span_s > 0 else None}
             if n > 2:
-                row.update(_period_stats(r))
+                row.update(_period_stats(r["intervals"]))
+            r["intervals"] = None
             per_id[f"0x{i:03x}"] = row
         channels = {name: {"frames": n, "load": busy / span_s if span_s > 0 else None, "bitrate": self.bitrate,
                            "data_bitrate": self.data_bitrate}
@@ -292,38 +351,23 @@ class MeasuredBus:
                 "state_changes": self.state_changes, "bus_off": self.bus_off}
 
 
-#: inter-arrival times summed in float64 this many at a time (no float64 copy of a whole stream)
-_SUM_BLOCK = 1 << 20
-
-
-def _period_stats(row: dict) -> dict:
+def _period_stats(iv: Intervals) -> dict:
     """Median, standard deviation and jitter (p99 and largest deviation from the median) of an
-    id's inter-arrival times, from the float32 seconds it holds, in place: an hour's ENVELOPE
-    stream is 18 M of them (72 MB), and float64 copies for the median, the deviations and the
-    percentile took 0.5 GB more at the peak of ``hil report``. The sums are float64, a block at a
-    time; the median and the percentile are numpy's (linear) on the float32 values, found by
-    partitioning them in place (which consumes them)."""
-    d = row["diffs"][0] if len(row["diffs"]) == 1 else np.concatenate(row["diffs"])
-    row["diffs"] = None  # measuring consumes them (MeasuredBus.result is the end of measuring)
-    n = d.size
-    blocks = range(0, n, _SUM_BLOCK)
-    mean = sum(float(np.add.reduce(d[a:a + _SUM_BLOCK], dtype=np.float64)) for a in blocks) / n
-    sq = sum(float(np.square(np.subtract(d[a:a + _SUM_BLOCK], mean, dtype=np.float64)).sum()) for a in blocks)
-    med = _quantile_in_place(d, 0.5)
-    np.subtract(d, np.float32(med), out=d)
-    np.abs(d, out=d)
-    return {"period_median_s": med, "jitter_p99_s": _quantile_in_place(d, 0.99), "jitter_max_s": float(d.max()),
-            "period_std_s": math.sqrt(sq / n)}
-
-
-def _quantile_in_place(x: np.ndarray, q: float) -> float:
-    """numpy's default (linear) quantile ``q`` of ``x``, partitioning ``x`` in place (no copy)."""
-    pos = q * (x.size - 1)
-    lo = int(math.floor(pos))
-    hi = min(lo + 1, x.size - 1)
-    x.partition((lo, hi) if hi != lo else lo)
-    a, b = float(x[lo]), float(x[hi])
-    return a + (b - a) * (pos - lo)
+    id's inter-arrival times, from their histogram: numpy's (linear) median and percentile of the
+    nanosecond values, and their standard deviation, in float64 (bins of more than a nanosecond
+    stand for their centres); ``period_resolution_s``, the histogram's bin (1 ns: exact)."""
+    iv.merge()
+    width = 1 << iv.shift
+    x = iv.values.astype(np.float64) * width + (width - 1) / 2
+    c = iv.counts
+    n = int(c.sum())
+    mean = float(np.dot(c, x)) / n
+    std = math.sqrt(float(np.dot(c, np.square(x - mean))) / n)
+    med = _quantile(x, c, n, 0.5)
+    dev = np.abs(x - med)
+    order = np.argsort(dev, kind="stable")
+    return {"period_median_s": med / 1e9, "jitter_p99_s": _quantile(dev[order], c[order], n, 0.99) / 1e9,
+            "jitter_max_s": float(dev.max()) / 1e9, "period_std_s": std / 1e9, "period_resolution_s": width / 1e9}
 
 
 def measured(t_ns, frame_id, length, fd, extended, error, bitrate: float, data_bitrate: float,
