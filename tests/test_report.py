@@ -49,3 +49,17 @@ def test_latency_summary():
     lat = report.latency_summary(np.arange(1, 1001) * 1000)  # 1..1000 us
     assert lat["count"] == 1000 and lat["p50_us"] == pytest.approx(500.5) and lat["max_us"] == 1000.0
     assert report.latency_summary(None) == {"count": 0}
+
+
+@pytest.mark.parametrize("dtype", [np.int32, np.int64])
+def test_latency_percentiles_of_the_integers_are_numpy_s_of_the_microseconds(dtype):
+    """The percentiles are taken on a copy of the integer nanoseconds (half the memory of a float
+    copy as int32): numpy's of the float microseconds, to the last bits of the interpolation
+    (1e-12 relative), and the caller's array is left as it was."""
+    rng = np.random.default_rng(7)
+    ns = rng.integers(100_000, 3_000_000, 100_001).astype(dtype)
+    before = ns.copy()
+    got = report.latency_summary(ns)
+    want = np.percentile(ns / 1e3, [50, 99, 99.9])
+    assert [got["p50_us"], got["p99_us"], got["p999_us"]] == pytest.approx(want.tolist(), rel=1e-12)
+    assert got["max_us"] == ns.max() / 1e3 and np.array_equal(ns, before)

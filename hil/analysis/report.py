@@ -200,17 +200,20 @@ def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float |
 
 
 def latency_summary(latency_ns: np.ndarray | None) -> dict:
-    """p50 / p99 / p99.9 / max of the envelope-arrival-to-estimate-sent latency, in microseconds."""
+    """p50 / p99 / p99.9 / max of the envelope-arrival-to-estimate-sent latency, in microseconds:
+    numpy's (linear) percentiles of the integer nanoseconds, from a copy of their own type (an
+    hour's are 72 MB as int32; a float copy was twice that, at the report's peak), partitioned in
+    place."""
     if latency_ns is None or len(latency_ns) == 0:
         return {"count": 0}
-    if isinstance(latency_ns, Column):  # made a block at a time, straight into the one float copy
-        lat = np.empty(len(latency_ns))
+    if isinstance(latency_ns, Column):  # made a block at a time, straight into the one copy
+        lat = np.empty(len(latency_ns), np.asarray(latency_ns[:1]).dtype)
         for a, b in blocks(len(latency_ns)):
-            lat[a:b] = np.asarray(latency_ns[a:b], dtype=float) / 1e3
+            lat[a:b] = latency_ns[a:b]
     else:
-        lat = np.asarray(latency_ns, dtype=float) / 1e3
-    top = float(lat.max())
-    p50, p99, p999 = np.percentile(lat, [50, 99, 99.9], overwrite_input=True)  # lat is our own copy: partitioned in place
+        lat = np.array(latency_ns)
+    top = float(lat.max()) / 1e3
+    p50, p99, p999 = np.percentile(lat, [50, 99, 99.9], overwrite_input=True) / 1e3
     return {"count": int(lat.size), "p50_us": float(p50), "p99_us": float(p99), "p999_us": float(p999), "max_us": top}
 
 
