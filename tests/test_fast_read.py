@@ -457,6 +457,62 @@ def test_a_read_without_the_accelerations_decodes_the_rest_the_same():
     assert np.array_equal(np.asarray(part.y_s), np.asarray(full.y_s)) and part.frame_stats == full.frame_stats
 
 
+def test_a_read_without_the_status_holds_the_estimates_alone_and_decodes_them_the_same():
+    """``status=False`` (what hil report and hil replay read): the ESTIMATE rows start at the
+    estimates (16 bytes without the accelerations, 24 with), the counters are held apart until
+    decoding and let go after it, the streams have no status, and every other column is the full
+    read's exactly; ``latency=False`` holds no receive times of them."""
+    rec_all, full = recording.load(REF)
+    raw = recording.read(REF, status=False)
+    for k in range(3):
+        name = wire.estimate_name(k)
+        whole = rec_all.channels[name].data
+        assert np.array_equal(raw.channels[name].data, whole[:, 4:28]) and np.array_equal(raw.channels[name].side, whole[:, :2])
+    for accelerations, width in ((False, 16), (True, 24)):
+        rec, part = recording.load(REF, accelerations=accelerations, status=False)
+        assert part.estimates.keys() == full.estimates.keys()
+        for k in range(3):
+            c = rec.channels[wire.estimate_name(k)]
+            assert c.data.shape[1] == width and c.side is None and c.t_ns is None
+        for name, s in full.estimates.items():
+            p = part.estimates[name]
+            assert p.status is None and (p.alpha_rad_s2 is not None) == accelerations
+            for col in ("sample_index", "theta_rad", "omega_rad_s") + (("alpha_rad_s2",) if accelerations else ()):
+                assert np.array_equal(np.asarray(getattr(p, col)), np.asarray(getattr(s, col))), (name, col)
+        assert np.array_equal(np.asarray(part.y_s), np.asarray(full.y_s)) and part.frame_stats == full.frame_stats
+        assert np.array_equal(part.latency_ns, full.latency_ns)
+    # and without the receive times (what hil replay reads): no latency, the estimates the same
+    rec, bare = recording.load(REF, status=False, latency=False)
+    assert bare.latency_ns is None and full.latency_ns is not None
+    assert all(rec.channels[wire.estimate_name(k)].t_ns is None for k in range(3))
+    assert recording.read(REF, status=False, latency=False).channels[wire.estimate_name(0)].t_ns is None
+    for name, s in full.estimates.items():
+        assert np.array_equal(np.asarray(bare.estimates[name].alpha_rad_s2), np.asarray(s.alpha_rad_s2)), name
+
+
+def test_a_channel_s_rows_from_a_later_byte_and_its_side_bytes_are_the_payload_s():
+    """A channel read with ``skip`` and ``side`` (the compiled scatter): each row is the payload
+    from byte ``skip`` to ``keep``, each side row its first ``side`` bytes, both zero padded where
+    the payload is shorter (down to none: an empty frame's rows are zeros)."""
+    rng = np.random.default_rng(2)
+    n = 500
+    lengths = rng.integers(0, 33, n).astype(np.uint8)
+    lengths[:3] = (0, 1, 3)  # shorter than the side, than the skip
+    data = np.zeros((n, 64), np.uint8)
+    for i, m in enumerate(lengths):
+        data[i, :m] = rng.integers(0, 256, m)
+    frames = framebatch.Frames(np.arange(n, dtype=np.int64) * 1000, np.full(n, 0x200, np.uint32), np.full(n, framebatch.FLAG_FD, np.uint8),
+                               lengths, data)
+    sel = framebatch.Selection((framebatch.Channel("E", (0x200,), 32, meta=False, keep=20, skip=4, side=2),))
+    got = framebatch.channels_of(frames, sel)[0]["E"]
+    assert np.array_equal(got.data, data[:, 4:20]) and np.array_equal(got.side, data[:, :2])
+    plain = framebatch.channels_of(frames, framebatch.Selection((framebatch.Channel("E", (0x200,), 32, meta=False, keep=20),)))[0]["E"]
+    assert np.array_equal(plain.data, data[:, :20]) and plain.side is None
+    for bad in ({"keep": 20, "skip": 2, "side": 3}, {"skip": 4}, {"keep": 4, "skip": 4}):
+        with pytest.raises(ValueError, match="side <= skip < keep"):
+            framebatch.Selection((framebatch.Channel("E", (0x200,), 32, **bad),))
+
+
 def test_the_compiled_counter_steps_are_the_wrapped_differences():
     """kernels.counter_steps_all against numpy's wrapped differences: through the 16-bit wrap,
     with one frame missing, one repeated, and for one counter or none (vacuously true)."""

@@ -49,7 +49,9 @@ def add_subparser(sub) -> None:
 def _offline(args) -> int:
     cmd = args.commanded_speed
     with progress_bar("read", args.json, unit="MB") as p:
-        rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p))
+        # the replay compares angles, speeds and accelerations with the recorded ones: not their
+        # status, nor when they were received
+        rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), status=False, latency=False)
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     with progress_bar("replay", args.json, unit="block") as p:

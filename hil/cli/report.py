@@ -43,7 +43,7 @@ def run(args) -> int:
     out = output_dir("--out", args.out or src.with_suffix(""))
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
-                                bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False)  # the report shows none
+                                bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
     scn = rec.scenario(args.overrides)
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:

@@ -986,16 +986,18 @@ def batch_columns(raw, data, frames, header, t_bytes, id_bytes, flags, length): 
 
 @numba.njit(cache=True, nogil=True)
 def scatter_batches(raw, data, frames, header, first, order, batch_of, payload_at, anchor_order, before0, out_t, out_id,
-                    out_flags, out_length, out_rows, out_before):  # pragma: no cover - compiled
+                    out_flags, out_length, out_rows, out_before, skip, out_side):  # pragma: no cover - compiled
     """One code's frames of the valid batches at ``data`` (``frames`` each), in order, straight
     into the out_ arrays (each of their number of rows, or empty: not wanted; views of a
     reader's columns where these rows go): ``order`` (those frames' numbers), ``batch_of`` and
     ``payload_at`` as :func:`batch_codes` made them, ``first`` the number of the first frame of
     the chunk's valid batches' (each batch's first frame's number). Their times, ids, flags,
-    lengths, payloads (each row its first out_rows.shape[1] bytes, zero padded) and ``before0``
-    plus how many of the frames ``anchor_order`` numbers came before each. The GIL let go, and
-    no joined copy of the chunk's columns in between."""
+    lengths, payloads (each row out_rows.shape[1] bytes from payload byte ``skip``, zero padded;
+    out_side, unless empty, the first out_side.shape[1] bytes) and ``before0`` plus how many of
+    the frames ``anchor_order`` numbers came before each. The GIL let go, and no joined copy of
+    the chunk's columns in between."""
     width = out_rows.shape[1]
+    side = out_side.shape[1] if out_side.shape[0] > 0 else 0
     want_t = out_t.size > 0
     want_id = out_id.size > 0
     want_meta = out_flags.size > 0
@@ -1023,11 +1025,13 @@ def scatter_batches(raw, data, frames, header, first, order, batch_of, payload_a
             out_flags[r] = raw[pf + j]
             out_length[r] = ln
         pp = payload_at[i]
-        w = min(ln, width)
+        w = max(min(ln - skip, width), 0)
         for q in range(w):
-            out_rows[r, q] = raw[pp + q]
+            out_rows[r, q] = raw[pp + skip + q]
         for q in range(w, width):
             out_rows[r, q] = 0
+        for q in range(side):
+            out_side[r, q] = raw[pp + q] if q < ln else 0
         if want_before:
             while seen < anchor_order.size and anchor_order[seen] < i:
                 seen += 1

@@ -62,28 +62,31 @@ def _plain(name: str) -> bool:
 _VIEW_DTYPES = {8: "u1", 16: "<u2", 32: "<u4", 64: "<u8"}
 
 
-def raw_signal(name: str, payloads: np.ndarray, signal: str) -> np.ndarray:
+def raw_signal(name: str, payloads: np.ndarray, signal: str, first_byte: int = 0) -> np.ndarray:
     """The raw integer value of one signal in each row of an (N, L) uint8 payload array: a view
     of the rows (no copy, its own integer type) when the signal fills whole bytes of 8, 16, 32
     or 64 bits, as ENVELOPE's counter and ESTIMATE_k's and TRUTH's fields do; otherwise decoded
-    (int64). Multiplexed signals too (their page's rows are the caller's to pick)."""
+    (int64). Multiplexed signals too (their page's rows are the caller's to pick).
+    ``first_byte``: the payload byte the rows start at (rows read without the bytes before)."""
     sig = _signal(name, signal)
     p = np.asarray(payloads)
-    b0, b1 = sig.start // 8, (sig.start + sig.length - 1) // 8
+    b0, b1 = sig.start // 8 - first_byte, (sig.start + sig.length - 1) // 8 - first_byte
+    if b0 < 0:
+        raise ValueError(f"{name}.{sig.name}: not in rows that start at payload byte {first_byte}")
     if b1 >= p.shape[1]:
         raise ValueError(f"{name}.{sig.name}: payloads of {p.shape[1]} bytes are too short")
     if sig.start % 8 == 0 and sig.length in _VIEW_DTYPES and p.dtype == np.uint8 and p.strides[1] == 1:
         dt = np.dtype(_VIEW_DTYPES[sig.length].replace("u", "i") if sig.signed else _VIEW_DTYPES[sig.length])
         return p[:, b0:b0 + dt.itemsize].view(dt)[:, 0]
-    return _raw_columns(name, p, (sig.name,), (sig,))[sig.name]
+    return _raw_columns(name, p, (sig.name,), (sig,), first_byte)[sig.name]
 
 
-def _raw_columns(name: str, p: np.ndarray, signals=None, layouts=None) -> dict[str, np.ndarray]:
+def _raw_columns(name: str, p: np.ndarray, signals=None, layouts=None, first_byte: int = 0) -> dict[str, np.ndarray]:
     out = {}
     for sig in (layouts or _layout(name)):
         if signals is not None and sig.name not in signals:
             continue
-        start, length = sig.start, sig.length
+        start, length = sig.start - 8 * first_byte, sig.length
         b0, b1 = start // 8, (start + length - 1) // 8
         if b1 >= p.shape[1]:
             raise ValueError(f"{name}.{sig.name}: payloads of {p.shape[1]} bytes are too short")

@@ -83,6 +83,14 @@ def covered_bytes(name: str, leave_out: tuple = ()) -> int:
     return min(msg.length, max(ends, default=msg.length))
 
 
+def first_byte(name: str, leave_out: tuple = ()) -> int:
+    """The first payload byte the signals of message ``name`` touch, but for those named in
+    ``leave_out`` (where rows that hold only those signals can start)."""
+    msg = message(name)
+    starts = [s.start // 8 if s.byte_order == "little_endian" else 0 for s in msg.signals if s.name not in leave_out]
+    return min(starts, default=0)
+
+
 def frame_id(name: str) -> int:
     return message(name).frame_id
 

@@ -57,13 +57,16 @@ class Frames:
     #: for the frames of a :class:`Channel` read ``ordered``: how many frames of the selection's
     #: anchor channel came before each one in the recording (where it sits among them)
     before: np.ndarray | None = None
+    #: for a :class:`Channel` with ``side``: those first payload bytes of each frame, held apart
+    #: from ``data`` (which then starts at the channel's ``skip``)
+    side: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.id.size)
 
     def select(self, mask) -> Frames:
         return Frames(self.t_ns[mask], self.id[mask], self.flags[mask], self.length[mask], self.data[mask],
-                      None if self.before is None else self.before[mask])
+                      None if self.before is None else self.before[mask], None if self.side is None else self.side[mask])
 
     def frame(self, k: int) -> Frame:
         """Frame ``k`` as the bus gives it (flags decoded: extended id, CAN FD, bit-rate switch, error)."""
@@ -186,7 +189,10 @@ class Channel:
     ``keep``: rows of exactly this many bytes, every payload cut there or zero padded (the bytes
     a message's signals cover: an hour's ESTIMATE rows without their 4 bytes of FD padding are
     222 MB less); None: rows as wide as the longest payload. ``width`` stays the message's length
-    (a frame of that length is whole)."""
+    (a frame of that length is whole). ``skip`` (with ``keep``): the rows start at that payload
+    byte (what a command never reads is never held: an hour's ESTIMATE counters, status and
+    faults are 216 MB); ``side``: the first ``side`` of those skipped bytes held apart
+    (:attr:`Frames.side`), for what is read once and let go (the counters, at decoding)."""
 
     name: str
     ids: tuple
@@ -195,6 +201,13 @@ class Channel:
     meta: bool = True
     ordered: bool = False
     keep: int | None = None
+    skip: int = 0
+    side: int = 0
+
+    @property
+    def row_bytes(self) -> int | None:
+        """Bytes of each row held (None: as wide as the longest payload)."""
+        return None if self.keep is None else self.keep - self.skip
 
 
 @dataclass(frozen=True)
@@ -211,6 +224,8 @@ class Selection:
                 raise ValueError(f"channel {c.name}: an id in two channels")
             if any(not 0 <= i < 2048 for i in c.ids):
                 raise ValueError(f"channel {c.name}: expected 11-bit ids, but got {c.ids}")
+            if not 0 <= c.side <= c.skip or (c.skip and (c.keep is None or c.skip >= c.keep)):
+                raise ValueError(f"channel {c.name}: expected 0 <= side <= skip < keep, but got side {c.side}, skip {c.skip}, keep {c.keep}")
             seen |= set(c.ids)
         if self.anchor is not None and self.anchor not in {c.name for c in self.channels}:
             raise ValueError(f"anchor {self.anchor!r}: not a channel of the selection")
@@ -307,7 +322,8 @@ class Piece:
         kernels.scatter_batches(self.raw, self.data, self.frames, HEADER, self.first, self.order[self.starts[k]:self.starts[k + 1]],
                                 self.batch_of, self.payload_at, anchor, before0, _or_none(cols["t_ns"], _NO_T),
                                 _or_none(cols["id"], _NO_ID), _or_none(cols["flags"], _NO_U8), _or_none(cols["length"], _NO_U8),
-                                cols["data"], _or_none(cols["before"], _NO_T))
+                                cols["data"], _or_none(cols["before"], _NO_T), self.sel.channels[k].skip,
+                                _or_none(cols.get("side"), _NO_ROWS))
 
 
 def _counts(ids: np.ndarray, flags: np.ndarray) -> Counts:
@@ -376,7 +392,7 @@ def gather(raw: np.ndarray, data: np.ndarray, frames: np.ndarray, sel: Selection
         if first_at[k] >= 0:
             counts.first_whole[c.name] = (int(first_at[k]), bytes(raw[first_pos[k]:first_pos[k] + c.width]))
     anchor = sel.anchor_code
-    widths = [max(c.width, int(longest[k])) if c.keep is None else c.keep for k, c in enumerate(sel.channels)]
+    widths = [max(c.width, int(longest[k])) if c.keep is None else c.row_bytes for k, c in enumerate(sel.channels)]
     starts = np.zeros(NONE + 2, np.int64)
     np.cumsum(per, out=starts[1:])
     first = np.cumsum(frames) - frames
@@ -395,11 +411,12 @@ def batch_spans(buf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _empty(c: Channel) -> Frames:
     """A channel with no frames (one per channel, shared: nothing ever writes into it)."""
     return Frames(np.zeros(0, np.int64) if c.times else None, np.zeros(0, np.uint32), np.zeros(0, np.uint8) if c.meta else None,
-                  np.zeros(0, np.uint8) if c.meta else None, np.zeros((0, c.width if c.keep is None else c.keep), np.uint8),
-                  np.zeros(0, np.int64) if c.ordered else None)
+                  np.zeros(0, np.uint8) if c.meta else None, np.zeros((0, c.width if c.keep is None else c.row_bytes), np.uint8),
+                  np.zeros(0, np.int64) if c.ordered else None, np.zeros((0, c.side), np.uint8) if c.side else None)
 
 
 _NO_T, _NO_ID, _NO_U8 = np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8)  # a column not wanted
+_NO_ROWS = np.zeros((0, 0), np.uint8)
 
 
 def _or_none(col, empty):
@@ -471,7 +488,8 @@ class Collector:
         width = max(width, 0 if old is None else old["data"].shape[1])
         held = {"t_ns": _Held((rows,), np.int64) if c.times else None, "id": _Held((rows,), np.uint32) if len(c.ids) > 1 else None,
                 "flags": _Held((rows,), np.uint8) if c.meta else None, "length": _Held((rows,), np.uint8) if c.meta else None,
-                "data": _Held((rows, width), np.uint8), "before": _Held((rows,), np.int64) if c.ordered else None}
+                "data": _Held((rows, width), np.uint8), "before": _Held((rows,), np.int64) if c.ordered else None,
+                "side": _Held((rows, c.side), np.uint8) if c.side else None}
         new = {name: None if h is None else h.array for name, h in held.items()}
         if old is not None:
             for name, col in new.items():

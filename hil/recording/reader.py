@@ -44,21 +44,34 @@ from hil.recording.model import Arange, Column, Pairs, Run, Stepped, Stream, tra
 #: latency; the bytes their signals cover) and ESTIMATE_BOARD. Every other frame is counted, by
 #: id, and not held.
 _ACCELERATIONS = ("EstAcceleration0", "EstAcceleration1")
+_HEAD = ("EstCounter", "EstStatus", "EstFaults")  # an ESTIMATE frame's bytes before its estimates
 
 
-def selection(estimates: bool = True, accelerations: bool = True) -> framebatch.Selection:
+def _estimate_rows(msg: str, accelerations: bool, status: bool) -> dict:
+    """How an ESTIMATE stream's rows are held (framebatch.Channel's keep, skip and side)."""
+    leave_out = () if accelerations else _ACCELERATIONS
+    keep = wire.covered_bytes(msg, leave_out)
+    if status:
+        return {"keep": keep}
+    counter = wire.covered_bytes(msg, tuple(s.name for s in wire.message(msg).signals if s.name != "EstCounter"))
+    return {"keep": keep, "skip": wire.first_byte(msg, leave_out + _HEAD), "side": counter}
+
+
+def selection(estimates: bool = True, accelerations: bool = True, status: bool = True, latency: bool = True) -> framebatch.Selection:
     """The channels :func:`decode` reads (``estimates`` False: none of the ESTIMATE streams;
     ``accelerations`` False: their rows end before the accelerations, an hour's 444 MB less, for
-    a command that shows none)."""
+    a command that shows none; ``status`` False: their rows start at the estimates, without the
+    status and faults, the counters held apart for decoding (:func:`load` lets them go after),
+    an hour's 216 MB less; ``latency`` False: no estimate receive times, so no latency, an hour's
+    144 MB less)."""
     fid = wire.frame_id
     ch = [framebatch.Channel(wire.ENVELOPE, (fid(wire.ENVELOPE),), wire.message(wire.ENVELOPE).length),
           framebatch.Channel("EVENTS", (fid(wire.CONTROL), fid(wire.status_name("SIM")), fid(wire.status_name("BOARD"))), 8,
                              ordered=True),
           framebatch.Channel(wire.TRUTH, (fid(wire.TRUTH),), wire.message(wire.TRUTH).length, times=False, meta=False)]
     if estimates:
-        leave_out = () if accelerations else _ACCELERATIONS
         ch += [framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
-                                  times=k == 0, meta=False, keep=wire.covered_bytes(wire.estimate_name(k), leave_out))
+                                  times=k == 0 and latency, meta=False, **_estimate_rows(wire.estimate_name(k), accelerations, status))
                for k in range(wire.MAX_ESTIMATE_SLOTS)]
         ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False))
     return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
@@ -399,10 +412,12 @@ class TooLarge(UsageError):
     only once every frame was visited."""
 
 
-def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None, accelerations: bool = True) -> Recording:
+def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None, accelerations: bool = True,
+         status: bool = True, latency: bool = True) -> Recording:
     """Read what decoding needs of a recording file (truncated files too, with warnings): only
     the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out,
-    ``accelerations`` False their accelerations);
+    ``accelerations`` False their accelerations, ``status`` False their status and faults,
+    ``latency`` False their receive times);
     ``progress(done, total)`` is called as the file is read (bytes). ``visit(batches)``: every
     chunk's frame batches, in file order, from the same read
     (:func:`hil.recording.mcap_io.read_channels`); the read then goes to the end whatever
@@ -411,7 +426,7 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
     in the reading threads and its results in file order (as ``read_channels`` runs them)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_channels(path, selection(estimates, accelerations), progress, visit=visit, over_budget="raise" if visit is None else "drop",
+    f = mcap_io.read_channels(path, selection(estimates, accelerations, status, latency), progress, visit=visit, over_budget="raise" if visit is None else "drop",
                               work=work, take=take)
     if f.channels is None:
         raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
@@ -423,21 +438,23 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
 
 
 def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
-         bus_bitrates: tuple[float, float] | None = None, accelerations: bool = True) -> tuple[Recording, Run]:
+         bus_bitrates: tuple[float, float] | None = None, accelerations: bool = True, status: bool = True,
+         latency: bool = True) -> tuple[Recording, Run]:
     """Read (:func:`read`) and decode (:func:`decode`) a recording file. ``bus_bitrates``
     (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
-    measures it, beside the DBC's budget)."""
+    measures it, beside the DBC's budget). ``status`` False: the estimate streams carry no
+    status; ``latency`` False: the run has no latency (:func:`selection`)."""
     bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
     # the bus measured chunk by chunk in the threads that read them, merged here in order
     rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge,
-               accelerations=accelerations)
+               accelerations=accelerations, status=status, latency=latency)
     run = decode(rec, overrides, truth)
     if bus is not None:
         run.bus = beside_budget(bus.result(), rec.metadata)
-    for k in range(wire.MAX_ESTIMATE_SLOTS):  # slot 0's receive times were for the latency, now decoded: let them go
+    for k in range(wire.MAX_ESTIMATE_SLOTS):  # slot 0's receive times and the counters held apart were for decoding: let them go
         name = wire.estimate_name(k)
-        if name in rec.channels and rec.channels[name].t_ns is not None:
-            rec.channels[name] = dataclasses.replace(rec.channels[name], t_ns=None)
+        if name in rec.channels and (rec.channels[name].t_ns is not None or rec.channels[name].side is not None):
+            rec.channels[name] = dataclasses.replace(rec.channels[name], t_ns=None, side=None)
     return rec, run
 
 
@@ -488,16 +505,20 @@ class _Signal(Column):
         return columns.raw_columns(self.name, self.rows[k], (self.signal,))[self.signal]
 
 
-def _signal(rows: np.ndarray, name: str, signal: str):
+def _signal(rows: np.ndarray, name: str, signal: str, first_byte: int = 0):
     lay = columns._signal(name, signal)
     if lay.start % 8 == 0 and lay.length in (8, 16, 32, 64):
-        return columns.raw_signal(name, rows, signal)
+        return columns.raw_signal(name, rows, signal, first_byte)
+    if first_byte:  # rows that start past byte 0 are only read so for whole-byte signals (the estimates)
+        raise ValueError(f"{name}.{signal}: not a whole-byte signal, in rows from payload byte {first_byte}")
     return _Signal(rows, name, signal)
 
 
-def _pairs(rows: np.ndarray, name: str, s0: str, s1: str, frames=None, first: int = 0, n: int | None = None, physical=True) -> Pairs:
-    """Signals ``s0`` and ``s1`` of each frame, in sample order (two samples a frame), as a column."""
-    a, b = _signal(rows, name, s0), _signal(rows, name, s1)
+def _pairs(rows: np.ndarray, name: str, s0: str, s1: str, frames=None, first: int = 0, n: int | None = None, physical=True,
+           first_byte: int = 0) -> Pairs:
+    """Signals ``s0`` and ``s1`` of each frame, in sample order (two samples a frame), as a column
+    (``first_byte``: the payload byte the rows start at)."""
+    a, b = _signal(rows, name, s0, first_byte), _signal(rows, name, s1, first_byte)
     lay = columns._signal(name, s0)
     n = (len(frames) if frames is not None else rows.shape[0] - first) if n is None else n
     if physical:
@@ -599,11 +620,17 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
             continue
         msg = wire.estimate_name(k)
         rows = est.data  # exactly the bytes kept (the channel's ``keep``): with the accelerations, or read without them
-        ek, si = _estimate_index(columns.raw_signal(msg, rows, "EstCounter"), k_first, k0, idx)
-        estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1"), _pairs(rows, msg, "EstVelocity0", "EstVelocity1"),
-                                 _pairs(rows, msg, "EstStatus", "EstStatus", physical=False),
-                                 alpha_rad_s2=_pairs(rows, msg, *_ACCELERATIONS) if rows.shape[1] >= wire.covered_bytes(msg) else None)
-        if k == 0:  # bus-observed latency: estimate frame time minus its envelope frame's time
+        if est.side is None:
+            at, counter = 0, columns.raw_signal(msg, rows, "EstCounter")
+        else:  # read without the status (selection(status=False)): the rows start at the estimates, the counters apart
+            at, counter = _estimate_rows(msg, True, False)["skip"], columns.raw_signal(msg, est.side, "EstCounter")
+        ek, si = _estimate_index(counter, k_first, k0, idx)
+        estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1", first_byte=at),
+                                 _pairs(rows, msg, "EstVelocity0", "EstVelocity1", first_byte=at),
+                                 None if at else _pairs(rows, msg, "EstStatus", "EstStatus", physical=False),
+                                 alpha_rad_s2=_pairs(rows, msg, *_ACCELERATIONS, first_byte=at)
+                                 if at + rows.shape[1] >= wire.covered_bytes(msg) else None)
+        if k == 0 and est.t_ns is not None:  # bus-observed latency: estimate frame time minus its envelope frame's time
             lat = _latency(est.t_ns, ek, k0, env_t)
     # the board's own loop (ESTIMATE_BOARD, classic CAN): one sample every BOARD_ESTIMATE_EVERY frames
     eb = ch.get("ESTIMATE_BOARD")
