@@ -140,7 +140,9 @@ def measure(path: Path, out_dir: Path) -> dict:
 
     out: dict = {"rss_start_mb": _peak_rss_mb()}
     t = time.perf_counter()
-    rec, run = recording.load(path)
+    # as the commands read: without the status (neither shows it), with the accelerations (the
+    # replay compares them) and the receive times (the report's latency)
+    rec, run = recording.load(path, **({"status": False} if "status" in inspect.signature(recording.load).parameters else {}))
     out["read_decode_s"], out["read_decode_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
     window = rec.scenario().window
     t = time.perf_counter()

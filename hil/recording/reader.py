@@ -426,8 +426,8 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
     in the reading threads and its results in file order (as ``read_channels`` runs them)."""
     from hil.recording import mcap_io
 
-    f = mcap_io.read_channels(path, selection(estimates, accelerations, status, latency), progress, visit=visit, over_budget="raise" if visit is None else "drop",
-                              work=work, take=take)
+    f = mcap_io.read_channels(path, selection(estimates, accelerations, status, latency), progress, visit=visit,
+                              over_budget="raise" if visit is None else "drop", work=work, take=take)
     if f.channels is None:
         raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
                          f"MB (half this machine's memory), but decoding {str(path)!r} needs {f.over_budget / 1e6:.0f} MB")
