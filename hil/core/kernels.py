@@ -1047,8 +1047,9 @@ def by_id(t, ids, length, kind, busy_table, t_out, busy_out, diff_out, counts): 
     (``busy_out``, ``busy_table[kind, length]``), the nanoseconds from each to the next
     (``diff_out``, numpy's ``diff``; the one across two ids is never read), and the frames of
     each id (``counts``). Returns False, with the outputs not all written, where a frame came
-    before the one of its id received ahead of it (the caller sorts those ids' times). One pass each, the GIL let go: what an argsort, three takes, a
-    difference and a cast did over every chunk's frames while reading a recording."""
+    before the one of its id received ahead of it (the caller sorts those ids' times). One pass
+    each, the GIL let go: what an argsort, three takes, a difference and a cast did over every
+    chunk's frames while reading a recording."""
     n = t.size
     for i in range(n):
         counts[ids[i]] += 1

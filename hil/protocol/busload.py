@@ -277,8 +277,9 @@ def _quantile(x: np.ndarray, counts: np.ndarray, n: int, q: float) -> float:
 class MeasuredBus:
     """:func:`measured`, a batch of frames at a time (a recording of any length is streamed): the
     per-id counts, times and bits are summed; the inter-arrival times are kept as a histogram of
-    integer nanoseconds (:class:`Intervals`) for the median and percentiles. Batches are measured here
-    (:meth:`add`) or where they were read (:func:`measure_chunk`, then :meth:`merge` in order)."""
+    integer nanoseconds (:class:`Intervals`) for the median and percentiles. Batches are
+    measured here (:meth:`add`) or where they were read (:func:`measure_chunk`, then
+    :meth:`merge` in order)."""
 
     def __init__(self, bitrate: float, data_bitrate: float, internal_ids: frozenset = frozenset()):
         self.bitrate, self.data_bitrate = bitrate, data_bitrate
