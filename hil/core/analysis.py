@@ -11,11 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
-import scipy.signal
 
 from hil.core.loops import DiscreteLoop, TrackingLoop, type3_loop
 from hil.errors import HilError
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 Tf = tuple[np.ndarray, np.ndarray]
 
@@ -53,11 +54,13 @@ def closed_loop(loop: TrackingLoop, gain: float = 1.0) -> ClosedLoop:
 
 def freq_response(tf: Tf, w_rad_s: np.ndarray) -> np.ndarray:
     """Complex response of a continuous transfer function at ``w_rad_s``."""
+    import scipy.signal
     return scipy.signal.freqs(tf[0], tf[1], worN=np.asarray(w_rad_s, dtype=float))[1]
 
 
 def _bandwidth(mag, w_lo: float, w_hi: float) -> float:
     """First frequency where mag(w)/mag(dc) falls to 1/sqrt(2), found by a log scan and brentq."""
+    import scipy.optimize
     ref = mag(w_lo * 1e-3)
     f = lambda lw: mag(np.exp(lw)) / ref - 1.0 / np.sqrt(2.0)
     grid = np.linspace(np.log(w_lo), np.log(w_hi), 2000)
@@ -106,6 +109,7 @@ def discrete_bandwidth_rad_s(dl: DiscreteLoop, which: str = "velocity") -> float
 
 def match_omega0(target_bandwidth_rad_s: float, ripple_db: float = 1.0, order: int = 3, prototype: str = "chebyshev", gain: float = 1.0) -> float:
     """The omega0 that gives the prototype-placed loop a velocity bandwidth equal to the target."""
+    import scipy.optimize
 
     def f(log_w0):
         loop = type3_loop(float(np.exp(log_w0)), ripple_db, order, prototype)

@@ -22,7 +22,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 import numpy as np
-import scipy.signal
 
 from hil.core import ad2s1210, faults, kernels
 from hil.core import correction as correction_mod
@@ -34,6 +33,9 @@ from hil.core.loops import (
     type3_loop,
 )
 from hil.errors import expect
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 NORMALIZATIONS = ("none", "nominal", "instantaneous")
 INITS = ("atan2", "zero")
@@ -177,6 +179,7 @@ class _Differentiator:
     difference) gives 0."""
 
     def __init__(self, sample_rate_hz: float, cutoff_hz: float | None):
+        import scipy.signal
         self.rate = float(sample_rate_hz)
         self.filtered = cutoff_hz is not None and cutoff_hz < sample_rate_hz / 2.0
         self.b, self.a = scipy.signal.butter(2, cutoff_hz, fs=sample_rate_hz) if self.filtered else (np.zeros(3), np.zeros(3))
@@ -301,6 +304,7 @@ class AtanDemodulator:
 
     def __init__(self, config: AtanConfig, sample_rate_hz: float, name: str | None = None,
                  detection: faults.Detection = faults.Detection(), correction: correction_mod.Correction | None = None):
+        import scipy.signal
         self.config = config
         self.corrector = correction_mod.corrector(correction, sample_rate_hz)
         self._diff = _Differentiator(sample_rate_hz, None)  # the velocity is low-passed already
@@ -336,6 +340,7 @@ class AtanDemodulator:
         goes through lfilter: the same recursion, at a fifth of sosfilt's per-call cost, which
         matters live, where each call filters the two samples of one frame. Longer cascades stay
         in second-order sections (sosfilt), which keeps them well conditioned."""
+        import scipy.signal
         if self.sos.shape[0] == 1:
             y, z = scipy.signal.lfilter(self.sos[0, :3], self.sos[0, 3:], x, zi=zi[0])
             return y, z[None, :]

@@ -34,10 +34,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.signal
 
 from hil.core.prototypes import prototype_coefficients
 from hil.errors import UsageError, expect
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 
 @dataclass(frozen=True)
@@ -130,6 +132,7 @@ def type3_loop(
 
 def discretize(loop: TrackingLoop, sample_rate_hz: float, gain: float = 1.0, check: bool = True) -> DiscreteLoop:
     """ZOH-discretise the forward path at ``sample_rate_hz`` and (by default) refuse an unstable loop."""
+    import scipy.signal
     expect(np.isfinite(sample_rate_hz) and sample_rate_hz > 0, "sample_rate_hz", sample_rate_hz, "a rate > 0 Hz")
     expect(np.isfinite(gain) and gain > 0, "detector gain", gain, "> 0 (the envelope amplitude A)")
     n = loop.order

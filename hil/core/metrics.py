@@ -11,9 +11,11 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.signal
 
 from hil.errors import expect
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 
 def wrap_pi(d: np.ndarray) -> np.ndarray:
@@ -139,6 +141,7 @@ def difference_stats(theta_a, omega_a, theta_b, omega_b) -> dict:
 def _welch(omega_hat, sample_rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Welch PSD ((rad/s)^2/Hz) of the mean-removed estimates, in segments of about an eighth of
     the run (a power of two, 256 at least): averaging eight segments keeps the spread low."""
+    import scipy.signal
     w = np.asarray(omega_hat, dtype=float)
     nper = int(min(w.size, max(256, 2 ** int(np.log2(max(w.size // 8, 1))))))
     return scipy.signal.welch(w - w.mean(), fs=sample_rate_hz, nperseg=nper)

@@ -11,9 +11,11 @@ prototypes (``cheb1ap``, ``buttap``, ``besselap``), never from a copied table.
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from hil.errors import expect
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 PROTOTYPES = ("chebyshev", "butterworth", "bessel")
 
@@ -28,6 +30,7 @@ def prototype_coefficients(prototype: str = "chebyshev", order: int = 3, ripple_
     paper's Table 1); Butterworth has its -3 dB point at 1 rad/s; Bessel is normalised for a phase
     -3 dB point at 1 rad/s (``besselap(norm="mag")``), so omega0 means the same for both.
     """
+    import scipy.signal
     expect(prototype in PROTOTYPES, "prototype", prototype, f"one of {', '.join(PROTOTYPES)}")
     expect(isinstance(order, (int, np.integer)) and 1 <= order <= 8, "order", order, "an integer from 1 to 8")
     if prototype == "chebyshev":

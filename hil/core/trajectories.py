@@ -10,9 +10,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.interpolate
 
 from hil.errors import expect
+
+# scipy's modules are imported where they are used: every command imports the core, and
+# scipy.signal (with the scipy.stats it brings) and scipy.interpolate took 1.3 s of each start-up
 
 
 def _finite(name: str, v) -> None:
@@ -136,6 +138,7 @@ class Table:
     _spline: object = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        import scipy.interpolate
         t = np.asarray(self.t_s, dtype=float)
         th = np.asarray(self.theta_rad, dtype=float)
         expect(t.ndim == 1 and t.size >= 2, "t_s", list(self.t_s)[:4], "at least two times")
