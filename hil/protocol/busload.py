@@ -251,21 +251,21 @@ class Intervals:
         v = np.concatenate([self.values] + [p[0] for p in self._pending])
         c = np.concatenate([self.counts] + [p[1] for p in self._pending])
         self._pending, self._pending_n = [], 0
+        order = np.argsort(v, kind="stable")
+        v, c = v[order], c[order]
         while True:
-            order = np.argsort(v, kind="stable")
-            v, c = v[order], c[order]
             first = np.flatnonzero(np.r_[True, v[1:] != v[:-1]])
             v, c = v[first], np.add.reduceat(c, first)
             if v.size <= INTERVAL_VALUES:
                 break
-            v >>= 1  # bins twice as wide (floor, so a negative interval stays in order)
+            v >>= 1  # bins twice as wide: a floor, so the values stay in order (negative ones too)
             self.shift += 1
         self.values, self.counts = v, c
 
 
 def _quantile(x: np.ndarray, counts: np.ndarray, n: int, q: float) -> float:
-    """numpy's default (linear) quantile ``q`` of the ``n`` values ``x`` (ascending, distinct)
-    repeated ``counts`` times."""
+    """numpy's default (linear) quantile ``q`` of the ``n`` values ``x`` (ascending) repeated
+    ``counts`` times."""
     cum = np.cumsum(counts)
     pos = q * (n - 1)
     lo = int(math.floor(pos))
