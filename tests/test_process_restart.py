@@ -18,8 +18,19 @@ _SCRIPT = r"""
 import json, signal, subprocess, sys, time
 py, out = sys.executable, sys.argv[1]
 bus = ["-i", "udp_multicast", "-c", "239.74.163.20", "--fd"]
-scn = ["--set", "scenario.duration_s=3.0"]
+scn = ["--set", "scenario.duration_s=5.0"]
 procs = []
+def first_frame(timeout_s):
+    # Wait on the bus itself for the simulator's first frame: a fixed sleep after its start is
+    # not enough on a loaded machine, where its imports alone can outlast the sleep.
+    from hil.bus.config import resolve
+    from hil.bus.pair import open_bus
+    with open_bus(resolve("udp_multicast", "239.74.163.20", fd=True)) as b:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if b.recv(0.2) is not None:
+                return True
+    return False
 def start(args):
     p = subprocess.Popen([py, "-m", "hil", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     procs.append(p)
@@ -28,7 +39,8 @@ try:
     first = start(["demod", *bus, *scn, "--json"])
     time.sleep(3.0)  # imports and numba warm-up
     sim = start(["sim", *bus, *scn, "--truth-every", "0", "--json"])
-    time.sleep(0.8)
+    assert first_frame(60), "the simulator sent nothing in 60 s"
+    time.sleep(0.3)
     first.send_signal(signal.SIGKILL)  # mid-run, no cleanup
     first.wait(10)
     second = start(["demod", *bus, *scn, "--json", "--dump", out + "/second.npz"])
@@ -75,7 +87,7 @@ def test_a_killed_demodulator_restarted_mid_run_reacquires(tmp_path):
     assert second["frames_lost"] == 0 and second["first_sample_index"] > 0  # joined mid-run, nothing counted lost
     dump = np.load(tmp_path / "second.npz")
     idx = dump["sample_index"]
-    scn = scenario.load("bench-default", ["scenario.duration_s=3.0"])
+    scn = scenario.load("bench-default", ["scenario.duration_s=5.0"])
     truth = offline.simulate(scn, 0, int(idx.max()) + 1).theta_rad[idx]
     err = np.abs(math.pi - np.mod(math.pi - (truth - dump["theta_rad.type3"]), 2 * math.pi))
     assert err[0] < 0.01  # atan2 start (ADC quantisation and noise only)
