@@ -513,6 +513,113 @@ def test_a_channel_s_rows_from_a_later_byte_and_its_side_bytes_are_the_payload_s
             framebatch.Selection((framebatch.Channel("E", (0x200,), 32, **bad),))
 
 
+def _side_read(side_bytes: np.ndarray, chunk_sizes) -> framebatch.Frames:
+    """Frames whose first payload bytes are ``side_bytes``, read with them as a channel's side
+    (skip 4) through a Collector a chunk at a time, as a file's chunks are."""
+    n, width = side_bytes.shape
+    data = np.zeros((n, 64), np.uint8)
+    data[:, :width] = side_bytes
+    data[:, width:8] = 0xA5
+    frames = framebatch.Frames(np.arange(n, dtype=np.int64) * 1000, np.full(n, 0x200, np.uint32), np.full(n, framebatch.FLAG_FD, np.uint8),
+                               np.full(n, 8, np.uint8), data)
+    sel = framebatch.Selection((framebatch.Channel("E", (0x200,), 8, keep=8, skip=4, side=width),))
+    col, a = framebatch.Collector(sel), 0
+    for m in chunk_sizes:
+        part = frames.select(slice(a, a + m))
+        raw, at, k = framebatch.batch_spans(framebatch.pack_arrays(part.t_ns, part.id, part.flags, part.length, part.data))
+        col.add(framebatch.gather(raw, at, k, sel), (a + m) / n)
+        a += m
+    assert a == n
+    got = col.result()["E"]
+    assert np.array_equal(got.data, data[:, 4:8])
+    return got
+
+
+def _le(values: np.ndarray, width: int) -> np.ndarray:
+    return (values[:, None] >> (8 * np.arange(width))).astype(np.uint8)
+
+
+@pytest.mark.parametrize("chunks", [(1000,), (1, 1, 998), (1, 999), (300, 300, 400)])
+def test_side_bytes_that_step_evenly_are_held_as_steps_and_give_the_same_bytes(chunks):
+    """A counter that steps by 2 through every frame, across chunks and through its 16-bit wrap,
+    is held as three numbers (framebatch.Steps); its rows and values are the bytes read, chunk
+    sizes of one frame included (the step is learnt across chunks)."""
+    v = (np.arange(1000, dtype=np.int64) * 2 + 64_900) % 65_536
+    got = _side_read(_le(v, 2), chunks)
+    assert isinstance(got.side, framebatch.Steps)
+    assert (got.side.first, got.side.step, len(got.side)) == (64_900, 2, 1000)
+    assert np.array_equal(got.side.rows(), _le(v, 2)) and np.array_equal(got.side.values(), v)
+    assert np.array_equal(np.asarray(got.side), _le(v, 2)) and np.array_equal(got.select(slice(5, 9)).side, _le(v, 2)[5:9])
+    down = _side_read(_le((70_000 - 3 * np.arange(1000, dtype=np.int64)) % 65_536, 2), chunks).side  # a step down, wrapped
+    assert isinstance(down, framebatch.Steps) and down.step == -3
+
+
+@pytest.mark.parametrize("where", [0, 1, 299, 300, 301, 599, 999])
+def test_side_bytes_that_skip_once_are_held_as_the_bytes(where):
+    """One frame's counter off the steps (at the first frame, at a chunk's first or last, in the
+    middle, at the end): the side is the bytes read, the steps before it written out as bytes."""
+    v = (np.arange(1000, dtype=np.int64) * 2 + 64_900) % 65_536
+    v[where] = (v[where] + 7) % 65_536
+    got = _side_read(_le(v, 2), (300, 300, 400))
+    assert isinstance(got.side, np.ndarray) and np.array_equal(got.side, _le(v, 2))
+
+
+def test_side_bytes_that_jump_between_two_chunks_are_held_as_the_bytes():
+    """Each chunk steps evenly in itself, but the second starts off the first's steps: only the
+    step across the chunks' boundary shows it."""
+    v = (np.arange(600, dtype=np.int64) * 2) % 65_536
+    v[300:] += 7
+    got = _side_read(_le(v, 2), (300, 300))
+    assert isinstance(got.side, np.ndarray) and np.array_equal(got.side, _le(v, 2))
+
+
+@pytest.mark.parametrize("steps", [(65_530, 2, 100), (65_530, 4, 100), (65_528, 2, 100), (65_530, 2, 99), (65_530, 2, 1), (65_530, -2, 100)])
+def test_an_estimate_counter_held_as_steps_gives_the_sample_indices_its_bytes_give(steps):
+    """reader._estimate_index of a counter held as steps is its values' every time: the
+    envelope's own index columns where the steps are every envelope frame's in turn, the
+    unwrapped counter where the step, the first value or the number of frames differ."""
+    first, step, n = steps
+    k0 = model.Stepped(65_530 + 65_536, 100, 2)
+    idx = model.Arange(k0.start, 200)
+    side = framebatch.Steps(first, step, n, 2)
+    got, want = recording._estimate_index(side, k0.start, k0, idx), recording._estimate_index(side.values(), k0.start, k0, idx)
+    assert (got[0] is k0) == (want[0] is k0) and (got[0] is k0) == (steps in ((65_530, 2, 100),))
+    for g, w in zip(got, want):
+        assert np.array_equal(np.asarray(g), np.asarray(w))
+
+
+def test_side_bytes_of_a_width_steps_cannot_hold_are_the_bytes():
+    v = np.arange(500, dtype=np.int64) * 5
+    got = _side_read(_le(v, 3), (250, 250))
+    assert isinstance(got.side, np.ndarray) and np.array_equal(got.side, _le(v, 3))
+    one = _side_read(_le(v, 1) & 0xFF, (100, 400)).side  # one byte wraps at 256 and still steps by 5
+    assert isinstance(one, framebatch.Steps) and np.array_equal(one.rows(), _le(v, 1))
+
+
+def test_a_read_without_the_status_unwraps_a_counter_that_skips_as_the_full_read_does(tmp_path):
+    """ESTIMATE_0 with a frame lost in the middle and one sent twice: read without the status
+    (its counters held apart, then as bytes, not steps) the stream's sample indices and values
+    are the full read's."""
+    rec = recording.read(REF)
+    frames = rec.frames
+    est0 = np.flatnonzero(frames.id == wire.frame_id(wire.estimate_name(0)))
+    drop, twice = est0[len(est0) // 3], est0[2 * len(est0) // 3]
+    keep = np.ones(len(frames), bool)
+    keep[drop] = False
+    order = np.sort(np.concatenate([np.flatnonzero(keep), [twice]]))
+    path = tmp_path / "skips.mcap"
+    with mcap_io.Recorder(path, rec.metadata, {k: ("text/plain", v) for k, v in rec.attachments.items()}, decoded="none") as out:
+        out.write_batch([frames.frame(int(k)) for k in order])
+    _, full = recording.load(path)
+    raw = recording.read(path, status=False)
+    assert isinstance(raw.channels[wire.estimate_name(0)].side, np.ndarray)
+    assert isinstance(raw.channels[wire.estimate_name(1)].side, framebatch.Steps)
+    _, part = recording.load(path, status=False)
+    for name, s in full.estimates.items():
+        for col in ("sample_index", "theta_rad", "omega_rad_s", "alpha_rad_s2"):
+            assert np.array_equal(np.asarray(getattr(part.estimates[name], col)), np.asarray(getattr(s, col))), (name, col)
+
+
 def test_the_compiled_counter_steps_are_the_wrapped_differences():
     """kernels.counter_steps_all against numpy's wrapped differences: through the 16-bit wrap,
     with one frame missing, one repeated, and for one counter or none (vacuously true)."""

@@ -62,6 +62,14 @@ def _plain(name: str) -> bool:
 _VIEW_DTYPES = {8: "u1", 16: "<u2", 32: "<u4", 64: "<u8"}
 
 
+def fills_bytes(name: str, signal: str, first_byte: int, n_bytes: int) -> bool:
+    """Whether the raw value of ``signal`` is exactly the unsigned little-endian integer of
+    payload bytes ``first_byte`` .. ``first_byte + n_bytes - 1`` (so a counter held as that
+    integer, :class:`hil.recording.framebatch.Steps`, is the signal's raw value)."""
+    sig = _signal(name, signal)
+    return sig.start == 8 * first_byte and sig.length == 8 * n_bytes and not sig.signed
+
+
 def raw_signal(name: str, payloads: np.ndarray, signal: str, first_byte: int = 0) -> np.ndarray:
     """The raw integer value of one signal in each row of an (N, L) uint8 payload array: a view
     of the rows (no copy, its own integer type) when the signal fills whole bytes of 8, 16, 32

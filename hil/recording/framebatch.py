@@ -58,8 +58,9 @@ class Frames:
     #: anchor channel came before each one in the recording (where it sits among them)
     before: np.ndarray | None = None
     #: for a :class:`Channel` with ``side``: those first payload bytes of each frame, held apart
-    #: from ``data`` (which then starts at the channel's ``skip``)
-    side: np.ndarray | None = None
+    #: from ``data`` (which then starts at the channel's ``skip``); a :class:`Steps` where they
+    #: are one counter that steps evenly through every frame
+    side: np.ndarray | Steps | None = None
 
     def __len__(self) -> int:
         return int(self.id.size)
@@ -86,6 +87,96 @@ class Frames:
         data = np.concatenate([np.pad(p.data, ((0, 0), (0, width - p.data.shape[1]))) for p in parts])
         return Frames(np.concatenate([p.t_ns for p in parts]), np.concatenate([p.id for p in parts]),
                       np.concatenate([p.flags for p in parts]), np.concatenate([p.length for p in parts]), data)
+
+
+#: the widths a side's bytes may be held as :class:`Steps` in, and the integers they are
+_STEP_DTYPES = {1: np.dtype("u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4")}
+
+
+@dataclass(frozen=True)
+class Steps:
+    """The side bytes (:attr:`Frames.side`) of ``n`` frames where they are one little-endian
+    integer of ``width`` bytes that goes from ``first`` by ``step`` each frame, modulo
+    2^(8 width) (``step`` wrapped into (-2^(8 width - 1), 2^(8 width - 1)]): a counter that
+    never skips, held as three numbers (an hour's three estimate counters are 108 MB as
+    bytes). :meth:`rows` gives the bytes, :meth:`values` the integers."""
+
+    first: int
+    step: int
+    n: int
+    width: int
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n, self.width)
+
+    def values(self) -> np.ndarray:
+        mask = (1 << (8 * self.width)) - 1
+        v = (np.int64(self.first) + np.int64(self.step) * np.arange(self.n, dtype=np.int64)) & np.int64(mask)
+        return v.astype(_STEP_DTYPES[self.width])
+
+    def rows(self) -> np.ndarray:
+        return self.values().view(np.uint8).reshape(self.n, self.width)
+
+    def __getitem__(self, mask) -> np.ndarray:
+        return self.rows()[mask]
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.rows() if dtype is None else self.rows().astype(dtype)
+
+
+def _wrapped(d: int, bits: int) -> int:
+    half = 1 << (bits - 1)
+    return ((d + half) & ((1 << bits) - 1)) - half
+
+
+class _Side:
+    """A channel's side bytes, chunk after chunk: held as :class:`Steps` while every frame's is
+    the one before plus the same step, as bytes from the first chunk where it is not (then the
+    steps before are written out as bytes too)."""
+
+    def __init__(self, width: int):
+        self.width, self.dtype = width, _STEP_DTYPES.get(width)
+        self.n, self.first, self.last, self.step = 0, 0, 0, None
+        self.parts: list[np.ndarray] | None = None if self.dtype is not None else []
+
+    def add(self, rows: np.ndarray) -> None:
+        """The next frames' side bytes, (m, width) uint8 and C-contiguous (kept, not copied, once
+        held as bytes)."""
+        m = rows.shape[0]
+        if m == 0:
+            return
+        if self.parts is not None:
+            self.parts.append(rows)
+            self.n += m
+            return
+        bits = 8 * self.width
+        v = rows.view(self.dtype).reshape(m)
+        step = self.step
+        if step is None:
+            step = _wrapped(int(v[0]) - self.last, bits) if self.n else (_wrapped(int(v[1]) - int(v[0]), bits) if m > 1 else None)
+        even = (not self.n or _wrapped(int(v[0]) - self.last, bits) == step) and (m < 2 or kernels.counter_steps_all(v, step, bits))
+        if not even:
+            self.parts = [self._steps().rows()] if self.n else []
+            self.parts.append(rows)
+            self.n += m
+            return
+        if not self.n:
+            self.first = int(v[0])
+        self.last, self.step, self.n = int(v[-1]), step, self.n + m
+
+    def _steps(self) -> Steps:
+        return Steps(self.first, 0 if self.step is None else self.step, self.n, self.width)
+
+    def result(self) -> np.ndarray | Steps:
+        if self.parts is None:
+            return self._steps()
+        if not self.parts:
+            return np.zeros((self.n, self.width), np.uint8)
+        return self.parts[0] if len(self.parts) == 1 else np.concatenate(self.parts)
 
 
 def pack(t_ns, ids, flags, payloads: list[bytes]) -> bytes:
@@ -477,6 +568,7 @@ class Collector:
         self.cols: list[dict | None] = [None for _ in sel.channels]
         self.held: list[dict | None] = [None for _ in sel.channels]
         self.filled = [0 for _ in sel.channels]
+        self.sides = [_Side(c.side) if c.side else None for c in sel.channels]
         self.anchors = 0
         self.counts = Counts()
         self.nbytes = 0
@@ -488,8 +580,7 @@ class Collector:
         width = max(width, 0 if old is None else old["data"].shape[1])
         held = {"t_ns": _Held((rows,), np.int64) if c.times else None, "id": _Held((rows,), np.uint32) if len(c.ids) > 1 else None,
                 "flags": _Held((rows,), np.uint8) if c.meta else None, "length": _Held((rows,), np.uint8) if c.meta else None,
-                "data": _Held((rows, width), np.uint8), "before": _Held((rows,), np.int64) if c.ordered else None,
-                "side": _Held((rows, c.side), np.uint8) if c.side else None}
+                "data": _Held((rows, width), np.uint8), "before": _Held((rows,), np.int64) if c.ordered else None}
         new = {name: None if h is None else h.array for name, h in held.items()}
         if old is not None:
             for name, col in new.items():
@@ -516,9 +607,16 @@ class Collector:
             for name, col in cols.items():
                 if col is not None:
                     self.held[k][name].reserve(n + m)
-            piece.write(k, {name: None if col is None else col[n:n + m] for name, col in cols.items()}, self.anchors)
+            side = self.sides[k]
+            # the side bytes go to a chunk's array of their own: held as steps while they step evenly
+            to = {name: None if col is None else col[n:n + m] for name, col in cols.items()}
+            if side is not None:
+                to["side"] = np.empty((m, side.width), np.uint8)
+            piece.write(k, to, self.anchors)
+            if side is not None:
+                side.add(to["side"])
             self.filled[k] = n + m
-            self.nbytes += m * sum(col.itemsize * (col.shape[1] if col.ndim > 1 else 1) for col in cols.values() if col is not None)
+            self.nbytes += m * sum(col.itemsize * (col.shape[1] if col.ndim > 1 else 1) for col in to.values() if col is not None)
         self.anchors += piece.anchors
         self.counts.add(piece.counts)
 
@@ -531,6 +629,9 @@ class Collector:
                 out[c.name] = _empty(c)
                 continue
             got = {name: (None if col is None else col[:n]) for name, col in cols.items()}
+            if self.sides[k] is not None:
+                got["side"] = self.sides[k].result()
+                self.sides[k] = None
             if got["id"] is None:
                 got["id"] = np.broadcast_to(np.uint32(c.ids[0]), (n,))
             out[c.name] = Frames(**got)

@@ -623,7 +623,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
         if est.side is None:
             at, counter = 0, columns.raw_signal(msg, rows, "EstCounter")
         else:  # read without the status (selection(status=False)): the rows start at the estimates, the counters apart
-            at, counter = _estimate_rows(msg, True, False)["skip"], columns.raw_signal(msg, est.side, "EstCounter")
+            at, counter = _estimate_rows(msg, True, False)["skip"], _side_counter(msg, est.side)
         ek, si = _estimate_index(counter, k_first, k0, idx)
         estimates[name] = Stream(si, _pairs(rows, msg, "EstPosition0", "EstPosition1", first_byte=at),
                                  _pairs(rows, msg, "EstVelocity0", "EstVelocity1", first_byte=at),
@@ -646,11 +646,27 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
                rec.metadata, rec.scenario_text()[1] if rec.scenario_text() else "", warnings, source)
 
 
-def _estimate_index(counter: np.ndarray, k_first: int | None, k0, idx):
+def _side_counter(msg: str, side) -> np.ndarray | framebatch.Steps:
+    """EstCounter of each frame from the bytes held apart (:attr:`Frames.side`): the steps
+    themselves where they were held as steps and are the counter's raw value."""
+    if isinstance(side, framebatch.Steps):
+        if columns.fills_bytes(msg, "EstCounter", 0, side.width):
+            return side
+        side = side.rows()
+    return columns.raw_signal(msg, side, "EstCounter")
+
+
+def _estimate_index(counter: np.ndarray | framebatch.Steps, k_first: int | None, k0, idx):
     """(first sample index of each estimate frame, sample index of each estimate sample): the
     16-bit EstCounter unwrapped against the previous one (the first near the envelope's first
     sample). Where that is every envelope frame's index in turn (the demodulator answered each
-    one), the envelope's own index columns are returned, not copies."""
+    one), the envelope's own index columns are returned, not copies; a counter held as
+    :class:`~hil.recording.framebatch.Steps` is asked that without being written out."""
+    if isinstance(counter, framebatch.Steps):
+        if (isinstance(k0, Stepped) and counter.n == len(k0) and counter.n and counters.nearest(counter.first, k_first, 16) == k0.start
+                and (counter.n < 2 or counter.step == k0.step)):
+            return k0, idx
+        counter = counter.values()
     n = int(counter.size)
     if (isinstance(k0, Stepped) and n == len(k0) and n and counters.nearest(int(counter[0]), k_first, 16) == k0.start
             and kernels.counter_steps_all(counter, k0.step, 16)):
