@@ -152,3 +152,17 @@ def test_a_failed_write_leaves_no_file(monkeypatch, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "No space left on device" in err
     assert not out.exists() and (REF.stat().st_mtime_ns, REF.stat().st_size) == before
+
+
+def test_the_commands_start_without_python_can_s_asammdf_and_the_mf4_export_still_has_it():
+    """python-can imports asammdf (and pandas) for MF4 classes of its own, which hil does not use:
+    hil's modules import python-can and cantools without it (hil.imports), so no command pays for
+    it at start; asammdf still imports where hil.bus.mdf asks for it (this file's export tests)."""
+    import subprocess
+
+    code = ("import sys; import hil.cli.main, hil.bus.pycan, hil.protocol.wire; import can.io.mf4 as m; "
+            "a = ('asammdf' in sys.modules, 'pandas' in sys.modules); from hil.bus import mdf; mdf.require(); "
+            "print(a, 'asammdf' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["(False,", "False)", "True"]
