@@ -670,3 +670,27 @@ def test_the_recorded_scan_runs_while_the_forked_replay_worker_does(forced_long,
     res = replay.offline(rec, run, keep=False, window=w, meanwhile=lambda: calls.append(replay.recorded_scan(run, w)))
     assert calls == [None] and len(scans) == 1 and res.path == "batch"
     assert replay.ab_table(run, res, w) == plain and len(scans) == 1
+
+
+@pytest.mark.parametrize("case", ["even", "wraps", "skips", "one", "repeats", "backwards"])
+def test_the_truth_frames_index_is_the_unwrapped_counter(case):
+    """reader._TruthFrames' sample index (held as steps where the counter counts up evenly) is
+    the 32-bit TruthCounter unwrapped, whatever the counter does."""
+    c = np.arange(1000, dtype=np.int64) * 20 + 1000
+    if case == "wraps":
+        c = (c + 2**32 - 10_000) % 2**32
+    elif case == "skips":
+        c[500:] += 20
+    elif case == "one":
+        c = c[:1]
+    elif case == "repeats":
+        c[:] = 7
+    elif case == "backwards":
+        c = c[::-1].copy()
+    rows = np.zeros((c.size, 20), np.uint8)
+    rows[:, :4] = (c[:, None] >> (8 * np.arange(4))).astype(np.uint8)
+    t = recording._TruthFrames(rows)
+    assert isinstance(t.index, model.Stepped) == (case in ("even", "wraps"))
+    want = recording.counters.unwrap(c, 32)
+    assert np.array_equal(np.asarray(t.index), want) and int(t.index[0]) == int(want[0])
+    assert np.array_equal(t.samples()[0], np.concatenate([want, want + 1]))

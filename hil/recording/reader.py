@@ -699,7 +699,14 @@ class _TruthFrames:
 
     def __init__(self, rows: np.ndarray):
         self.rows = rows
-        self.index = counters.unwrap(columns.raw_signal(wire.TRUTH, rows, "TruthCounter").astype(np.int64), 32)
+        raw = columns.raw_signal(wire.TRUTH, rows, "TruthCounter")
+        step = int(counters.unwrap(raw[:2], 32)[-1]) - int(raw[0]) if raw.size > 1 else 0
+        # a simulator's TRUTH every k samples counts up by k through the run: its index is that
+        # step, not an array (the unwrapping's temporaries were 60 MB an hour)
+        if raw.size and step > 0 and kernels.counter_steps_all(raw, step, 32):
+            self.index = Stepped(int(raw[0]), raw.size, step)
+        else:
+            self.index = counters.unwrap(raw.astype(np.int64), 32)
 
     def _physical(self, signal: str, a: int, b: int) -> np.ndarray:
         lay = columns._signal(wire.TRUTH, signal)
