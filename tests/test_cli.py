@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -88,7 +89,7 @@ def test_an_os_error_on_a_path_is_one_line_naming_it(monkeypatch, capsys, err, c
         raise OSError(err, os.strerror(err), "/some/where\nelse")
 
     parser = main_mod.build_parser
-    monkeypatch.setattr(main_mod, "build_parser", lambda: _with_func(parser(), "protocol", boom))
+    monkeypatch.setattr(main_mod, "build_parser", lambda argv=None: _with_func(parser(argv), "protocol", boom))
     assert main_mod.main(["protocol"]) == code
     err_text = capsys.readouterr().err
     assert err_text.count("\n") == 1 and "/some/where\\nelse" in err_text and os.strerror(err) in err_text
@@ -98,3 +99,25 @@ def _with_func(parser, command, func):
     for action in parser._subparsers._group_actions:
         action.choices[command].set_defaults(func=func)
     return parser
+
+
+def test_a_command_s_parser_is_built_alone_and_help_or_a_typo_lists_every_command():
+    """hil CMD imports CMD's module, none of the other commands' (their imports were 0.5-0.8 s of
+    every start); with no command, or one that does not exist, every command is there to list."""
+    from hil.cli import main as main_mod
+
+    root = Path(__file__).resolve().parent.parent
+    code = ("import sys; from hil.cli import main; main.build_parser(sys.argv[1:]); "
+            "print(' '.join(m for m in main.SUBCOMMANDS if 'hil.cli.' + m in sys.modules))")
+    for argv, want in ((["protocol", "--json"], "protocol"), (["-v", "--debug", "import", "x.log"], "import_log"),
+                       (["replay", "--offline"], "replay")):
+        out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=120, cwd=root)
+        assert out.returncode == 0 and out.stdout.split() == [want], (argv, out.stdout, out.stderr[-500:])
+
+    def commands(argv):
+        return set(main_mod.build_parser(argv)._subparsers._group_actions[0].choices)
+
+    every = commands(None)
+    assert len(every) == len(main_mod.SUBCOMMANDS) and "import" in every
+    assert commands(["--help"]) == commands(["bogus"]) == commands([]) == commands(["-v", "--frobnicate", "report"]) == every
+    assert commands(["-vv", "import"]) == {"import"}

@@ -10,8 +10,7 @@ import json
 
 from hil.analysis import calibrate
 from hil.cli.common import SECONDS, add_set_argument, input_file, number, output_file
-from hil.cli.progress import progress_bar
-from hil.cli.report import megabytes
+from hil.cli.progress import megabytes, progress_bar
 from hil.recording import reader as recording
 
 

@@ -14,8 +14,7 @@ from hil import resources
 from hil.analysis import replay
 from hil.bus import pycan
 from hil.cli.common import POSITIVE_SECONDS, SECONDS, output_file
-from hil.cli.progress import progress_bar
-from hil.cli.report import megabytes
+from hil.cli.progress import megabytes, progress_bar
 from hil.errors import UsageError
 from hil.recording import framebatch, mcap_io
 from hil.recording.model import Pairs

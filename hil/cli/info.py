@@ -10,8 +10,7 @@ import json
 import numpy as np
 
 from hil.cli.common import DEFAULT_BITRATE, DEFAULT_DATA_BITRATE, add_measured_bus_arguments, bus_text, number
-from hil.cli.progress import progress_bar
-from hil.cli.report import megabytes
+from hil.cli.progress import megabytes, progress_bar
 from hil.protocol import busload, wire
 from hil.recording import framebatch, mcap_io
 from hil.recording import reader as recording

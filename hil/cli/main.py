@@ -17,6 +17,10 @@ from hil.errors import HilError
 #: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
 SUBCOMMANDS = ["paper", "offline", "tune", "protocol", "vcan", "sim", "demod", "log", "bench", "firmware", "board", "conformance",
                "replay", "report", "info", "export", "import_log", "faults", "regress", "control", "calibrate", "study"]
+#: the command a module of SUBCOMMANDS adds, where it is not the module's name
+_COMMAND_OF = {"import_log": "import"}
+#: the options before the command (none takes a value)
+_GLOBAL_OPTIONS = frozenset({"--debug", "-v", "-vv", "-vvv", "--verbose", "-h", "--help", "--version"})
 
 
 #: errors of a path the user gave, as opposed to faults of the machine
@@ -43,14 +47,28 @@ class _Parser(argparse.ArgumentParser):
         return super()._get_values(action, arg_strings)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command(argv: list[str]) -> str | None:
+    """The module of the command ``argv`` names (its first word after the global options), or
+    None where it names none of them (help, a typo: every command is then listed)."""
+    by_command = {_COMMAND_OF.get(m, m): m for m in SUBCOMMANDS}
+    for word in argv:
+        if word not in _GLOBAL_OPTIONS:
+            return by_command.get(word)
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or, given the ``argv`` it will parse, of the one command it
+    names: each command's module imports what that command runs, and importing all of them took
+    0.5-0.8 s more of every start (a bench starts three)."""
     parser = _Parser(prog="hil", description="Resolver-to-digital HIL bench over CAN (Liu & Wu 2018).")
     parser.add_argument("--version", action="version", version=f"hil {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in SUBCOMMANDS:
+    only = None if argv is None else _command(argv)
+    for name in SUBCOMMANDS if only is None else [only]:
         try:
             importlib.import_module(f"hil.cli.{name}").add_subparser(sub)
         except Exception as e:  # one broken subcommand must not break the others
@@ -63,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     # up (the live loops take them as a stop request instead: hil.live.runner.stop_on_signals)
     for s in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    parser = build_parser()
+    if argv is None:
+        argv = sys.argv[1:]
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)], format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -39,3 +39,10 @@ def progress_bar(desc: str, json_output: bool = False, unit: str = "step", strea
     finally:
         if bar is not None:
             bar.close()
+
+
+def megabytes(progress: Progress | None) -> Progress | None:
+    """A ``progress(done, total)`` in bytes shown in MB (None stays None)."""
+    if progress is None:
+        return None
+    return lambda done, total: progress(done >> 20, max(total >> 20, 1))

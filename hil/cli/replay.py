@@ -18,8 +18,7 @@ from hil.cli.common import (
     number,
     truth_from_args,
 )
-from hil.cli.progress import progress_bar
-from hil.cli.report import megabytes
+from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
 from hil.errors import UsageError
 from hil.recording import mcap_io

@@ -19,7 +19,7 @@ from hil.cli.common import (
     truth_from_args,
     velocity_table,
 )
-from hil.cli.progress import progress_bar
+from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
 from hil.recording import reader as recording
 
@@ -78,10 +78,3 @@ def run(args) -> int:
     if "files" in s:
         print(f"report: {s['files']['summary']}")
     return 0
-
-
-def megabytes(progress):
-    """A ``progress(done, total)`` in bytes shown in MB (None stays None)."""
-    if progress is None:
-        return None
-    return lambda done, total: progress(done >> 20, max(total >> 20, 1))
