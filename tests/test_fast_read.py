@@ -173,8 +173,9 @@ def test_lazy_columns_slice_as_their_arrays():
 
 def _status_stream(rng, n=4000):
     """ENVELOPE frames with drops, duplicates, swaps and corrupt ones, the simulator's STATUS page 0
-    every 25 frames (its count of frames produced) and a START: as a recording holds them."""
-    sim_status = wire.frame_id(wire.status_name("SIM"))
+    every 25 frames (its count of frames sent), its page 2 (lost) every 40 and the board's page 0
+    every 60, and a START: as a recording holds them."""
+    sim_status, board_status = wire.frame_id(wire.status_name("SIM")), wire.frame_id(wire.status_name("BOARD"))
     t, j, frames = 5_000_000_000, 0, [Frame(wire.frame_id(wire.CONTROL), wire.control_payload("START"), False, 4_999_000_000)]
     sent = 0
     while j < n:
@@ -197,6 +198,10 @@ def _status_stream(rng, n=4000):
         sent = max(sent, j)
         if j % 25 == 0:
             frames.append(Frame(sim_status, wire.status_payloads("SIM", {"StFramesSent": sent})[0], False, t + 10))
+        if j % 40 == 0:  # its loss page, and the board's count (more than the simulator's now and then)
+            frames.append(Frame(sim_status, wire.status_payloads("SIM", {"StFramesLost": int(rng.integers(0, 9))})[2], False, t + 11))
+        if j % 60 == 0:
+            frames.append(Frame(board_status, wire.status_payloads("BOARD", {"StFramesSent": sent + int(rng.integers(-3, 4))})[0], False, t + 12))
     fl = [(framebatch.FLAG_FD if f.fd else 0) for f in frames]
     return framebatch.unpack(framebatch.pack([f.t_ns for f in frames], [f.frame_id for f in frames], fl, [f.data for f in frames]))
 
@@ -217,6 +222,32 @@ def test_spans_between_status_frames_equal_splitting_at_each(seed, monkeypatch):
         assert np.array_equal(np.asarray(got.position), np.asarray(exact.position))
         assert np.array_equal(np.asarray(got.frame), np.asarray(exact.frame))
     assert exact.counts["lost"] > 0 and exact.counts["corrupt"] > 0 and exact.counts["duplicated"] > 0
+
+
+def test_status_frames_of_a_stream_in_order_leave_the_counts_their_last_values_leave(monkeypatch):
+    """A stream all in order, its senders' STATUS taken together (the quiet path): the last count
+    of each node's pages is what they leave, as taking them one by one leaves it. The last says
+    the simulator sent 5 frames more than arrived and lost 2, the board's 9 more: 9 lost."""
+    sim, board = wire.frame_id(wire.status_name("SIM")), wire.frame_id(wire.status_name("BOARD"))
+    frames = [Frame(wire.frame_id(wire.CONTROL), wire.control_payload("START"), False, 4_999_000_000)]
+    n, t = 2000, 5_000_000_000
+    for j in range(n):
+        frames.append(Frame(0x100, wire.envelope_payload(2 * j, (2000, 2001), (3000, 3001)), False, t + 200_000 * j))
+        if j % 25 == 24:
+            frames.append(Frame(sim, wire.status_payloads("SIM", {"StFramesSent": j + 1})[0], False, t + 200_000 * j + 10))
+            frames.append(Frame(board, wire.status_payloads("BOARD", {"StFramesSent": j + 1})[0], False, t + 200_000 * j + 11))
+        if j % 100 == 99:
+            frames.append(Frame(sim, wire.status_payloads("SIM", {"StFramesLost": j // 100})[2], False, t + 200_000 * j + 12))
+    end = t + 200_000 * n
+    frames += [Frame(sim, wire.status_payloads("SIM", {"StFramesSent": n + 5})[0], False, end),
+               Frame(sim, wire.status_payloads("SIM", {"StFramesLost": 2})[2], False, end + 1),
+               Frame(board, wire.status_payloads("BOARD", {"StFramesSent": n + 9})[0], False, end + 2)]
+    fl = [(framebatch.FLAG_FD if f.fd else 0) for f in frames]
+    packed = framebatch.unpack(framebatch.pack([f.t_ns for f in frames], [f.frame_id for f in frames], fl, [f.data for f in frames]))
+    quiet = recording.envelope_sequence(packed, 10_000.0, None)
+    monkeypatch.setattr(recording, "_quiet", lambda seq: False)
+    exact = recording.envelope_sequence(packed, 10_000.0, None)
+    assert quiet.counts == exact.counts and exact.counts["lost"] == 9 and exact.counts["processed"] == n
 
 
 @pytest.fixture

@@ -372,7 +372,12 @@ def envelope_sequence(frames, sample_rate_hz: float | None, anchor_frame: int | 
                 clean = seq.held is None and c.processed - c0.processed == n_valid and all(
                     getattr(c, f) == getattr(c0, f) for f in ("lost", "duplicated", "out_of_order", "unconfirmed", "reordered"))
                 if clean:
+                    # quiet, a STATUS only sets its sender's count: the last of each node's pages is
+                    # the state they all leave (an hour's 72 000 one by one were 0.45 s)
+                    final = {}
                     for _j, _kind, a, tn in events[i:last + 1]:
+                        final[(a[0], a[1] is None)] = (a, tn)
+                    for a, tn in final.values():
                         sender(a, tn)
                     i = last + 1
                     continue
