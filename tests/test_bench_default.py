@@ -108,3 +108,23 @@ def test_virtual_asks_for_one_process(tmp_path):
     assert not _notes(r)
     o = json.loads(r.stdout)
     assert o["mode"] == "in-process" and o["frames"]["received"] == o["frames"]["expected"]
+
+
+def test_the_logger_is_niced_only_where_its_receive_buffer_can_be_forced(monkeypatch):
+    """Root forces the logger's buffer to hold seconds, so it may wait behind the other nodes (10
+    nicer); uid 65534 gets net.core.rmem_max at most, so it runs as nice as they do."""
+    from hil.bus import sockets as socks
+    from hil.live import bench
+
+    for forced, want in ((True, bench.LOGGER_NICE_STEP), (False, 0)):
+        monkeypatch.setattr(socks, "receive_buffer_forced", lambda forced=forced: forced)
+        c = bench._Children(nice=2)
+        assert (c.nice_of("log"), c.nice_of("demod"), c.nice_of("sim")) == (2 + want, 2, 2)
+    monkeypatch.undo()
+    if os.geteuid() != 0 or not shutil.which("setpriv"):
+        pytest.skip("needs root, and setpriv to be uid 65534")
+    assert sockets.receive_buffer_forced()  # root here
+    probe = "import sys; from hil.bus import sockets; print(sockets.receive_buffer_forced())"
+    r = subprocess.run(["setpriv", "--reuid", "65534", "--regid", "65534", "--clear-groups", sys.executable, "-c", probe],
+                       capture_output=True, text=True, timeout=120, cwd="/", env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0 and r.stdout.split() == ["False"], r.stderr[-500:]

@@ -45,6 +45,17 @@ def enlarge_receive_buffer(sock: socket.socket, n_bytes: int = RCVBUF_BYTES) -> 
     return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
+def receive_buffer_forced() -> bool:
+    """Whether this process may force a receive buffer past net.core.rmem_max (SO_RCVBUFFORCE:
+    root, CAP_NET_ADMIN): asked of a socket of its own, never bound, that sends nothing."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 1 << 16)
+    except OSError:
+        return False
+    return True
+
+
 def leave_group(sock: socket.socket, group: str) -> None:
     try:
         if ":" in group:

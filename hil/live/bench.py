@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import scenario
-from hil.bus import config, pair
+from hil.bus import config, pair, sockets
 from hil.errors import HilError, UsageError
 from hil.live import accounting, compare
 from hil.live.control import Controller, RealClock, heartbeat_of
@@ -56,7 +56,10 @@ MAX_RESTARTS = 3  # per node, with --restart
 RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
 #: frames carry their receive time, its buffers hold seconds), and a logger tick of ~200 frames
-#: must not hold up the demodulator's wake-up (docs/live-bench.md)
+#: must not hold up the demodulator's wake-up (docs/live-bench.md). Only where its receive buffer
+#: can be forced to hold seconds (root): otherwise net.core.rmem_max caps it at a fraction of a
+#: second of the bus, and a niced logger on a busy machine overflowed it (2461 frames lost in a
+#: 1 s bench as uid 65534 beside another job's two busy processes)
 LOGGER_NICE_STEP = 10
 
 
@@ -120,6 +123,9 @@ class _Children:
 
     def __init__(self, nice: int = 0, pin: bool = False, restart: bool = False):
         self.nice = nice
+        self.logger_nicer = sockets.receive_buffer_forced()
+        if not self.logger_nicer:
+            log.info("the logger runs as nice as the other nodes: without root its receive buffer is capped by net.core.rmem_max")
         self.restart = restart
         self.cmds: dict[str, list[str]] = {}
         self.restarts: dict[str, int] = {}
@@ -138,7 +144,7 @@ class _Children:
         self.cmds.setdefault(name, cmd)
         self.outputs.setdefault(name, []).append(log_path)
         with open(log_path, "wb") as out:
-            nice = self.nice + (LOGGER_NICE_STEP if name == "log" else 0)
+            nice = self.nice_of(name)
             cpus = (self.cpus["demod"] if name == "demod" else self.cpus["other"]) if self.cpus else None
 
             def setup():
@@ -152,6 +158,9 @@ class _Children:
         self.procs[name] = p
         log.info("started %s pid %d: %s", name, p.pid, " ".join(cmd))
         return p
+
+    def nice_of(self, name: str) -> int:
+        return self.nice + (LOGGER_NICE_STEP if name == "log" and self.logger_nicer else 0)
 
     def at_s(self) -> float | None:
         return None if self.t_start is None else round(time.monotonic() - self.t_start, 3)
