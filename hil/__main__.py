@@ -1,5 +1,3 @@
-import sys
+from hil.cli.main import entry
 
-from hil.cli.main import main
-
-sys.exit(main())
+entry()

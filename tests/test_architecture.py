@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "hil"
 
 #: docs/architecture.md's layers: a package imports only lower layers (or itself)
-LAYERS = {"errors": 1, "resources": 1, "imports": 1, "core": 2, "protocol": 3, "bus": 3, "scenario": 4, "offline": 5, "recording": 6,
+LAYERS = {"errors": 1, "resources": 1, "core": 2, "protocol": 3, "bus": 3, "scenario": 4, "offline": 5, "recording": 6,
           "live": 7, "board": 8, "analysis": 8, "cli": 9, "__main__": 10, "__init__": 0}
 #: each outside library that touches the world, and the one module allowed to import it
 SOLE_IMPORTERS = {"can": "hil.bus.pycan", "cantools": "hil.protocol.wire", "mcap": "hil.recording.mcap_io",

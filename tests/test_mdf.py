@@ -3,6 +3,7 @@ decodes every signal of every frame to what hil decodes; python-can's MF4 reader
 frame for frame; the decoded groups hold the recording's estimates and truth; import gives the
 frames back. Without the extra: one line naming it."""
 
+import json
 import re
 import sys
 from pathlib import Path
@@ -154,15 +155,20 @@ def test_a_failed_write_leaves_no_file(monkeypatch, tmp_path, capsys):
     assert not out.exists() and (REF.stat().st_mtime_ns, REF.stat().st_size) == before
 
 
-def test_the_commands_start_without_python_can_s_asammdf_and_the_mf4_export_still_has_it():
+def test_the_command_starts_without_python_can_s_asammdf_and_a_library_import_keeps_it():
     """python-can imports asammdf (and pandas) for MF4 classes of its own, which hil does not use:
-    hil's modules import python-can and cantools without it (hil.imports), so no command pays for
-    it at start; asammdf still imports where hil.bus.mdf asks for it (this file's export tests)."""
+    the hil command imports it without them (hil.cli.main.entry), so no command pays for them at
+    start, and asammdf still imports where hil.bus.mdf asks for it. A program that imports hil as a
+    library keeps python-can's MF4 classes (the test above reads with them)."""
     import subprocess
 
-    code = ("import sys; import hil.cli.main, hil.bus.pycan, hil.protocol.wire; import can.io.mf4 as m; "
-            "a = ('asammdf' in sys.modules, 'pandas' in sys.modules); from hil.bus import mdf; mdf.require(); "
-            "print(a, 'asammdf' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["(False,", "False)", "True"]
+    command = ("import atexit, importlib, sys; "
+               "atexit.register(lambda: print('asammdf' in sys.modules, 'pandas' in sys.modules, "
+               "importlib.import_module('hil.bus.mdf').require(), 'asammdf' in sys.modules, file=sys.stderr)); "
+               "sys.argv = ['hil', 'protocol', '--json']; from hil.cli.main import entry; entry()")
+    out = subprocess.run([sys.executable, "-c", command], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0 and json.loads(out.stdout)["messages"], out.stderr[-500:]
+    assert out.stderr.split()[-4:] == ["False", "False", "None", "True"], out.stderr[-500:]
+    library = "import hil.protocol.wire, hil.bus.pycan; import can.io.mf4 as m; print(m.asammdf is not None)"
+    out = subprocess.run([sys.executable, "-c", library], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.split() == ["True"], out.stderr[-500:]

@@ -30,15 +30,13 @@ import time
 import zlib
 from pathlib import Path
 
+import can
+import can.util
+from can.io import blf as _blf
+
 from hil.bus import interface, sockets
 from hil.bus.interface import BusConfig, Frame
 from hil.errors import HilError, UsageError
-from hil.imports import NOT_WITH_PYTHON_CAN, without
-
-with without(*NOT_WITH_PYTHON_CAN):
-    import can
-    import can.util
-    from can.io import blf as _blf
 
 log = logging.getLogger(__name__)
 

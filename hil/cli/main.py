@@ -4,6 +4,7 @@ usage errors; ``--debug`` shows the traceback instead."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import logging
@@ -11,7 +12,6 @@ import signal
 import sys
 
 from hil import __version__
-from hil.cli.common import flag_errors
 from hil.errors import HilError
 
 #: subcommand modules under hil.cli, in help order; each defines add_subparser(subparsers)
@@ -76,11 +76,41 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _without(*names: str):
+    """Inside it, ``import name`` raises ImportError (a library's optional import then takes the
+    module as not installed); after it, the module imports as usual."""
+    blocked = [n for n in names if n not in sys.modules]
+    for n in blocked:
+        sys.modules[n] = None  # the import system's "not found" marker
+    try:
+        yield
+    finally:
+        for n in blocked:
+            if sys.modules.get(n, 0) is None:
+                del sys.modules[n]
+
+
+def entry() -> None:
+    """The ``hil`` command (its console script, ``python -m hil``): :func:`main` in a process of
+    its own. There python-can is imported without asammdf: cantools imports python-can, which
+    imports asammdf and, through it, pandas for MF4 classes of python-can's own, 0.85 s and 45-63
+    MiB of every start where the ``mdf`` extra is installed. hil's MDF4 logging is
+    :mod:`hil.bus.mdf`, which imports asammdf itself when asked. A program that imports hil as a
+    library keeps python-can as it is."""
+    with _without("asammdf"):
+        import hil.bus.pycan  # noqa: F401 - python-can, and through the DBC cantools
+        import hil.protocol.wire  # noqa: F401
+    sys.exit(main())
+
+
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM and SIGHUP end the process like Ctrl-C: every command's KeyboardInterrupt path cleans
     # up (the live loops take them as a stop request instead: hil.live.runner.stop_on_signals)
     for s in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    from hil.cli.common import flag_errors  # here, not at the top: entry() imports python-can first
+
     if argv is None:
         argv = sys.argv[1:]
     parser = build_parser(argv)
@@ -111,4 +141,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -15,14 +15,11 @@ import struct
 from pathlib import Path
 from typing import NamedTuple
 
+import cantools
+import cantools.autosar.end_to_end
 import numpy as np
 
 from hil import resources
-from hil.imports import NOT_WITH_PYTHON_CAN, without
-
-with without(*NOT_WITH_PYTHON_CAN):  # cantools imports python-can
-    import cantools
-    import cantools.autosar.end_to_end
 from hil.errors import UsageError
 
 DBC_PATH = resources.dbc_path()
