@@ -31,6 +31,7 @@ import numpy as np
 
 from hil.bus.interface import Frame
 from hil.core import kernels
+from hil.protocol import counters
 
 MAGIC = b"HILF"
 VERSION = 1
@@ -128,11 +129,6 @@ class Steps:
         return self.rows() if dtype is None else self.rows().astype(dtype)
 
 
-def _wrapped(d: int, bits: int) -> int:
-    half = 1 << (bits - 1)
-    return ((d + half) & ((1 << bits) - 1)) - half
-
-
 class _Side:
     """A channel's side bytes, chunk after chunk: held as :class:`Steps` while every frame's is
     the one before plus the same step, as bytes from the first chunk where it is not (then the
@@ -157,8 +153,8 @@ class _Side:
         v = rows.view(self.dtype).reshape(m)
         step = self.step
         if step is None:
-            step = _wrapped(int(v[0]) - self.last, bits) if self.n else (_wrapped(int(v[1]) - int(v[0]), bits) if m > 1 else None)
-        even = (not self.n or _wrapped(int(v[0]) - self.last, bits) == step) and (m < 2 or kernels.counter_steps_all(v, step, bits))
+            step = counters.nearest(int(v[0]) - self.last, 0, bits) if self.n else (counters.nearest(int(v[1]) - int(v[0]), 0, bits) if m > 1 else None)
+        even = (not self.n or counters.nearest(int(v[0]) - self.last, 0, bits) == step) and (m < 2 or kernels.counter_steps_all(v, step, bits))
         if not even:
             self.parts = [self._steps().rows()] if self.n else []
             self.parts.append(rows)
