@@ -263,6 +263,16 @@ def _refused(path, mode: str = "w") -> OSError | None:
     return FileExistsError(errno.EEXIST, "File exists", str(path)) if "x" in mode else None
 
 
+def _compile_cache(file) -> bool:
+    """Whether ``file`` is in a compile cache outside the scratch directory: numba probes and
+    writes its cache (``__pycache__`` beside hil.core.kernels) the first time a command runs a
+    kernel that is not cached yet. That is no command's work, and no fuzzed path can name it."""
+    if isinstance(file, int):
+        return False
+    path = Path(os.fspath(file)).resolve()
+    return "__pycache__" in path.parts and not path.is_relative_to(SCRATCH.resolve())
+
+
 @contextlib.contextmanager
 def work_cut_off():
     """Every piece of real work raises ReachedWork; whatever else would touch the world (a file
@@ -277,7 +287,7 @@ def work_cut_off():
     real_open, real_mkdir = builtins.open, os.mkdir
 
     def guarded_open(file, mode="r", *args, **kwargs):
-        if _writes(mode):
+        if _writes(mode) and not _compile_cache(file):
             # the work starts with the file's creation; a creation that would fail fails as it would
             refused = _refused(file, str(mode)) if not isinstance(file, int) else None
             if refused is not None:

@@ -40,6 +40,7 @@ def hil(*args, cwd=ROOT):
     (["export", REF, "--duration", "-1", "-o", "x.log"], "--duration: expected a number of seconds > 0"),
     (["bench", "--demod-poll-us", "inf"], "--demod-poll-us: expected 0 or a number of microseconds up to 1e6"),
     (["bench", "--ready-timeout", "nan"], "--ready-timeout: expected a number of seconds > 0"),
+    (["bench", "--netns", "--demod-poll-us", "nan"], "--demod-poll-us: expected 0 or a number of microseconds up to 1e6"),  # fuzz regression-16
     (["demod", "--duration", "-1"], "--duration: expected a number of seconds > 0"),
     (["log", "--duration", "-1"], "--duration: expected a number of seconds > 0"),
     (["info", REF, "--gap-ms", "nan"], "--gap-ms: expected a time in ms > 0"),

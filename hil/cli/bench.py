@@ -181,14 +181,16 @@ def run(args) -> int:
         from hil.live import view
 
         view.require()  # the extra is missing: say so before anything runs
-    if args.netns:
-        return _reexec(sys.argv[1:], args)
-    out_dir = output_dir("--out-dir", args.out_dir)  # before anything runs or is said
+    # the flags are checked here, before a namespace is entered: a bad one is refused with nothing
+    # started (the bench in the namespace checks them again, as any bench does)
     check_rt_priority(args.demod_rt_priority, "--demod-rt-priority")
     check_rt_priority(args.sim_rt_priority, "--sim-rt-priority")
     if args.demod_poll_us is not None:
         check_poll_us(args.demod_poll_us, "--demod-poll-us")
+    out_dir = output_dir("--out-dir", args.out_dir)  # before anything runs or is said
     scn, _, _ = bench.load_bench_scenario(args.scenario, args.overrides)  # a bad scenario is refused here, not in a namespace
+    if args.netns:
+        return _reexec(sys.argv[1:], args)
     cfg, note = choose_bus(args)
     if note:
         print(note, file=sys.stderr, flush=True)
