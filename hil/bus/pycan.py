@@ -736,6 +736,15 @@ class LogFile:
         self.warnings: list[str] = []
         self.truncated = False
         self._lines: _TextLines | None = None
+        self.size_bytes = 0  # the file's size, once the iteration has opened it
+        self._file = None
+
+    @property
+    def bytes_read(self) -> int:
+        """How far into the file python-can's reader has got (for a progress bar: read ahead by at
+        most a buffer), ``size_bytes`` once the iteration is over."""
+        f = self._file
+        return f.tell() if f is not None and not f.closed else self.size_bytes
 
     def _where(self, frame: int) -> str:
         line = f" (line {self._lines.line})" if self._lines is not None else ""
@@ -755,11 +764,12 @@ class LogFile:
     def __iter__(self):
         try:
             f = open(self.path, "rb")
-            size = self.path.stat().st_size
+            size = self.size_bytes = self.path.stat().st_size
         except OSError as e:
             raise UsageError(f"log file: expected a readable file, but got {str(self.path)!r} ({e.strerror})") from None
         noted = _PythonCanLog(self)
         source = None
+        self._file = f
         try:
             with noted:
                 try:

@@ -5,7 +5,8 @@ The log is streamed into the recording (:class:`hil.bus.pycan.LogFile`: one text
 container in memory at a time, then batches of ``BATCH_FRAMES``), so a bad frame is found only when
 it is reached: then the partial recording is removed and nothing is left behind. The output is
 checked before any of that. A log that ends inside an object (a cut BLF file) is imported up to
-there with a warning and exit 0, as ``hil info`` reads a truncated MCAP; docs/import.md."""
+there with a warning and exit 0, as ``hil info`` reads a truncated MCAP; docs/import.md. On a
+terminal a bar on stderr shows how much of the file has been read (not with ``--json``)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from pathlib import Path
 from hil import scenario
 from hil.bus import config, pycan
 from hil.cli.common import add_set_argument, output_file
+from hil.cli.progress import megabytes, progress_bar
 from hil.errors import UsageError
 from hil.recording.session import recorder_for
 
@@ -53,10 +55,19 @@ class _MF4Log:
         self.skipped = {"error_frames": 0, "remote_frames": 0}
         self.warnings: list[str] = []
         self.truncated = False
+        self.size_bytes = Path(path).stat().st_size
+        self._done = 0  # frames yielded
+
+    @property
+    def bytes_read(self) -> int:
+        """The share of the file's bytes its frames so far stand for (asammdf read them all at once)."""
+        n = self._cols[0].size
+        return self.size_bytes * self._done // n if n else self.size_bytes
 
     def __iter__(self):
         t, ids, flags, length, data = self._cols
         for k in range(t.size):
+            self._done = k
             fl = int(flags[k])
             yield self._frame(int(ids[k]), bytes(data[k, :int(length[k])]), bool(fl & self._fd_bit), int(t[k]),
                               bool(fl & self._ext_bit), bool(fl & self._brs_bit))
@@ -69,14 +80,19 @@ def run(args) -> int:
     cfg = config.BusConfig("import", Path(args.log).name, source="file")
     rec = recorder_for(path, cfg, scn, overrides=args.overrides)
     try:
-        with rec:
+        with rec, progress_bar("import", args.json, unit="MB") as bar:
+            p = megabytes(bar)
             batch = []
             for frame in log:
                 batch.append(frame)
                 if len(batch) == BATCH_FRAMES:
                     rec.write_batch(batch)
                     batch = []
+                    if p is not None:
+                        p(log.bytes_read, log.size_bytes)
             rec.write_batch(batch)
+            if p is not None:
+                p(log.size_bytes, log.size_bytes)
         if rec.frames == 0:
             skipped = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in log.skipped.items() if n)
             raise UsageError(f"log file: expected at least one CAN data frame, but {args.log!r} has none"

@@ -42,7 +42,13 @@ def progress_bar(desc: str, json_output: bool = False, unit: str = "step", strea
 
 
 def megabytes(progress: Progress | None) -> Progress | None:
-    """A ``progress(done, total)`` in bytes shown in MB (None stays None)."""
+    """A ``progress(done, total)`` in bytes shown in MB (None stays None). The end is shown whole
+    (total of total) however small the file: below a megabyte it would stay 0 of 1."""
     if progress is None:
         return None
-    return lambda done, total: progress(done >> 20, max(total >> 20, 1))
+
+    def update(done: int, total: int) -> None:
+        mb = max(total >> 20, 1)
+        progress(mb if done >= total else min(done >> 20, mb), mb)
+
+    return update
