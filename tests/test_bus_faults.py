@@ -67,6 +67,7 @@ def test_the_bus_comes_back_with_exponential_backoff_and_no_busy_loop():
     world["up"] = False
     assert bus.drain(0.1, 4) == [] and not bus.up and bus.outages == 1
     assert bus.send(0x100, bytes(8)) is False and bus.dropped_sends == 1
+    assert bus.send_many([(0x100, bytes(8), False)] * 3) == 0 and bus.dropped_sends == 4  # a tick's frames, each counted
     calls = 0
     while clk.t < 10.0:  # a receive loop polling every 10 ms for 10 s of outage
         bus.drain(0.01, 4)
@@ -83,6 +84,7 @@ def test_the_bus_comes_back_with_exponential_backoff_and_no_busy_loop():
     assert bus.up and bus.reconnects == 1 and clk.t - t_up <= 1.0 + 0.011  # back within one max backoff
     assert bus.status()["down_s"] == pytest.approx(clk.t)  # down at t = 0 (no sleep before), back now
     assert bus.send(0x100, bytes(8)) is True
+    assert bus.send_many([(0x100, bytes(8), False)] * 3) == 3 and bus.dropped_sends == 4
 
 
 def test_the_first_open_failing_is_an_error_not_a_retry_loop():

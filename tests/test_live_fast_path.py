@@ -613,3 +613,54 @@ def test_durations_add_many_equals_add_one_by_one():
 
 def test_the_kernels_named_in_the_bank_layout_fit():
     assert kernels.BANK_FS + 9 == kernels.BANK_FLOATS
+
+
+# --- a tick's frames sent in one call -------------------------------------------------------------
+
+def _tick_frames(n):
+    return [(0x100 + k % 3, bytes([k]) * (12 if k % 4 == 0 else 8), k % 4 == 0) for k in range(n)]
+
+
+def test_send_many_sends_what_send_sends_one_by_one_and_counts_each_refusal(monkeypatch):
+    """On one virtual channel: the frames of one send_many call arrive as the same frames sent one
+    by one do, in order; a frame the backend refuses is counted and the frames after it still go."""
+    import can
+
+    from hil.bus import pair
+
+    channel = f"hil-send-many-{os.getpid()}"
+    with pair.open_bus(BusConfig("virtual", channel, fd=True)) as tx, pair.open_bus(BusConfig("virtual", channel, fd=True)) as rx:
+        frames = _tick_frames(9)
+        for f in frames:
+            assert tx.send(*f)
+        one_by_one = rx.drain(0.5, 100)
+        assert tx.send_many(frames) == 9
+        together = rx.drain(0.5, 100)
+        assert [(f.frame_id, f.data, f.fd) for f in together] == [(f.frame_id, f.data, f.fd) for f in one_by_one] == frames
+        real = tx._bus.send
+
+        def refuse_0x101(msg, timeout=None):
+            if msg.arbitration_id == 0x101:
+                raise can.CanError("refused")
+            return real(msg, timeout)
+
+        monkeypatch.setattr(tx._bus, "send", refuse_0x101)
+        assert tx.send_many(frames) == 6 and tx.send_errors == 3
+        assert [(f.frame_id, f.data, f.fd) for f in rx.drain(0.5, 100)] == [f for f in frames if f[0] != 0x101]
+
+
+def test_send_many_on_a_pair_puts_each_frame_on_its_channel_in_order():
+    from hil.bus import pair
+
+    main_ch, internal_ch = f"hil-many-main-{os.getpid()}", f"hil-many-int-{os.getpid()}"
+    cfg = BusConfig("virtual", main_ch, fd=True, internal_channel=internal_ch)
+    frames = _tick_frames(8)
+    with pair.open_bus(cfg, internal_ids=[0x101]) as tx, pair.open_bus(BusConfig("virtual", main_ch, fd=True)) as main, \
+            pair.open_bus(BusConfig("virtual", internal_ch, fd=True)) as internal:
+        assert tx.send_many(frames) == 8
+        assert [(f.frame_id, f.data, f.fd) for f in main.drain(0.5, 100)] == [f for f in frames if f[0] != 0x101]
+        assert [(f.frame_id, f.data, f.fd) for f in internal.drain(0.5, 100)] == [f for f in frames if f[0] == 0x101]
+        main_only = [f for f in frames if f[0] != 0x101]
+        assert tx.send_many(main_only) == len(main_only)  # the common tick: all on the main channel, in one call
+        assert [(f.frame_id, f.data, f.fd) for f in main.drain(0.5, 100)] == main_only
+        assert internal.drain(0.05, 100) == []

@@ -9,6 +9,7 @@ Nodes, the runner and the bench see only these. :class:`hil.bus.pycan.Bus` (pyth
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -69,6 +70,10 @@ class BusLike(Protocol):
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
         """Send one frame; False when it was not sent."""
 
+    def send_many(self, frames: Sequence[tuple[int, bytes, bool]]) -> int:
+        """Send (frame id, payload, fd) frames in order, as :meth:`send` would one by one; how many
+        were sent. A node's tick sends two to a few hundred, so one call takes them all."""
+
     def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
         """Wait up to ``timeout_s`` for a frame, then take every frame already queued (up to ``max_frames``)."""
 
@@ -99,6 +104,11 @@ def drain(recv, timeout_s: float, max_frames: int) -> list[Frame]:
             break
         frames.append(f)
     return frames
+
+
+def send_each(send, frames: Sequence[tuple[int, bytes, bool]]) -> int:
+    """:meth:`BusLike.send_many` for a bus with only ``send(frame_id, data, fd) -> bool``."""
+    return sum(bool(send(fid, data, fd)) for fid, data, fd in frames)
 
 
 def sum_or_none(values) -> int | None:

@@ -31,6 +31,17 @@ class BusPair:
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
         return (self.internal if frame_id in self.internal_ids else self.main).send(frame_id, data, fd)
 
+    def send_many(self, frames) -> int:
+        ids, internal = self.internal_ids, 0
+        for f in frames:  # a loop, not sum() of a generator: this runs every tick
+            if f[0] in ids:
+                internal += 1
+        if internal == 0:
+            return self.main.send_many(frames)
+        if internal == len(frames):  # a PC node's tick: its ESTIMATE frames are internal traffic
+            return self.internal.send_many(frames)
+        return interface.send_each(self.send, frames)  # both channels: one by one, in order
+
     def drain(self, timeout_s: float, max_frames: int = 512) -> list[Frame]:
         if not self.receive_internal:
             return self.main.drain(timeout_s, max_frames)

@@ -129,15 +129,24 @@ class Bus:
 
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
         """Send one frame; False (and counted in ``send_errors``) when the backend refused it."""
-        try:
-            if self._udp_send is None or not self._udp_send(frame_id, data, fd):
-                self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
-            return True
-        except (can.CanError, OSError) as e:
-            self.send_errors += 1
-            if self.send_errors in (1, 10, 100, 1000):
-                log.warning("send of 0x%x failed (%d so far): %s", frame_id, self.send_errors, e)
-            return False
+        return self.send_many(((frame_id, data, fd),)) == 1
+
+    def send_many(self, frames) -> int:
+        """Send the (frame id, payload, fd) frames in order; how many were sent. Each one the
+        backend refuses is counted in ``send_errors`` and the rest are still sent. One call for a
+        tick's frames: a call per frame through the bus layers was ~1/5 of what a live
+        demodulator's send cost above the socket."""
+        udp, sent = self._udp_send, 0
+        for frame_id, data, fd in frames:
+            try:
+                if udp is None or not udp(frame_id, data, fd):
+                    self._bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
+                sent += 1
+            except (can.CanError, OSError) as e:
+                self.send_errors += 1
+                if self.send_errors in (1, 10, 100, 1000):
+                    log.warning("send of 0x%x failed (%d so far): %s", frame_id, self.send_errors, e)
+        return sent
 
     def recv(self, timeout_s: float | None) -> Frame | None:
         """The next (accepted) frame, or None after ``timeout_s`` seconds (0: do not wait)."""

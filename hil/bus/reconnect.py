@@ -93,6 +93,9 @@ class ReconnectingBus:
             self.dropped_sends += 1
             return False
 
+    def send_many(self, frames) -> int:
+        return interface.send_each(self.send, frames)  # each frame may find the bus down, or bring it back
+
     def recv(self, timeout_s: float | None):
         if self.bus is None and not self._try_reopen():
             wait = self._next_try - self._clock()

@@ -42,11 +42,6 @@ MAX_SPIN_NS = 200_000  # a node's spin_ns is capped here: spinning is CPU the ot
 _PR_SET_TIMERSLACK = 29  # linux/prctl.h
 
 
-def _send_all(bus, out) -> None:
-    for fid, data, fd in out:
-        bus.send(fid, data, fd)
-
-
 DRAIN_ON_STOP_S = 30.0
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -166,7 +161,7 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
                 node.rx_dropped = bus.rx_dropped()  # read once per STATUS period, for its RXQ page
             out = node.update(now, frames)
             if out:
-                _send_all(bus, out)
+                bus.send_many(out)
             node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:  # raised by a handler of the caller's (outside stop_on_signals)
         stop.count += 1
@@ -175,7 +170,7 @@ def run_node(node: NodeLike, bus: BusLike, stop_after_s: float | None = None, cp
         _drain_queued(node, bus, stop)
     try:
         node.rx_dropped = bus.rx_dropped()
-        _send_all(bus, node.final_status(time.monotonic_ns()))
+        bus.send_many(node.final_status(time.monotonic_ns()))
         node.after_send(time.monotonic_ns(), time.time_ns())
     except Exception as e:  # the bus may already be gone; the report still matters
         log.warning("%s: final status not sent: %s", node.node, e)
@@ -226,20 +221,20 @@ def _run_together(pairs, stop_after_s, until, stop: StopRequest) -> list[dict]:
                 frames = bus.drain(wait_s if i == 0 else 0.0)
                 out = node.update(time.monotonic_ns(), frames)
                 if out:
-                    _send_all(bus, out)
+                    bus.send_many(out)
                 node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:
         interrupted = True
     interrupted = interrupted or stop.count > 0
     try:
         for node, bus in pairs:  # every node's last HEARTBEAT/STATUS, then let the others read what is queued
-            _send_all(bus, node.final_status(time.monotonic_ns()))
+            bus.send_many(node.final_status(time.monotonic_ns()))
             node.after_send(time.monotonic_ns(), time.time_ns())
         for _ in range(3):
             for node, bus in pairs:
                 frames = bus.drain(0.005)
                 out = node.update(time.monotonic_ns(), frames) if frames else []
-                _send_all(bus, out)
+                bus.send_many(out)
                 node.after_send(time.monotonic_ns(), time.time_ns())
     except KeyboardInterrupt:
         interrupted = True
