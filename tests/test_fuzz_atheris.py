@@ -12,8 +12,8 @@ Budgets (wall time on a 2-core machine, shared): the frame decoders 100 000 inpu
 (~3 s), the other four 12 s of fuzzing each after their corpus (13-15 s each): about 65 s for
 the file.
 
-Until the findings listed in docs/fuzzing.md are fixed in the code they are in, the cli and mcap
-targets fail here on their regression-* inputs: that is what those inputs are for.
+A target fails here on a regression-* input (docs/fuzzing.md lists each) until the code that
+input once broke is fixed: that is what those inputs are for.
 """
 
 from __future__ import annotations
