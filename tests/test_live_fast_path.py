@@ -108,6 +108,50 @@ def test_udp_bulk_reader_equals_python_can_on_the_same_datagrams(accept, fd):
         assert g.t_ns == exact_ns and abs(g.t_ns - w.t_ns) <= 1_000
 
 
+def test_udp_bulk_reader_decodes_a_known_layout_without_msgpack_and_anything_else_as_python_can(monkeypatch):
+    """Datagrams of one id and length in every variation python-can's packer makes (a sender's
+    timestamp, a channel, FD without bit-rate switch, the error state, FD and classic of the same
+    length, an extended id) in turn: each read as python-can's decoder reads it. Those laid out as hil's senders
+    lay them out (any sender timestamp) are decoded without a msgpack map after the first: the
+    fast path may only take what it can tell apart byte for byte."""
+    import can
+    import msgpack
+    from can.interfaces.udp_multicast import utils
+
+    maps = []
+    real = msgpack.unpackb
+    monkeypatch.setattr(msgpack, "unpackb", lambda *a, **k: maps.append(1) or real(*a, **k))
+    rng = np.random.default_rng(3)
+    plain = dict(arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=True)
+    variants = [dict(plain), dict(plain, timestamp=1.25), dict(plain, channel="vcan0"), dict(plain, bitrate_switch=False),
+                dict(plain, error_state_indicator=True), dict(plain, is_fd=False, bitrate_switch=False),
+                dict(plain, arbitration_id=0x124), dict(plain, timestamp=-7.5e300), dict(plain, is_extended_id=True)]
+    msgs = []
+    for k in range(200):
+        kw = variants[int(rng.integers(0, len(variants)))] if k % 3 else plain
+        n = 8 if not kw["is_fd"] else int(rng.choice([8, 12]))
+        msgs.append(can.Message(**kw, data=rng.integers(0, 256, n, dtype=np.uint8).tobytes()))
+    grams = [(utils.pack_message(m), _timespec(T0 + k), 0, None) for k, m in enumerate(msgs)]
+    for bus_fd in (True, False):
+        maps.clear()
+        got = pycan._udp_reader(_FakeSocket(grams), 32, bus_fd)(10_000, None)
+        maps_read = len(maps)  # before python-can decodes them below
+        want = []
+        for k, (data, *_) in enumerate(grams):
+            m = utils.unpack_message(data, replace={"timestamp": (T0 + k) * 1e-9}, check=True)  # as python-can's bus does
+            if m.is_fd and not bus_fd:
+                continue
+            want.append(pycan._frame_of(m, T0 + k))  # the kernel's receive time, never the sender's
+        assert [(g.frame_id, g.data, g.fd, g.extended, g.brs, g.error, g.remote, g.t_ns) for g in got] == \
+               [(w.frame_id, w.data, w.fd, w.extended, w.brs, w.error, w.remote, w.t_ns) for w in want]
+        # one map for the first datagram of each (id, fd, length) in the template's layout, one
+        # for every datagram of any other
+        plain = [m for m in msgs if m.channel is None and not m.is_extended_id and m.bitrate_switch == m.is_fd
+                 and not m.error_state_indicator and (bus_fd or not m.is_fd)]
+        keys = {(m.arbitration_id, m.is_fd, len(m.data)) for m in plain}
+        assert maps_read == len(grams) - len(plain) + len(keys) and len(plain) > (100 if bus_fd else 10)
+
+
 def test_udp_bulk_reader_stops_at_max_frames_and_leaves_the_rest_queued():
     import can
     from can.interfaces.udp_multicast import utils

@@ -11,7 +11,9 @@ Receiving in bulk (:meth:`Bus.drain`): on udp_multicast and SocketCAN the socket
 is read here, every queued datagram in a loop of non-blocking ``recvmsg`` calls, each decoded
 straight into a :class:`~hil.bus.interface.Frame`: no python-can ``Message`` per frame, and a frame
 whose id the bus filters out is dropped from its first bytes, before it is decoded. python-can's
-per-frame path cost ~7 us a datagram here, this one ~1-3 us (docs/live-bench.md). ``recv`` stays
+per-frame path cost ~7 us a datagram here, this one ~1-3 us, and a datagram in the layout hil's
+senders use has its payload sliced out by a template learnt once per id and length, with no
+msgpack map (docs/live-bench.md). ``recv`` stays
 python-can's own, and tests hold the two equal. Anything the fast decoder does not recognise (a
 datagram not laid out as python-can's packer lays it out, a frame its check would refuse) goes
 through python-can's own decoder, which accepts or raises as it would have.
@@ -226,31 +228,11 @@ def _udp_sender(bus, config: BusConfig, sock: socket.socket):
     datagram does not split so, or a frame the backend would refuse: python-can's path then sends
     it, or says why not). None where the socket or its destination are not where python-can kept
     them."""
-    from can.interfaces.udp_multicast import utils
-
     dest = getattr(getattr(bus, "_multicast", None), "_send_destination", None)
     if not (isinstance(dest, tuple) and len(dest) == 2):
         return None
     sendto = sock.sendto
     split: dict = {}  # (id, fd, length) -> (prefix, suffix), or None where it does not split
-
-    def template(frame_id: int, fd: bool, n: int):
-        def packed(payload: bytes) -> bytes:
-            return utils.pack_message(can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
-        a, b = packed(bytes(n)), packed(b"\xff" * n)
-        if len(a) != len(b):
-            return None
-        diff = [k for k in range(len(a)) if a[k] != b[k]]
-        if n == 0:
-            at = a.rfind(b"\xc4\x00")  # msgpack's empty bin: python-can's data of an empty frame
-            if at < 0:
-                return None
-            return a[:at + 2], a[at + 2:]
-        if len(diff) != n or diff[-1] - diff[0] != n - 1:
-            return None
-        pre, post = a[:diff[0]], a[diff[0] + n:]
-        probe = bytes((7 * k + 3) & 0xFF for k in range(n))
-        return (pre, post) if pre + probe + post == packed(probe) else None
 
     def send(frame_id: int, data: bytes, fd: bool) -> bool:
         if fd and not config.fd:
@@ -258,13 +240,37 @@ def _udp_sender(bus, config: BusConfig, sock: socket.socket):
         key = (frame_id, fd, len(data))
         t = split.get(key, False)
         if t is False:
-            t = split[key] = template(frame_id, fd, len(data)) if 0 <= frame_id < 0x800 and len(data) <= 64 else None
+            t = split[key] = _udp_template(frame_id, fd, len(data)) if 0 <= frame_id < 0x800 and len(data) <= 64 else None
         if t is None:
             return False
         sendto(t[0] + bytes(data) + t[1], dest)
         return True
 
     return send
+
+
+def _udp_template(frame_id: int, fd: bool, n: int) -> tuple[bytes, bytes] | None:
+    """(prefix, suffix): the datagram python-can's udp_multicast packer makes of a standard-id frame
+    ``frame_id`` of ``n`` payload bytes (no timestamp, no channel, bit-rate switch as ``fd``) is
+    prefix + payload + suffix for every payload, checked with three; None where it is not."""
+    from can.interfaces.udp_multicast import utils
+
+    def packed(payload: bytes) -> bytes:
+        return utils.pack_message(can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=fd, bitrate_switch=fd))
+    a, b = packed(bytes(n)), packed(b"\xff" * n)
+    if len(a) != len(b):
+        return None
+    diff = [k for k in range(len(a)) if a[k] != b[k]]
+    if n == 0:
+        at = a.rfind(b"\xc4\x00")  # msgpack's empty bin: python-can's data of an empty frame
+        if at < 0:
+            return None
+        return a[:at + 2], a[at + 2:]
+    if len(diff) != n or diff[-1] - diff[0] != n - 1:
+        return None
+    pre, post = a[:diff[0]], a[diff[0] + n:]
+    probe = bytes((7 * k + 3) & 0xFF for k in range(n))
+    return (pre, post) if pre + probe + post == packed(probe) else None
 
 
 # --- receiving in bulk from python-can's sockets --------------------------------------------------
@@ -277,6 +283,7 @@ _UDP_HEAD = b"\x8b\xa9timestamp\xcb"
 _UDP_ID_KEY = b"\xaearbitration_id"
 _UDP_MAX_DATAGRAM = 4096  # what python-can's udp_multicast reads a datagram into
 _FD_LENGTHS_MAX = 64
+_UDP_LAYOUTS_MAX = 8192  # the layouts a bulk reader learns: 2048 standard ids at a few lengths each
 
 
 def _udp_layout_is_known() -> bool:
@@ -374,6 +381,25 @@ def _udp_reader(sock: socket.socket, anc_bytes: int, fd: bool):
         return _frame_of(msg, t_ns)
 
     keys: dict = {}  # accepted ids -> the bytes that carry them (_udp_id_key), per filter
+    # (the id's bytes, datagram length, its last bytes: fd, bit-rate switch, error state) -> (the
+    # template's bytes from the id on to the payload, where the payload starts, its length, frame
+    # id, fd), learnt from the first such datagram python-can's decoder took as a frame; None where
+    # that one was not laid out as hil's senders and python-can's own (no channel) pack a frame
+    layouts: dict = {}
+    blank = _udp_template(0x100, False, 0)
+    tail = len(blank[1]) if blank is not None else 0  # 0: no layout learnt (a packer we cannot split)
+
+    def learn(data: bytes, f: Frame) -> None:
+        key = (data[_UDP_KEY_AT:_UDP_KEY_AT + _UDP_KEY_BYTES], len(data), data[-tail:])
+        if not tail or key in layouts or len(layouts) >= _UDP_LAYOUTS_MAX or f.extended:
+            return
+        n = len(f.data)
+        t = _udp_template(f.frame_id, f.fd, n) if f.brs == f.fd else None
+        if (t is None or len(t[1]) != tail or len(t[0]) + n + tail != len(data) or data[-tail:] != t[1]
+                or data[_UDP_KEY_AT:len(t[0])] != t[0][_UDP_KEY_AT:]):
+            layouts[key] = None
+            return
+        layouts[key] = (t[0][_UDP_KEY_AT:], len(t[0]), n, f.frame_id, f.fd)
 
     def read(max_frames: int, accept) -> list[Frame]:
         frames: list[Frame] = []
@@ -392,7 +418,18 @@ def _udp_reader(sock: socket.socket, anc_bytes: int, fd: bool):
             # here (its first 32 bytes read); one not laid out so is decoded whole, then filtered
             if wanted is not None and data[at:stop] not in wanted and data.startswith(head) and data[at:at + n_key] == id_key:
                 continue
-            f = decode(data, _timestamp_ns(ancdata))
+            t_ns = _timestamp_ns(ancdata)
+            # a datagram that is its id's and length's template but for the sender's timestamp
+            # (not read: the kernel's is) and the payload is that frame, with no msgpack map
+            lay = layouts.get((data[at:stop], len(data), data[-tail:])) if tail and data.startswith(head) else None
+            if lay is not None and data.startswith(lay[0], at):
+                if lay[4] and not fd:
+                    continue  # python-can: a bus without CAN FD ignores FD frames
+                f = Frame(lay[3], data[lay[1]:lay[1] + lay[2]], lay[4], t_ns or time.time_ns(), False, lay[4])
+            else:
+                f = decode(data, t_ns)
+                if f is not None and not f.error and not f.remote:
+                    learn(data, f)
             if f is not None and (accept is None or f.frame_id in accept):
                 frames.append(f)
         return frames
