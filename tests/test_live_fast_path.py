@@ -708,3 +708,7 @@ def test_send_many_on_a_pair_puts_each_frame_on_its_channel_in_order():
         assert tx.send_many(main_only) == len(main_only)  # the common tick: all on the main channel, in one call
         assert [(f.frame_id, f.data, f.fd) for f in main.drain(0.5, 100)] == main_only
         assert internal.drain(0.05, 100) == []
+        internal_only = [f for f in frames if f[0] == 0x101]
+        assert tx.send_many(internal_only) == len(internal_only)  # a PC node's tick: its ESTIMATE frames
+        assert [(f.frame_id, f.data, f.fd) for f in internal.drain(0.5, 100)] == internal_only
+        assert main.drain(0.05, 100) == []
