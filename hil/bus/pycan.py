@@ -389,9 +389,8 @@ def _udp_reader(sock: socket.socket, anc_bytes: int, fd: bool):
     blank = _udp_template(0x100, False, 0)
     tail = len(blank[1]) if blank is not None else 0  # 0: no layout learnt (a packer we cannot split)
 
-    def learn(data: bytes, f: Frame) -> None:
-        key = (data[_UDP_KEY_AT:_UDP_KEY_AT + _UDP_KEY_BYTES], len(data), data[-tail:])
-        if not tail or key in layouts or len(layouts) >= _UDP_LAYOUTS_MAX or f.extended:
+    def learn(key: tuple, data: bytes, f: Frame) -> None:
+        if key in layouts or len(layouts) >= _UDP_LAYOUTS_MAX or f.extended:
             return
         n = len(f.data)
         t = _udp_template(f.frame_id, f.fd, n) if f.brs == f.fd else None
@@ -421,15 +420,15 @@ def _udp_reader(sock: socket.socket, anc_bytes: int, fd: bool):
             t_ns = _timestamp_ns(ancdata)
             # a datagram that is its id's and length's template but for the sender's timestamp
             # (not read: the kernel's is) and the payload is that frame, with no msgpack map
-            lay = layouts.get((data[at:stop], len(data), data[-tail:])) if tail and data.startswith(head) else None
+            key = (data[at:stop], len(data), data[-tail:]) if tail and data.startswith(head) else None
+            lay = layouts.get(key) if key is not None else None
             if lay is not None and data.startswith(lay[0], at):
-                if lay[4] and not fd:
-                    continue  # python-can: a bus without CAN FD ignores FD frames
+                # learnt from a frame this bus took: never an FD one on a bus without CAN FD
                 f = Frame(lay[3], data[lay[1]:lay[1] + lay[2]], lay[4], t_ns or time.time_ns(), False, lay[4])
             else:
                 f = decode(data, t_ns)
-                if f is not None and not f.error and not f.remote:
-                    learn(data, f)
+                if key is not None and f is not None and not f.error and not f.remote:
+                    learn(key, data, f)
             if f is not None and (accept is None or f.frame_id in accept):
                 frames.append(f)
         return frames
