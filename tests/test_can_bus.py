@@ -81,3 +81,21 @@ def test_internal_channel_carries_the_bench_internal_streams():
         assert [f.frame_id for f in board.drain(0.5)] == [env]  # the board's bus never sees the FD stream
         got = logger.drain(0.5) + logger.drain(0.1)
         assert sorted(f.frame_id for f in got) == sorted([est, env])
+
+
+def test_a_pair_reading_the_internal_channel_filters_it_as_the_main_one():
+    # the bench's watch bus reads both channels for heartbeats and STATUS; the ESTIMATE stream on
+    # the internal one must be dropped there too, not handed up (a fifth of a core at 10 kHz)
+    from hil.protocol import wire
+
+    cfg = config.BusConfig("virtual", "test-filter-board", fd=True, internal_channel="test-filter-internal")
+    est, env = wire.frame_id("ESTIMATE_0"), wire.frame_id("ENVELOPE")
+    hb_demod, hb_sim = wire.frame_id("HEARTBEAT_DEMOD"), wire.frame_id("HEARTBEAT_SIM")
+    with pair.open_bus(cfg, internal_ids=wire.bench_internal_ids()) as node, \
+            pair.open_bus(cfg, filters=[hb_demod, hb_sim], receive_internal=True) as watch:
+        node.send(est, bytes(20), fd=True)
+        node.send(hb_demod, bytes(8))  # a PC node's heartbeat: internal
+        node.send(env, bytes(8))
+        node.send(hb_sim, bytes(8))  # the simulator's: the board's bus
+        got = watch.drain(0.5) + watch.drain(0.1)
+        assert sorted(f.frame_id for f in got) == sorted([hb_demod, hb_sim])

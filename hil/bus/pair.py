@@ -74,7 +74,8 @@ class BusPair:
 def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
              internal_ids=(), receive_internal: bool = False):
     """The bus of ``config``; with an internal channel, a :class:`BusPair` that sends the frames
-    with ids in ``internal_ids`` there (and reads it when ``receive_internal``); with
+    with ids in ``internal_ids`` there (and reads it when ``receive_internal``, with the same
+    ``filters``); with
     ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open must succeed)."""
     if config.reconnect:
         return ReconnectingBus(lambda: _open(config, receive_own_messages, filters, internal_ids, receive_internal))
@@ -87,7 +88,7 @@ def _open(config: BusConfig, receive_own_messages: bool, filters, internal_ids, 
     if internal is None:
         return main
     try:
-        other = Bus(internal, receive_own_messages, None, receive=receive_internal)
+        other = Bus(internal, receive_own_messages, filters if receive_internal else None, receive=receive_internal)
     except BusError:
         main.close()
         raise

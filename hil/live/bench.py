@@ -52,6 +52,9 @@ DEMOD_RT_PRIORITY = 10
 #: the simulator's loop likewise (0: normal priority)
 SIM_RT_PRIORITY = 0
 WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
+#: what the bench reads on the bus: the nodes' HEARTBEAT and STATUS. Decoding every ENVELOPE,
+#: ESTIMATE and TRUTH frame as well took a fifth of a core during a 10 kHz run, beside the nodes
+WATCHED_IDS = sorted(wire.frame_id(f(n)) for n in wire.NODE_IDS for f in (wire.heartbeat_name, wire.status_name))
 MAX_RESTARTS = 3  # per node, with --restart
 RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
@@ -234,8 +237,9 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     end = time.monotonic() + timeout_s
     st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
     while time.monotonic() < end:
-        # a tick, not a wake-up per frame: this socket hears every ENVELOPE frame too, and each
-        # wake-up costs the CPU the nodes need (udp_multicast has no kernel filters)
+        # a tick, not a wake-up per frame: this socket hears every ENVELOPE frame too (udp_multicast
+        # has no kernel filters: the bus drops them, undecoded), and each wake-up costs the CPU the
+        # nodes need
         time.sleep(WATCH_TICK_S)
         for f in bus.drain(0.0, 4096):
             hb = heartbeat_of(f)
@@ -307,7 +311,9 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     cpu0: dict = {}
     timing = {}
     try:
-        with pair.open_bus(cfg, receive_internal=True) as bus:  # the PC nodes' heartbeats are on the internal channel
+        # the PC nodes' heartbeats are on the internal channel, so it is read too; only what _watch
+        # and the Controller read passes: every other frame is dropped before it is decoded
+        with pair.open_bus(cfg, filters=WATCHED_IDS, receive_internal=True) as bus:
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
                                          "--report", str(r["log"]), *(["--view-relay", opts.view_relay] if opts.view_relay else [])],
                            work / "log.out")
