@@ -20,6 +20,7 @@ from hil.bus import pycan
 from hil.bus.interface import BusConfig, Frame
 from hil.core import kernels
 from hil.core.demodulators import DemodulatorBank, build_demodulator
+from hil.errors import UsageError
 from hil.live import runner
 from hil.live.demodulator import ENVELOPE_FIELDS, DemodulatorNode
 from hil.live.simulator import BLOCK_SAMPLES, SimulatorNode
@@ -606,6 +607,33 @@ def test_simulator_payloads_equal_envelope_payload_across_prefetched_blocks():
     # after the first, every block was made before its first frame was due
     assert [first for first, _ in made] == [k * BLOCK_SAMPLES for k in range(5)]
     assert all(2 * frame < first for first, frame in made[1:])
+
+
+def test_simulator_blocks_are_whole_noise_chunks_from_a_multiple_of_one():
+    # making a block costs ~0.5 ms whatever its size and makes the frames after it late, and the
+    # noise is drawn a chunk at a time: so a block is one chunk, aligned to it, even for a frame
+    # in the middle of one (the scenario has noise, so the chunking shows in the samples)
+    from hil.core.resolver import NOISE_CHUNK
+
+    scn = _scn(duration_s=1.0)
+    assert scn.resolver.noise_std_v > 0
+    sim = SimulatorNode(scn, truth_every=0)
+    sim._start(T0)
+    j = 3000  # samples 6000 and 6001: the second chunk
+    b, i, rows = sim._samples(j)
+    assert BLOCK_SAMPLES == NOISE_CHUNK
+    assert b.sample_index[0] == NOISE_CHUNK and b.sample_index.size == NOISE_CHUNK and i == 2 * j - NOISE_CHUNK
+    ref = offline.simulate(scn, 2 * j, 2)
+    assert rows[4 * i:4 * i + 8] == wire.envelope_payload(2 * j, ref.code_s, ref.code_c)
+
+
+def test_simulator_spins_only_when_asked_and_at_most_a_quarter_period():
+    assert SimulatorNode(_scn(), truth_every=0).spin_ns == 0
+    assert SimulatorNode(_scn(), truth_every=0, spin_us=20).spin_ns == 20_000
+    fast = SimulatorNode(_scn(extra=["scenario.sample_rate_hz=40000"]), truth_every=0, spin_us=200)
+    assert fast.spin_ns == 12_500  # a quarter of 50 us
+    with pytest.raises(UsageError, match="spin_us"):
+        SimulatorNode(_scn(), spin_us=float("nan"))
 
 
 def test_simulator_counts_overruns():

@@ -59,7 +59,8 @@ def add_subparser(sub) -> None:
                    help=f"SCHED_FIFO priority of the demodulator's loop (hil demod --rt-priority; default {bench.DEMOD_RT_PRIORITY} "
                         "where allowed, else normal priority with a warning; 0: normal)")
     p.add_argument("--sim-rt-priority", type=int, default=bench.SIM_RT_PRIORITY, metavar="N",
-                   help=f"SCHED_FIFO priority of the simulator's loop (hil sim --rt-priority; default {bench.SIM_RT_PRIORITY}: normal)")
+                   help=f"SCHED_FIFO priority of the simulator's loop (hil sim --rt-priority; default {bench.SIM_RT_PRIORITY} "
+                        "where allowed, else normal priority with a warning; 0: normal)")
     p.add_argument("--restart", action="store_true",
                    help="start the demodulator or logger again when it dies mid-run (at most 3 times each) and report it, "
                         "instead of failing the run")

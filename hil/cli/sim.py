@@ -14,7 +14,8 @@ from hil.cli.live_common import (
     fmt_s,
     rt_priority,
 )
-from hil.live.runner import run_node, stop_on_signals
+from hil.errors import UsageError
+from hil.live.runner import MAX_SPIN_NS, run_node, stop_on_signals
 from hil.live.simulator import SimulatorNode
 from hil.protocol import wire
 
@@ -26,6 +27,9 @@ def add_subparser(sub) -> None:
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
     p.add_argument("--truth-every", type=TRUTH_EVERY, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
     p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="spin the last US microseconds before each frame is due instead of sleeping them (at most a "
+                        "quarter of a frame period; for a machine whose sleeps wake late). Default 0: sleep to each frame")
     add_rt_argument(p)
     add_report_arguments(p)
     p.set_defaults(func=run)
@@ -33,10 +37,12 @@ def add_subparser(sub) -> None:
 
 def run(args) -> int:
     prio = rt_priority(args)
+    if not 0 <= args.spin_us <= MAX_SPIN_NS / 1e3:  # NaN too
+        raise UsageError(f"--spin-us: expected 0 (sleep to each frame) to {MAX_SPIN_NS / 1e3:g} us, but got {args.spin_us!r}")
     scn = scenario.load(args.scenario, args.overrides)
     cfg = config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
-                         exit_when_done=not args.keep_running)
+                         exit_when_done=not args.keep_running, spin_us=args.spin_us)
     with stop_on_signals() as stop:  # a signal until the report is out stops the loop, nothing else
         with pair.open_bus(cfg, filters=[wire.frame_id(wire.CONTROL)], internal_ids=wire.bench_internal_ids()) as bus:
             report = run_node(node, bus, rt_priority=prio, stop=stop)

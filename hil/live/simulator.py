@@ -18,10 +18,15 @@ Keeping time (docs/live-bench.md, "Performance"): a block's ENVELOPE payloads ar
 block is made, all at once (:func:`hil.protocol.wire.envelope_payload_rows`, the same bytes as
 :func:`~hil.protocol.wire.envelope_payload`), and the next block is made right after a send, while
 the node would sleep anyway, ``PREFETCH_FRAMES`` frames before it is needed: sending a frame is
-then a slice and a send. The runner sleeps to ``spin_ns`` before each frame is due and spins the
-rest (:func:`hil.live.runner.run_node`): a sleep on this machine wakes ~40 us late at the median.
-A frame sent more than a frame period late is an overrun: counted (``overruns``) and flagged
-(PACING_OVERRUN).
+then a slice and a send. A block is one chunk of the resolver's noise, aligned to it: the noise of
+a chunk is drawn whole (:meth:`hil.core.resolver.Resolver.noise`), so a block of a quarter chunk
+drew it four times, and making a block takes about as long (~0.5 ms after a sleep) whatever its
+size: each one makes the frames after it late, and fewer blocks make fewer late frames. The runner
+sleeps to each frame's due time with a timer slack of 1 us (:func:`hil.live.runner.run_node`);
+``spin_us`` > 0 spins the last part of each wait instead, for a machine whose sleeps wake late
+(measured here: 7 us late at the median, p99 32 us when idle, and a spin of 60 us cost 0.15 of a
+core in the bench for no better p99). A frame sent more than a frame period late is an overrun:
+counted (``overruns``) and flagged (PACING_OVERRUN).
 """
 
 from __future__ import annotations
@@ -29,21 +34,21 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-from hil.core.resolver import sample
+from hil.core.resolver import NOISE_CHUNK, sample
 from hil.errors import UsageError
 from hil.live.node import Node, Out
+from hil.live.runner import MAX_SPIN_NS
 from hil.live.stats import Durations
 from hil.protocol import wire
 from hil.scenario import faults, inject
 
 log = logging.getLogger(__name__)
 
-BLOCK_SAMPLES = 1024  # samples generated at a time (~0.2 ms of work: about a frame period at 10 kHz)
+#: samples made at a time, from a multiple of it: one chunk of the resolver's noise (~0.5 ms of
+#: work after a sleep, more than two frame periods at 10 kHz, once every 0.4 s)
+BLOCK_SAMPLES = NOISE_CHUNK
 PREFETCH_FRAMES = 32  # make the next block this many frames before the current one runs out
 MAX_BURST_FRAMES = 64  # frames sent per update when catching up after a stall
-#: the runner spins the last part of each wait (at most this long, and at most a quarter of a
-#: frame period): the sleep before it wakes ~40 us late at the median here (timer slack 1 us)
-SPIN_MAX_NS = 60_000
 
 
 class SimulatorNode(Node):
@@ -51,12 +56,15 @@ class SimulatorNode(Node):
     paced = True  # the runner sleeps until the next frame is due instead of waking on every frame heard
 
     def __init__(self, scn, truth_every: int = 10, autostart: bool = True, fd: bool = True, node: str = "SIM",
-                 exit_when_done: bool = True):
+                 exit_when_done: bool = True, spin_us: float = 0.0):
         self.node = node
         super().__init__(fd)
         wire.check_envelope_adc(scn.resolver.adc)
         if truth_every < 0:
             raise UsageError(f"truth_every: expected an integer >= 0 (0 = no TRUTH), but got {truth_every!r}")
+        if not 0 <= spin_us <= MAX_SPIN_NS / 1e3:  # NaN too
+            raise UsageError(f"spin_us: expected 0 (sleep to each frame) to {MAX_SPIN_NS / 1e3:g} us, but got {spin_us!r}")
+        self._spin_max_ns = int(spin_us * 1e3)
         self.scn = scn
         self.truth_every = truth_every if fd else 0
         self.autostart = autostart
@@ -84,7 +92,7 @@ class SimulatorNode(Node):
         self._block = None
         self._next_block = None
         self.period_ns = wire.SAMPLES_PER_ENVELOPE * 1e9 / self.rate_hz
-        self.spin_ns = int(min(SPIN_MAX_NS, self.period_ns / 4))
+        self.spin_ns = int(min(self._spin_max_ns, self.period_ns / 4))  # at most a quarter of a period
 
     def _start(self, now_ns: int) -> None:
         self.state = "RUNNING"
@@ -139,7 +147,7 @@ class SimulatorNode(Node):
             if blk is not None and blk[0].sample_index[0] <= first and first + 1 <= blk[0].sample_index[-1]:
                 break
         else:
-            blk = self._make_block(first)
+            blk = self._make_block(first - first % BLOCK_SAMPLES)
         if blk is not self._block:
             self._block, self._next_block = blk, None
         b, rows = blk
