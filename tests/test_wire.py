@@ -222,3 +222,18 @@ def test_the_compiled_validity_is_the_crc_of_every_row():
     assert want.sum() > 1000 and (~want).sum() > 1000
     assert np.array_equal(e2e.valid_rows(rows[:, :8], lengths, did), want)
     assert np.array_equal(e2e.valid_rows(np.ascontiguousarray(rows[:, :8]), lengths, did), want)
+
+
+@pytest.mark.parametrize("x", [-1e12, -1.0, 0.0, 0.37, 999.999, 1e12, math.inf])
+def test_status_pages_saturate_every_value_without_cantools_check(x):
+    # status_payloads encodes without cantools' range check because every value is saturated to
+    # its signal's range first: each value must come back as the saturated one (an overflowing raw
+    # value would come back as something else), and the page encode again *with* the check
+    for node in wire.NODE_IDS:
+        m = wire.message(wire.status_name(node))
+        for payload in wire.status_payloads(node, {s.name: x for s in m.signals}):
+            _, values = wire.decode(m.frame_id, payload)
+            for s in m.signals:
+                if s.name in values and s.name != "StPage":
+                    assert values[s.name] == pytest.approx(min(max(x, 0.0), s.maximum), abs=s.scale), (node, s.name)
+            assert bytes(m.encode(values, strict=True)) == payload

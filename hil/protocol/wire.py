@@ -666,18 +666,26 @@ def status_pages(node: str) -> list[int]:
     return sorted({i for s in message(status_name(node)).signals for i in (s.multiplexer_ids or ())})
 
 
+@functools.cache
+def _status_page_signals(node: str) -> tuple:
+    m = message(status_name(node))
+    return m.name, tuple((page, tuple(s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids))
+                         for page in status_pages(node))
+
+
 def status_payloads(node: str, values: dict) -> list[bytes]:
     """One payload per STATUS page; ``values`` maps signal names to physical values (missing = 0);
-    every value saturates at its signal's range."""
-    m = message(status_name(node))
+    every value saturates at its signal's range. Encoded without cantools' range check (the values
+    are in range by the saturation): the check was a third of the time of the simulator's pages,
+    sent every 100 ms in the time of the frames due next (docs/live-bench.md)."""
+    name, pages = _status_page_signals(node)
     out = []
-    for page in status_pages(node):
-        sigs = [s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids]
+    for page, sigs in pages:
         d = {"StPage": page}
         for s in sigs:
             v = _sat(float(values.get(s.name, 0.0)), s)
             d[s.name] = int(v) if s.scale == 1 else round(v / s.scale) * s.scale
-        out.append(encode(m.name, d))
+        out.append(encode(name, d, strict=False))
     return out
 
 
