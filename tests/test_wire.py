@@ -237,3 +237,20 @@ def test_status_pages_saturate_every_value_without_cantools_check(x):
                 if s.name in values and s.name != "StPage":
                     assert values[s.name] == pytest.approx(min(max(x, 0.0), s.maximum), abs=s.scale), (node, s.name)
             assert bytes(m.encode(values, strict=True)) == payload
+
+
+def test_status_pages_are_cantools_encode_byte_for_byte():
+    # status_payloads packs the pages by the DBC's layout: the bytes cantools' encoder makes of
+    # the same values, for every node and page, over each signal's range
+    rng = np.random.default_rng(5)
+    for node in wire.NODE_IDS:
+        m = wire.message(wire.status_name(node))
+        for _ in range(50):
+            values = {s.name: float(rng.uniform(0, 1.1 * s.maximum)) for s in m.signals}  # a tenth saturates
+            for page, payload in zip(wire.status_pages(node), wire.status_payloads(node, values)):
+                sigs = [s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids]
+                want = {"StPage": page}
+                for s in sigs:
+                    v = min(max(float(values[s.name]), 0.0), s.maximum)
+                    want[s.name] = int(v) if s.scale == 1 else round(v / s.scale) * s.scale
+                assert payload == bytes(m.encode(want, strict=True)), (node, page)

@@ -667,25 +667,37 @@ def status_pages(node: str) -> list[int]:
 
 
 @functools.cache
-def _status_page_signals(node: str) -> tuple:
+def _status_pages_layout(node: str) -> tuple:
+    """(message name, payload bytes, the multiplexer's (start, mask), ((page, ((signal, start,
+    mask), ...)), ...), whether every signal packs by shifts: plain little-endian integers)."""
     m = message(status_name(node))
-    return m.name, tuple((page, tuple(s for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids))
-                         for page in status_pages(node))
+    mux = next(s for s in m.signals if s.is_multiplexer)
+    pages = tuple((page, tuple((s, s.start, (1 << s.length) - 1) for s in m.signals if s.multiplexer_ids and page in s.multiplexer_ids))
+                  for page in status_pages(node))
+    shifts = all(s.byte_order == "little_endian" and not s.is_float and s.multiplexer_signal in (None, mux.name) for s in m.signals)
+    return m.name, m.length, (mux.start, (1 << mux.length) - 1), pages, shifts
 
 
 def status_payloads(node: str, values: dict) -> list[bytes]:
     """One payload per STATUS page; ``values`` maps signal names to physical values (missing = 0);
-    every value saturates at its signal's range. Encoded without cantools' range check (the values
-    are in range by the saturation): the check was a third of the time of the simulator's pages,
-    sent every 100 ms in the time of the frames due next (docs/live-bench.md)."""
-    name, pages = _status_page_signals(node)
+    every value saturates at its signal's range. Packed by the DBC's layout with cantools' own
+    physical-to-raw conversion of each signal, as :func:`pack_fast` packs (the same bytes as
+    cantools' encoder, by test): cantools' multiplexed encode of a node's pages took ~0.2 ms after
+    a sleep, every 100 ms in the time of the frames due next (docs/live-bench.md)."""
+    name, length, (mux_start, mux_mask), pages, shifts = _status_pages_layout(node)
     out = []
     for page, sigs in pages:
-        d = {"StPage": page}
-        for s in sigs:
+        d = {}
+        for s, _, _ in sigs:
             v = _sat(float(values.get(s.name, 0.0)), s)
             d[s.name] = int(v) if s.scale == 1 else round(v / s.scale) * s.scale
-        out.append(encode(name, d, strict=False))
+        if not shifts:  # a DBC whose pages do not pack by shifts: cantools' encoder
+            out.append(encode(name, {"StPage": page, **d}))
+            continue
+        w = (page & mux_mask) << mux_start
+        for s, start, mask in sigs:
+            w |= (int(s.conversion.numeric_scaled_to_raw(d[s.name])) & mask) << start
+        out.append(w.to_bytes(length, "little"))
     return out
 
 
