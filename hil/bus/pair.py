@@ -72,23 +72,25 @@ class BusPair:
 
 
 def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
-             internal_ids=(), receive_internal: bool = False):
+             internal_ids=(), receive_internal: bool = False, kernel_filter: bool = False):
     """The bus of ``config``; with an internal channel, a :class:`BusPair` that sends the frames
     with ids in ``internal_ids`` there (and reads it when ``receive_internal``, with the same
     ``filters``); with
-    ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open must succeed)."""
-    if config.reconnect:
-        return ReconnectingBus(lambda: _open(config, receive_own_messages, filters, internal_ids, receive_internal))
-    return _open(config, receive_own_messages, filters, internal_ids, receive_internal)
+    ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open must succeed).
+    ``kernel_filter``: :class:`~hil.bus.pycan.Bus`'s (its receive drops are then unknown)."""
+    def opened():
+        return _open(config, receive_own_messages, filters, internal_ids, receive_internal, kernel_filter)
+    return ReconnectingBus(opened) if config.reconnect else opened()
 
 
-def _open(config: BusConfig, receive_own_messages: bool, filters, internal_ids, receive_internal: bool):
+def _open(config: BusConfig, receive_own_messages: bool, filters, internal_ids, receive_internal: bool, kernel_filter: bool):
     internal = config.internal()
-    main = Bus(config, receive_own_messages, filters)
+    main = Bus(config, receive_own_messages, filters, kernel_filter=kernel_filter)
     if internal is None:
         return main
     try:
-        other = Bus(internal, receive_own_messages, filters if receive_internal else None, receive=receive_internal)
+        other = Bus(internal, receive_own_messages, filters if receive_internal else None, receive=receive_internal,
+                    kernel_filter=kernel_filter)
     except BusError:
         main.close()
         raise

@@ -81,7 +81,7 @@ class Bus:
     manager; ``close()`` is idempotent."""
 
     def __init__(self, config: BusConfig, receive_own_messages: bool = False, filters: list[int] | None = None,
-                 receive: bool = True):
+                 receive: bool = True, kernel_filter: bool = False):
         self.config = config
         kwargs = {"interface": config.interface, "channel": config.channel}
         if config.interface in ("socketcan", "virtual", "udp_multicast"):
@@ -127,6 +127,14 @@ class Bus:
         self.send_errors = 0
         self._closed = False
         self._bulk = _bulk_reader(self._bus, config, self._rx_sock)
+        # ``kernel_filter``: on udp_multicast the filtered-out ids are dropped in the kernel too (a
+        # socket filter), not read and dropped here. The kernel counts those drops with the
+        # overflows, so this bus's rx_dropped is then unknown (None): for a bus whose own losses
+        # nothing checks (the bench's watch bus)
+        self._kernel_filtered = False
+        if kernel_filter and self._accept is not None and self._bulk is not None and config.interface == "udp_multicast":
+            prog = _udp_kernel_filter(self._accept)
+            self._kernel_filtered = prog is not None and sockets.attach_filter(self._rx_sock, prog)
         self._udp_send = _udp_sender(self._bus, config, sock) if sock is not None and config.interface == "udp_multicast" else None
 
     def send(self, frame_id: int, data: bytes, fd: bool = False) -> bool:
@@ -201,6 +209,8 @@ class Bus:
         without one (virtual bus, send-only)."""
         if self._closed:
             return self._rx_dropped_at_close
+        if self._kernel_filtered:
+            return None  # the kernel's count holds what the socket filter dropped
         return sockets.socket_drops(self._rx_sock) if self._rx_sock is not None else None
 
     def close(self) -> None:
@@ -312,6 +322,37 @@ def _udp_id_key(fid: int) -> bytes:
 
 _UDP_KEY_BYTES = len(_UDP_ID_KEY) + 5  # the key and a uint32 id (5 bytes): the widest an 11- or 29-bit id takes
 _UDP_KEY_AT = len(_UDP_HEAD) + 8
+
+# classic BPF (linux/filter.h): a UDP socket's filter sees the datagram from its UDP header on
+_BPF_LD_W, _BPF_LD_H, _BPF_LD_B, _BPF_LD_LEN = 0x20, 0x28, 0x30, 0x80  # BPF_LD | width | BPF_ABS; BPF_LD | BPF_W | BPF_LEN
+_BPF_JEQ, _BPF_JGE, _BPF_RET = 0x15, 0x35, 0x06  # BPF_JMP | BPF_JEQ / BPF_JGE | BPF_K; BPF_RET | BPF_K
+_BPF_PASS, _BPF_DROP = 0xFFFFFFFF, 0
+_UDP_HEADER_BYTES = 8
+_BPF_MAX_IDS = 500  # 5 instructions an id, within the kernel's 4096
+
+
+def _udp_kernel_filter(accept) -> list[tuple[int, int, int, int]] | None:
+    """The socket filter that drops in the kernel exactly the datagrams the bulk reader drops from
+    their first bytes: laid out as python-can packs a frame (the map's head, the id key where it
+    belongs) and carrying none of ``accept``'s ids (:func:`_udp_id_key`). Everything else passes, to
+    be decoded and judged as without it. None for more than ``_BPF_MAX_IDS`` ids."""
+    if len(accept) > _BPF_MAX_IDS:
+        return None
+    at = _UDP_HEADER_BYTES
+    prog = [(_BPF_LD_LEN, 0, 0, 0), (_BPF_JGE, 1, 0, at + _UDP_KEY_AT + _UDP_KEY_BYTES), (_BPF_RET, 0, 0, _BPF_PASS)]
+    for off, want in ((0, _UDP_HEAD), (_UDP_KEY_AT, _UDP_ID_KEY)):
+        k = 0
+        while k < len(want):  # in loads of 4, 2 and 1 bytes (big-endian, as BPF loads them): unequal passes
+            w = 4 if len(want) - k >= 4 else 2 if len(want) - k >= 2 else 1
+            ld = {4: _BPF_LD_W, 2: _BPF_LD_H, 1: _BPF_LD_B}[w]
+            prog += [(ld, 0, 0, at + off + k), (_BPF_JEQ, 1, 0, int.from_bytes(want[k:k + w], "big")), (_BPF_RET, 0, 0, _BPF_PASS)]
+            k += w
+    tail = at + _UDP_KEY_AT + len(_UDP_ID_KEY)  # the id's 5 bytes (_UDP_KEY_BYTES in all)
+    for fid in sorted(accept):
+        key = _udp_id_key(fid)[len(_UDP_ID_KEY):]
+        prog += [(_BPF_LD_W, 0, 0, tail), (_BPF_JEQ, 0, 3, int.from_bytes(key[:4], "big")),
+                 (_BPF_LD_B, 0, 0, tail + 4), (_BPF_JEQ, 0, 1, key[4]), (_BPF_RET, 0, 0, _BPF_PASS)]
+    return prog + [(_BPF_RET, 0, 0, _BPF_DROP)]
 
 
 def _frame_of(msg, t_ns: int) -> Frame:

@@ -1,8 +1,9 @@
 """Socket-level facts python-can does not report: the receive buffer's size and its drop count,
-multicast group membership, and whether the kernel has SocketCAN at all."""
+multicast group membership, a socket filter, and whether the kernel has SocketCAN at all."""
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import socket
 import struct
@@ -66,6 +67,29 @@ def leave_group(sock: socket.socket, group: str) -> None:
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, req)
     except OSError as e:
         log.warning("could not leave multicast group %s (%s): this send-only bus will queue what it hears", group, e)
+
+
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)  # asm-generic/socket.h
+_SOCK_FILTER = struct.Struct("=HBBI")  # struct sock_filter: code, jt, jf, k
+_BPF_MAXINSNS = 4096
+
+
+def attach_filter(sock: socket.socket, program: list[tuple[int, int, int, int]]) -> bool:
+    """Attach a classic BPF socket filter (``program``: (code, jt, jf, k) instructions) to
+    ``sock``: the kernel runs it on each datagram before queueing it and drops those it returns
+    0 for, so the process neither wakes for them nor reads them. Note the kernel counts each
+    datagram the filter drops in the socket's drop count too (:func:`socket_drops`), with the
+    overflows. True when attached; False where the kernel refuses (with a warning)."""
+    if not 0 < len(program) <= _BPF_MAXINSNS:
+        raise ValueError(f"program: expected 1..{_BPF_MAXINSNS} instructions, but got {len(program)}")
+    code = ctypes.create_string_buffer(b"".join(_SOCK_FILTER.pack(*insn) for insn in program))
+    fprog = struct.pack("@HP", len(program), ctypes.addressof(code))  # struct sock_fprog (the kernel copies the program)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+    except OSError as e:
+        log.warning("socket filter not attached (%s): frames filtered out are dropped after they are read", e)
+        return False
+    return True
 
 
 SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.12

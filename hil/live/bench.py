@@ -240,9 +240,8 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     end = time.monotonic() + timeout_s
     st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
     while time.monotonic() < end:
-        # a tick, not a wake-up per frame: this socket hears every ENVELOPE frame too (udp_multicast
-        # has no kernel filters: the bus drops them, undecoded), and each wake-up costs the CPU the
-        # nodes need
+        # a tick, not a wake-up per frame: where the ids cannot be filtered in the kernel this
+        # socket hears every ENVELOPE frame too, and each wake-up costs the CPU the nodes need
         time.sleep(WATCH_TICK_S)
         for f in bus.drain(0.0, 4096):
             hb = heartbeat_of(f)
@@ -315,8 +314,9 @@ def run_processes(opts: BenchOptions, scn, overrides: list, rec_path: Path) -> d
     timing = {}
     try:
         # the PC nodes' heartbeats are on the internal channel, so it is read too; only what _watch
-        # and the Controller read passes: every other frame is dropped before it is decoded
-        with pair.open_bus(cfg, filters=WATCHED_IDS, receive_internal=True) as bus:
+        # and the Controller read passes, the rest dropped in the kernel where it can be (its own
+        # receive drops are not checked: the nodes' are)
+        with pair.open_bus(cfg, filters=WATCHED_IDS, receive_internal=True, kernel_filter=True) as bus:
             children.start("log", hil + ["log", "-o", str(rec_path), "--scenario", scn_path, *sets, *_bus_args(cfg),
                                          "--report", str(r["log"]), *(["--view-relay", opts.view_relay] if opts.view_relay else [])],
                            work / "log.out")
