@@ -683,6 +683,20 @@ def test_durations_add_many_equals_add_one_by_one():
     assert np.array_equal(a.values, b.values) and a.summary() == b.summary()
 
 
+def test_the_status_percentiles_are_numpys_to_the_bit():
+    # the nodes' STATUS pages take percentiles of their recent durations from one np.partition
+    # (hil.live.stats.percentiles): the very floats np.percentile gives, at every size and rank
+    from hil.live.stats import percentiles
+
+    rng = np.random.default_rng(3)
+    qs = (0, 0.1, 50, 99, 99.9, 100)
+    for n in list(range(1, 12)) + [int(x) for x in rng.integers(12, 9000, 300)]:
+        v = rng.integers(0, 10**7, n)
+        assert percentiles(v, qs) == [float(x) for x in np.percentile(v, qs)], n
+    v = np.array([5, 5, 5, 7], np.int64)  # ties
+    assert percentiles(v, qs) == [float(x) for x in np.percentile(v, qs)]
+
+
 def test_the_kernels_named_in_the_bank_layout_fit():
     assert kernels.BANK_FS + 9 == kernels.BANK_FLOATS
 

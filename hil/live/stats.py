@@ -38,7 +38,7 @@ class Durations:
         v = self.values[-self.recent:] if recent_only else self.values
         if v.size == 0:
             return [0.0 for _ in qs]
-        return [float(x) * 1e-9 for x in np.percentile(v, qs)]
+        return [x * 1e-9 for x in percentiles(v, qs)]
 
     def max_s(self, recent_only: bool = False) -> float:
         v = self.values[-self.recent:] if recent_only else self.values
@@ -48,3 +48,20 @@ class Durations:
         p50, p99, p999 = self.percentiles_s()
         return {"count": self.n, "p50_s": p50, "p99_s": p99, "p999_s": p999, "max_s": self.max_s(),
                 "mean_s": float(self.values.mean()) * 1e-9 if self.n else 0.0}
+
+
+def percentiles(v: np.ndarray, qs) -> list[float]:
+    """``np.percentile(v, qs)`` (its default, linear method), the same floats, from one
+    ``np.partition`` at the ranks needed: np.percentile of the 8192 recent values took 0.3 ms after
+    a sleep, this 0.18, and the nodes take it for every STATUS page in the time of the frames due
+    next (tests/test_live_fast_path.py holds the two equal)."""
+    n = v.size
+    at = [q / 100 * (n - 1) for q in qs]
+    lo = [int(x) for x in at]
+    part = np.partition(v, sorted({k for i in lo for k in (i, min(i + 1, n - 1))}))
+    out = []
+    for x, i in zip(at, lo):
+        a, b, t = float(part[i]), float(part[min(i + 1, n - 1)]), x - i
+        # numpy's interpolation, from whichever end is nearer (numpy/lib/_function_base_impl._lerp)
+        out.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+    return out
