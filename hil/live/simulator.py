@@ -49,6 +49,10 @@ log = logging.getLogger(__name__)
 BLOCK_SAMPLES = NOISE_CHUNK
 PREFETCH_FRAMES = 32  # make the next block this many frames before the current one runs out
 MAX_BURST_FRAMES = 64  # frames sent per update when catching up after a stall
+#: the STATUS pages' pacing figures are of the last this many frames (0.2 s at 10 kHz, two STATUS
+#: periods): their percentiles took 0.19 ms after a sleep over 8192, 0.05 over 1024, in the time
+#: of the frame due next
+STATUS_RECENT_FRAMES = 1024
 
 
 class SimulatorNode(Node):
@@ -75,9 +79,10 @@ class SimulatorNode(Node):
         self.frames_sent = 0
         self.next_frame = 0  # frames of this run produced so far (the next one's index)
         self.truth_sent = 0
-        self.pacing = Durations()
+        self.pacing = Durations(recent=STATUS_RECENT_FRAMES)
         self.overruns = 0  # frames sent more than a frame period after they were due
         self._pending: list[int] = []
+        self._status: list = []  # HEARTBEAT and STATUS made after a send, for the next update
         self._next_block = None  # the block after the current one, made ahead of time
         self.t_start_ns: int | None = None
         self.runs = 0
@@ -100,7 +105,7 @@ class SimulatorNode(Node):
         self.next_frame = 0
         self.frames_sent = 0
         self.truth_sent = 0
-        self.pacing = Durations()
+        self.pacing = Durations(recent=STATUS_RECENT_FRAMES)
         self.overruns = 0
         self._block = None
         self._next_block = None
@@ -131,7 +136,7 @@ class SimulatorNode(Node):
             self.faults = 0
             self.frames_sent = 0
             self.next_frame = 0
-            self.pacing = Durations()
+            self.pacing = Durations(recent=STATUS_RECENT_FRAMES)
             self.overruns = 0
 
     def _make_block(self, first: int):
@@ -185,7 +190,11 @@ class SimulatorNode(Node):
                     out = self.injector.flush() + out
             if self.n_frames is not None and self.next_frame >= self.n_frames and sent == 0:
                 self.state = "STOPPED"
-        out += self.housekeeping(now_ns)
+        if self._status:  # made after the last send (after_send): before this update's frames
+            out = self._status + out
+            self._status = []
+        if self.state != "RUNNING":
+            out += self.housekeeping(now_ns)
         if self.state == "STOPPED" and self.exit_when_done:
             self.finished = True
         return out
@@ -199,6 +208,12 @@ class SimulatorNode(Node):
                 self.faults |= wire.FAULTS["PACING_OVERRUN"]
         self.frames_sent += len(self._pending)
         self._pending = []
+        if self.state == "RUNNING" and not self._status:
+            # the heartbeat and STATUS pages are made now, right after a send, not in the update
+            # that sends the frame due next: their 0.2-0.5 ms (after a sleep) made it late. The
+            # runner sends them at once (next_wakeup_ns), before any other frame: every frame
+            # StFramesSent counts has left before them (docs/wire-integrity.md)
+            self._status = self.housekeeping(now_ns)
         self._prefetch()
 
     def _prefetch(self) -> None:
@@ -213,6 +228,8 @@ class SimulatorNode(Node):
             self._next_block = self._make_block(first)
 
     def next_wakeup_ns(self) -> int:
+        if self._status:
+            return 0  # pages made after the last send: out now
         t = self.next_status_ns if self.next_status_ns is not None else 0
         if self.state == "RUNNING" and (self.n_frames is None or self.next_frame < self.n_frames):
             t = min(t, self.due_ns(self.next_frame))
