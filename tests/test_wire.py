@@ -254,3 +254,16 @@ def test_status_pages_are_cantools_encode_byte_for_byte():
                     v = min(max(float(values[s.name]), 0.0), s.maximum)
                     want[s.name] = int(v) if s.scale == 1 else round(v / s.scale) * s.scale
                 assert payload == bytes(m.encode(want, strict=True)), (node, page)
+
+
+def test_heartbeats_are_cantools_encode_byte_for_byte():
+    rng = np.random.default_rng(6)
+    for node in wire.NODE_IDS:
+        m = wire.message(wire.heartbeat_name(node))
+        top = m.get_signal_by_name("HbUptime").maximum
+        for state in wire.STATES:
+            for uptime in [0.0, 0.0004, 0.0005, 12.3456, top, top + 5.0, -1.0, *rng.uniform(0, 1e5, 20)]:
+                faults, seq, counter = (int(x) for x in rng.integers(0, 1000, 3))
+                want = m.encode({"HbState": wire.STATES[state], "HbFaults": faults & 0xFF, "HbCtlSeq": seq & 0xFF,
+                                 "HbCounter": counter & 0xFF, "HbUptime": round(min(max(uptime, 0.0), top), 3)}, strict=True)
+                assert wire.heartbeat_payload(node, state, faults, seq, counter, uptime) == bytes(want), (node, state, uptime)

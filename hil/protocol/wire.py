@@ -655,10 +655,14 @@ def _sat(value: float, signal) -> float:
 
 
 def heartbeat_payload(node: str, state: str, faults: int, ctl_seq: int, counter: int, uptime_s: float) -> bytes:
+    """Packed by the DBC's layout (:func:`pack_fast`), the uptime's raw value by cantools' own
+    conversion: cantools' checked encode was half of a simulator's STATUS time, made in the time of
+    the frame due next (the same bytes, by test)."""
     m = message(heartbeat_name(node))
-    return encode(m.name, {"HbState": STATES[state], "HbFaults": faults & 0xFF, "HbCtlSeq": ctl_seq & 0xFF,
-                           "HbCounter": counter & 0xFF,
-                           "HbUptime": round(_sat(uptime_s, m.get_signal_by_name("HbUptime")), 3)})
+    up = m.get_signal_by_name("HbUptime")
+    return pack_fast(m.name, {"HbState": STATES[state], "HbFaults": faults & 0xFF, "HbCtlSeq": ctl_seq & 0xFF,
+                              "HbCounter": counter & 0xFF,
+                              "HbUptime": up.conversion.numeric_scaled_to_raw(round(_sat(uptime_s, up), 3))})
 
 
 def status_pages(node: str) -> list[int]:
