@@ -75,9 +75,9 @@ def open_bus(config: BusConfig, receive_own_messages: bool = False, filters: lis
              internal_ids=(), receive_internal: bool = False, kernel_filter: bool = False):
     """The bus of ``config``; with an internal channel, a :class:`BusPair` that sends the frames
     with ids in ``internal_ids`` there (and reads it when ``receive_internal``, with the same
-    ``filters``); with
-    ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open must succeed).
-    ``kernel_filter``: :class:`~hil.bus.pycan.Bus`'s (its receive drops are then unknown)."""
+    ``filters``); with ``config.reconnect``, wrapped in a :class:`ReconnectingBus` (the first open
+    must succeed). ``kernel_filter``: :class:`~hil.bus.pycan.Bus`'s (its receive drops are then
+    unknown)."""
     def opened():
         return _open(config, receive_own_messages, filters, internal_ids, receive_internal, kernel_filter)
     return ReconnectingBus(opened) if config.reconnect else opened()
