@@ -52,8 +52,8 @@ DEMOD_RT_PRIORITY = 10
 #: the simulator's loop likewise, just below the demodulator: at normal priority a third of its
 #: frames left more than a period late (pacing p99 2.2-2.7 ms, 20 s runs at 10 kHz), waiting for
 #: the other processes' time slices; at 9, 1-2 % (p99 0.3-0.5 ms; 0.15-0.19 ms since its STATUS
-#: pages are made after a send). It sleeps between frames (no spin), so it takes little of the CPU
-#: it may preempt for (docs/live-bench.md)
+#: pages cost less). It sleeps between frames (no spin), so it takes little of the CPU it may
+#: preempt for (docs/live-bench.md)
 SIM_RT_PRIORITY = 9
 WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 #: what the bench reads on the bus: the nodes' HEARTBEAT and STATUS. Decoding every ENVELOPE,

@@ -82,7 +82,6 @@ class SimulatorNode(Node):
         self.pacing = Durations(recent=STATUS_RECENT_FRAMES)
         self.overruns = 0  # frames sent more than a frame period after they were due
         self._pending: list[int] = []
-        self._status: list = []  # HEARTBEAT and STATUS made after a send, for the next update
         self._next_block = None  # the block after the current one, made ahead of time
         self.t_start_ns: int | None = None
         self.runs = 0
@@ -190,11 +189,7 @@ class SimulatorNode(Node):
                     out = self.injector.flush() + out
             if self.n_frames is not None and self.next_frame >= self.n_frames and sent == 0:
                 self.state = "STOPPED"
-        if self._status:  # made after the last send (after_send): before this update's frames
-            out = self._status + out
-            self._status = []
-        if self.state != "RUNNING":
-            out += self.housekeeping(now_ns)
+        out += self.housekeeping(now_ns)
         if self.state == "STOPPED" and self.exit_when_done:
             self.finished = True
         return out
@@ -208,12 +203,6 @@ class SimulatorNode(Node):
                 self.faults |= wire.FAULTS["PACING_OVERRUN"]
         self.frames_sent += len(self._pending)
         self._pending = []
-        if self.state == "RUNNING" and not self._status:
-            # the heartbeat and STATUS pages are made now, right after a send, not in the update
-            # that sends the frame due next: their 0.2-0.5 ms (after a sleep) made it late. The
-            # runner sends them at once (next_wakeup_ns), before any other frame: every frame
-            # StFramesSent counts has left before them (docs/wire-integrity.md)
-            self._status = self.housekeeping(now_ns)
         self._prefetch()
 
     def _prefetch(self) -> None:
@@ -228,8 +217,6 @@ class SimulatorNode(Node):
             self._next_block = self._make_block(first)
 
     def next_wakeup_ns(self) -> int:
-        if self._status:
-            return 0  # pages made after the last send: out now
         t = self.next_status_ns if self.next_status_ns is not None else 0
         if self.state == "RUNNING" and (self.n_frames is None or self.next_frame < self.n_frames):
             t = min(t, self.due_ns(self.next_frame))
