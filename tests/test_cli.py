@@ -29,7 +29,7 @@ def hil(*args):
     (["demod", "--fd", "--poll-period-us", "-3"], "but got -3.0"),
     (["sim", "--rt-priority", "100"], "--rt-priority"),
     (["sim", "--spin-us", "nan"], "--spin-us"),
-    (["sim", "--spin-us", "250"], "but got 250.0"),
+    (["sim", "--spin-us", "250"], "but got '250'"),
     (["bench", "--demod-rt-priority", "-1"], "--demod-rt-priority"),
     (["bench", "--sim-rt-priority", "100"], "--sim-rt-priority"),
     (["bench", "--demod-poll-us", "-1"], "--demod-poll-us"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from hil import scenario
 from hil.bus import pair
-from hil.cli.common import TRUTH_EVERY, add_bus_arguments, add_scenario_argument, config_from_args
+from hil.cli.common import TRUTH_EVERY, add_bus_arguments, add_scenario_argument, config_from_args, number
 from hil.cli.live_common import (
     DEFAULT_SCENARIO,
     add_report_arguments,
@@ -14,7 +14,6 @@ from hil.cli.live_common import (
     fmt_s,
     rt_priority,
 )
-from hil.errors import UsageError
 from hil.live.runner import MAX_SPIN_NS, run_node, stop_on_signals
 from hil.live.simulator import SimulatorNode
 from hil.protocol import wire
@@ -27,7 +26,8 @@ def add_subparser(sub) -> None:
     p.add_argument("--wait-start", action="store_true", help="stay READY until a CONTROL START (default: start at once)")
     p.add_argument("--truth-every", type=TRUTH_EVERY, default=10, help="TRUTH for every Nth envelope frame, 0 = none (needs --fd; default 10)")
     p.add_argument("--keep-running", action="store_true", help="after the run, stay on the bus (READY for another START) until Ctrl-C")
-    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+    p.add_argument("--spin-us", type=number(f"0 (sleep to each frame) to {MAX_SPIN_NS / 1e3:g} us", 0.0, MAX_SPIN_NS / 1e3),
+                   default=0.0, metavar="US",
                    help="spin the last US microseconds before each frame is due instead of sleeping them (at most a "
                         "quarter of a frame period; for a machine whose sleeps wake late). Default 0: sleep to each frame")
     add_rt_argument(p)
@@ -37,8 +37,6 @@ def add_subparser(sub) -> None:
 
 def run(args) -> int:
     prio = rt_priority(args)
-    if not 0 <= args.spin_us <= MAX_SPIN_NS / 1e3:  # NaN too
-        raise UsageError(f"--spin-us: expected 0 (sleep to each frame) to {MAX_SPIN_NS / 1e3:g} us, but got {args.spin_us!r}")
     scn = scenario.load(args.scenario, args.overrides)
     cfg = config_from_args(args)
     node = SimulatorNode(scn, truth_every=args.truth_every, autostart=not args.wait_start, fd=cfg.fd,
