@@ -58,7 +58,8 @@ SIM_RT_PRIORITY = 9
 WATCH_TICK_S = 0.02  # how often the bench reads its own socket (HEARTBEAT/STATUS) during a run
 #: what the bench reads on the bus: the nodes' HEARTBEAT and STATUS. Decoding every ENVELOPE,
 #: ESTIMATE and TRUTH frame as well took a fifth of a core during a 10 kHz run, beside the nodes
-WATCHED_IDS = sorted(wire.frame_id(f(n)) for n in wire.NODE_IDS for f in (wire.heartbeat_name, wire.status_name))
+_STATUS_IDS = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
+WATCHED_IDS = sorted([wire.frame_id(wire.heartbeat_name(n)) for n in wire.NODE_IDS] + list(_STATUS_IDS))
 MAX_RESTARTS = 3  # per node, with --restart
 RESTARTABLE = ("demod", "log")  # the simulator owns the run's timeline: it dying ends the run
 #: the logger runs this much nicer than the other nodes: it is the one node nothing waits on (its
@@ -239,7 +240,6 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
     """Read HEARTBEAT/STATUS frames into ``status`` until ``until(status)`` or the timeout; a child
     that died is an error."""
     end = time.monotonic() + timeout_s
-    st_ids = {wire.frame_id(wire.status_name(n)): n for n in wire.NODE_IDS}
     while time.monotonic() < end:
         # a tick, not a wake-up per frame: where the ids cannot be filtered in the kernel this
         # socket hears every ENVELOPE frame too, and each wake-up costs the CPU the nodes need
@@ -253,9 +253,9 @@ def _watch(bus, until, timeout_s: float, children: _Children, status: dict) -> b
                                             "uptime_before_s": node["HbUptime"], "uptime_after_s": hb.uptime_s,
                                             "at_s": children.at_s()})
                 node.update(HbUptime=hb.uptime_s, HbCtlSeq=hb.ctl_seq, HbFaults=hb.faults, state=hb.state, heard_at=time.monotonic())
-            elif f.frame_id in st_ids:
+            elif f.frame_id in _STATUS_IDS:
                 _, v = wire.decode(f.frame_id, f.data)
-                status.setdefault(st_ids[f.frame_id], {}).update(v)
+                status.setdefault(_STATUS_IDS[f.frame_id], {}).update(v)
         if until(status):
             return True
         for name, p in list(children.procs.items()):
