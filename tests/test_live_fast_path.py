@@ -636,6 +636,20 @@ def test_simulator_spins_only_when_asked_and_at_most_a_quarter_period():
         SimulatorNode(_scn(), spin_us=float("nan"))
 
 
+def test_simulator_status_pacing_figures_are_of_the_last_1024_frames():
+    # the STATUS pages' pacing percentiles and maximum cover STATUS_RECENT_FRAMES frames (cheaper
+    # to take in the time of the frame due next than the 8192 they covered): a stall before them
+    # is out of the figures
+    from hil.live.simulator import STATUS_RECENT_FRAMES
+
+    sim = SimulatorNode(_scn(), truth_every=0)
+    sim.pacing.add_many([10_000_000] * 1000 + [3_000] * STATUS_RECENT_FRAMES)
+    v = sim.status_values()
+    assert STATUS_RECENT_FRAMES == 1024
+    assert v["StPacingErrMax"] == pytest.approx(3e-6) and v["StPacingErrP99"] == pytest.approx(3e-6)
+    assert sim.report()["pacing_error"]["max_s"] == pytest.approx(0.01)  # the exit report: every frame
+
+
 def test_simulator_counts_overruns():
     sim = SimulatorNode(_scn(), truth_every=0)
     sim.update(T0, [])
