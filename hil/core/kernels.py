@@ -369,7 +369,8 @@ def _bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out, state2_out)
             lowpass_section(raw, f[BANK_B:BANK_B + 3], f[BANK_A:BANK_A + 3], f[BANK_ZI:BANK_ZI + 2], f[BANK_LAST:BANK_LAST + 1], omega_out[p])
 
 
-@numba.njit(cache=True)
+# nogil: a streamed replay runs the bank in a thread of its own while its main thread reads
+@numba.njit(cache=True, nogil=True)
 def track_bank(y_s, y_c, bank_f, bank_i, theta_out, omega_out, flags_out, state2_out):  # pragma: no cover - compiled
     """Demodulator p of a bank over one block: its float row ``bank_f[p]`` (parameters and state at the
     BANK_* columns) and int row ``bank_i[p]`` (kind, gain mode); BANK_LOOP3 runs :func:`_track3`,
@@ -440,7 +441,7 @@ def estimates_out(est_out, flags_out, fspec, k_frames, fixed_out, pair_flags_out
     return flagged
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def fixed_point(theta, omega, angle_lsb, rate_lsb, angle_out, rate_out):  # pragma: no cover - compiled
     """Angles and rates as signed 32-bit counts of an LSB, element by element: an angle rounded
     (half to even) to ``angle_lsb`` and wrapped modulo 2^32 into [-2^31, 2^31), a rate rounded to
