@@ -18,6 +18,11 @@ class UsageError(HilError):
     exit_code = 2
 
 
+class TooLarge(UsageError):
+    """What a command would hold of a recording does not fit the memory budget (half this
+    machine's memory)."""
+
+
 def expect(condition: bool, name: str, value: object, expected: str) -> None:
     """Raise :class:`UsageError` naming ``name``, ``value`` and ``expected`` unless ``condition``."""
     if not condition:

@@ -634,6 +634,27 @@ class Collector:
         return out
 
 
+def piece_channels(piece: Piece, before0: int = 0) -> dict:
+    """A chunk's piece as one :class:`Frames` per channel it has frames of, in arrays of its own
+    (what a :class:`Collector` would add of it): for a reader that takes a recording chunk by
+    chunk and lets each go."""
+    out = {}
+    for k, c in enumerate(piece.sel.channels):
+        m = piece.sizes[k]
+        if m == 0:
+            continue
+        cols = {"t_ns": np.empty(m, np.int64) if c.times else None, "id": np.empty(m, np.uint32) if len(c.ids) > 1 else None,
+                "flags": np.empty(m, np.uint8) if c.meta else None, "length": np.empty(m, np.uint8) if c.meta else None,
+                "data": np.empty((m, piece.widths[k]), np.uint8), "before": np.empty(m, np.int64) if c.ordered else None}
+        if c.side:
+            cols["side"] = np.empty((m, c.side), np.uint8)
+        piece.write(k, cols, before0)
+        if cols["id"] is None:
+            cols["id"] = np.broadcast_to(np.uint32(c.ids[0]), (m,))
+        out[c.name] = Frames(**cols)
+    return out
+
+
 def channels_of(frames: Frames, sel: Selection) -> tuple[dict, Counts]:
     """What reading ``sel`` from a recording would give, from frames already held whole: one
     :class:`Frames` per channel and the counts (the same as :func:`gather` over the file)."""

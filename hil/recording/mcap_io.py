@@ -51,7 +51,7 @@ from mcap.records import Attachment, Channel, Metadata
 from mcap.writer import CompressionType, Writer
 
 from hil.core import kernels
-from hil.errors import UsageError
+from hil.errors import TooLarge, UsageError
 from hil.protocol import wire
 from hil.recording import framebatch
 from hil.resources import memory_budget_bytes
@@ -561,13 +561,15 @@ class _Opened:
     piece: framebatch.Piece | None = None
     used: np.ndarray | None = None  # positions in ``messages`` of the batches in ``piece``
     buffer: bytearray | None = None  # to hand back to the _Buffers once the records are used
+    owned: object = None  # what the caller's ``own`` made of ``piece`` in the worker thread
 
 
 def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table, buffers: _Buffers | None = None,
-                work=None) -> _Opened:
+                work=None, own=None) -> _Opened:
     """Decompress one chunk within its declared size, check its CRC, and take its records apart.
     Runs in a worker thread: zstandard, the CRC and the compiled record walks let go of the GIL;
-    only the rare channel record is read in Python."""
+    only the rare channel record is read in Python. ``own(piece)``: run on the gathered piece here
+    too (``owned``), for a caller that takes the piece's frames into arrays of its own."""
     out = _Opened()
     try:
         if comp == "zstd" and buffers is not None:
@@ -615,6 +617,8 @@ def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table
         out.used = np.flatnonzero(m.kind == _BATCH)
         if out.used.size:
             out.piece = framebatch.gather(u8, m.data[out.used], m.frames[out.used], sel, table, work)
+            if own is not None:
+                out.owned = own(out.piece)
     return out
 
 
@@ -668,15 +672,16 @@ class _DataCrc:
 
 
 def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Selection | None = None, messages: bool = False,
-              progress=None, with_batches: bool = False, work=None):
+              progress=None, with_batches: bool = False, work=None, own=None):
     """Read the file's records in order, chunks decompressed ahead by worker threads, filling
     ``out`` (topics, metadata, attachments, warnings, complete, compression, frame_count) as it
     goes, and yield, in file order:
 
     - without ``sel``: ``("batch", columns)`` for each valid ``/can/frames`` batch;
-    - with ``sel``: ``("piece", framebatch.Piece, batches, fraction)``, the selected frames of a
-      chunk (or of a message outside chunks), with ``with_batches`` its batches' columns (else
-      None), and the share of the file read with it;
+    - with ``sel``: ``("piece", framebatch.Piece, batches, fraction, owned)``, the selected frames
+      of a chunk (or of a message outside chunks), with ``with_batches`` its batches' columns
+      (else None), the share of the file read with it, and what ``own(piece)`` made of it in the
+      worker thread that read it (None without ``own``, or where the piece was gathered again here);
     - with ``messages``: ``("message", topic, log_time, data)`` for every other message.
 
     No chunk over ``budget`` bytes is decompressed, and the chunks in flight together stay
@@ -750,7 +755,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
             if skip is not None:
                 pending.append(("warn", skip, state["pos"]))
                 return
-            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers, work)
+            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers, work, own)
             pending.append(("chunk", fut, where, declared + length, state["pos"]))
         else:
             pending.append(("record", op, body, where, length, state["pos"]))
@@ -833,11 +838,11 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                     elif ok.size:
                         cols = columns(opened.raw, opened.messages, ok) if with_batches else None
                         if opened.piece is not None and np.array_equal(ok, opened.used):
-                            yield ("piece", opened.piece, cols, done_at / size)
+                            yield ("piece", opened.piece, cols, done_at / size, opened.owned)
                         else:  # a batch on a channel that is no frames channel: gathered again without it
                             m = opened.messages
                             yield ("piece", framebatch.gather(np.frombuffer(opened.raw, np.uint8), m.data[ok], m.frames[ok], sel, table, work),
-                                   cols, done_at / size)
+                                   cols, done_at / size, None)
                 if opened.warning:
                     out.warn(opened.warning)
                 if opened.buffer is not None:
@@ -861,7 +866,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                                 yield ("batch", columns(raw, msgs, ok)[0])
                             elif ok.size:
                                 yield ("piece", framebatch.gather(u8, msgs.data[ok], msgs.frames[ok], sel, table, work),
-                                       columns(raw, msgs, ok) if with_batches else None, done_at / size)
+                                       columns(raw, msgs, ok) if with_batches else None, done_at / size, None)
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
                         value = crc.value()
@@ -919,6 +924,33 @@ def stream_recording(path: str | Path, progress=None):
     return out, batches()
 
 
+def stream_channels(path: str | Path, sel: framebatch.Selection, progress=None, work=None):
+    """``(file, pieces)``: the frames of the ids ``sel`` names chunk by chunk, in file order, each
+    piece one :class:`framebatch.Frames` per channel it has frames of
+    (:func:`framebatch.piece_channels`), a few chunks held at a time: what :func:`read_channels`
+    reads, for a caller that takes each chunk's frames and lets them go. ``work(channels)``: run
+    on each piece in the thread that read its chunk (where no channel is ``ordered``: their
+    positions count on from the pieces before), what it gives yielded instead. ``file`` fills in
+    as ``pieces`` is consumed (:func:`stream_recording`), ``counts`` (every frame by id) with it."""
+    f, size, out = _open(path)
+    budget = memory_budget_bytes()
+    out.counts = framebatch.Counts()
+    work = work or (lambda channels: channels)
+    own = None if any(c.ordered for c in sel.channels) else (lambda piece: work(framebatch.piece_channels(piece)))
+
+    def pieces():
+        anchors = 0
+        with f:
+            for _kind, piece, _batches, _fraction, owned in _pipeline(f, size, out, budget, sel, progress=progress, own=own):
+                got = owned if owned is not None else work(framebatch.piece_channels(piece, anchors))
+                anchors += piece.anchors
+                out.counts.add(piece.counts)
+                yield got
+        _finish(out)
+
+    return out, pieces()
+
+
 def read_recording(path: str | Path, topics_only: bool = False, progress=None) -> RecordingFile:
     """Every frame of a recording, its metadata and attachments, reading records in order.
 
@@ -966,8 +998,8 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
     counts = framebatch.Counts()
     dropped = None
     with f:
-        for _item_kind, piece, batches, fraction in _pipeline(f, size, out, budget, sel, progress=progress, with_batches=visit is not None,
-                                                              work=work):
+        for _item_kind, piece, batches, fraction, _owned in _pipeline(f, size, out, budget, sel, progress=progress,
+                                                                      with_batches=visit is not None, work=work):
             if visit is not None:
                 visit(batches)
             if take is not None:
@@ -979,7 +1011,7 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
             need = col.nbytes + sum(len(v) for v in out.attachments.values())
             if need > budget:
                 if over_budget != "drop":
-                    raise UsageError(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
+                    raise TooLarge(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
                                      f"machine's memory), but reading {str(path)!r} needs more than {need / 1e6:.0f} MB "
                                      f"({out.frame_count} frames so far); hil info and hil export stream it")
                 dropped, counts = need, col.counts

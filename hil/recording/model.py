@@ -150,6 +150,10 @@ class Pairs(Column):
             return slice(self.first + r0, self.first + r1)
         return np.asarray(self.frames[r0:r1], np.int64)
 
+    def values(self, raw: np.ndarray) -> np.ndarray:
+        """The column's values of these integers (elements of :meth:`raw`)."""
+        return self._finish(raw)
+
     def _finish(self, raw: np.ndarray) -> np.ndarray:
         if self.scale is None:
             return raw.astype(self.dtype, copy=False)

@@ -32,7 +32,7 @@ import numpy as np
 from hil import scenario as scenario_mod
 from hil.core import kernels
 from hil.core.resolver import electrical
-from hil.errors import UsageError
+from hil.errors import TooLarge, UsageError
 from hil.protocol import busload, columns, counters, e2e, sequence, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
@@ -57,8 +57,12 @@ def _estimate_rows(msg: str, accelerations: bool, status: bool) -> dict:
     return {"keep": keep, "skip": wire.first_byte(msg, leave_out + _HEAD), "side": counter}
 
 
-def selection(estimates: bool = True, accelerations: bool = True, status: bool = True, latency: bool = True) -> framebatch.Selection:
+def selection(estimates: bool | str = True, accelerations: bool = True, status: bool = True, latency: bool = True) -> framebatch.Selection:
     """The channels :func:`decode` reads (``estimates`` False: none of the ESTIMATE streams;
+    ``"placing"``: of each stream only what places a run with no TRUTH frame (its first whole
+    frame, in the counts) and its counters (held apart, as steps where they step evenly), its rows
+    one byte, an hour's 54 MB: for a reader that takes the estimates chunk by chunk afterwards
+    (:func:`stream_estimates`);
     ``accelerations`` False: their rows end before the accelerations, an hour's 444 MB less, for
     a command that shows none; ``status`` False: their rows start at the estimates, without the
     status and faults, the counters held apart for decoding (:func:`load` lets them go after),
@@ -69,11 +73,18 @@ def selection(estimates: bool = True, accelerations: bool = True, status: bool =
           framebatch.Channel("EVENTS", (fid(wire.CONTROL), fid(wire.status_name("SIM")), fid(wire.status_name("BOARD"))), 8,
                              ordered=True),
           framebatch.Channel(wire.TRUTH, (fid(wire.TRUTH),), wire.message(wire.TRUTH).length, times=False, meta=False)]
-    if estimates:
+    if estimates == "placing":
+        for k in range(wire.MAX_ESTIMATE_SLOTS):
+            rows = _estimate_rows(wire.estimate_name(k), accelerations, False)
+            ch.append(framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
+                                         times=False, meta=False, keep=rows["skip"] + 1, skip=rows["skip"], side=rows["side"]))
+    elif estimates:
         ch += [framebatch.Channel(wire.estimate_name(k), (fid(wire.estimate_name(k)),), wire.message(wire.estimate_name(k)).length,
                                   times=k == 0 and latency, meta=False, **_estimate_rows(wire.estimate_name(k), accelerations, status))
                for k in range(wire.MAX_ESTIMATE_SLOTS)]
-        ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False))
+    if estimates:
+        ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False,
+                                     **({"keep": 1} if estimates == "placing" else {})))
     return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
 
 
@@ -412,12 +423,7 @@ def envelope_sequence(frames, sample_rate_hz: float | None, anchor_frame: int | 
 TRUTH_MODES = ("frames", "scenario", "none")
 
 
-class TooLarge(UsageError):
-    """The recording's decoded channels would not fit the memory budget; with a visit, raised
-    only once every frame was visited."""
-
-
-def read(path, progress=None, estimates: bool = True, visit=None, work=None, take=None, accelerations: bool = True,
+def read(path, progress=None, estimates: bool | str = True, visit=None, work=None, take=None, accelerations: bool = True,
          status: bool = True, latency: bool = True) -> Recording:
     """Read what decoding needs of a recording file (truncated files too, with warnings): only
     the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out,
@@ -427,7 +433,8 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
     chunk's frame batches, in file order, from the same read
     (:func:`hil.recording.mcap_io.read_channels`); the read then goes to the end whatever
     decoding needs, and a recording whose channels are too large to hold is a
-    :class:`UsageError` only once every frame was visited. ``work`` and ``take``: per-chunk work
+    :class:`~hil.errors.TooLarge` only once every frame was visited (without a visit, as soon
+    as they are). ``work`` and ``take``: per-chunk work
     in the reading threads and its results in file order (as ``read_channels`` runs them)."""
     from hil.recording import mcap_io
 
@@ -442,17 +449,21 @@ def read(path, progress=None, estimates: bool = True, visit=None, work=None, tak
     return rec
 
 
-def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool = True,
+def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool | str = True,
          bus_bitrates: tuple[float, float] | None = None, accelerations: bool = True, status: bool = True,
          latency: bool = True) -> tuple[Recording, Run]:
     """Read (:func:`read`) and decode (:func:`decode`) a recording file. ``bus_bitrates``
     (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
     measures it, beside the DBC's budget). ``status`` False: the estimate streams carry no
-    status; ``latency`` False: the run has no latency (:func:`selection`)."""
+    status; ``latency`` False: the run has no latency; ``estimates`` ``"placing"``: the run has
+    no estimate streams, but is placed as it would be with them (:func:`selection`)."""
     bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
     # the bus measured chunk by chunk in the threads that read them, merged here in order
     rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge,
                accelerations=accelerations, status=status, latency=latency)
+    if estimates == "placing":  # their counts and first frames are taken: their rows are another read's
+        rec.channels.update({c.name: framebatch.Frames(None, np.zeros(0, np.uint32), None, None, np.zeros((0, 0), np.uint8))
+                             for c in selection("placing").channels if c.name.startswith("ESTIMATE")})
     run = decode(rec, overrides, truth)
     if bus is not None:
         run.bus = beside_budget(bus.result(), rec.metadata)
@@ -461,6 +472,46 @@ def load(path, overrides: list[str] | None = None, truth="frames", progress=None
         if name in rec.channels and (rec.channels[name].t_ns is not None or rec.channels[name].side is not None):
             rec.channels[name] = dataclasses.replace(rec.channels[name], t_ns=None, side=None)
     return rec, run
+
+
+@dataclass
+class EstimateChunk:
+    """One chunk's frames of an ESTIMATE stream, decoded as :func:`decode` decodes the stream:
+    each frame's EstCounter, and its estimates in sample order (two samples a frame) as columns
+    over the chunk's rows, with their integers on the wire (``raw``: field -> int64 array)."""
+
+    counter: np.ndarray
+    theta: Pairs
+    omega: Pairs
+    alpha: Pairs
+    raw: dict
+
+    def __len__(self) -> int:
+        return len(self.theta)
+
+    @classmethod
+    def of(cls, rows: np.ndarray, msg: str) -> EstimateChunk:
+        cols = {f: _pairs(rows, msg, s0, s1) for f, (s0, s1) in
+                (("theta", ("EstPosition0", "EstPosition1")), ("omega", ("EstVelocity0", "EstVelocity1")), ("alpha", _ACCELERATIONS))}
+        return cls(columns.raw_signal(msg, rows, "EstCounter"), **cols, raw={f: c.raw(0, len(c)) for f, c in cols.items()})
+
+
+def stream_estimates(path, progress=None):
+    """``(file, chunks)``: the recording's ESTIMATE_k streams chunk by chunk, in file order, each
+    a dict slot k -> :class:`EstimateChunk` (the slots it has frames of), decoded in the threads
+    that read them, a few chunks held at a time (:func:`hil.recording.mcap_io.stream_channels`):
+    for a reader that compares them with what it computes as it goes, and never holds them
+    whole. ``file`` fills in as ``chunks`` is consumed."""
+    from hil.recording import mcap_io
+
+    names = [wire.estimate_name(k) for k in range(wire.MAX_ESTIMATE_SLOTS)]
+    sel = framebatch.Selection(tuple(framebatch.Channel(n, (wire.frame_id(n),), wire.message(n).length, times=False, meta=False,
+                                                        keep=wire.covered_bytes(n)) for n in names))
+
+    def work(got: dict) -> dict:
+        return {k: EstimateChunk.of(got[msg].data, msg) for k, msg in enumerate(names) if msg in got}
+
+    return mcap_io.stream_channels(path, sel, progress, work)
 
 
 def beside_budget(bus: dict, metadata: dict) -> dict:
