@@ -1,6 +1,6 @@
 """Benchmark: reading, decoding, replaying and reporting a long recording (prints figures; not a test).
 
-    .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--no-cli] [--json]
+    .venv/bin/python benchmarks/bench_recordings.py [--hours 1] [--keep PATH] [--no-cli] [--streamed] [--json]
 
 Synthesises a recording of paper case 1 at 10 kHz with the 12-bit ADC (ENVELOPE with its E2E CRC
 and 8-bit counter, three ESTIMATE streams with their accelerations, TRUTH every 10th frame, the simulator's STATUS pages and
@@ -12,7 +12,9 @@ Then, in a fresh child process (so its peak RSS is the steps' own, not the synth
 step a user runs: read + decode (what hil report and hil replay read), offline replay with the
 recorded configuration (the batch path), the report with its figures, and their sum (end to end);
 the peak RSS after each step. And, unless ``--no-cli``, the two commands a user types, each its
-own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS.
+own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS. With
+``--streamed``, the replay that command falls back to for a recording too large to hold, in a
+process of its own (it reads the file twice, the second time only for the estimates).
 """
 
 from __future__ import annotations
@@ -168,6 +170,25 @@ def measure(path: Path, out_dir: Path) -> dict:
     return out
 
 
+def measure_streamed(path: Path) -> dict:
+    """The replay ``hil replay --offline`` falls back to for a recording too large to hold, in a
+    process of its own: the run read without its estimates, then replayed as they are read."""
+    from hil.analysis import replay
+    from hil.recording import reader as recording
+
+    t = time.perf_counter()
+    rec, run = recording.load(path, estimates="placing", latency=False)
+    out = {"read_s": time.perf_counter() - t, "read_rss_mb": _peak_rss_mb()}
+    scn = rec.scenario()
+    t = time.perf_counter()
+    got = replay.streamed(path, rec, run, scn, scn.window) if replay.streamable(rec, run) else None
+    out["replay_s"], out["rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    out["identical"] = None if got is None else got[0].identical
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    out["cpu_s"] = me.ru_utime + me.ru_stime
+    return out
+
+
 def _timed(cmd: list[str], code: Path | None = None) -> dict:
     """Wall time and peak RSS of one command (its own process), of the hil in ``code`` if given
     (``python -m`` puts its working directory first on the path)."""
@@ -190,12 +211,18 @@ def main() -> None:
     ap.add_argument("--no-cli", action="store_true", help="skip timing the hil report and hil replay commands")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # the child: the steps on this file, JSON out
+    ap.add_argument("--measure-streamed", type=Path, help=argparse.SUPPRESS)  # the child: the streamed replay, JSON out
+    ap.add_argument("--streamed", action="store_true", help="also time the streamed replay (what hil replay --offline does with a "
+                                                              "recording too large to hold), in a process of its own")
     ap.add_argument("--code", type=Path, help="measure the hil package in this checkout instead (an older commit, for the "
                                               "figures before): put first on the child's PYTHONPATH")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
     if args.measure:
         print(json.dumps(measure(args.measure, Path(tmp.name))))
+        return
+    if args.measure_streamed:
+        print(json.dumps(measure_streamed(args.measure_streamed)))
         return
     path = args.keep or Path(tmp.name) / "long.mcap"
     out = {"hours": args.hours}
@@ -214,6 +241,11 @@ def main() -> None:
     if child.returncode != 0:
         raise SystemExit(f"measuring failed: {child.stderr.strip()}")
     out.update(json.loads(child.stdout.strip().splitlines()[-1]))
+    if args.streamed:
+        child = subprocess.run([sys.executable, __file__, "--measure-streamed", str(path)], capture_output=True, text=True, cwd=ROOT, env=env)
+        if child.returncode != 0:
+            raise SystemExit(f"measuring the streamed replay failed: {child.stderr.strip()}")
+        out["streamed"] = json.loads(child.stdout.strip().splitlines()[-1])
     if not args.no_cli:
         hil = [sys.executable, "-m", "hil"]
         out["cli_report"] = _timed(hil + ["report", str(path.resolve()), "--out", str(Path(tmp.name) / "cli-report")], args.code)
@@ -229,6 +261,10 @@ def main() -> None:
           f"{all(out['replay_identical'].values())})   peak RSS {out['replay_rss_mb']:6.0f} MB")
     print(f"  report + figures   {out['report_s']:7.2f} s   peak RSS {out['report_rss_mb']:6.0f} MB")
     print(f"  end to end         {out['end_to_end_s']:7.2f} s   ({out['cpu_s']:.1f} CPU seconds in all)")
+    if "streamed" in out:
+        st = out["streamed"]
+        print(f"  streamed replay    {st['read_s'] + st['replay_s']:7.2f} s   (read {st['read_s']:.2f} s, replay {st['replay_s']:.2f} s; "
+              f"identical: {st['identical']}; {st['cpu_s']:.1f} CPU s)   peak RSS {st['rss_mb']:6.0f} MB (own process)")
     for name in ("cli_report", "cli_replay"):
         if name in out:
             print(f"  hil {name[4:]:14} {out[name]['s']:7.2f} s   peak RSS {out[name]['peak_rss_mb']:6.0f} MB (own process)")

@@ -15,6 +15,7 @@ runs the same code on an hour.
 """
 
 import dataclasses
+import json
 import math
 import struct
 from pathlib import Path
@@ -725,3 +726,90 @@ def test_the_truth_frames_index_is_the_unwrapped_counter(case):
     want = recording.counters.unwrap(c, 32)
     assert np.array_equal(np.asarray(t.index), want) and int(t.index[0]) == int(want[0])
     assert np.array_equal(t.samples()[0], np.concatenate([want, want + 1]))
+
+
+def test_the_streamed_replay_is_the_held_one(forced_long):
+    """The replay that reads the run without its estimates and then the estimates chunk by chunk
+    (hil replay --offline on a long clean run) gives what the held run's replay and ab_table
+    give: the same flags, samples compared and metrics, exactly (the same blocks, in the same
+    order), with and without truth; and the run it read is the held one but for its estimates."""
+    rec, run = recording.load(REF, status=False, latency=False)
+    srec, srun = recording.load(REF, estimates="placing", latency=False)
+    assert srun.estimates == {} and replay.streamable(srec, srun)
+    assert np.array_equal(np.asarray(srun.sample_index), np.asarray(run.sample_index)) and srun.frame_stats == run.frame_stats
+    assert srun.truth_source == run.truth_source and np.array_equal(np.asarray(srun.y_s), np.asarray(run.y_s))
+    scn = rec.scenario()
+    w = scn.window
+    held = replay.offline(rec, run, keep=False, window=w)
+    rows = replay.ab_table(run, held, w)
+    res, srows = replay.streamed(REF, srec, srun, scn, w)
+    assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and srows == rows
+    assert all(r["identical"] for r in rows.values())
+    # another loop (a tuning run): not identical, and still the held replay's numbers
+    tuned = rec.scenario(["demodulators.type3.omega0_rad_s=900"])
+    held = replay.offline(rec, run, ["demodulators.type3.omega0_rad_s=900"], keep=False, window=w)
+    res, srows = replay.streamed(REF, srec, srun, tuned, w)
+    assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and srows == replay.ab_table(run, held, w)
+    assert res.identical == {"type2": True, "type3": False, "atan": True}
+    # no truth: Table 4 about a commanded speed
+    rec, run = recording.load(REF, truth="none", status=False, latency=False)
+    srec, srun = recording.load(REF, truth="none", estimates="placing", latency=False)
+    held = replay.offline(rec, run, keep=False, window=w, commanded_rad_s=6.0)
+    res, srows = replay.streamed(REF, srec, srun, scn, w, 6.0)
+    assert srun.truth is None and _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"}
+    assert srows == replay.ab_table(run, held, w, 6.0)
+
+
+def _ref_with(path: Path, slot: int, frame: int, byte: int) -> Path:
+    """The reference recording written again with one count more in a 32-bit signal at ``byte``
+    of ESTIMATE_``slot``'s frame number ``frame``, in small chunks (many pieces to stream)."""
+    f = mcap_io.read_recording(REF)
+    est = np.flatnonzero(f.frames.id == wire.frame_id(wire.estimate_name(slot)))[frame]
+    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
+    with mcap_io.Recorder(path, f.metadata, attachments, chunk_size=1 << 14, decoded="none") as rec:
+        frames = [f.frames.frame(k) for k in range(len(f.frames))]
+        d = bytearray(frames[est].data)
+        d[byte:byte + 4] = (int.from_bytes(d[byte:byte + 4], "little", signed=True) + 1).to_bytes(4, "little", signed=True)
+        frames[est] = dataclasses.replace(frames[est], data=bytes(d))
+        rec.write_batch(frames)
+    return path
+
+
+@pytest.mark.parametrize("byte", [4, 8, 24])  # EstPosition0, EstVelocity0, EstAcceleration1
+def test_the_streamed_replay_sees_one_count(forced_long, tmp_path, byte):
+    """The streamed replay compares angles, speeds and accelerations raw for raw: one count off
+    in one frame of the recorded type III stream, read from a file written so, is not identical."""
+    path = _ref_with(tmp_path / "one-off.mcap", 1, 4321, byte)
+    rec, run = recording.load(path, estimates="placing", latency=False)
+    assert replay.streamable(rec, run)
+    res, rows = replay.streamed(path, rec, run, rec.scenario(), rec.scenario().window)
+    assert res.identical == {"type2": True, "type3": False, "atan": True} and rows["type3"]["identical"] is False
+
+
+def test_hil_replay_of_a_recording_too_large_to_hold_streams_it(forced_long, monkeypatch, capsys):
+    """hil replay --offline where the held read would pass the memory budget: the run is read
+    without its estimates and replayed as they are read (path "streamed"), with the JSON the
+    held replay prints; with --process, or for a run the stream cannot take, it is still the
+    one-line error."""
+    from hil.cli.main import main
+
+    assert main(["replay", str(REF), "--offline", "--json"]) == 0
+    held = json.loads(capsys.readouterr().out)
+    def holds(**kw) -> int:  # what the read holds (the budget's count: the columns and the attachments)
+        rec = recording.read(REF, latency=False, **kw)
+        cols = [c for f in rec.channels.values() for c in (f.t_ns, f.flags, f.length, f.data, f.before) if c is not None]
+        return sum(c.nbytes for c in cols) + sum(len(v) for v in rec.attachments.values())
+
+    held_bytes, placing = holds(status=False), holds(estimates="placing")
+    budget = held_bytes - 1  # the run fits, the estimates with it do not (they also hold their counters apart)
+    assert placing < held_bytes / 3 and budget > 724_335  # and REF's largest chunk fits
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: budget)
+    assert main(["replay", str(REF), "--offline", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got.pop("path") == "streamed" and held.pop("path") == "batch" and got == held
+    assert main(["replay", str(REF), "--offline", "--process", "--json"]) == 2
+    assert "memory budget" in capsys.readouterr().err
+    monkeypatch.setattr(replay, "streamable", lambda rec, run: False)  # a run the stream cannot take: the error it was
+    assert main(["replay", str(REF), "--offline", "--json"]) == 2
+    assert "memory budget" in capsys.readouterr().err
+

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import queue
+import threading
 import time
 from dataclasses import dataclass
 
@@ -34,7 +36,7 @@ from hil.errors import UsageError
 from hil.protocol import columns, wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Pairs, Run, Stream, blocks, same_index
+from hil.recording.model import Arange, Pairs, Run, Stream, blocks, same_index
 from hil.recording.reader import Recording
 
 #: samples per block of the fast path
@@ -44,7 +46,7 @@ REPLAY_BLOCK = 1 << 16
 @dataclass
 class Replayed:
     run: Run  # the run with the *replayed* estimates (none kept: ``keep=False``)
-    path: str  # "batch" or "process"
+    path: str  # "batch", "process" or "streamed" (:func:`streamed`)
     identical: dict  # name -> True/False (raw equality with the recorded estimates), absent for new ones
     compared_frames: dict  # name -> recorded estimate samples compared
     metrics: dict | None = None  # keep=False: name -> the replayed stream's Table 2 metrics (Table 4 without truth)
@@ -289,6 +291,169 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
         metrics = compare(replayed, window) if run.truth is not None else velocity_stats(replayed, window, commanded_rad_s)
         replayed = dataclasses.replace(replayed, estimates={})
     return Replayed(replayed, path, identical, compared, metrics, alpha if keep else None)
+
+
+def streamable(rec: Recording, run: Run) -> bool:
+    """Whether :func:`streamed` can replay this recording (read with its estimates ``"placing"``:
+    :func:`hil.recording.reader.load`): a long, clean run of one START at most, without gaps,
+    whose truth (if any) is at its samples, with no board stream, and whose ESTIMATE_k streams each
+    have one frame per envelope frame or none. (That their counters are the envelope's in turn,
+    which decoding also asks, :func:`streamed` checks as it reads them.)"""
+    idx = run.sample_index
+    counts = rec.counts.standard
+    frames = run.n_samples // wire.SAMPLES_PER_ENVELOPE
+    return (_clean(run) and _starts(rec) <= 1 and run.n_samples > report.SMALL and isinstance(idx, Arange)
+            and (run.truth is None or same_index(run.truth.sample_index, idx)) and counts[wire.frame_id("ESTIMATE_BOARD")] == 0
+            and all(int(counts[wire.frame_id(wire.estimate_name(k))]) in (0, frames) for k in range(wire.MAX_ESTIMATE_SLOTS)))
+
+
+class _Recorded:
+    """A recorded estimate stream as it is read, chunk after chunk (:class:`EstimateChunk`), from
+    sample ``lo`` on; its samples ``a .. b - 1`` as the wire's integers or as values."""
+
+    def __init__(self):
+        self.parts: list = []  # (first sample, EstimateChunk)
+        self.lo = self.hi = 0
+
+    def push(self, chunk) -> None:
+        self.parts.append((self.hi, chunk))
+        self.hi += len(chunk)
+
+    def take(self, field: str, a: int, b: int, raw: bool) -> np.ndarray:
+        got = []
+        for s, c in self.parts:
+            lo, hi = max(a, s) - s, min(b, s + len(c)) - s
+            if hi > lo:
+                r = c.raw[field][lo:hi]
+                got.append(r if raw else getattr(c, field).values(r))
+        return got[0] if len(got) == 1 else np.concatenate(got)
+
+    def drop(self, upto: int) -> None:
+        """Let go of the chunks wholly before sample ``upto``."""
+        while self.parts and self.parts[0][0] + len(self.parts[0][1]) <= upto:
+            self.parts.pop(0)
+        self.lo = upto
+
+
+#: blocks the streamed replay's demodulators may run ahead of the recorded estimates read
+REPLAY_AHEAD = 4
+
+
+def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
+    """Put ``item`` on ``q`` as soon as there is room, unless ``stop`` is set first (False)."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.05)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float | None = None, progress=None):
+    """The fast path of :func:`offline` with ``keep=False`` and :func:`ab_table` in one pass over
+    the file's ESTIMATE streams (:func:`hil.recording.reader.stream_estimates`), for a run
+    :func:`streamable` says it can take (``run`` decoded without the estimates, ``scn`` the
+    scenario to replay): each block of the run is demodulated, compared with the recorded
+    estimates (raw integer for raw integer) and added to the replayed metrics as soon as the
+    recorded estimates of that block have been read, and the recorded estimates to theirs, then
+    let go, so neither is ever held whole (an hour's recorded rows were 1.5 GB). The same
+    numbers as ``offline`` then ``ab_table`` (the same blocks: the replay's and the report
+    scan's). Returns (Replayed, the ab_table rows), or None where a stream's counters turn out not
+    to be the envelope's in turn (the caller then reads the run whole)."""
+    from hil.recording import reader
+
+    n, s0 = run.n_samples, run.sample_index.start
+    slots = rec.slots() or list(rec.scenario().demodulators)
+    recorded = {k: slots[k] if k < len(slots) else f"slot{k}" for k in range(wire.MAX_ESTIMATE_SLOTS)
+                if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
+    names = list(scn.demodulators)
+    compared = [nm for nm in names if nm in recorded.values()]
+    demods = [build_demodulator(scn.demodulators[nm], scn.sample_rate_hz, nm, scn.detection, scn.correction) for nm in names]
+    bank = DemodulatorBank(demods, acceleration=bool(compared))
+    truth = run.truth
+    replayed = {nm: report.Tables(run, window, commanded_rad_s) for nm in names}
+    # the recorded streams' metrics as the report's scan takes them (ab_table's recorded_scan): its blocks, its commanded speed
+    live = {nm: report.Tables(run, window, None if truth is not None else commanded_rad_s) for nm in recorded.values()}
+    width = n // report.PLOT_COLUMNS
+    scan_block = width * max(1, report.SCAN_BLOCK // width)
+    bufs = {k: _Recorded() for k in recorded}
+    by_name = {nm: bufs[k] for k, nm in recorded.items()}
+    same = dict.fromkeys(compared, True)
+    at = {"replay": 0, "scan": 0}  # the next sample of each kind of block
+    # the demodulators run ahead in a thread of their own (the compiled bank lets go of the GIL),
+    # a few blocks ahead at most, while this one reads the recorded estimates they are compared with
+    done: queue.Queue = queue.Queue(maxsize=REPLAY_AHEAD)
+    stop = threading.Event()
+
+    def demodulate() -> None:
+        try:
+            for a, b in blocks(n, REPLAY_BLOCK):
+                th, om, _fl = bank.process(np.asarray(run.y_s[a:b]), np.asarray(run.y_c[a:b]))
+                angle, rate = wire.estimate_raw(th, om)
+                accel = [wire.acceleration_raw(bank.alpha[p]) if nm in same else None for p, nm in enumerate(names)]
+                tt = (np.asarray(truth.theta_rad[a:b]), np.asarray(truth.omega_rad_s[a:b])) if truth is not None else ()
+                for p, nm in enumerate(names):
+                    replayed[nm].add(a, th[p], om[p], *tt)
+                if not _put(done, (a, b, angle, rate, accel), stop):
+                    return
+        except BaseException as e:  # noqa: BLE001 - raised again where the blocks are taken
+            _put(done, e, stop)
+
+    def ready(upto: int) -> None:
+        """Every block of either kind that ends by sample ``upto``."""
+        while at["replay"] < n and min(at["replay"] + REPLAY_BLOCK, n) <= upto:
+            item = done.get()
+            if isinstance(item, BaseException):
+                raise item
+            a, b, angle, rate, accel = item
+            for p, nm in enumerate(names):
+                if nm in same and same[nm]:
+                    buf = by_name[nm]
+                    same[nm] = (np.array_equal(angle[p], buf.take("theta", a, b, True)) and np.array_equal(rate[p], buf.take("omega", a, b, True))
+                                and np.array_equal(accel[p], buf.take("alpha", a, b, True)))
+            at["replay"] = b
+        while at["scan"] < n and min(at["scan"] + scan_block, n) <= upto:
+            a = at["scan"]
+            e = min(a + scan_block, n)
+            tt = (np.asarray(truth.theta_rad[a:e]), np.asarray(truth.omega_rad_s[a:e])) if truth is not None else ()
+            for nm, t in live.items():
+                t.add(a, by_name[nm].take("theta", a, e, False), by_name[nm].take("omega", a, e, False), *tt)
+            at["scan"] = e
+        for buf in bufs.values():
+            buf.drop(min(at.values()))
+
+    f, chunks = reader.stream_estimates(path, progress)
+    worker = threading.Thread(target=demodulate, name="replay-demodulate", daemon=True)
+    worker.start()
+    try:
+        for got in chunks:
+            for k, c in got.items():
+                buf = bufs.get(k)
+                if buf is None:
+                    continue
+                m0 = buf.hi // wire.SAMPLES_PER_ENVELOPE
+                want = (s0 + wire.SAMPLES_PER_ENVELOPE * (m0 + np.arange(c.counter.size, dtype=np.int64))) & 0xFFFF
+                if buf.hi + len(c) > n or not np.array_equal(c.counter, want):
+                    return None  # not one frame per envelope frame in turn: decoding would place it otherwise
+                buf.push(c)
+            ready(min((b.hi for b in bufs.values()), default=n))
+        if any(b.hi != n for b in bufs.values()):
+            return None
+        ready(n)
+    finally:
+        chunks.close()
+        stop.set()
+        worker.join()
+    metrics = {nm: (t.metrics() if truth is not None else t.velocity()) for nm, t in replayed.items()}
+    metrics = {nm: m for nm, m in metrics.items() if m is not None}
+    res = Replayed(dataclasses.replace(run, estimates={}, latency_ns=None, warnings=list(run.warnings)), "streamed",
+                   {nm: same[nm] for nm in recorded.values() if nm in same}, {nm: n for nm in recorded.values() if nm in same}, metrics)
+    rec_metrics = {nm: (t.metrics() if truth is not None else t.velocity()) for nm, t in live.items()}
+    rows = {}
+    for name in dict.fromkeys([nm for nm, m in rec_metrics.items() if m is not None] + list(metrics)):
+        rows[name] = {"recorded": rec_metrics.get(name), "replayed": metrics.get(name), "identical": res.identical.get(name)}
+    return res, rows
 
 
 def recorded_scan(run: Run, window, commanded_rad_s: float | None = None, progress=None) -> None:

@@ -5,6 +5,7 @@ recorded frames back on a bus with their original timing, like canplayer."""
 from __future__ import annotations
 
 import json
+import sys
 
 from hil.analysis import replay
 from hil.bus import pair
@@ -20,7 +21,7 @@ from hil.cli.common import (
 )
 from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
-from hil.errors import UsageError
+from hil.errors import TooLarge, UsageError
 from hil.recording import mcap_io
 from hil.recording import reader as recording
 
@@ -47,17 +48,26 @@ def add_subparser(sub) -> None:
 
 def _offline(args) -> int:
     cmd = args.commanded_speed
-    with progress_bar("read", args.json, unit="MB") as p:
-        # the replay compares angles, speeds and accelerations with the recorded ones: not their
-        # status, nor when they were received
-        rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), status=False, latency=False)
-    scn = rec.scenario(args.overrides)
-    w = scn.window if scn is not None else Window()
-    with progress_bar("replay", args.json, unit="block") as p:
-        res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p,
-                             meanwhile=lambda: replay.recorded_scan(r, w, cmd))
-    with progress_bar("compare", args.json, unit="block") as p:
-        rows = replay.ab_table(r, res, w, cmd, progress=p)
+    too_large = None
+    try:
+        with progress_bar("read", args.json, unit="MB") as p:
+            # the replay compares angles, speeds and accelerations with the recorded ones: not their
+            # status, nor when they were received
+            rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), status=False, latency=False)
+    except TooLarge as e:
+        if args.process:
+            raise
+        too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
+    if too_large is not None:
+        res, rows, r = _streamed(args, too_large)
+    else:
+        scn = rec.scenario(args.overrides)
+        w = scn.window if scn is not None else Window()
+        with progress_bar("replay", args.json, unit="block") as p:
+            res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p,
+                                 meanwhile=lambda: replay.recorded_scan(r, w, cmd))
+        with progress_bar("compare", args.json, unit="block") as p:
+            rows = replay.ab_table(r, res, w, cmd, progress=p)
     out = {"recording": args.recording, "overrides": args.overrides, "path": res.path, "identical": res.identical,
            "compared_samples": res.compared_frames, "truth": r.truth_source, "metrics": rows, "warnings": r.warnings}
     if args.json:
@@ -81,6 +91,24 @@ def _offline(args) -> int:
             errors = f"{m['pos_avg']:12.4g}{m['pos_std']:12.4g}" if with_truth else ""
             print(f"{name:14}{which:10}{errors}{m['vel_avg']:12.4g}{m['vel_std']:12.4g}   {same}")
     return 0
+
+
+def _streamed(args, too_large: TooLarge):
+    """A recording too long to hold: the run without its estimates, then replayed as they are
+    read, chunk by chunk (:func:`hil.analysis.replay.streamed`), where the run allows it; else
+    the error it was."""
+    if not args.json:
+        print("note: the recording's estimates do not fit the memory budget: replaying them as they are read", file=sys.stderr)
+    with progress_bar("read", args.json, unit="MB") as p:
+        rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), estimates="placing", latency=False)
+    scn = rec.scenario(args.overrides)
+    got = None
+    if scn is not None and replay.streamable(rec, r):
+        with progress_bar("replay", args.json, unit="MB") as p:
+            got = replay.streamed(args.recording, rec, r, scn, scn.window, args.commanded_speed, progress=megabytes(p))
+    if got is None:
+        raise too_large
+    return (*got, r)
 
 
 def _bus(args) -> int:
