@@ -179,7 +179,7 @@ def measure_streamed(path: Path) -> dict:
     t = time.perf_counter()
     rec, run = recording.load(path, estimates="placing", latency=False)
     out = {"read_s": time.perf_counter() - t, "read_rss_mb": _peak_rss_mb()}
-    scn = rec.scenario()
+    scn = rec.scenario(held=False)
     t = time.perf_counter()
     got = replay.streamed(path, rec, run, scn, scn.window) if replay.streamable(rec, run) else None
     out["replay_s"], out["rss_mb"] = time.perf_counter() - t, _peak_rss_mb()

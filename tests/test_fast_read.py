@@ -27,6 +27,7 @@ from hil import offline
 from hil.analysis import replay, report
 from hil.bus.interface import Frame
 from hil.core import kernels, metrics
+from hil.errors import UsageError
 from hil.protocol import e2e, wire
 from hil.recording import framebatch, mcap_io, model
 from hil.recording import reader as recording
@@ -813,3 +814,27 @@ def test_hil_replay_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
     assert main(["replay", str(REF), "--offline", "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err
 
+
+def test_a_recording_longer_than_a_held_run_may_be_is_still_decoded_and_replayed(forced_long, monkeypatch, capsys, tmp_path):
+    """The memory budget's 160 bytes a sample bound a run that is simulated or replayed and held
+    whole; a recording's scenario is not held to it where nothing holds its run sample by sample:
+    decoding (the read has its own budget), hil replay --offline, hil report. A replay that keeps
+    every estimate is still refused, with the one-line error."""
+    from hil import resources
+    from hil.cli.main import main
+
+    assert main(["replay", str(REF), "--offline", "--json"]) == 0
+    before = json.loads(capsys.readouterr().out)
+    monkeypatch.setattr(resources, "memory_budget_bytes", lambda: 1 << 20)  # 6553 samples held; the reference has 20 000
+    rec, run = recording.load(REF)
+    with pytest.raises(UsageError, match="scenario.duration_s: expected at most"):
+        rec.scenario()
+    assert run.n_samples == 20_000 and rec.scenario(held=False).sample_rate_hz == 10_000.0
+    assert main(["replay", str(REF), "--offline", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == before
+    with pytest.raises(UsageError, match="scenario.duration_s: expected at most"):
+        replay.offline(rec, run, keep=True)
+    with pytest.raises(UsageError, match="scenario.duration_s: expected at most"):
+        replay.offline(rec, run, keep=False, force_process=True)  # the live node's store holds every sample
+    assert replay.offline(rec, run, keep=False).identical == before["identical"]
+    assert main(["report", str(REF), "--out", str(tmp_path / "report"), "--json"]) == 0

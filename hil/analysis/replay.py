@@ -241,14 +241,17 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
     fast path). ``meanwhile()``: work of the caller's that this process does while a forked
     replay worker is still demodulating (the groups are uneven: the first, here, ends first), if
     the replay forks one (:func:`recorded_scan`, say)."""
-    scn = rec.scenario(overrides)
+    scn = rec.scenario(overrides, held=False)
     if scn is None:
         raise UsageError(f"{rec.path}: expected the scenario the recording was made with (attachment), but it has none; "
                          "import it with --scenario")
     if window is None:
         window = scn.window
     metrics = None
-    if not force_process and _clean(run) and _starts(rec) <= 1:
+    fast = not force_process and _clean(run) and _starts(rec) <= 1
+    if keep or not fast:
+        rec.scenario(overrides)  # every sample's estimates held (kept, or the live node's store): the run's length is held to the budget
+    if fast:
         names = list(scn.demodulators)
         idx = run.sample_index
         stream = not keep and run.n_samples > report.SMALL and (run.truth is None or same_index(run.truth.sample_index, idx)) and all(
@@ -364,7 +367,7 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
     from hil.recording import reader
 
     n, s0 = run.n_samples, run.sample_index.start
-    slots = rec.slots() or list(rec.scenario().demodulators)
+    slots = rec.slots() or list(rec.scenario(held=False).demodulators)
     recorded = {k: slots[k] if k < len(slots) else f"slot{k}" for k in range(wire.MAX_ESTIMATE_SLOTS)
                 if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
     names = list(scn.demodulators)

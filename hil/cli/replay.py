@@ -61,7 +61,7 @@ def _offline(args) -> int:
     if too_large is not None:
         res, rows, r = _streamed(args, too_large)
     else:
-        scn = rec.scenario(args.overrides)
+        scn = rec.scenario(args.overrides, held=False)  # offline() holds the length to the budget where it keeps estimates
         w = scn.window if scn is not None else Window()
         with progress_bar("replay", args.json, unit="block") as p:
             res = replay.offline(rec, r, args.overrides, force_process=args.process, keep=False, window=w, commanded_rad_s=cmd, progress=p,
@@ -101,7 +101,7 @@ def _streamed(args, too_large: TooLarge):
         print("note: the recording's estimates do not fit the memory budget: replaying them as they are read", file=sys.stderr)
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), estimates="placing", latency=False)
-    scn = rec.scenario(args.overrides)
+    scn = rec.scenario(args.overrides, held=False)  # nothing of the run held per sample but what the read holds
     got = None
     if scn is not None and replay.streamable(rec, r):
         with progress_bar("replay", args.json, unit="MB") as p:

@@ -44,7 +44,7 @@ def run(args) -> int:
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
                                 bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
-    scn = rec.scenario(args.overrides)
+    scn = rec.scenario(args.overrides, held=False)  # the report scans the run a block at a time
     w = scn.window if scn is not None else Window()
     if args.start_s is not None:
         w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)

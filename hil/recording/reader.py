@@ -148,10 +148,14 @@ class Recording:
         text = self.metadata.get("scenario", {}).get("overrides", "")
         return json.loads(text) if text else []
 
-    def scenario(self, overrides: list[str] | None = None):
+    def scenario(self, overrides: list[str] | None = None, held: bool = True):
         """The scenario the recording was made with, then ``overrides`` on top; None when it carries
         none. The effective scenario is in the metadata as JSON (file plus the run's overrides);
-        older files have only the TOML attachment and the list of overrides."""
+        older files have only the TOML attachment and the list of overrides. ``held`` False: for a
+        caller that holds no per-sample result of the whole run (decoding, whose arrays the read's
+        budget bounds; a replay that keeps no estimates): the run's length is then not held to the
+        memory budget that a simulated or replayed run held whole is
+        (:data:`hil.scenario.loader.BYTES_PER_SAMPLE`)."""
         import json
         import tomllib
 
@@ -167,7 +171,7 @@ class Recording:
                 raise UsageError(f"{self.path}: attachment {found[0]}: expected a scenario TOML, but got an error: {e}") from None
         else:
             return None
-        return scenario_mod.from_dict(scenario_mod.apply_overrides(data, list(overrides or [])), None, text)
+        return scenario_mod.from_dict(scenario_mod.apply_overrides(data, list(overrides or [])), None, text, held=held)
 
 
 def _standard(frames: Frames) -> np.ndarray:
@@ -596,7 +600,7 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
     the frames' payload rows, computed where they are read.
     """
     ch = rec.channels
-    scn = rec.scenario(overrides)
+    scn = rec.scenario(overrides, held=False)  # what decoding holds, the read's budget bounds
     if isinstance(truth, str) and truth not in TRUTH_MODES:
         raise UsageError(f"truth: expected one of {', '.join(TRUTH_MODES)} or a scenario, but got {truth!r}")
     if truth == "scenario" and scn is None:

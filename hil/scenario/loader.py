@@ -290,7 +290,10 @@ def _check_keys(node, where: str = "") -> None:
         _check_keys(value, here)
 
 
-def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -> Scenario:
+def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "", held: bool = True) -> Scenario:
+    """A scenario from its tables. ``held`` False: for a caller that never holds its whole run
+    sample by sample (a recording's scenario, read to decode it): its length is then not held to
+    the memory budget at BYTES_PER_SAMPLE."""
     allowed = TOP_LEVEL + tuple(SECTION_VALIDATORS)
     _check_keys(data)
     for key in data:
@@ -316,7 +319,7 @@ def from_dict(data: dict, base_dir: Path | None = None, source_text: str = "") -
         raise UsageError(f"scenario.sample_rate_hz: expected a rate from {MIN_SAMPLE_RATE_HZ:g} to {MAX_SAMPLE_RATE_HZ:g} Hz, "
                          f"but got {rate!r}")
     limit = max_samples()
-    if not duration_s * rate <= limit:
+    if held and not duration_s * rate <= limit:
         raise UsageError(f"scenario.duration_s: expected at most {limit / rate:.6g} s at {rate:g} Hz ({limit} samples: the memory "
                          f"budget, half this machine's memory or limit, at {BYTES_PER_SAMPLE} bytes a sample), but got {duration_s!r}")
     if "trajectory" not in data:
