@@ -311,12 +311,13 @@ def streamable(rec: Recording, run: Run) -> bool:
 
 
 class _Recorded:
-    """A recorded estimate stream as it is read, chunk after chunk (:class:`EstimateChunk`), from
-    sample ``lo`` on; its samples ``a .. b - 1`` as the wire's integers or as values."""
+    """A recorded estimate stream as it is read, chunk after chunk
+    (:class:`hil.recording.reader.EstimateChunk`), up to sample ``hi``; its samples ``a .. b - 1``
+    as the wire's integers or as values."""
 
     def __init__(self):
         self.parts: list = []  # (first sample, EstimateChunk)
-        self.lo = self.hi = 0
+        self.hi = 0
 
     def push(self, chunk) -> None:
         self.parts.append((self.hi, chunk))
@@ -335,7 +336,6 @@ class _Recorded:
         """Let go of the chunks wholly before sample ``upto``."""
         while self.parts and self.parts[0][0] + len(self.parts[0][1]) <= upto:
             self.parts.pop(0)
-        self.lo = upto
 
 
 #: blocks the streamed replay's demodulators may run ahead of the recorded estimates read
@@ -426,7 +426,7 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
         for buf in bufs.values():
             buf.drop(min(at.values()))
 
-    f, chunks = reader.stream_estimates(path, progress)
+    _file, chunks = reader.stream_estimates(path, progress)
     worker = threading.Thread(target=demodulate, name="replay-demodulate", daemon=True)
     worker.start()
     try:

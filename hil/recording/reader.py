@@ -84,7 +84,7 @@ def selection(estimates: bool | str = True, accelerations: bool = True, status: 
                for k in range(wire.MAX_ESTIMATE_SLOTS)]
     if estimates:
         ch.append(framebatch.Channel("ESTIMATE_BOARD", (fid("ESTIMATE_BOARD"),), wire.message("ESTIMATE_BOARD").length, meta=False,
-                                     **({"keep": 1} if estimates == "placing" else {})))
+                                     **({"keep": 1, "times": False} if estimates == "placing" else {})))
     return framebatch.Selection(tuple(ch), anchor=wire.ENVELOPE)
 
 
