@@ -838,3 +838,19 @@ def test_a_recording_longer_than_a_held_run_may_be_is_still_decoded_and_replayed
         replay.offline(rec, run, keep=False, force_process=True)  # the live node's store holds every sample
     assert replay.offline(rec, run, keep=False).identical == before["identical"]
     assert main(["report", str(REF), "--out", str(tmp_path / "report"), "--json"]) == 0
+
+
+def test_the_streamed_replay_of_a_truncated_recording_is_the_held_one(forced_long, tmp_path):
+    """A recording cut short (the logger killed: no summary, the last chunk cut): both reads stop
+    at the same place, and the streamed replay gives the held replay's numbers."""
+    data = REF.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * 0.7)])
+    rec, run = recording.load(cut, status=False, latency=False)
+    assert not rec.complete and 1000 < run.n_samples < 20_000
+    srec, srun = recording.load(cut, estimates="placing", latency=False)
+    assert replay.streamable(srec, srun) and srun.n_samples == run.n_samples
+    w = rec.scenario().window
+    held = replay.offline(rec, run, keep=False, window=w)
+    res, rows = replay.streamed(cut, srec, srun, srec.scenario(), w)
+    assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and rows == replay.ab_table(run, held, w)
