@@ -854,3 +854,23 @@ def test_the_streamed_replay_of_a_truncated_recording_is_the_held_one(forced_lon
     held = replay.offline(rec, run, keep=False, window=w)
     res, rows = replay.streamed(cut, srec, srun, srec.scenario(), w)
     assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and rows == replay.ab_table(run, held, w)
+
+
+def test_a_run_read_placing_is_placed_as_the_whole_read_places_it_without_truth_frames(tmp_path):
+    """Without TRUTH frames a run that begins mid-stream is placed by its first ESTIMATE frame's
+    counter: the read that leaves the estimates' rows out still takes it (the counts' first
+    whole frame), so the run is the same. The reference recording without its TRUTH frames, the
+    simulator's STATUS pages (whose frame counts would place it too) and its first 5555 frames
+    (no START: it joins mid-stream, past the 8-bit counter's first wrap)."""
+    f = mcap_io.read_recording(REF)
+    keep = np.flatnonzero(~np.isin(f.frames.id, [wire.frame_id(wire.TRUTH), wire.frame_id(wire.status_name("SIM"))]))
+    keep = keep[keep >= 5555]
+    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
+    path = tmp_path / "no-truth.mcap"
+    with mcap_io.Recorder(path, f.metadata, attachments, decoded="none") as rec:
+        rec.write_batch([f.frames.frame(int(k)) for k in keep])
+    rec, run = recording.load(path)
+    srec, srun = recording.load(path, estimates="placing")
+    assert run.truth is None and len(rec.channels[wire.TRUTH]) == 0 and int(run.sample_index[0]) > 0
+    assert srun.estimates == {} and np.array_equal(np.asarray(srun.sample_index), np.asarray(run.sample_index))
+    assert srun.frame_stats == run.frame_stats
