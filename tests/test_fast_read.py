@@ -874,3 +874,23 @@ def test_a_run_read_placing_is_placed_as_the_whole_read_places_it_without_truth_
     assert run.truth is None and len(rec.channels[wire.TRUTH]) == 0 and int(run.sample_index[0]) > 0
     assert srun.estimates == {} and np.array_equal(np.asarray(srun.sample_index), np.asarray(run.sample_index))
     assert srun.frame_stats == run.frame_stats
+
+
+def test_the_streamed_replay_of_a_recording_without_estimates_is_the_held_one(forced_long, tmp_path):
+    """A recording of the simulator alone (no ESTIMATE frames): nothing is compared or read again,
+    and the replayed metrics are the held replay's."""
+    f = mcap_io.read_recording(REF)
+    est = [wire.frame_id(wire.estimate_name(k)) for k in range(wire.MAX_ESTIMATE_SLOTS)]
+    keep = np.flatnonzero(~np.isin(f.frames.id, est))
+    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
+    path = tmp_path / "sim-only.mcap"
+    with mcap_io.Recorder(path, f.metadata, attachments, decoded="none") as rec:
+        rec.write_batch([f.frames.frame(int(k)) for k in keep])
+    rec, run = recording.load(path, status=False, latency=False)
+    srec, srun = recording.load(path, estimates="placing", latency=False)
+    assert run.estimates == {} and replay.streamable(srec, srun)
+    w = rec.scenario().window
+    held = replay.offline(rec, run, keep=False, window=w)
+    res, rows = replay.streamed(path, srec, srun, srec.scenario(), w)
+    assert res.identical == {} and set(rows) == {"type2", "type3", "atan"}
+    assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and rows == replay.ab_table(run, held, w)

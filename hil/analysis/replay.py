@@ -426,11 +426,11 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
         for buf in bufs.values():
             buf.drop(min(at.values()))
 
-    _file, chunks = reader.stream_estimates(path, progress)
+    chunks = reader.stream_estimates(path, progress)[1] if bufs else None  # no recorded estimates: nothing to read again
     worker = threading.Thread(target=demodulate, name="replay-demodulate", daemon=True)
     worker.start()
     try:
-        for got in chunks:
+        for got in chunks or ():
             for k, c in got.items():
                 buf = bufs.get(k)
                 if buf is None:
@@ -445,7 +445,8 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
             return None
         ready(n)
     finally:
-        chunks.close()
+        if chunks is not None:
+            chunks.close()
         stop.set()
         worker.join()
     metrics = {nm: (t.metrics() if truth is not None else t.velocity()) for nm, t in replayed.items()}
