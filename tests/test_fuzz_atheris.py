@@ -40,8 +40,12 @@ def _fuzz(target: str, tmp_path: Path, *flags: str, corpus: Path | None = None, 
     new = tmp_path / "new"
     new.mkdir()
     dirs = [str(new)] + ([str(corpus)] if corpus is not None else [])
-    # own session: on a timeout the target and anything it started go together
-    p = subprocess.Popen([sys.executable, str(HERE / f"fuzz_{target}.py"), "-timeout=10", "-rss_limit_mb=2048", *flags, *dirs],
+    # own session: on a timeout the target and anything it started go together. libFuzzer's
+    # -timeout arms a periodic SIGALRM (every timeout / 2 + 1 s); one that lands while the target
+    # exits after "Done" kills it (rc -14: seen in a CI run, and 1 in 4 runs at -timeout=2). At 60
+    # the first comes at 31 s, after every run's -max_total_time; a hung input is still caught
+    # (a timeout-* file) by the alarm at 93 s at the latest, inside budget_s.
+    p = subprocess.Popen([sys.executable, str(HERE / f"fuzz_{target}.py"), "-timeout=60", "-rss_limit_mb=2048", *flags, *dirs],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         out, err = p.communicate(timeout=budget_s)
