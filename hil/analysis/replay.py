@@ -367,9 +367,8 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
     from hil.recording import reader
 
     n, s0 = run.n_samples, run.sample_index.start
-    slots = rec.slots() or list(rec.scenario(held=False).demodulators)
-    recorded = {k: slots[k] if k < len(slots) else f"slot{k}" for k in range(wire.MAX_ESTIMATE_SLOTS)
-                if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
+    slot_names = rec.slot_names(rec.scenario(held=False))  # as decoding names them
+    recorded = {k: slot_names[k] for k in range(wire.MAX_ESTIMATE_SLOTS) if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
     names = list(scn.demodulators)
     compared = [nm for nm in names if nm in recorded.values()]
     demods = [build_demodulator(scn.demodulators[nm], scn.sample_rate_hz, nm, scn.detection, scn.correction) for nm in names]

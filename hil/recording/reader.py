@@ -142,6 +142,13 @@ class Recording:
             out[int(k)] = name
         return [out[k] for k in sorted(out)]
 
+    def slot_names(self, scn) -> list[str]:
+        """The name of each ESTIMATE_k stream, k = 0 .. MAX_ESTIMATE_SLOTS - 1: the demodulator
+        the recording says ran in slot k (:meth:`slots`), else the k-th of ``scn`` (a scenario or
+        None), else ``slot{k}``."""
+        slots = self.slots() or (list(scn.demodulators) if scn is not None else [])
+        return [slots[k] if k < len(slots) else f"slot{k}" for k in range(wire.MAX_ESTIMATE_SLOTS)]
+
     def overrides(self) -> list[str]:
         import json
 
@@ -466,8 +473,7 @@ def load(path, overrides: list[str] | None = None, truth="frames", progress=None
     rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge,
                accelerations=accelerations, status=status, latency=latency)
     if estimates == "placing":  # their counts and first frames are taken: their rows are another read's
-        rec.channels.update({c.name: framebatch.Frames(None, np.zeros(0, np.uint32), None, None, np.zeros((0, 0), np.uint8))
-                             for c in selection("placing").channels if c.name.startswith("ESTIMATE")})
+        rec.channels.update({c.name: framebatch._empty(c) for c in selection("placing").channels if c.name.startswith("ESTIMATE")})
     run = decode(rec, overrides, truth)
     if bus is not None:
         run.bus = beside_budget(bus.result(), rec.metadata)
@@ -669,12 +675,12 @@ def decode(rec: Recording, overrides: list[str] | None = None, truth="frames") -
                         "trajectory as truth, where that is what the rotor did)" if scn is not None else
                         "no TRUTH frames: no truth, so no estimation errors")
     # estimates, per slot
-    slots = rec.slots() or (list(scn.demodulators) if scn is not None else [])
+    slot_names = rec.slot_names(scn)
     estimates = {}
     lat = []
     k_first = int(k0[0]) if n_acc else None
     for k in range(wire.MAX_ESTIMATE_SLOTS):
-        name = slots[k] if k < len(slots) else f"slot{k}"
+        name = slot_names[k]
         est = ch.get(wire.estimate_name(k))
         if est is None or len(est) == 0:
             continue
