@@ -761,19 +761,35 @@ def test_the_streamed_replay_is_the_held_one(forced_long):
     assert srows == replay.ab_table(run, held, w, 6.0)
 
 
+def _ref_again(path: Path, frames_of, **recorder) -> Path:
+    """The reference recording written again, its metadata and attachments, with the frames
+    ``frames_of(frames)`` makes of its frames (a list of Frame)."""
+    f = mcap_io.read_recording(REF)
+    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
+    with mcap_io.Recorder(path, f.metadata, attachments, decoded="none", **recorder) as rec:
+        rec.write_batch(frames_of(f.frames))
+    return path
+
+
+def _ref_without(path: Path, ids, first: int = 0) -> Path:
+    """The reference recording without the frames of ``ids`` and without its first ``first`` frames."""
+    def frames_of(fr):
+        keep = np.flatnonzero(~np.isin(fr.id, list(ids)))
+        return [fr.frame(int(k)) for k in keep[keep >= first]]
+    return _ref_again(path, frames_of)
+
+
 def _ref_with(path: Path, slot: int, frame: int, byte: int) -> Path:
     """The reference recording written again with one count more in a 32-bit signal at ``byte``
     of ESTIMATE_``slot``'s frame number ``frame``, in small chunks (many pieces to stream)."""
-    f = mcap_io.read_recording(REF)
-    est = np.flatnonzero(f.frames.id == wire.frame_id(wire.estimate_name(slot)))[frame]
-    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
-    with mcap_io.Recorder(path, f.metadata, attachments, chunk_size=1 << 14, decoded="none") as rec:
-        frames = [f.frames.frame(k) for k in range(len(f.frames))]
+    def frames_of(fr):
+        est = np.flatnonzero(fr.id == wire.frame_id(wire.estimate_name(slot)))[frame]
+        frames = [fr.frame(k) for k in range(len(fr))]
         d = bytearray(frames[est].data)
         d[byte:byte + 4] = (int.from_bytes(d[byte:byte + 4], "little", signed=True) + 1).to_bytes(4, "little", signed=True)
         frames[est] = dataclasses.replace(frames[est], data=bytes(d))
-        rec.write_batch(frames)
-    return path
+        return frames
+    return _ref_again(path, frames_of, chunk_size=1 << 14)
 
 
 @pytest.mark.parametrize("byte", [4, 8, 24])  # EstPosition0, EstVelocity0, EstAcceleration1
@@ -862,13 +878,7 @@ def test_a_run_read_placing_is_placed_as_the_whole_read_places_it_without_truth_
     whole frame), so the run is the same. The reference recording without its TRUTH frames, the
     simulator's STATUS pages (whose frame counts would place it too) and its first 5555 frames
     (no START: it joins mid-stream, past the 8-bit counter's first wrap)."""
-    f = mcap_io.read_recording(REF)
-    keep = np.flatnonzero(~np.isin(f.frames.id, [wire.frame_id(wire.TRUTH), wire.frame_id(wire.status_name("SIM"))]))
-    keep = keep[keep >= 5555]
-    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
-    path = tmp_path / "no-truth.mcap"
-    with mcap_io.Recorder(path, f.metadata, attachments, decoded="none") as rec:
-        rec.write_batch([f.frames.frame(int(k)) for k in keep])
+    path = _ref_without(tmp_path / "no-truth.mcap", [wire.frame_id(wire.TRUTH), wire.frame_id(wire.status_name("SIM"))], 5555)
     rec, run = recording.load(path)
     srec, srun = recording.load(path, estimates="placing")
     assert run.truth is None and len(rec.channels[wire.TRUTH]) == 0 and int(run.sample_index[0]) > 0
@@ -879,13 +889,7 @@ def test_a_run_read_placing_is_placed_as_the_whole_read_places_it_without_truth_
 def test_the_streamed_replay_of_a_recording_without_estimates_is_the_held_one(forced_long, tmp_path):
     """A recording of the simulator alone (no ESTIMATE frames): nothing is compared or read again,
     and the replayed metrics are the held replay's."""
-    f = mcap_io.read_recording(REF)
-    est = [wire.frame_id(wire.estimate_name(k)) for k in range(wire.MAX_ESTIMATE_SLOTS)]
-    keep = np.flatnonzero(~np.isin(f.frames.id, est))
-    attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
-    path = tmp_path / "sim-only.mcap"
-    with mcap_io.Recorder(path, f.metadata, attachments, decoded="none") as rec:
-        rec.write_batch([f.frames.frame(int(k)) for k in keep])
+    path = _ref_without(tmp_path / "sim-only.mcap", [wire.frame_id(wire.estimate_name(k)) for k in range(wire.MAX_ESTIMATE_SLOTS)])
     rec, run = recording.load(path, status=False, latency=False)
     srec, srun = recording.load(path, estimates="placing", latency=False)
     assert run.estimates == {} and replay.streamable(srec, srun)
