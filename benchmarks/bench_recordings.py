@@ -173,7 +173,7 @@ def measure(path: Path, out_dir: Path) -> dict:
 def measure_streamed(path: Path) -> dict:
     """The replay ``hil replay --offline`` falls back to for a recording too large to hold, in a
     process of its own: the run read without its estimates, then replayed as they are read."""
-    from hil.analysis import replay
+    from hil.analysis import replay, report
     from hil.recording import reader as recording
 
     t = time.perf_counter()
@@ -181,7 +181,7 @@ def measure_streamed(path: Path) -> dict:
     out = {"read_s": time.perf_counter() - t, "read_rss_mb": _peak_rss_mb()}
     scn = rec.scenario(held=False)
     t = time.perf_counter()
-    got = replay.streamed(path, rec, run, scn, scn.window) if replay.streamable(rec, run) else None
+    got = replay.streamed(path, rec, run, scn, scn.window) if report.streamable(rec, run) else None
     out["replay_s"], out["rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
     out["identical"] = None if got is None else got[0].identical
     me = resource.getrusage(resource.RUSAGE_SELF)

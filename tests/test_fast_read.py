@@ -736,7 +736,7 @@ def test_the_streamed_replay_is_the_held_one(forced_long):
     order), with and without truth; and the run it read is the held one but for its estimates."""
     rec, run = recording.load(REF, status=False, latency=False)
     srec, srun = recording.load(REF, estimates="placing", latency=False)
-    assert srun.estimates == {} and replay.streamable(srec, srun)
+    assert srun.estimates == {} and report.streamable(srec, srun)
     assert np.array_equal(np.asarray(srun.sample_index), np.asarray(run.sample_index)) and srun.frame_stats == run.frame_stats
     assert srun.truth_source == run.truth_source and np.array_equal(np.asarray(srun.y_s), np.asarray(run.y_s))
     scn = rec.scenario()
@@ -766,8 +766,10 @@ def _ref_again(path: Path, frames_of, **recorder) -> Path:
     ``frames_of(frames)`` makes of its frames (a list of Frame)."""
     f = mcap_io.read_recording(REF)
     attachments = {name: ("application/octet-stream", data) for name, data in f.attachments.items()}
+    frames = frames_of(f.frames)
     with mcap_io.Recorder(path, f.metadata, attachments, decoded="none", **recorder) as rec:
-        rec.write_batch(frames_of(f.frames))
+        for a in range(0, len(frames), 1000):  # batches of 1000: a small chunk size then makes many chunks
+            rec.write_batch(frames[a:a + 1000])
     return path
 
 
@@ -798,7 +800,7 @@ def test_the_streamed_replay_sees_one_count(forced_long, tmp_path, byte):
     in one frame of the recorded type III stream, read from a file written so, is not identical."""
     path = _ref_with(tmp_path / "one-off.mcap", 1, 4321, byte)
     rec, run = recording.load(path, estimates="placing", latency=False)
-    assert replay.streamable(rec, run)
+    assert report.streamable(rec, run)
     res, rows = replay.streamed(path, rec, run, rec.scenario(), rec.scenario().window)
     assert res.identical == {"type2": True, "type3": False, "atan": True} and rows["type3"]["identical"] is False
 
@@ -826,7 +828,7 @@ def test_hil_replay_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
     assert got.pop("path") == "streamed" and held.pop("path") == "batch" and got == held
     assert main(["replay", str(REF), "--offline", "--process", "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err
-    monkeypatch.setattr(replay, "streamable", lambda rec, run: False)  # a run the stream cannot take: the error it was
+    monkeypatch.setattr(report, "streamable", lambda rec, run: False)  # a run the stream cannot take: the error it was
     assert main(["replay", str(REF), "--offline", "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err
 
@@ -865,7 +867,7 @@ def test_the_streamed_replay_of_a_truncated_recording_is_the_held_one(forced_lon
     rec, run = recording.load(cut, status=False, latency=False)
     assert not rec.complete and 1000 < run.n_samples < 20_000
     srec, srun = recording.load(cut, estimates="placing", latency=False)
-    assert replay.streamable(srec, srun) and srun.n_samples == run.n_samples
+    assert report.streamable(srec, srun) and srun.n_samples == run.n_samples
     w = rec.scenario().window
     held = replay.offline(rec, run, keep=False, window=w)
     res, rows = replay.streamed(cut, srec, srun, srec.scenario(), w)
@@ -892,9 +894,99 @@ def test_the_streamed_replay_of_a_recording_without_estimates_is_the_held_one(fo
     path = _ref_without(tmp_path / "sim-only.mcap", [wire.frame_id(wire.estimate_name(k)) for k in range(wire.MAX_ESTIMATE_SLOTS)])
     rec, run = recording.load(path, status=False, latency=False)
     srec, srun = recording.load(path, estimates="placing", latency=False)
-    assert run.estimates == {} and replay.streamable(srec, srun)
+    assert run.estimates == {} and report.streamable(srec, srun)
     w = rec.scenario().window
     held = replay.offline(rec, run, keep=False, window=w)
     res, rows = replay.streamed(path, srec, srun, srec.scenario(), w)
     assert res.identical == {} and set(rows) == {"type2", "type3", "atan"}
     assert _replay_numbers(res) == {**_replay_numbers(held), "path": "streamed"} and rows == replay.ab_table(run, held, w)
+
+
+def _jsonable(x):
+    return json.loads(json.dumps(x, default=float))
+
+
+def test_the_streamed_report_is_the_held_one(forced_long, tmp_path):
+    """The report of a run read without its estimates, scanned as they are read again chunk by
+    chunk (what hil report does with a recording too large to hold), is the held run's report:
+    the summary (Tables 2 and 4, pairs, noise bands, latency, frames) equal as JSON, exactly, and
+    every figure's data array for array (the same blocks in the same order, the Welch segments
+    summed in the same order); with and without truth, with a commanded speed."""
+    w = metrics.Window(start_s=0.3)
+    for truth, cmd in (("frames", None), ("none", 6.0)):
+        rec, run = recording.load(REF, truth=truth, accelerations=False, status=False)
+        srec, srun = recording.load(REF, truth=truth, estimates="placing", latency=False)
+        assert srun.estimates == {} and srun.latency_ns is None and report.streamable(srec, srun)
+        held = report.summary(run, w, cmd)
+        assert report.streamed(REF, srec, srun, w, cmd)
+        got = report.summary(srun, w, cmd)
+        assert _jsonable(got) == _jsonable(held) and held["latency"]["count"] == 10_000
+        assert set(held["without_truth"]["noise_bands"]) == {"type2", "type3", "atan"}
+        assert bool(held["metrics"]) == (truth == "frames")
+        a, b = report._figure_data(run, w), report._figure_data(srun, w)
+        flat_a, flat_b = [], []
+        _flatten(a, flat_a)
+        _flatten(b, flat_b)
+        assert len(flat_a) == len(flat_b) > 30 and all(np.array_equal(x, y, equal_nan=True) for x, y in zip(flat_a, flat_b))
+    paths = report.figures(srun, tmp_path, w)
+    assert set(paths) == {"estimates", "spectra"} and all(Path(p).stat().st_size > 10_000 for p in paths.values())
+
+
+def _flatten(x, out: list) -> None:
+    """Every leaf of nested dicts, tuples and lists, in order (None and numbers as arrays)."""
+    if isinstance(x, dict):
+        for k in sorted(x):
+            out.append(np.asarray(hash(k)))
+            _flatten(x[k], out)
+    elif isinstance(x, (tuple, list)):
+        for v in x:
+            _flatten(v, out)
+    else:
+        out.append(np.asarray(np.nan if x is None else x))
+
+
+def _swapped_estimates(path: Path, slot: int, frame: int) -> Path:
+    """The reference recording with ESTIMATE_``slot``'s frames ``frame`` and ``frame + 1`` in each
+    other's place (their counters then out of turn), in small chunks."""
+    def frames_of(fr):
+        est = np.flatnonzero(fr.id == wire.frame_id(wire.estimate_name(slot)))[frame:frame + 2]
+        frames = [fr.frame(k) for k in range(len(fr))]
+        a, b = frames[est[0]], frames[est[1]]
+        frames[est[0]], frames[est[1]] = dataclasses.replace(b, t_ns=a.t_ns), dataclasses.replace(a, t_ns=b.t_ns)
+        return frames
+    return _ref_again(path, frames_of, chunk_size=1 << 14)
+
+
+def test_hil_report_of_a_recording_too_large_to_hold_streams_it(forced_long, monkeypatch, capsys, tmp_path):
+    """hil report where the held read would pass the memory budget: the run is read without its
+    estimates and scanned as they are read, with one note on stderr, and prints and writes what
+    the held report does (summary.json and its JSON the same, but for where the files went, and
+    the same four figures). A run the stream cannot take, or one whose estimate frames turn out
+    out of turn, is still the one-line error; so is a budget the run alone does not fit."""
+    from hil.cli.main import main
+
+    swapped = _swapped_estimates(tmp_path / "swapped.mcap", 2, 777)
+    assert main(["report", str(REF), "--out", str(tmp_path / "held"), "--json"]) == 0
+    held = json.loads(capsys.readouterr().out)
+    rec = recording.read(REF, accelerations=False, status=False)
+    need = sum(c.nbytes for f in rec.channels.values() for c in (f.t_ns, f.flags, f.length, f.data, f.before) if c is not None)
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need + sum(len(v) for v in rec.attachments.values()) - 1)
+    assert main(["report", str(REF), "--out", str(tmp_path / "streamed")]) == 0
+    out, err = capsys.readouterr()
+    assert "reporting them as they are read" in err and "latency (envelope on the bus to estimate on the bus): p50" in out
+    assert main(["report", str(REF), "--out", str(tmp_path / "streamed"), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    files = got.pop("files"), held.pop("files")
+    assert got == held and [Path(f).name for f in files[0].values()] == [Path(f).name for f in files[1].values()]
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("held", "streamed"))
+    assert a.pop("files") != b.pop("files") and a == b
+    srec, srun = recording.load(swapped, estimates="placing", latency=False)
+    assert report.streamable(srec, srun) and not report.streamed(swapped, srec, srun, srec.scenario().window)  # out of turn, found as read
+    assert main(["report", str(swapped), "--out", str(tmp_path / "swapped"), "--json"]) == 2
+    assert "memory budget" in capsys.readouterr().err
+    monkeypatch.setattr(report, "streamable", lambda rec, run: False)
+    assert main(["report", str(REF), "--out", str(tmp_path / "not"), "--json"]) == 2
+    assert "memory budget" in capsys.readouterr().err
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 100_000)  # not even the run without its estimates
+    assert main(["report", str(REF), "--out", str(tmp_path / "not"), "--json"]) == 2
+    assert "memory budget" in capsys.readouterr().err

@@ -33,10 +33,10 @@ from hil.analysis import report
 from hil.analysis.report import compare, velocity_stats
 from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.errors import UsageError
-from hil.protocol import columns, wire
+from hil.protocol import wire
 from hil.recording import framebatch
 from hil.recording.framebatch import Frames
-from hil.recording.model import Arange, Pairs, Run, Stream, blocks, same_index
+from hil.recording.model import Pairs, Run, Stream, blocks, same_index
 from hil.recording.reader import Recording
 
 #: samples per block of the fast path
@@ -53,25 +53,6 @@ class Replayed:
     alpha: dict | None = None  # keep=True: name -> the replayed acceleration estimates (rad/s^2), per sample of its stream
 
 
-def _clean(run: Run) -> bool:
-    f = run.frame_stats
-    return run.contiguous() and f.get("lost", 0) == 0 and f.get("duplicated", 0) == 0 and f.get("out_of_order", 0) == 0
-
-
-def _control(rec: Recording) -> Frames:
-    ev = rec.channels["EVENTS"]
-    return ev.select(ev.id == wire.frame_id(wire.CONTROL))
-
-
-def _starts(rec: Recording) -> int:
-    """How many START commands the recording holds (a second START resets the demodulator)."""
-    ctl = _control(rec)
-    if len(ctl) == 0:
-        return 0
-    cmd = columns.raw_columns(wire.CONTROL, ctl.data[:, :8], ("CtlCommand",))["CtlCommand"]
-    return int(np.count_nonzero(cmd == wire.COMMANDS["START"]))
-
-
 def _process(scn, rec: Recording, chunk: int = 64) -> dict:
     """Feed the recorded ENVELOPE and CONTROL frames, in their order, through a fresh
     DemodulatorNode; its in-process estimates."""
@@ -79,7 +60,7 @@ def _process(scn, rec: Recording, chunk: int = 64) -> dict:
     from hil.live.demodulator import DemodulatorNode
 
     node = DemodulatorNode(scn, estimate_every=1, fd=True, keep=True, warm_up=False)
-    env, ctl = rec.channels[wire.ENVELOPE], _control(rec)
+    env, ctl = rec.channels[wire.ENVELOPE], rec.control()
     at = np.searchsorted(ctl.before, np.arange(len(env) + 1), side="left")  # CONTROL frames before ENVELOPE frame j: ctl[:at[j]]
 
     def frame(fr: Frames, k: int) -> Frame:
@@ -248,7 +229,7 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
     if window is None:
         window = scn.window
     metrics = None
-    fast = not force_process and _clean(run) and _starts(rec) <= 1
+    fast = not force_process and run.clean() and rec.starts() <= 1
     if keep or not fast:
         rec.scenario(overrides)  # every sample's estimates held (kept, or the live node's store): the run's length is held to the budget
     if fast:
@@ -296,48 +277,6 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
     return Replayed(replayed, path, identical, compared, metrics, alpha if keep else None)
 
 
-def streamable(rec: Recording, run: Run) -> bool:
-    """Whether :func:`streamed` can replay this recording (read with its estimates ``"placing"``:
-    :func:`hil.recording.reader.load`): a long, clean run of one START at most, without gaps,
-    whose truth (if any) is at its samples, with no board stream, and whose ESTIMATE_k streams each
-    have one frame per envelope frame or none. (That their counters are the envelope's in turn,
-    which decoding also asks, :func:`streamed` checks as it reads them.)"""
-    idx = run.sample_index
-    counts = rec.counts.standard
-    frames = run.n_samples // wire.SAMPLES_PER_ENVELOPE
-    return (_clean(run) and _starts(rec) <= 1 and run.n_samples > report.SMALL and isinstance(idx, Arange)
-            and (run.truth is None or same_index(run.truth.sample_index, idx)) and counts[wire.frame_id("ESTIMATE_BOARD")] == 0
-            and all(int(counts[wire.frame_id(wire.estimate_name(k))]) in (0, frames) for k in range(wire.MAX_ESTIMATE_SLOTS)))
-
-
-class _Recorded:
-    """A recorded estimate stream as it is read, chunk after chunk
-    (:class:`hil.recording.reader.EstimateChunk`), up to sample ``hi``; its samples ``a .. b - 1``
-    as the wire's integers or as values."""
-
-    def __init__(self):
-        self.parts: list = []  # (first sample, EstimateChunk)
-        self.hi = 0
-
-    def push(self, chunk) -> None:
-        self.parts.append((self.hi, chunk))
-        self.hi += len(chunk)
-
-    def take(self, field: str, a: int, b: int, raw: bool) -> np.ndarray:
-        got = []
-        for s, c in self.parts:
-            lo, hi = max(a, s) - s, min(b, s + len(c)) - s
-            if hi > lo:
-                r = c.raw[field][lo:hi]
-                got.append(r if raw else getattr(c, field).values(r))
-        return got[0] if len(got) == 1 else np.concatenate(got)
-
-    def drop(self, upto: int) -> None:
-        """Let go of the chunks wholly before sample ``upto``."""
-        while self.parts and self.parts[0][0] + len(self.parts[0][1]) <= upto:
-            self.parts.pop(0)
-
-
 #: blocks the streamed replay's demodulators may run ahead of the recorded estimates read
 REPLAY_AHEAD = 4
 
@@ -356,7 +295,7 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float | None = None, progress=None):
     """The fast path of :func:`offline` with ``keep=False`` and :func:`ab_table` in one pass over
     the file's ESTIMATE streams (:func:`hil.recording.reader.stream_estimates`), for a run
-    :func:`streamable` says it can take (``run`` decoded without the estimates, ``scn`` the
+    :func:`hil.analysis.report.streamable` says it can take (``run`` decoded without the estimates, ``scn`` the
     scenario to replay): each block of the run is demodulated, compared with the recorded
     estimates (raw integer for raw integer) and added to the replayed metrics as soon as the
     recorded estimates of that block have been read, and the recorded estimates to theirs, then
@@ -379,7 +318,7 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
     live = {nm: report.Tables(run, window, None if truth is not None else commanded_rad_s) for nm in recorded.values()}
     width = n // report.PLOT_COLUMNS
     scan_block = width * max(1, report.SCAN_BLOCK // width)
-    bufs = {k: _Recorded() for k in recorded}
+    bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
     by_name = {nm: bufs[k] for k, nm in recorded.items()}
     same = dict.fromkeys(compared, True)
     at = {"replay": 0, "scan": 0}  # the next sample of each kind of block
@@ -431,14 +370,8 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
     try:
         for got in chunks or ():
             for k, c in got.items():
-                buf = bufs.get(k)
-                if buf is None:
-                    continue
-                m0 = buf.hi // wire.SAMPLES_PER_ENVELOPE
-                want = (s0 + wire.SAMPLES_PER_ENVELOPE * (m0 + np.arange(c.counter.size, dtype=np.int64))) & 0xFFFF
-                if buf.hi + len(c) > n or not np.array_equal(c.counter, want):
+                if k in bufs and not bufs[k].push(c):
                     return None  # not one frame per envelope frame in turn: decoding would place it otherwise
-                buf.push(c)
             ready(min((b.hi for b in bufs.values()), default=n))
         if any(b.hi != n for b in bufs.values()):
             return None

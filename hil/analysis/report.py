@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -111,12 +113,12 @@ def compare(run: Run, window: metrics_mod.Window) -> dict:
     """
     scan = _scan(run, window, spectra=False)
     out = {}
-    for name, stream in run.estimates.items():
+    for name in _names(run, scan):
         if scan is not None and name in scan.names:
             if scan.metrics.get(name) is not None:
                 out[name] = scan.metrics[name]
             continue
-        k, th, om, th_hat, om_hat = aligned(run, stream)
+        k, th, om, th_hat, om_hat = aligned(run, run.estimates[name])
         if k.size == 0:
             continue
         # metrics.compute windows by array position
@@ -159,7 +161,7 @@ def velocity_stats(run: Run, window: metrics_mod.Window, commanded_rad_s: float 
     skip = scan.names if scan is not None else ()
     streams = _windowed_streams(run, window, skip) if streams is None else streams
     out = {}
-    for n in run.estimates:
+    for n in _names(run, scan):
         if n in skip:
             if scan.velocity.get(n) is not None:
                 out[n] = scan.velocity[n]
@@ -177,14 +179,14 @@ def without_truth(run: Run, window: metrics_mod.Window, commanded_rad_s: float |
     streams = _windowed_streams(run, window, skip)
     velocity = velocity_stats(run, window, commanded_rad_s)
     noise = {}
-    for n in run.estimates:
+    for n in _names(run, scan):
         if n in skip:
             if scan.noise.get(n) is not None:
                 noise[n] = scan.noise[n]
         elif n in streams and streams[n].sample_index.size >= 256:
             noise[n] = metrics_mod.velocity_noise_bands(streams[n].omega_rad_s, stream_rate_hz(run, streams[n]))
     pairs = {}
-    names = [n for n in run.estimates if n in skip or n in streams]
+    names = [n for n in _names(run, scan) if n in skip or n in streams]
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             if a in skip and b in skip:
@@ -352,24 +354,47 @@ def _welch_nper(n: int) -> int:
     return int(min(n, max(256, 2 ** int(np.log2(max(n // 8, 1))))))
 
 
+@dataclass
+class _Feed:
+    """A stream's Welch segments as its samples are pushed (:meth:`_Welch.push`)."""
+
+    starts: range  # each segment's first sample
+    nper: int
+    rate_hz: float
+    total: np.ndarray  # the segments' power, summed in order by the worker
+    begun: int = 0  # segments begun
+    open: list = field(default_factory=list)  # (first sample, array) of the segments begun and not yet full
+    last: object = None  # the future of the last segment given to the worker
+
+
 class _Welch:
     """scipy.signal.welch's density (Hann window, half overlap, constant detrend, one-sided) of
-    long columns, one segment at a time in one worker thread (numpy's FFT lets go of the GIL, so
-    the scan goes on beside it), the segments of a stream summed in order; a stream the worker
-    has not begun when the scan is done is taken by the thread that asks for it (the spectra are
-    half an hour's report: both cores then). Each thread's segment, spectrum and sum are arrays
-    made once and written again for every segment (on a virtual machine a page touched the first
-    time costs ten times a copy, and an hour's segments are 4 M samples), and the window is made
-    once. What is kept of each stream is its noise bands and its spectrum thinned for the figure
-    (:func:`_spectrum_points`)."""
+    long streams, one segment at a time in one worker thread (numpy's FFT lets go of the GIL, so
+    the scan goes on beside it), the segments of a stream summed in order. Two ways in, the same
+    segments summed in the same order, so the same sums:
+
+    - ``add``: a column held whole, its segments read by the worker; a stream the worker has not
+      begun when the scan is done is taken by the thread that asks for it (the spectra are half
+      an hour's report: both cores then). Each thread's segment array is made once and written
+      again for every segment (on a virtual machine a page touched the first time costs ten
+      times a copy, and an hour's segments are 4 M samples).
+    - ``open``, then ``push`` block after block in sample order: a stream as it is read, never
+      held whole (:func:`streamed`). Each segment is copied into one of a few arrays kept for
+      that and given to the worker once its last sample has come.
+
+    The window is made once. What is kept of each stream is its noise bands and its spectrum
+    thinned for the figure (:func:`_spectrum_points`)."""
 
     def __init__(self, pool: ThreadPoolExecutor):
         self.pool = pool
-        self.buffers: dict = {}  # (thread, nper) -> (segment, spectrum, power, sum)
-        self.windows: dict = {}  # nper -> (window, the sum of its squares)
+        self.buffers: dict = {}  # (thread, nper) -> (segment, sum)
+        self.windows: dict = {}  # nper -> (window, the sum of its squares, twiddle)
         self.lock = threading.Lock()
-        self.futures: dict = {}  # name -> future of (bands, thinned spectrum)
+        self.futures: dict = {}  # name -> future of (bands, thinned spectrum); None for a pushed stream
         self.jobs: dict = {}  # name -> the arguments of its _stream
+        self.feeds: dict = {}  # name -> _Feed
+        self.free: dict = {}  # nper -> queue of the pushed streams' segment arrays free to fill again
+        self.made: dict = {}  # nper -> how many such arrays there are
 
     def add(self, name: str, column, a: int, b: int, rate_hz: float) -> None:
         self.jobs[name] = (column, a, b, rate_hz)
@@ -385,33 +410,21 @@ class _Welch:
                 self.windows[nper] = (win, float((win * win).sum()), twiddle)
             return self.windows[nper]
 
-    def _stream(self, column, a: int, b: int, rate_hz: float):
+    def _segment(self, z: np.ndarray, total: np.ndarray, nper: int) -> None:
+        """One segment (its reals in ``z``, in pairs) detrended and windowed, its power added to ``total``."""
         import scipy.fft
 
-        fs = rate_hz
-        n = b - a
-        nper = _welch_nper(n)  # a power of two (the streams given here have 256 values at least): even
-        step = nper - nper // 2
-        win, power, twiddle = self._window(nper)
-        scale = 1.0 / (fs * power)
-        key = (threading.get_ident(), nper)
-        if key not in self.buffers:
-            self.buffers[key] = (np.empty(nper // 2, np.complex128), np.empty(nper // 2 + 1))
-        z, total = self.buffers[key]
+        win, _, twiddle = self._window(nper)
         x = z.view(np.float64)  # the segment's reals, in pairs: the complex values of a transform of half the length
-        starts = range(a, a + n - nper + 1, step)
-        total[:] = 0.0
-        for s0 in starts:
-            for c in range(0, nper, SCAN_BLOCK):  # the column a block at a time into the one segment array
-                e = min(nper, c + SCAN_BLOCK)
-                x[c:e] = column[s0 + c:s0 + e]
-            x -= x.mean()
-            x *= win
-            # scipy's transform in place (numpy's rfft takes a spectrum-sized scratch array besides
-            # its output: an hour's segments are 4 M values, two threads at it); half the length
-            # and in place, it is also twice as fast here
-            kernels.real_power_add(scipy.fft.fft(z, overwrite_x=True), twiddle, total)
-        psd = total * (scale / len(starts))
+        x -= x.mean()
+        x *= win
+        # scipy's transform in place (numpy's rfft takes a spectrum-sized scratch array besides
+        # its output: an hour's segments are 4 M values, two threads at it); half the length
+        # and in place, it is also twice as fast here
+        kernels.real_power_add(scipy.fft.fft(z, overwrite_x=True), twiddle, total)
+
+    def _spectrum(self, total: np.ndarray, segments: int, nper: int, fs: float):
+        psd = total * (1.0 / (fs * self._window(nper)[1]) / segments)
         if nper % 2:
             psd[1:] *= 2
         else:
@@ -419,7 +432,76 @@ class _Welch:
         f = np.fft.rfftfreq(nper, 1.0 / fs)
         return _bands(f, psd, fs), _spectrum_points(f[1:], np.sqrt(psd[1:]))
 
+    def _stream(self, column, a: int, b: int, rate_hz: float):
+        n = b - a
+        nper = _welch_nper(n)  # a power of two (the streams given here have 256 values at least): even
+        key = (threading.get_ident(), nper)
+        if key not in self.buffers:
+            self.buffers[key] = (np.empty(nper // 2, np.complex128), np.empty(nper // 2 + 1))
+        z, total = self.buffers[key]
+        x = z.view(np.float64)
+        starts = range(a, a + n - nper + 1, nper - nper // 2)
+        total[:] = 0.0
+        for s0 in starts:
+            for c in range(0, nper, SCAN_BLOCK):  # the column a block at a time into the one segment array
+                e = min(nper, c + SCAN_BLOCK)
+                x[c:e] = column[s0 + c:s0 + e]
+            self._segment(z, total, nper)
+        return self._spectrum(total, len(starts), nper, rate_hz)
+
+    def open(self, name: str, a: int, b: int, rate_hz: float) -> None:
+        """A stream whose samples ``a .. b - 1`` will be pushed, in order (:meth:`push`)."""
+        nper = _welch_nper(b - a)
+        self.feeds[name] = _Feed(range(a, b - nper + 1, nper - nper // 2), nper, rate_hz, np.zeros(nper // 2 + 1))
+        self.futures[name] = None
+
+    def push(self, name: str, a: int, values: np.ndarray) -> None:
+        """The stream's next samples, ``a .. a + len(values) - 1``; those in none of its segments
+        are let go."""
+        fd = self.feeds[name]
+        e = a + values.size
+        while fd.begun < len(fd.starts) and fd.starts[fd.begun] < e:
+            fd.open.append((fd.starts[fd.begun], self._take(fd.nper)))
+            fd.begun += 1
+        still = []
+        for s, z in fd.open:
+            lo, hi = max(a, s), min(e, s + fd.nper)
+            if hi > lo:
+                z.view(np.float64)[lo - s:hi - s] = values[lo - a:hi - a]
+            if s + fd.nper <= e:  # full: to the worker, which sums a stream's segments in the order given
+                fd.last = self.pool.submit(self._pushed, z, fd)
+            else:
+                still.append((s, z))
+        fd.open = still
+
+    def _take(self, nper: int) -> np.ndarray:
+        """A free segment array. A stream's blocks are no longer than half a segment, so it has
+        three begun and not yet full at most; past three a stream (and one more) the worker holds
+        the others, and gives one back."""
+        q = self.free.setdefault(nper, queue.Queue())
+        try:
+            return q.get_nowait()
+        except queue.Empty:
+            if self.made.get(nper, 0) < 3 * len(self.feeds) + 1:
+                self.made[nper] = self.made.get(nper, 0) + 1
+                return np.empty(nper // 2, np.complex128)
+        return q.get()
+
+    def _pushed(self, z: np.ndarray, fd: _Feed) -> None:
+        try:
+            self._segment(z, fd.total, fd.nper)
+        finally:
+            self.free[fd.nper].put(z)
+
     def result(self, name: str):
+        fd = self.feeds.get(name)
+        if fd is not None:
+            if fd.open or fd.begun < len(fd.starts):
+                raise ValueError(f"spectrum of {name!r}: expected every sample of its segments pushed, but {len(fd.open)} "
+                                 f"segments are not full and {len(fd.starts) - fd.begun} not begun")
+            if fd.last is not None:
+                fd.last.result()  # the worker takes them in order: this one is the stream's last
+            return self._spectrum(fd.total, len(fd.starts), fd.nper, fd.rate_hz)
         if self.futures[name].cancel():  # not begun: here, beside the worker
             return self._stream(*self.jobs[name])
         return self.futures[name].result()
@@ -512,123 +594,261 @@ def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=No
     """The long-run scan of ``run`` for this window (kept on the run: the summary, the figures
     and replay's comparison read the same one), or None when the run is computed whole.
     ``spectra`` False: a caller that needs only Tables 2 and 4 (replay's comparison) is spared
-    the Welch segments (an hour's are a third of the scan)."""
+    the Welch segments (an hour's are a third of the scan). A run scanned as its estimates were
+    read (:func:`streamed`) has that scan, made with everything, and no other."""
+    cache = run.__dict__.setdefault("_report_scans", {})
+    got = cache.get(window)
+    if got is not None and got.streamed:
+        if commanded_rad_s is not ANY and got.commanded != commanded_rad_s:
+            raise ValueError(f"commanded speed: expected the {got.commanded} rad/s the run's estimates were scanned for as they "
+                             f"were read, but got {commanded_rad_s}")
+        return got
     names = _scan_names(run)
     if not names:
         return None
-    cache = run.__dict__.setdefault("_report_scans", {})
-    got = cache.get(window)
     fits = (got is not None and (commanded_rad_s is ANY or got.commanded == commanded_rad_s) and (got.with_figures or not figures)
             and (got.with_spectra or not spectra))
     if not fits:
         c = None if commanded_rad_s is ANY else commanded_rad_s
-        got = cache[window] = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures),
-                                    spectra or (got is not None and got.with_spectra))
+        got = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures),
+                    spectra or (got is not None and got.with_spectra))
+        got.columns({nm: run.estimates[nm] for nm in names})
+        cache[window] = got
     return got
+
+
+def _streamed(run: Run, window: metrics_mod.Window):
+    """The scan of the run's estimates made as they were read (:func:`streamed`), or None."""
+    got = run.__dict__.get("_report_scans", {}).get(window)
+    return got if got is not None and got.streamed else None
+
+
+def _names(run: Run, scan) -> list:
+    """The run's estimate streams and, after them, those a scan made as they were read holds
+    (the run has none of its own then)."""
+    return list(run.estimates) + [n for n in (scan.names if scan is not None else ()) if n not in run.estimates]
 
 
 class _Scan:
     """Everything the report computes of the streams ``names`` (sharing the run's sample indices),
     in one pass of column-aligned blocks: Table 2 metrics, Table 4, the pairs, the noise bands
     and spectra (Welch, a segment at a time in a worker thread) and, with ``figures``, the error
-    and estimate envelopes, the error histograms and the zoom of the error figure."""
+    and estimate envelopes, the error histograms and the zoom of the error figure. The blocks come
+    from the run's columns (:meth:`columns`) or, in order, from wherever they are read
+    (:meth:`stream`, then :meth:`add` block after block of :attr:`grid`, then :meth:`finish`)."""
 
     def __init__(self, run: Run, names: tuple, window: metrics_mod.Window, commanded_rad_s: float | None, progress, figures: bool,
                  spectra: bool = True):
         fs = run.sample_rate_hz
         k = run.sample_index
         n = len(k)
+        self.run, self.n, self.progress = run, n, progress
         self.names, self.with_figures, self.with_spectra, self.commanded = names, figures, spectra, commanded_rad_s
-        streams = {nm: run.estimates[nm] for nm in names}
-        truth = run.truth
-        w0, w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
-        h0 = _t_below(k, first_sample(run), fs, window.start_s)  # t >= start_s: histograms and the error figure's zoom
+        self.streamed = False
+        self.w0, self.w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
+        self.h0 = _t_below(k, first_sample(run), fs, window.start_s)  # t >= start_s: histograms and the error figure's zoom
         self.metrics: dict = {}
         self.velocity: dict = {}
         self.noise: dict = {}
         self.spectra: dict = {}
         self.pairs: dict = {}
-        tables = {nm: Tables(run, window, commanded_rad_s) for nm in names}
-        pair_names = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
-        pmom = {p: (_Moments(), _Moments()) for p in pair_names}
+        truth = run.truth
+        self.tables = {nm: Tables(run, window, commanded_rad_s) for nm in names}
+        self.pair_names = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+        self.pmom = {p: (_Moments(), _Moments()) for p in self.pair_names}
         width = n // PLOT_COLUMNS
-        env = {}
+        self.width = width
+        self.env = {}
         if figures:
             for nm in names:
-                env[nm] = [_Envelope(PLOT_COLUMNS, width) for _ in range(4 if truth is not None else 2)]  # theta_hat, omega_hat[, pe, ve]
+                self.env[nm] = [_Envelope(PLOT_COLUMNS, width) for _ in range(4 if truth is not None else 2)]  # theta_hat, omega_hat[, pe, ve]
             if truth is not None:
-                env["truth"] = [_Envelope(PLOT_COLUMNS, width), _Envelope(PLOT_COLUMNS, width)]
-        hist = {nm: (_FineHist(), _FineHist()) for nm in names} if figures and truth is not None else {}
-        tail = {nm: [0.0, 0.0] for nm in names}
+                self.env["truth"] = [_Envelope(PLOT_COLUMNS, width), _Envelope(PLOT_COLUMNS, width)]
+        self.hist = {nm: (_FineHist(), _FineHist()) for nm in names} if figures and truth is not None else {}
+        self.tail = {nm: [0.0, 0.0] for nm in names}
         block = width * max(1, SCAN_BLOCK // width)
-        total = -(-n // block)
-        pool = ThreadPoolExecutor(1, thread_name_prefix="report-welch")
+        #: the blocks (first sample, end), in order
+        self.grid = [(a, min(n, a + block)) for a in range(0, n, block)]
+        self.done = 0
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="report-welch")
+        self.welch = _Welch(self.pool)
+        self.rate_hz = None
+        if spectra and self.w1 - self.w0 >= 256:
+            self.rate_hz = fs  # stream_rate_hz of the windowed stream: every sample (the streams share the run's indices)
+
+    def columns(self, streams: dict) -> None:
+        """The whole scan, of the streams' held columns."""
         try:
-            welch = _Welch(pool)
-            if spectra and w1 - w0 >= 256:
-                idx = streams[names[0]].sample_index
+            if self.rate_hz is not None:
+                idx = streams[self.names[0]].sample_index
+                w0, w1 = self.w0, self.w1
                 step = 1.0 if isinstance(idx, Arange) else float(np.median(np.diff(np.asarray(idx[w0:w1]))))
-                for nm in names:  # stream_rate_hz of the windowed stream
-                    welch.add(nm, streams[nm].omega_rad_s, w0, w1, fs / max(step, 1.0))
-            for bi, a in enumerate(range(0, n, block)):
-                e = min(n, a + block)
-                th_hat = {nm: np.asarray(streams[nm].theta_rad[a:e]) for nm in names}
-                om_hat = {nm: np.asarray(streams[nm].omega_rad_s[a:e]) for nm in names}
-                lo, hi = max(w0, a) - a, min(w1, e) - a  # the metric window (windowed())
-                for pa, pb in pair_names:
-                    if hi > lo:
-                        pmom[(pa, pb)][0].add(_wrapped_difference(th_hat[pa][lo:hi], th_hat[pb][lo:hi]))
-                        pmom[(pa, pb)][1].add(om_hat[pa][lo:hi] - om_hat[pb][lo:hi])
-                if figures:
-                    for nm in names:
-                        env[nm][0].add(a, th_hat[nm])
-                        env[nm][1].add(a, om_hat[nm])
-                if truth is not None:
-                    th = np.asarray(truth.theta_rad[a:e])
-                    om = np.asarray(truth.omega_rad_s[a:e])
-                    if figures:
-                        env["truth"][0].add(a, th - 2 * math.pi * np.rint(th / (2 * math.pi)))  # only drawn: a cheaper wrap
-                        env["truth"][1].add(a, om)
-                    tl = max(h0, a) - a
-                for nm in names:
-                    errors = tables[nm].add(a, th_hat[nm], om_hat[nm], *((th, om) if truth is not None else ()))
-                    if figures and errors is not None:
-                        pe, ve = errors
-                        env[nm][2].add(a, pe)
-                        env[nm][3].add(a, ve)
-                        if e > h0:
-                            hist[nm][0].add(pe[tl:])
-                            hist[nm][1].add(ve[tl:])
-                            tl_ = tail[nm]
-                            tl_[0] = max(tl_[0], float(pe[tl:].max()), -float(pe[tl:].min()))
-                            tl_[1] = max(tl_[1], float(ve[tl:].max()), -float(ve[tl:].min()))
-                if progress is not None:
-                    progress(bi + 1, total + len(welch.futures))
-            got = {}
-            for j, nm in enumerate(reversed(welch.futures)):  # the last first: the worker is not at it yet
-                got[nm] = welch.result(nm)
-                if progress is not None:
-                    progress(total + j + 1, total + len(welch.futures))
-            for nm in welch.futures:
-                self.noise[nm], self.spectra[nm] = got[nm]
+                for nm in self.names:  # stream_rate_hz of the windowed stream
+                    self.welch.add(nm, streams[nm].omega_rad_s, w0, w1, self.run.sample_rate_hz / max(step, 1.0))
+            for a, e in self.grid:
+                self._block(a, e, {nm: np.asarray(streams[nm].theta_rad[a:e]) for nm in self.names},
+                            {nm: np.asarray(streams[nm].omega_rad_s[a:e]) for nm in self.names})
+            self._finish()
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def stream(self) -> None:
+        """Blocks to come by :meth:`add`, in order: the spectra taken as they come."""
+        self.streamed = True
+        if self.rate_hz is not None:
+            for nm in self.names:
+                self.welch.open(nm, self.w0, self.w1, self.rate_hz)
+
+    def add(self, a: int, e: int, th_hat: dict, om_hat: dict) -> None:
+        """The next block of the grid: each stream's estimates of samples ``a .. e - 1``."""
+        if (a, e) != self.grid[self.done]:
+            raise ValueError(f"scan: expected block {self.grid[self.done]}, but got ({a}, {e})")
+        if self.rate_hz is not None:
+            lo, hi = max(self.w0, a), min(self.w1, e)
+            if hi > lo:
+                for nm in self.names:
+                    self.welch.push(nm, lo, om_hat[nm][lo - a:hi - a])
+        self._block(a, e, th_hat, om_hat)
+
+    def finish(self) -> None:
+        """After the last block of :meth:`add`; or, before it, to let the worker go (the scan is then not done)."""
+        try:
+            if self.done == len(self.grid):
+                self._finish()
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def _block(self, a: int, e: int, th_hat: dict, om_hat: dict) -> None:
+        names, truth, h0, env, hist, tail = self.names, self.run.truth, self.h0, self.env, self.hist, self.tail
+        figures = self.with_figures
+        lo, hi = max(self.w0, a) - a, min(self.w1, e) - a  # the metric window (windowed())
+        for pa, pb in self.pair_names:
+            if hi > lo:
+                self.pmom[(pa, pb)][0].add(_wrapped_difference(th_hat[pa][lo:hi], th_hat[pb][lo:hi]))
+                self.pmom[(pa, pb)][1].add(om_hat[pa][lo:hi] - om_hat[pb][lo:hi])
+        if figures:
+            for nm in names:
+                env[nm][0].add(a, th_hat[nm])
+                env[nm][1].add(a, om_hat[nm])
+        if truth is not None:
+            th = np.asarray(truth.theta_rad[a:e])
+            om = np.asarray(truth.omega_rad_s[a:e])
+            if figures:
+                env["truth"][0].add(a, th - 2 * math.pi * np.rint(th / (2 * math.pi)))  # only drawn: a cheaper wrap
+                env["truth"][1].add(a, om)
+            tl = max(h0, a) - a
         for nm in names:
-            if tables[nm].metrics() is not None:
-                self.metrics[nm] = tables[nm].metrics()
-            if tables[nm].velocity() is not None:
-                self.velocity[nm] = tables[nm].velocity()
-        for p, (dp, dv) in pmom.items():
+            errors = self.tables[nm].add(a, th_hat[nm], om_hat[nm], *((th, om) if truth is not None else ()))
+            if figures and errors is not None:
+                pe, ve = errors
+                env[nm][2].add(a, pe)
+                env[nm][3].add(a, ve)
+                if e > h0:
+                    hist[nm][0].add(pe[tl:])
+                    hist[nm][1].add(ve[tl:])
+                    tl_ = tail[nm]
+                    tl_[0] = max(tl_[0], float(pe[tl:].max()), -float(pe[tl:].min()))
+                    tl_[1] = max(tl_[1], float(ve[tl:].max()), -float(ve[tl:].min()))
+        self.done += 1
+        if self.progress is not None:
+            self.progress(self.done, len(self.grid) + len(self.welch.futures))
+
+    def _finish(self) -> None:
+        total, welch = len(self.grid), self.welch
+        got = {}
+        for j, nm in enumerate(reversed(welch.futures)):  # the last first: the worker is not at it yet
+            got[nm] = welch.result(nm)
+            if self.progress is not None:
+                self.progress(total + j + 1, total + len(welch.futures))
+        for nm in welch.futures:
+            self.noise[nm], self.spectra[nm] = got[nm]
+        for nm in self.names:
+            if self.tables[nm].metrics() is not None:
+                self.metrics[nm] = self.tables[nm].metrics()
+            if self.tables[nm].velocity() is not None:
+                self.velocity[nm] = self.tables[nm].velocity()
+        for p, (dp, dv) in self.pmom.items():
             if dp.n:
                 self.pairs[p] = {"pos_diff_avg": dp.mean, "pos_diff_std": dp.std, "vel_diff_avg": dv.mean, "vel_diff_std": dv.std,
                                  "samples": dp.n}
-        if figures:
-            cols = np.arange(PLOT_COLUMNS, dtype=np.int64) * width
-            self.t_columns = (np.asarray(k[cols]) - first_sample(run)) / fs
-            self.envelopes = {nm: [(x.lo, x.hi) for x in v] for nm, v in env.items()}
-            self.histograms = {nm: (h[0].density(), h[1].density()) for nm, h in hist.items()}
-            self.tails = tail
-            self.hist_start = h0
+        if self.with_figures:
+            run = self.run
+            cols = np.arange(PLOT_COLUMNS, dtype=np.int64) * self.width
+            self.t_columns = (np.asarray(run.sample_index[cols]) - first_sample(run)) / run.sample_rate_hz
+            self.envelopes = {nm: [(x.lo, x.hi) for x in v] for nm, v in self.env.items()}
+            self.histograms = {nm: (h[0].density(), h[1].density()) for nm, h in self.hist.items()}
+            self.tails = self.tail
+            self.hist_start = self.h0
+        del self.run, self.env, self.hist  # kept on the run: nothing of it but the results
+
+
+def streamable(rec, run: Run) -> bool:
+    """Whether a recording read with its estimates ``"placing"`` (:func:`hil.recording.reader.load`)
+    can have them taken as they are read again (:func:`streamed`, and
+    :func:`hil.analysis.replay.streamed`): a long, clean run of one START at most, without gaps,
+    whose truth (if any) is at its samples, with no board stream, and whose ESTIMATE_k streams each
+    have one frame per envelope frame or none. (That their counters are the envelope's in turn,
+    which decoding also asks, is checked as they are read.)"""
+    idx = run.sample_index
+    counts = rec.counts.standard
+    frames = run.n_samples // wire.SAMPLES_PER_ENVELOPE
+    return (run.clean() and rec.starts() <= 1 and run.n_samples > SMALL and isinstance(idx, Arange)
+            and (run.truth is None or same_index(run.truth.sample_index, idx)) and counts[wire.frame_id("ESTIMATE_BOARD")] == 0
+            and all(int(counts[wire.frame_id(wire.estimate_name(k))]) in (0, frames) for k in range(wire.MAX_ESTIMATE_SLOTS)))
+
+
+def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, progress=None,
+             figures: bool = True) -> bool:
+    """The long-run scan of a run read without its estimates (:func:`streamable` says which),
+    made as the file's ESTIMATE streams are read again, chunk by chunk
+    (:func:`hil.recording.reader.stream_estimates`): each block of the scan's grid as soon as
+    every stream's estimates of it have been read, then let go; the spectra segment by segment as
+    they fill; slot 0's latency from its receive times. Kept on the run (and its latency set),
+    so :func:`summary`, :func:`figures` and :func:`write` then report what they would of the run
+    read whole, the same numbers, without an hour's estimates (1.1 GB) ever held. False (nothing
+    kept) where a stream's frames turn out not to be the envelope's in turn, which decoding would
+    place otherwise. ``progress(done, total)``: the scan's blocks."""
+    from hil.recording import reader
+
+    if not streamable(rec, run):
+        return False
+    n, s0 = run.n_samples, run.sample_index.start
+    slot_names = rec.slot_names(rec.scenario(held=False))  # as decoding names them
+    recorded = {k: slot_names[k] for k in range(wire.MAX_ESTIMATE_SLOTS) if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
+    if not recorded:
+        return True  # nothing to read again: the run is what decoding makes of it
+    bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
+    scan = _Scan(run, tuple(recorded.values()), window, commanded_rad_s, progress, figures)
+    scan.stream()
+    env_t = run.t_ns.a  # each envelope frame's receive time (the run's frames in turn, from the first)
+    latency: list = []
+    _, chunks = reader.stream_estimates(path, latency=0 in recorded)
+    try:
+        for got in chunks:
+            for k, c in got.items():
+                if k not in bufs:
+                    continue
+                m0 = bufs[k].hi // wire.SAMPLES_PER_ENVELOPE
+                if not bufs[k].push(c):
+                    return False
+                if k == 0:
+                    latency.append(reader.frame_latency(c.t_ns, env_t[m0:m0 + c.counter.size]))
+            upto = min(b.hi for b in bufs.values())
+            while scan.done < len(scan.grid) and scan.grid[scan.done][1] <= upto:
+                a, e = scan.grid[scan.done]
+                scan.add(a, e, {nm: bufs[k].take("theta", a, e, False) for k, nm in recorded.items()},
+                         {nm: bufs[k].take("omega", a, e, False) for k, nm in recorded.items()})
+                for b in bufs.values():
+                    b.drop(e)
+        if scan.done < len(scan.grid):
+            return False  # the file ended before the run's estimates did
+    finally:
+        chunks.close()
+        scan.finish()
+    run.__dict__.setdefault("_report_scans", {})[window] = scan
+    if latency:
+        run.latency_ns = np.concatenate(latency)
+    return True
 
 
 def summary(run: Run, window: metrics_mod.Window, commanded_rad_s: float | None = None, progress=None) -> dict:
@@ -703,7 +923,7 @@ def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
     t0 = first_sample(run)
     fs = run.sample_rate_hz
     out: dict = {"errors": {}, "estimates": {}, "histograms": {}, "spectra": {}, "truth": None}
-    for name, stream in run.estimates.items():
+    for name in _names(run, scan):
         if name in skip:
             tc, ev = scan.t_columns, scan.envelopes[name]
             out["estimates"][name] = ((tc, ev[0][0], ev[0][1], None), (tc, ev[1][0], ev[1][1], None))
@@ -721,6 +941,7 @@ def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
             if name in scan.spectra:
                 out["spectra"][name] = scan.spectra[name]
             continue
+        stream = run.estimates[name]
         if run.truth is not None:
             k, th, om, th_hat, om_hat = aligned(run, stream)
             pe, ve = metrics_mod.errors(th, om, th_hat, om_hat)
@@ -910,12 +1131,13 @@ def write(run: Run, out: Path, window: metrics_mod.Window, title: str = "Bench r
     paths. ``progress(done, total)``: the blocks of a long run's scan (one scan gives both)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if run.estimates:
+    streams = bool(run.estimates) or _streamed(run, window) is not None
+    if streams:
         importing = _import_matplotlib()  # a second of importing, while the scan runs
         _scan(run, window, commanded_rad_s, progress, figures=True)
         importing.join()
     s = summary(run, window, commanded_rad_s)
-    paths = figures(run, out, window) if run.estimates else {}
+    paths = figures(run, out, window) if streams else {}
     (out / "summary.md").write_text(markdown(s, paths, title))
     s["files"] = {k: str(v) for k, v in paths.items()} | {"summary": str(out / "summary.md")}
     (out / "summary.json").write_text(json.dumps(s, indent=2, default=float))

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import sys
 
-from hil.analysis import replay
+from hil.analysis import replay, report
 from hil.bus import pair
 from hil.cli.common import (
     POSITIVE_SECONDS,
@@ -97,13 +97,13 @@ def _streamed(args, too_large: TooLarge):
     """A recording too long to hold: the run without its estimates, then replayed as they are
     read, chunk by chunk (:func:`hil.analysis.replay.streamed`), where the run allows it; else
     the error it was."""
-    if not args.json:
-        print("note: the recording's estimates do not fit the memory budget: replaying them as they are read", file=sys.stderr)
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), estimates="placing", latency=False)
     scn = rec.scenario(args.overrides, held=False)  # nothing of the run held per sample but what the read holds
     got = None
-    if scn is not None and replay.streamable(rec, r):
+    if scn is not None and report.streamable(rec, r):
+        if not args.json:
+            print("note: the recording's estimates do not fit the memory budget: replaying them as they are read", file=sys.stderr)
         with progress_bar("replay", args.json, unit="MB") as p:
             got = replay.streamed(args.recording, rec, r, scn, scn.window, args.commanded_speed, progress=megabytes(p))
     if got is None:

@@ -4,6 +4,7 @@ in a recording, frame statistics, latency, figures and a Markdown summary that l
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from hil.analysis import report
@@ -21,6 +22,7 @@ from hil.cli.common import (
 )
 from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
+from hil.errors import TooLarge
 from hil.recording import reader as recording
 
 
@@ -41,13 +43,17 @@ def run(args) -> int:
     cmd = args.commanded_speed
     src = input_file("recording", args.recording, "an MCAP recording")
     out = output_dir("--out", args.out or src.with_suffix(""))
-    with progress_bar("read", args.json, unit="MB") as p:
-        rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
-                                bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
-    scn = rec.scenario(args.overrides, held=False)  # the report scans the run a block at a time
-    w = scn.window if scn is not None else Window()
-    if args.start_s is not None:
-        w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
+    too_large = None
+    try:
+        with progress_bar("read", args.json, unit="MB") as p:
+            rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
+                                    bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
+    except TooLarge as e:
+        too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
+    if too_large is not None:
+        rec, r, w = _streamed(args, too_large)
+    else:
+        w = _window(args, rec)
     with progress_bar("report", args.json, unit="block") as p:
         if args.no_figures:
             s = report.summary(r, w, cmd, progress=p)
@@ -78,3 +84,29 @@ def run(args) -> int:
     if "files" in s:
         print(f"report: {s['files']['summary']}")
     return 0
+
+
+def _window(args, rec) -> Window:
+    scn = rec.scenario(args.overrides, held=False)  # the report scans the run a block at a time
+    w = scn.window if scn is not None else Window()
+    if args.start_s is not None:
+        w = Window(start_s=args.start_s, end_s=w.end_s, settle_pos_rad=w.settle_pos_rad, settle_vel_rad_s=w.settle_vel_rad_s)
+    return w
+
+
+def _streamed(args, too_large: TooLarge) -> tuple:
+    """A recording whose estimates are too long to hold: the run without them, then its scan made
+    as they are read again, chunk by chunk (:func:`hil.analysis.report.streamed`), where the run
+    allows it; else the error it was."""
+    with progress_bar("read", args.json, unit="MB") as p:
+        rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p), estimates="placing",
+                                bus_bitrates=(args.bitrate, args.data_bitrate), latency=False)
+    if not report.streamable(rec, r):
+        raise too_large
+    if not args.json:
+        print("note: the recording's estimates do not fit the memory budget: reporting them as they are read", file=sys.stderr)
+    w = _window(args, rec)
+    with progress_bar("scan", args.json, unit="block") as p:
+        if not report.streamed(args.recording, rec, r, w, args.commanded_speed, progress=p, figures=not args.no_figures):
+            raise too_large
+    return rec, r, w

@@ -308,6 +308,11 @@ class Run:
             return self.n_samples > 0
         return self.n_samples > 0 and bool(np.all(np.diff(np.asarray(self.sample_index)) == 1))
 
+    def clean(self) -> bool:
+        """Contiguous, and no envelope frame lost, duplicated or out of order."""
+        f = self.frame_stats
+        return self.contiguous() and f.get("lost", 0) == 0 and f.get("duplicated", 0) == 0 and f.get("out_of_order", 0) == 0
+
 
 def from_offline(result) -> Run:
     """A :class:`Run` from a :class:`hil.offline.OfflineResult` (no frames, no latency)."""

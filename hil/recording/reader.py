@@ -149,6 +149,19 @@ class Recording:
         slots = self.slots() or (list(scn.demodulators) if scn is not None else [])
         return [slots[k] if k < len(slots) else f"slot{k}" for k in range(wire.MAX_ESTIMATE_SLOTS)]
 
+    def control(self) -> Frames:
+        """The CONTROL frames decoding read (among the other events), in their order."""
+        ev = self.channels["EVENTS"]
+        return ev.select(ev.id == wire.frame_id(wire.CONTROL))
+
+    def starts(self) -> int:
+        """How many START commands the recording holds (a second START resets the demodulator)."""
+        ctl = self.control()
+        if len(ctl) == 0:
+            return 0
+        cmd = columns.raw_columns(wire.CONTROL, ctl.data[:, :8], ("CtlCommand",))["CtlCommand"]
+        return int(np.count_nonzero(cmd == wire.COMMANDS["START"]))
+
     def overrides(self) -> list[str]:
         import json
 
@@ -495,33 +508,71 @@ class EstimateChunk:
     omega: Pairs
     alpha: Pairs
     raw: dict
+    t_ns: np.ndarray | None = None  # each frame's receive time, where it was read
 
     def __len__(self) -> int:
         return len(self.theta)
 
     @classmethod
-    def of(cls, rows: np.ndarray, msg: str) -> EstimateChunk:
+    def of(cls, rows: np.ndarray, msg: str, t_ns: np.ndarray | None = None) -> EstimateChunk:
         cols = {f: _pairs(rows, msg, s0, s1) for f, (s0, s1) in
                 (("theta", ("EstPosition0", "EstPosition1")), ("omega", ("EstVelocity0", "EstVelocity1")), ("alpha", _ACCELERATIONS))}
-        return cls(columns.raw_signal(msg, rows, "EstCounter"), **cols, raw={f: c.raw(0, len(c)) for f, c in cols.items()})
+        return cls(columns.raw_signal(msg, rows, "EstCounter"), **cols, raw={f: c.raw(0, len(c)) for f, c in cols.items()}, t_ns=t_ns)
 
 
-def stream_estimates(path, progress=None):
+def stream_estimates(path, progress=None, latency: bool = False):
     """``(file, chunks)``: the recording's ESTIMATE_k streams chunk by chunk, in file order, each
     a dict slot k -> :class:`EstimateChunk` (the slots it has frames of), decoded in the threads
     that read them, a few chunks held at a time (:func:`hil.recording.mcap_io.stream_channels`):
     for a reader that compares them with what it computes as it goes, and never holds them
-    whole. ``file`` fills in as ``chunks`` is consumed."""
+    whole. ``latency``: slot 0's receive times too, as decoding reads them for the latency.
+    ``file`` fills in as ``chunks`` is consumed."""
     from hil.recording import mcap_io
 
     names = [wire.estimate_name(k) for k in range(wire.MAX_ESTIMATE_SLOTS)]
-    sel = framebatch.Selection(tuple(framebatch.Channel(n, (wire.frame_id(n),), wire.message(n).length, times=False, meta=False,
-                                                        keep=wire.covered_bytes(n)) for n in names))
+    sel = framebatch.Selection(tuple(framebatch.Channel(n, (wire.frame_id(n),), wire.message(n).length, times=k == 0 and latency,
+                                                        meta=False, keep=wire.covered_bytes(n)) for k, n in enumerate(names)))
 
     def work(got: dict) -> dict:
-        return {k: EstimateChunk.of(got[msg].data, msg) for k, msg in enumerate(names) if msg in got}
+        return {k: EstimateChunk.of(got[msg].data, msg, got[msg].t_ns) for k, msg in enumerate(names) if msg in got}
 
     return mcap_io.stream_channels(path, sel, progress, work)
+
+
+class EstimateBuffer:
+    """One ESTIMATE stream as it is read, chunk after chunk (:class:`EstimateChunk`), its frames
+    checked to be one per envelope frame in turn (what decoding asks before it gives a stream the
+    run's own sample indices); its samples ``a .. b - 1`` as the wire's integers or as values,
+    until they are let go."""
+
+    def __init__(self, first_sample: int, n_samples: int):
+        self.first, self.n = first_sample, n_samples
+        self.parts: list = []  # (first sample, EstimateChunk)
+        self.hi = 0  # samples pushed
+
+    def push(self, chunk: EstimateChunk) -> bool:
+        """False (and nothing pushed) where the chunk's frames are not the envelope's next frames in turn."""
+        m0 = self.hi // wire.SAMPLES_PER_ENVELOPE
+        want = (self.first + wire.SAMPLES_PER_ENVELOPE * (m0 + np.arange(chunk.counter.size, dtype=np.int64))) & 0xFFFF
+        if self.hi + len(chunk) > self.n or not np.array_equal(chunk.counter, want):
+            return False
+        self.parts.append((self.hi, chunk))
+        self.hi += len(chunk)
+        return True
+
+    def take(self, field: str, a: int, b: int, raw: bool) -> np.ndarray:
+        got = []
+        for s, c in self.parts:
+            lo, hi = max(a, s) - s, min(b, s + len(c)) - s
+            if hi > lo:
+                r = c.raw[field][lo:hi]
+                got.append(r if raw else getattr(c, field).values(r))
+        return got[0] if len(got) == 1 else np.concatenate(got)
+
+    def drop(self, upto: int) -> None:
+        """Let go of the chunks wholly before sample ``upto``."""
+        while self.parts and self.parts[0][0] + len(self.parts[0][1]) <= upto:
+            self.parts.pop(0)
 
 
 def beside_budget(bus: dict, metadata: dict) -> dict:
@@ -741,17 +792,24 @@ def _estimate_index(counter: np.ndarray | framebatch.Steps, k_first: int | None,
     return ek, np.stack([ek, ek + 1], axis=1).ravel()
 
 
+def frame_latency(t_est: np.ndarray, env_t: np.ndarray) -> np.ndarray:
+    """Receive time of each estimate frame minus its envelope frame's, frame for frame, in
+    integer nanoseconds: int32 where every value fits (an hour's are 72 MB), else int64; the
+    difference taken a block at a time."""
+    n = len(t_est)
+    out = np.empty(n, np.int32)
+    for a in range(0, n, SPAN):
+        d = np.subtract(t_est[a:a + SPAN], env_t[a:a + SPAN])
+        if d.size and (int(d.min()) <= -(1 << 31) or int(d.max()) >= (1 << 31)):
+            return np.asarray(t_est, np.int64) - np.asarray(env_t, np.int64)
+        out[a:a + SPAN] = d
+    return out
+
+
 def _latency(t_est: np.ndarray, ek, k0, env_t) -> np.ndarray:
     """Receive time of each estimate frame minus its envelope frame's (where that was processed)."""
-    if ek is k0:  # one estimate frame per envelope frame, in order: the difference, a block at a time
-        n = len(t_est)
-        out = np.empty(n, np.int32)  # integer ns: 4 bytes where every value fits (72 MB an hour)
-        for a in range(0, n, SPAN):
-            d = np.subtract(t_est[a:a + SPAN], env_t[a:a + SPAN])
-            if d.size and (int(d.min()) <= -(1 << 31) or int(d.max()) >= (1 << 31)):
-                return np.asarray(t_est, np.int64) - np.asarray(env_t, np.int64)
-            out[a:a + SPAN] = d
-        return out
+    if ek is k0:  # one estimate frame per envelope frame, in order
+        return frame_latency(t_est, env_t)
     k0a = np.asarray(k0)
     pos = np.searchsorted(k0a, ek)
     pos = np.clip(pos, 0, max(k0a.size - 1, 0))
