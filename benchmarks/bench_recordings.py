@@ -13,8 +13,9 @@ step a user runs: read + decode (what hil report and hil replay read), offline r
 recorded configuration (the batch path), the report with its figures, and their sum (end to end);
 the peak RSS after each step. And, unless ``--no-cli``, the two commands a user types, each its
 own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS. With
-``--streamed``, the replay that command falls back to for a recording too large to hold, in a
-process of its own (it reads the file twice, the second time only for the estimates).
+``--streamed``, the replay and the report those commands fall back to for a recording too large
+to hold, each in a process of its own (they read the file twice, the second time only for the
+estimates).
 """
 
 from __future__ import annotations
@@ -189,6 +190,29 @@ def measure_streamed(path: Path) -> dict:
     return out
 
 
+def measure_streamed_report(path: Path, out_dir: Path) -> dict:
+    """The report ``hil report`` falls back to for a recording too large to hold, in a process of
+    its own: the run read without its estimates (the bus measured on the way, as the command
+    reads), its scan made as they are read again, then the summary and the figures."""
+    from hil.analysis import report
+    from hil.recording import reader as recording
+
+    t = time.perf_counter()
+    rec, run = recording.load(path, estimates="placing", latency=False, bus_bitrates=(500_000.0, 2_000_000.0))
+    out = {"read_s": time.perf_counter() - t, "read_rss_mb": _peak_rss_mb()}
+    window = rec.scenario(held=False).window
+    t = time.perf_counter()
+    out["streamed"] = report.streamed(path, rec, run, window)
+    out["scan_s"], out["scan_rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    t = time.perf_counter()
+    s = report.write(run, out_dir / "streamed-report", window)
+    out["write_s"], out["rss_mb"] = time.perf_counter() - t, _peak_rss_mb()
+    out["metrics_type3_vel_std"] = s["metrics"]["type3"]["vel_std"]
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    out["cpu_s"] = me.ru_utime + me.ru_stime
+    return out
+
+
 def _timed(cmd: list[str], code: Path | None = None) -> dict:
     """Wall time and peak RSS of one command (its own process), of the hil in ``code`` if given
     (``python -m`` puts its working directory first on the path)."""
@@ -212,8 +236,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # the child: the steps on this file, JSON out
     ap.add_argument("--measure-streamed", type=Path, help=argparse.SUPPRESS)  # the child: the streamed replay, JSON out
-    ap.add_argument("--streamed", action="store_true", help="also time the streamed replay (what hil replay --offline does with a "
-                                                              "recording too large to hold), in a process of its own")
+    ap.add_argument("--measure-streamed-report", type=Path, help=argparse.SUPPRESS)  # the child: the streamed report, JSON out
+    ap.add_argument("--streamed", action="store_true", help="also time the streamed replay and report (what hil replay --offline and "
+                                                              "hil report do with a recording too large to hold), each in a process of its own")
     ap.add_argument("--code", type=Path, help="measure the hil package in this checkout instead (an older commit, for the "
                                               "figures before): put first on the child's PYTHONPATH")
     args = ap.parse_args()
@@ -223,6 +248,9 @@ def main() -> None:
         return
     if args.measure_streamed:
         print(json.dumps(measure_streamed(args.measure_streamed)))
+        return
+    if args.measure_streamed_report:
+        print(json.dumps(measure_streamed_report(args.measure_streamed_report, Path(tmp.name))))
         return
     path = args.keep or Path(tmp.name) / "long.mcap"
     out = {"hours": args.hours}
@@ -246,6 +274,11 @@ def main() -> None:
         if child.returncode != 0:
             raise SystemExit(f"measuring the streamed replay failed: {child.stderr.strip()}")
         out["streamed"] = json.loads(child.stdout.strip().splitlines()[-1])
+        child = subprocess.run([sys.executable, __file__, "--measure-streamed-report", str(path)], capture_output=True, text=True, cwd=ROOT,
+                               env=env)
+        if child.returncode != 0:
+            raise SystemExit(f"measuring the streamed report failed: {child.stderr.strip()}")
+        out["streamed_report"] = json.loads(child.stdout.strip().splitlines()[-1])
     if not args.no_cli:
         hil = [sys.executable, "-m", "hil"]
         out["cli_report"] = _timed(hil + ["report", str(path.resolve()), "--out", str(Path(tmp.name) / "cli-report")], args.code)
@@ -265,6 +298,11 @@ def main() -> None:
         st = out["streamed"]
         print(f"  streamed replay    {st['read_s'] + st['replay_s']:7.2f} s   (read {st['read_s']:.2f} s, replay {st['replay_s']:.2f} s; "
               f"identical: {st['identical']}; {st['cpu_s']:.1f} CPU s)   peak RSS {st['rss_mb']:6.0f} MB (own process)")
+    if "streamed_report" in out:
+        st = out["streamed_report"]
+        print(f"  streamed report    {st['read_s'] + st['scan_s'] + st['write_s']:7.2f} s   (read {st['read_s']:.2f} s, scan "
+              f"{st['scan_s']:.2f} s, summary and figures {st['write_s']:.2f} s; {st['cpu_s']:.1f} CPU s)   peak RSS {st['rss_mb']:6.0f} MB "
+              "(own process)")
     for name in ("cli_report", "cli_replay"):
         if name in out:
             print(f"  hil {name[4:]:14} {out[name]['s']:7.2f} s   peak RSS {out[name]['peak_rss_mb']:6.0f} MB (own process)")

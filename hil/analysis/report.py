@@ -690,7 +690,7 @@ class _Scan:
                             {nm: np.asarray(streams[nm].omega_rad_s[a:e]) for nm in self.names})
             self._finish()
         finally:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self._let_go()
 
     def stream(self) -> None:
         """Blocks to come by :meth:`add`, in order: the spectra taken as they come."""
@@ -716,7 +716,13 @@ class _Scan:
             if self.done == len(self.grid):
                 self._finish()
         finally:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self._let_go()
+
+    def _let_go(self) -> None:
+        """The worker and the spectra's arrays (an hour's are 32 MB each, up to ten): the scan is kept on the run."""
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.welch.buffers.clear()
+        self.welch.free.clear()
 
     def _block(self, a: int, e: int, th_hat: dict, om_hat: dict) -> None:
         names, truth, h0, env, hist, tail = self.names, self.run.truth, self.h0, self.env, self.hist, self.tail
