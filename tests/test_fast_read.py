@@ -694,12 +694,12 @@ def test_the_recorded_scan_runs_while_the_forked_replay_worker_does(forced_long,
     plain = replay.ab_table(run, replay.offline(rec, run, keep=False, window=w), w)
     _, run = recording.load(REF)
     calls, scans = [], []
-    real = report._Scan
+    real = report.Scan
 
     def counted(*a, **k):
         scans.append(1)
         return real(*a, **k)
-    monkeypatch.setattr(report, "_Scan", counted)
+    monkeypatch.setattr(report, "Scan", counted)
     res = replay.offline(rec, run, keep=False, window=w, meanwhile=lambda: calls.append(replay.recorded_scan(run, w)))
     assert calls == [None] and len(scans) == 1 and res.path == "batch"
     assert replay.ab_table(run, res, w) == plain and len(scans) == 1

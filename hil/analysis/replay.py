@@ -314,14 +314,13 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
     bank = DemodulatorBank(demods, acceleration=bool(compared))
     truth = run.truth
     replayed = {nm: report.Tables(run, window, commanded_rad_s) for nm in names}
-    # the recorded streams' metrics as the report's scan takes them (ab_table's recorded_scan): its blocks, its commanded speed
-    live = {nm: report.Tables(run, window, None if truth is not None else commanded_rad_s) for nm in recorded.values()}
-    width = n // report.PLOT_COLUMNS
-    scan_block = width * max(1, report.SCAN_BLOCK // width)
+    # the recorded streams' metrics by the report's scan (ab_table's recorded_scan): its blocks, its commanded speed
+    scan = report.Scan(run, tuple(recorded.values()), window, None if truth is not None else commanded_rad_s, None, False, False)
+    scan.stream()
     bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
     by_name = {nm: bufs[k] for k, nm in recorded.items()}
     same = dict.fromkeys(compared, True)
-    at = {"replay": 0, "scan": 0}  # the next sample of each kind of block
+    at = {"replay": 0}  # the next sample the replay's blocks have not compared
     # the demodulators run ahead in a thread of their own (the compiled bank lets go of the GIL),
     # a few blocks ahead at most, while this one reads the recorded estimates they are compared with
     done: queue.Queue = queue.Queue(maxsize=REPLAY_AHEAD)
@@ -354,15 +353,13 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
                     same[nm] = (np.array_equal(angle[p], buf.take("theta", a, b, True)) and np.array_equal(rate[p], buf.take("omega", a, b, True))
                                 and np.array_equal(accel[p], buf.take("alpha", a, b, True)))
             at["replay"] = b
-        while at["scan"] < n and min(at["scan"] + scan_block, n) <= upto:
-            a = at["scan"]
-            e = min(a + scan_block, n)
-            tt = (np.asarray(truth.theta_rad[a:e]), np.asarray(truth.omega_rad_s[a:e])) if truth is not None else ()
-            for nm, t in live.items():
-                t.add(a, by_name[nm].take("theta", a, e, False), by_name[nm].take("omega", a, e, False), *tt)
-            at["scan"] = e
+        while scan.done < len(scan.grid) and scan.grid[scan.done][1] <= upto:
+            a, e = scan.grid[scan.done]
+            scan.add(a, e, {nm: by_name[nm].take("theta", a, e, False) for nm in scan.names},
+                     {nm: by_name[nm].take("omega", a, e, False) for nm in scan.names})
+        scanned = scan.grid[scan.done][0] if scan.done < len(scan.grid) else n
         for buf in bufs.values():
-            buf.drop(min(at.values()))
+            buf.drop(min(at["replay"], scanned))
 
     chunks = reader.stream_estimates(path, progress)[1] if bufs else None  # no recorded estimates: nothing to read again
     worker = threading.Thread(target=demodulate, name="replay-demodulate", daemon=True)
@@ -381,11 +378,12 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
             chunks.close()
         stop.set()
         worker.join()
+        scan.finish()
     metrics = {nm: (t.metrics() if truth is not None else t.velocity()) for nm, t in replayed.items()}
     metrics = {nm: m for nm, m in metrics.items() if m is not None}
     res = Replayed(dataclasses.replace(run, estimates={}, latency_ns=None, warnings=list(run.warnings)), "streamed",
                    {nm: same[nm] for nm in recorded.values() if nm in same}, {nm: n for nm in recorded.values() if nm in same}, metrics)
-    rec_metrics = {nm: (t.metrics() if truth is not None else t.velocity()) for nm, t in live.items()}
+    rec_metrics = scan.metrics if truth is not None else scan.velocity
     rows = {}
     for name in dict.fromkeys([nm for nm, m in rec_metrics.items() if m is not None] + list(metrics)):
         rows[name] = {"recorded": rec_metrics.get(name), "replayed": metrics.get(name), "identical": res.identical.get(name)}

@@ -13,7 +13,7 @@ fast as a second and loses no excursion.
 
 A run of up to ``SMALL`` samples is computed on whole arrays, as it always was. A longer one
 (an hour at 10 kHz is 36 M samples a stream, its columns computed from the recording's rows) is
-read in one pass of blocks (:class:`_Scan`): every estimate stream that shares the run's sample
+read in one pass of blocks (:class:`Scan`): every estimate stream that shares the run's sample
 indices (and the truth's) is read once, block by block, into every number and figure the report
 needs (moments merged by Chan's formulas, peaks, settling, the min/max envelope of the figures, a
 fine histogram, the pairs), and the velocity spectra are taken a Welch segment at a time. The
@@ -610,7 +610,7 @@ def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=No
             and (got.with_spectra or not spectra))
     if not fits:
         c = None if commanded_rad_s is ANY else commanded_rad_s
-        got = _Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures),
+        got = Scan(run, names, window, c, progress, figures or (got is not None and got.with_figures),
                     spectra or (got is not None and got.with_spectra))
         got.columns({nm: run.estimates[nm] for nm in names})
         cache[window] = got
@@ -629,7 +629,7 @@ def _names(run: Run, scan) -> list:
     return list(run.estimates) + [n for n in (scan.names if scan is not None else ()) if n not in run.estimates]
 
 
-class _Scan:
+class Scan:
     """Everything the report computes of the streams ``names`` (sharing the run's sample indices),
     in one pass of column-aligned blocks: Table 2 metrics, Table 4, the pairs, the noise bands
     and spectra (Welch, a segment at a time in a worker thread) and, with ``figures``, the error
@@ -824,7 +824,7 @@ def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: f
     if not recorded:
         return True  # nothing to read again: the run is what decoding makes of it
     bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
-    scan = _Scan(run, tuple(recorded.values()), window, commanded_rad_s, progress, figures)
+    scan = Scan(run, tuple(recorded.values()), window, commanded_rad_s, progress, figures)
     scan.stream()
     env_t = run.t_ns.a  # each envelope frame's receive time (the run's frames in turn, from the first)
     latency: list = []
