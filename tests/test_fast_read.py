@@ -966,8 +966,11 @@ def test_hil_report_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
     from hil.cli.main import main
 
     swapped = _swapped_estimates(tmp_path / "swapped.mcap", 2, 777)
+    small = _ref_again(tmp_path / "small-chunks.mcap", lambda fr: [fr.frame(k) for k in range(len(fr))], chunk_size=1 << 14)
     assert main(["report", str(REF), "--out", str(tmp_path / "held"), "--json"]) == 0
     held = json.loads(capsys.readouterr().out)
+    assert main(["report", str(small), "--out", str(tmp_path / "small-held"), "--json"]) == 0
+    held_small = json.loads(capsys.readouterr().out)  # the bus's loads, summed chunk by chunk, differ from REF's in the last digit
     rec = recording.read(REF, accelerations=False, status=False)
     need = sum(c.nbytes for f in rec.channels.values() for c in (f.t_ns, f.flags, f.length, f.data, f.before) if c is not None)
     monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need + sum(len(v) for v in rec.attachments.values()) - 1)
@@ -984,6 +987,21 @@ def test_hil_report_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
     assert report.streamable(srec, srun) and not report.streamed(swapped, srec, srun, srec.scenario().window)  # out of turn, found as read
     assert main(["report", str(swapped), "--out", str(tmp_path / "swapped"), "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err
+    # the run read, but not with what the scan holds besides it (its spectra's rings and segments,
+    # the latency: here made as large as an hour's ten times over, the reference's being small)
+    srec, srun = recording.load(small, estimates="placing", latency=False)
+    with monkeypatch.context() as m:
+        m.setattr(report._Welch, "pushed_bytes", staticmethod(lambda streams, n: 3 << 30))
+        assert main(["report", str(small), "--out", str(tmp_path / "not"), "--json"]) == 2
+        assert "reporting" in capsys.readouterr().err
+    w0, w1 = report.window_positions(srun, srun.sample_index, srec.scenario().window)
+    read = recording.read(small, estimates="placing", latency=False).held_bytes()  # the read's count, with its estimates' bytes
+    need = max(read, srec.held_bytes() + report._Welch.pushed_bytes(3, w1 - w0) + 4 * 10_000)
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need)
+    code = main(["report", str(small), "--out", str(tmp_path / "small"), "--json"])
+    assert code == 0, capsys.readouterr().err
+    got = json.loads(capsys.readouterr().out)
+    assert got.pop("files") and held_small.pop("files") and got == held_small
     monkeypatch.setattr(report, "streamable", lambda rec, run: False)
     assert main(["report", str(REF), "--out", str(tmp_path / "not"), "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err

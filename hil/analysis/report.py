@@ -35,6 +35,7 @@ import numpy as np
 
 from hil.core import kernels
 from hil.core import metrics as metrics_mod
+from hil.errors import TooLarge
 from hil.protocol import wire
 from hil.recording.model import Arange, Column, Run, Stream, blocks, same_index
 
@@ -356,15 +357,18 @@ def _welch_nper(n: int) -> int:
 
 @dataclass
 class _Feed:
-    """A stream's Welch segments as its samples are pushed (:meth:`_Welch.push`)."""
+    """A stream's Welch segments as its samples are pushed (:meth:`_Welch.push`): the last
+    segment's worth of them in a ring, each segment copied out of it in order when its last
+    sample has come, for the worker."""
 
     starts: range  # each segment's first sample
     nper: int
     rate_hz: float
+    ring: np.ndarray | None  # sample s at (s - starts[0]) % nper (None once the scan is done)
     total: np.ndarray  # the segments' power, summed in order by the worker
-    begun: int = 0  # segments begun
-    open: list = field(default_factory=list)  # (first sample, array) of the segments begun and not yet full
-    last: object = None  # the future of the last segment given to the worker
+    at: int = 0  # the next sample to come
+    full: int = 0  # segments given to the worker
+    jobs: list = field(default_factory=list)  # their futures
 
 
 class _Welch:
@@ -452,37 +456,48 @@ class _Welch:
     def open(self, name: str, a: int, b: int, rate_hz: float) -> None:
         """A stream whose samples ``a .. b - 1`` will be pushed, in order (:meth:`push`)."""
         nper = _welch_nper(b - a)
-        self.feeds[name] = _Feed(range(a, b - nper + 1, nper - nper // 2), nper, rate_hz, np.zeros(nper // 2 + 1))
+        self.feeds[name] = _Feed(range(a, b - nper + 1, nper - nper // 2), nper, rate_hz, np.empty(nper), np.zeros(nper // 2 + 1), a)
         self.futures[name] = None
 
+    @staticmethod
+    def pushed_bytes(streams: int, n: int) -> int:
+        """What :meth:`open` and :meth:`push` hold for ``streams`` streams of ``n`` samples: each
+        stream's ring and a segment array for the worker."""
+        return 2 * streams * _welch_nper(n) * 8
+
     def push(self, name: str, a: int, values: np.ndarray) -> None:
-        """The stream's next samples, ``a .. a + len(values) - 1``; those in none of its segments
-        are let go."""
+        """The stream's next samples, ``a .. a + len(values) - 1`` (those past its last segment are let go)."""
         fd = self.feeds[name]
-        e = a + values.size
-        while fd.begun < len(fd.starts) and fd.starts[fd.begun] < e:
-            fd.open.append((fd.starts[fd.begun], self._take(fd.nper)))
-            fd.begun += 1
-        still = []
-        for s, z in fd.open:
-            lo, hi = max(a, s), min(e, s + fd.nper)
-            if hi > lo:
-                z.view(np.float64)[lo - s:hi - s] = values[lo - a:hi - a]
-            if s + fd.nper <= e:  # full: to the worker, which sums a stream's segments in the order given
-                fd.last = self.pool.submit(self._pushed, z, fd)
-            else:
-                still.append((s, z))
-        fd.open = still
+        if a != fd.at:
+            raise ValueError(f"spectrum of {name!r}: expected sample {fd.at} next, but got {a}")
+        nper, e = fd.nper, a + values.size
+        s = a
+        while s < e and fd.full < len(fd.starts):
+            end = fd.starts[fd.full] + nper  # where the next segment is full
+            b = min(e, end)
+            p = (s - fd.starts[0]) % nper
+            m = min(b - s, nper - p)  # up to the ring's end, then on from its start
+            fd.ring[p:p + m] = values[s - a:s - a + m]
+            fd.ring[:b - s - m] = values[s - a + m:b - a]
+            s = b
+            if s == end:  # to the worker, which sums a stream's segments in the order given
+                z = self._take(nper)
+                off = (fd.starts[fd.full] - fd.starts[0]) % nper
+                x = z.view(np.float64)
+                x[:nper - off] = fd.ring[off:]
+                x[nper - off:] = fd.ring[:off]
+                fd.jobs.append(self.pool.submit(self._pushed, z, fd))
+                fd.full += 1
+        fd.at = e
 
     def _take(self, nper: int) -> np.ndarray:
-        """A free segment array. A stream's blocks are no longer than half a segment, so it has
-        three begun and not yet full at most; past three a stream (and one more) the worker holds
-        the others, and gives one back."""
+        """A free segment array for the worker: one a stream (their segments are full at the same
+        samples); with every one at work, the next the worker gives back."""
         q = self.free.setdefault(nper, queue.Queue())
         try:
             return q.get_nowait()
         except queue.Empty:
-            if self.made.get(nper, 0) < 3 * len(self.feeds) + 1:
+            if self.made.get(nper, 0) < len(self.feeds):
                 self.made[nper] = self.made.get(nper, 0) + 1
                 return np.empty(nper // 2, np.complex128)
         return q.get()
@@ -496,11 +511,11 @@ class _Welch:
     def result(self, name: str):
         fd = self.feeds.get(name)
         if fd is not None:
-            if fd.open or fd.begun < len(fd.starts):
-                raise ValueError(f"spectrum of {name!r}: expected every sample of its segments pushed, but {len(fd.open)} "
-                                 f"segments are not full and {len(fd.starts) - fd.begun} not begun")
-            if fd.last is not None:
-                fd.last.result()  # the worker takes them in order: this one is the stream's last
+            if fd.full < len(fd.starts):
+                raise ValueError(f"spectrum of {name!r}: expected every sample of its segments pushed, but "
+                                 f"{len(fd.starts) - fd.full} segments are not full")
+            for job in fd.jobs:
+                job.result()
             return self._spectrum(fd.total, len(fd.starts), fd.nper, fd.rate_hz)
         if self.futures[name].cancel():  # not begun: here, beside the worker
             return self._stream(*self.jobs[name])
@@ -719,10 +734,12 @@ class Scan:
             self._let_go()
 
     def _let_go(self) -> None:
-        """The worker and the spectra's arrays (an hour's are 32 MB each, up to ten): the scan is kept on the run."""
+        """The worker and the spectra's arrays (an hour's are 32 MB each, six of them): the scan is kept on the run."""
         self.pool.shutdown(wait=True, cancel_futures=True)
         self.welch.buffers.clear()
         self.welch.free.clear()
+        for fd in self.welch.feeds.values():
+            fd.ring = None
 
     def _block(self, a: int, e: int, th_hat: dict, om_hat: dict) -> None:
         names, truth, h0, env, hist, tail = self.names, self.run.truth, self.h0, self.env, self.hist, self.tail
@@ -813,8 +830,10 @@ def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: f
     so :func:`summary`, :func:`figures` and :func:`write` then report what they would of the run
     read whole, the same numbers, without an hour's estimates (1.1 GB) ever held. False (nothing
     kept) where a stream's frames turn out not to be the envelope's in turn, which decoding would
-    place otherwise. ``progress(done, total)``: the scan's blocks."""
-    from hil.recording import reader
+    place otherwise; :class:`~hil.errors.TooLarge` where the run read and what the scan holds
+    (each stream's spectrum ring and segment, the latency: an hour's are 0.26 GB) pass the memory
+    budget. ``progress(done, total)``: the scan's blocks."""
+    from hil.recording import mcap_io, reader
 
     if not streamable(rec, run):
         return False
@@ -823,8 +842,16 @@ def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: f
     recorded = {k: slot_names[k] for k in range(wire.MAX_ESTIMATE_SLOTS) if rec.counts.standard[wire.frame_id(wire.estimate_name(k))]}
     if not recorded:
         return True  # nothing to read again: the run is what decoding makes of it
-    bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
     scan = Scan(run, tuple(recorded.values()), window, commanded_rad_s, progress, figures)
+    # what the scan holds besides the run (its spectra's rings and segments, the latency) within
+    # what the read was allowed: streamed, a run is read once whole and its estimates never
+    budget = mcap_io.memory_budget_bytes()
+    need = rec.held_bytes() + _Welch.pushed_bytes(len(recorded), scan.w1 - scan.w0) * (scan.rate_hz is not None) + 4 * (n // 2) * (0 in recorded)
+    if need > budget:
+        scan.finish()
+        raise TooLarge(f"recording: expected one whose run and scan fit the memory budget of {budget / 1e6:.0f} MB (half this machine's "
+                       f"memory), but reporting {str(path)!r} as it is read needs {need / 1e6:.0f} MB")
+    bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
     scan.stream()
     env_t = run.t_ns.a  # each envelope frame's receive time (the run's frames in turn, from the first)
     latency: list = []

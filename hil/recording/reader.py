@@ -128,6 +128,15 @@ class Recording:
             self._channels, self._counts = framebatch.channels_of(self._frames, selection())
         return self._counts
 
+    def held_bytes(self) -> int:
+        """What the read holds, as its memory budget counts it: the channels' columns (side bytes
+        held as steps as the bytes they stand for) and the attachments."""
+        cols = [c for f in self.channels.values() for c in (f.t_ns, f.flags, f.length, f.data, f.before) if c is not None]
+        cols += [f.id for f in self.channels.values() if f.id.ndim and f.id.strides[0]]  # one id a channel: no column
+        sides = [f.side.n * f.side.width if isinstance(f.side, framebatch.Steps) else f.side.nbytes
+                 for f in self.channels.values() if f.side is not None]
+        return sum(c.nbytes for c in cols) + sum(sides) + sum(len(v) for v in self.attachments.values())
+
     def scenario_text(self) -> tuple[str, str] | None:
         for name, data in self.attachments.items():
             if name.endswith(".toml"):
