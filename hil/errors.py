@@ -20,7 +20,12 @@ class UsageError(HilError):
 
 class TooLarge(UsageError):
     """What a command would hold of a recording does not fit the memory budget (half this
-    machine's memory)."""
+    machine's memory). ``foreseen``: said from the part of the file read so far, before the
+    budget was reached (the part may not be like the rest)."""
+
+    def __init__(self, message: str, foreseen: bool = False):
+        super().__init__(message)
+        self.foreseen = foreseen
 
 
 def expect(condition: bool, name: str, value: object, expected: str) -> None:

@@ -27,7 +27,7 @@ from hil import offline
 from hil.analysis import replay, report
 from hil.bus.interface import Frame
 from hil.core import kernels, metrics
-from hil.errors import UsageError
+from hil.errors import TooLarge, UsageError
 from hil.protocol import e2e, wire
 from hil.recording import framebatch, mcap_io, model
 from hil.recording import reader as recording
@@ -1008,3 +1008,85 @@ def test_hil_report_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
     monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: 100_000)  # not even the run without its estimates
     assert main(["report", str(REF), "--out", str(tmp_path / "not"), "--json"]) == 2
     assert "memory budget" in capsys.readouterr().err
+
+
+def test_a_read_that_may_foresee_its_end_stops_early_only_where_the_whole_would_pass_the_budget_by_far(monkeypatch, tmp_path):
+    """read_channels(foresee=True) on a file read at an even rate: where the whole would hold
+    twice the budget it stops after a twentieth of the file or so, saying it foresaw it; where the
+    whole fits (to the byte), or passes the budget by less than the margin, it reads as without
+    foresight (to the end, or to the budget)."""
+    path = _ref_again(tmp_path / "small-chunks.mcap", lambda fr: [fr.frame(k) for k in range(len(fr))], chunk_size=1 << 14)
+    sel = recording.selection(status=False, latency=False)
+    need = recording.read(path, status=False, latency=False).held_bytes()  # these channels, as the budget counts them
+    seen = []
+    real = framebatch.Collector.add
+
+    def add(self, piece, fraction=1.0):
+        seen.append(fraction)
+        return real(self, piece, fraction)
+    monkeypatch.setattr(framebatch.Collector, "add", add)
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need // 2)
+    with pytest.raises(recording.TooLarge, match="foreseen from the first") as e:
+        mcap_io.read_channels(path, sel, foresee=True)
+    assert e.value.foreseen and mcap_io.FORESEE_FROM <= seen[-1] < 0.2
+    seen.clear()
+    with pytest.raises(recording.TooLarge, match="needs more than") as e:
+        mcap_io.read_channels(path, sel)
+    assert not e.value.foreseen and seen[-1] > 0.4
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: int(need / 1.1))  # passed by less than the margin: at the budget
+    with pytest.raises(recording.TooLarge, match="needs more than") as e:
+        mcap_io.read_channels(path, sel, foresee=True)
+    assert not e.value.foreseen
+    seen.clear()
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need)  # fits, to the byte
+    got = mcap_io.read_channels(path, sel, foresee=True)
+    assert seen[-1] > 0.99 and len(got.channels[wire.ENVELOPE]) == 10_000  # the last chunk; the summary follows it
+
+
+def test_hil_report_and_replay_that_foresee_a_recording_too_large_stream_it_and_read_it_whole_where_the_stream_cannot(
+        forced_long, monkeypatch, capsys, tmp_path):
+    """With a budget the held read would pass by far, hil report and hil replay --offline stop
+    reading it early and stream it, with the held commands' output. Where the stream cannot take
+    the run, a foreseen stop is no verdict: the whole read decides (here, made to foresee a
+    recording that fits, it reads and reports it)."""
+    from hil.cli.main import main
+
+    small = _ref_again(tmp_path / "small-chunks.mcap", lambda fr: [fr.frame(k) for k in range(len(fr))], chunk_size=1 << 14)
+    assert main(["report", str(small), "--out", str(tmp_path / "held"), "--json"]) == 0
+    report_held = json.loads(capsys.readouterr().out)
+    assert main(["replay", str(small), "--offline", "--json"]) == 0
+    replay_held = json.loads(capsys.readouterr().out)
+    need = {"report": recording.read(small, accelerations=False, status=False).held_bytes(),  # as each command reads it
+            "replay": recording.read(small, status=False, latency=False).held_bytes()}
+    placing = recording.read(small, estimates="placing", latency=False).held_bytes()
+    assert placing < min(need.values()) / 2.5  # the run alone fits half
+    stops = []  # each read stopped as too large: foreseen or not
+    real = mcap_io.read_channels
+
+    def spy(*a, **k):
+        try:
+            return real(*a, **k)
+        except TooLarge as e:
+            stops.append(e.foreseen)
+            raise
+    monkeypatch.setattr(mcap_io, "read_channels", spy)
+    with monkeypatch.context() as m:
+        m.setattr(mcap_io, "memory_budget_bytes", lambda: need["report"] // 2)
+        assert main(["report", str(small), "--out", str(tmp_path / "streamed"), "--json"]) == 0
+        got = json.loads(capsys.readouterr().out)
+        assert stops == [True] and got.pop("files") and report_held.pop("files") and got == report_held
+        m.setattr(mcap_io, "memory_budget_bytes", lambda: need["replay"] // 2)
+        assert main(["replay", str(small), "--offline", "--json"]) == 0
+        got = json.loads(capsys.readouterr().out)
+        assert stops == [True, True]
+        assert got.pop("path") == "streamed" and got == {k: v for k, v in replay_held.items() if k != "path"}
+    monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: max(need.values()))  # both fit
+    monkeypatch.setattr(mcap_io, "FORESEE_MARGIN", 1e-3)  # and are foreseen too large
+    monkeypatch.setattr(report, "streamable", lambda rec, run: False)
+    stops.clear()
+    assert main(["report", str(small), "--out", str(tmp_path / "whole"), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert stops == [True] and got.pop("files") and got == report_held
+    stops.clear()
+    assert main(["replay", str(small), "--offline", "--json"]) == 0
+    assert stops == [True] and json.loads(capsys.readouterr().out) == replay_held

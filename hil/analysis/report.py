@@ -383,8 +383,9 @@ class _Welch:
       again for every segment (on a virtual machine a page touched the first time costs ten
       times a copy, and an hour's segments are 4 M samples).
     - ``open``, then ``push`` block after block in sample order: a stream as it is read, never
-      held whole (:func:`streamed`). Each segment is copied into one of a few arrays kept for
-      that and given to the worker once its last sample has come.
+      held whole (:func:`streamed`). Each stream's last segment of samples is a ring; a segment,
+      once its last sample has come, is copied out of it into one of a few arrays kept for the
+      worker (one a stream).
 
     The window is made once. What is kept of each stream is its noise bands and its spectrum
     thinned for the figure (:func:`_spectrum_points`)."""
@@ -657,7 +658,7 @@ class Scan:
         fs = run.sample_rate_hz
         k = run.sample_index
         n = len(k)
-        self.run, self.n, self.progress = run, n, progress
+        self.run, self.progress = run, progress
         self.names, self.with_figures, self.with_spectra, self.commanded = names, figures, spectra, commanded_rad_s
         self.streamed = False
         self.w0, self.w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it

@@ -48,19 +48,22 @@ def add_subparser(sub) -> None:
 
 def _offline(args) -> int:
     cmd = args.commanded_speed
-    too_large = None
+    too_large = got = None
     try:
-        with progress_bar("read", args.json, unit="MB") as p:
-            # the replay compares angles, speeds and accelerations with the recorded ones: not their
-            # status, nor when they were received
-            rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), status=False, latency=False)
+        rec, r = _held(args, foresee=not args.process)  # the process path has no other way to read it
     except TooLarge as e:
         if args.process:
             raise
         too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
     if too_large is not None:
-        res, rows, r = _streamed(args, too_large)
-    else:
+        got = _streamed(args)
+        if got is not None:
+            res, rows, r = got
+        elif too_large.foreseen:  # from the file's first part, and the stream cannot take it: the whole read decides
+            rec, r = _held(args)
+        else:
+            raise too_large
+    if got is None:
         scn = rec.scenario(args.overrides, held=False)  # offline() holds the length to the budget where it keeps estimates
         w = scn.window if scn is not None else Window()
         with progress_bar("replay", args.json, unit="block") as p:
@@ -93,10 +96,18 @@ def _offline(args) -> int:
     return 0
 
 
-def _streamed(args, too_large: TooLarge):
+def _held(args, foresee: bool = False) -> tuple:
+    with progress_bar("read", args.json, unit="MB") as p:
+        # the replay compares angles, speeds and accelerations with the recorded ones: not their
+        # status, nor when they were received
+        return recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), status=False, latency=False,
+                              foresee=foresee)
+
+
+def _streamed(args) -> tuple | None:
     """A recording too long to hold: the run without its estimates, then replayed as they are
     read, chunk by chunk (:func:`hil.analysis.replay.streamed`), where the run allows it; else
-    the error it was."""
+    None."""
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, None, truth_from_args(args), progress=megabytes(p), estimates="placing", latency=False)
     scn = rec.scenario(args.overrides, held=False)  # nothing of the run held per sample but what the read holds
@@ -106,9 +117,7 @@ def _streamed(args, too_large: TooLarge):
             print("note: the recording's estimates do not fit the memory budget: replaying them as they are read", file=sys.stderr)
         with progress_bar("replay", args.json, unit="MB") as p:
             got = replay.streamed(args.recording, rec, r, scn, scn.window, args.commanded_speed, progress=megabytes(p))
-    if got is None:
-        raise too_large
-    return (*got, r)
+    return None if got is None else (*got, r)
 
 
 def _bus(args) -> int:

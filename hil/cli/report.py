@@ -45,15 +45,19 @@ def run(args) -> int:
     out = output_dir("--out", args.out or src.with_suffix(""))
     too_large = None
     try:
-        with progress_bar("read", args.json, unit="MB") as p:
-            rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p),
-                                    bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
+        rec, r = _held(args, foresee=True)
+        w = _window(args, rec)
     except TooLarge as e:
         too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
     if too_large is not None:
-        rec, r, w = _streamed(args, too_large)
-    else:
-        w = _window(args, rec)
+        got = _streamed(args)
+        if got is not None:
+            rec, r, w = got
+        elif too_large.foreseen:  # from the file's first part, and the stream cannot take it: the whole read decides
+            rec, r = _held(args)
+            w = _window(args, rec)
+        else:
+            raise too_large
     with progress_bar("report", args.json, unit="block") as p:
         if args.no_figures:
             s = report.summary(r, w, cmd, progress=p)
@@ -94,19 +98,25 @@ def _window(args, rec) -> Window:
     return w
 
 
-def _streamed(args, too_large: TooLarge) -> tuple:
+def _held(args, foresee: bool = False) -> tuple:
+    with progress_bar("read", args.json, unit="MB") as p:
+        return recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p), foresee=foresee,
+                              bus_bitrates=(args.bitrate, args.data_bitrate), accelerations=False, status=False)  # it shows neither
+
+
+def _streamed(args) -> tuple | None:
     """A recording whose estimates are too long to hold: the run without them, then its scan made
     as they are read again, chunk by chunk (:func:`hil.analysis.report.streamed`), where the run
-    allows it; else the error it was."""
+    allows it; else None."""
     with progress_bar("read", args.json, unit="MB") as p:
         rec, r = recording.load(args.recording, args.overrides, truth_from_args(args), progress=megabytes(p), estimates="placing",
                                 bus_bitrates=(args.bitrate, args.data_bitrate), latency=False)
     if not report.streamable(rec, r):
-        raise too_large
+        return None
     if not args.json:
         print("note: the recording's estimates do not fit the memory budget: reporting them as they are read", file=sys.stderr)
     w = _window(args, rec)
     with progress_bar("scan", args.json, unit="block") as p:
         if not report.streamed(args.recording, rec, r, w, args.commanded_speed, progress=p, figures=not args.no_figures):
-            raise too_large
+            return None
     return rec, r, w

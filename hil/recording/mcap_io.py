@@ -979,8 +979,15 @@ def read_recording(path: str | Path, topics_only: bool = False, progress=None) -
     return out
 
 
+#: a read that may foresee its end (``read_channels(foresee=True)``) stops once this share of the
+#: file says the whole would hold more than FORESEE_MARGIN times the budget: the Collector's own
+#: guess of a channel's length from the share read, with room for a file not read at an even rate
+FORESEE_FROM = 0.05
+FORESEE_MARGIN = 1.25
+
+
 def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, visit=None, over_budget: str = "raise",
-                  work=None, take=None) -> RecordingFile:
+                  work=None, take=None, foresee: bool = False) -> RecordingFile:
     """The frames of the ids ``sel`` names, one :class:`framebatch.Frames` per channel
     (``channels``), and the count of every frame by id (``counts``), in one pass: each chunk's
     frames are sorted into the channels as it is decompressed (by worker threads) and the rest
@@ -991,7 +998,10 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
     needed). ``visit(batches)``: called with each chunk's frames batches (the columns of
     :func:`framebatch.unpack_columns`), in file order, before they are let go.
     ``work(t_ns, id, flags, length)``: run on each chunk's frames in the thread that decompressed
-    it (it must change nothing it shares), its results given to ``take`` in file order."""
+    it (it must change nothing it shares), its results given to ``take`` in file order.
+    ``foresee``: a :class:`TooLarge` as soon as the share of the file read says the whole would
+    pass the budget by far (FORESEE_FROM, FORESEE_MARGIN), not only at the budget: for a caller
+    with another way to read it."""
     f, size, out = _open(path)
     budget = memory_budget_bytes()
     col = framebatch.Collector(sel)
@@ -1008,7 +1018,8 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
                 counts.add(piece.counts)
                 continue
             col.add(piece, fraction)
-            need = col.nbytes + sum(len(v) for v in out.attachments.values())
+            attached = sum(len(v) for v in out.attachments.values())
+            need = col.nbytes + attached
             if need > budget:
                 if over_budget != "drop":
                     raise TooLarge(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this "
@@ -1016,6 +1027,10 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
                                      f"({out.frame_count} frames so far); hil info and hil export stream it")
                 dropped, counts = need, col.counts
                 col = None
+            elif foresee and fraction >= FORESEE_FROM and col.nbytes / fraction + attached > FORESEE_MARGIN * budget:
+                raise TooLarge(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this machine's "
+                               f"memory), but reading {str(path)!r} would need about {(col.nbytes / fraction + attached) / 1e6:.0f} MB "
+                               f"(foreseen from the first {100 * fraction:.0f} % of it)", foreseen=True)
     _finish(out)
     if dropped is None:
         out.channels, out.counts = col.result(), col.counts

@@ -457,7 +457,7 @@ TRUTH_MODES = ("frames", "scenario", "none")
 
 
 def read(path, progress=None, estimates: bool | str = True, visit=None, work=None, take=None, accelerations: bool = True,
-         status: bool = True, latency: bool = True) -> Recording:
+         status: bool = True, latency: bool = True, foresee: bool = False) -> Recording:
     """Read what decoding needs of a recording file (truncated files too, with warnings): only
     the channels of :func:`selection` (``estimates`` False leaves the ESTIMATE streams out,
     ``accelerations`` False their accelerations, ``status`` False their status and faults,
@@ -468,11 +468,13 @@ def read(path, progress=None, estimates: bool | str = True, visit=None, work=Non
     decoding needs, and a recording whose channels are too large to hold is a
     :class:`~hil.errors.TooLarge` only once every frame was visited (without a visit, as soon
     as they are). ``work`` and ``take``: per-chunk work
-    in the reading threads and its results in file order (as ``read_channels`` runs them)."""
+    in the reading threads and its results in file order (as ``read_channels`` runs them).
+    ``foresee``: too large as soon as the part read says so (``read_channels``), for a caller that
+    can read it another way."""
     from hil.recording import mcap_io
 
     f = mcap_io.read_channels(path, selection(estimates, accelerations, status, latency), progress, visit=visit,
-                              over_budget="raise" if visit is None else "drop", work=work, take=take)
+                              over_budget="raise" if visit is None else "drop", work=work, take=take, foresee=foresee)
     if f.channels is None:
         raise TooLarge(f"recording: expected one whose decoded channels fit the memory budget of {mcap_io.memory_budget_bytes() / 1e6:.0f} "
                          f"MB (half this machine's memory), but decoding {str(path)!r} needs {f.over_budget / 1e6:.0f} MB")
@@ -484,16 +486,17 @@ def read(path, progress=None, estimates: bool | str = True, visit=None, work=Non
 
 def load(path, overrides: list[str] | None = None, truth="frames", progress=None, estimates: bool | str = True,
          bus_bitrates: tuple[float, float] | None = None, accelerations: bool = True, status: bool = True,
-         latency: bool = True) -> tuple[Recording, Run]:
+         latency: bool = True, foresee: bool = False) -> tuple[Recording, Run]:
     """Read (:func:`read`) and decode (:func:`decode`) a recording file. ``bus_bitrates``
     (nominal, data phase): every frame read is measured on the way (``Run.bus``, as ``hil info``
     measures it, beside the DBC's budget). ``status`` False: the estimate streams carry no
     status; ``latency`` False: the run has no latency; ``estimates`` ``"placing"``: the run has
-    no estimate streams, but is placed as it would be with them (:func:`selection`)."""
+    no estimate streams, but is placed as it would be with them (:func:`selection`); ``foresee``
+    as :func:`read`."""
     bus = None if bus_bitrates is None else busload.MeasuredBus(*bus_bitrates, wire.bench_internal_ids())
     # the bus measured chunk by chunk in the threads that read them, merged here in order
     rec = read(path, progress, estimates, work=None if bus is None else framebatch.bus_work(bus), take=None if bus is None else bus.merge,
-               accelerations=accelerations, status=status, latency=latency)
+               accelerations=accelerations, status=status, latency=latency, foresee=foresee)
     if estimates == "placing":  # their counts and first frames are taken: their rows are another read's
         rec.channels.update({c.name: framebatch._empty(c) for c in selection("placing").channels if c.name.startswith("ESTIMATE")})
     run = decode(rec, overrides, truth)
