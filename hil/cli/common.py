@@ -12,7 +12,7 @@ import numpy as np
 
 from hil import scenario
 from hil.bus import config as bus_config
-from hil.errors import UsageError
+from hil.errors import TooLarge, UsageError
 from hil.protocol import wire
 
 TABLE2_COLUMNS = (("pos_avg", "pos AVG (rad)"), ("pos_std", "pos STD (rad)"), ("vel_avg", "vel AVG (rad/s)"),
@@ -74,6 +74,25 @@ def truth_from_args(args):
             raise UsageError(f"--truth-model: expected it alone, but --truth {args.truth} names another truth as well")
         return scenario.load(args.truth_model)
     return args.truth
+
+
+def held_or_streamed(held, streamed, can_stream: bool = True) -> tuple:
+    """(what ``held(foresee)`` read, None), or (None, what ``streamed()`` made) where the held
+    read is too large (foreseen from the file's first part where it ``can_stream``): the
+    recording read whole where it fits, else as it is read. A foreseen stop where the stream
+    cannot take the run (``streamed()`` None) is no verdict: the whole read decides."""
+    try:
+        return held(can_stream), None
+    except TooLarge as e:
+        if not can_stream:
+            raise
+        too_large = e.with_traceback(None)  # the read's arrays, which its traceback holds, let go before the stream
+    got = streamed()
+    if got is not None:
+        return None, got
+    if too_large.foreseen:
+        return held(False), None
+    raise too_large
 
 
 def output_dir(flag: str, path) -> Path:

@@ -16,12 +16,13 @@ from hil.cli.common import (
     add_set_argument,
     add_truth_arguments,
     config_from_args,
+    held_or_streamed,
     number,
     truth_from_args,
 )
 from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
-from hil.errors import TooLarge, UsageError
+from hil.errors import UsageError
 from hil.recording import mcap_io
 from hil.recording import reader as recording
 
@@ -48,22 +49,12 @@ def add_subparser(sub) -> None:
 
 def _offline(args) -> int:
     cmd = args.commanded_speed
-    too_large = got = None
-    try:
-        rec, r = _held(args, foresee=not args.process)  # the process path has no other way to read it
-    except TooLarge as e:
-        if args.process:
-            raise
-        too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
-    if too_large is not None:
-        got = _streamed(args)
-        if got is not None:
-            res, rows, r = got
-        elif too_large.foreseen:  # from the file's first part, and the stream cannot take it: the whole read decides
-            rec, r = _held(args)
-        else:
-            raise too_large
-    if got is None:
+    # the process path has no other way to read it than whole
+    held, got = held_or_streamed(lambda foresee: _held(args, foresee), lambda: _streamed(args), can_stream=not args.process)
+    if got is not None:
+        res, rows, r = got
+    else:
+        rec, r = held
         scn = rec.scenario(args.overrides, held=False)  # offline() holds the length to the budget where it keeps estimates
         w = scn.window if scn is not None else Window()
         with progress_bar("replay", args.json, unit="block") as p:

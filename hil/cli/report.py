@@ -14,6 +14,7 @@ from hil.cli.common import (
     add_set_argument,
     add_truth_arguments,
     bus_text,
+    held_or_streamed,
     input_file,
     metrics_table,
     output_dir,
@@ -22,7 +23,6 @@ from hil.cli.common import (
 )
 from hil.cli.progress import megabytes, progress_bar
 from hil.core.metrics import Window
-from hil.errors import TooLarge
 from hil.recording import reader as recording
 
 
@@ -43,21 +43,12 @@ def run(args) -> int:
     cmd = args.commanded_speed
     src = input_file("recording", args.recording, "an MCAP recording")
     out = output_dir("--out", args.out or src.with_suffix(""))
-    too_large = None
-    try:
-        rec, r = _held(args, foresee=True)
+    held, got = held_or_streamed(lambda foresee: _held(args, foresee), lambda: _streamed(args))
+    if held is not None:
+        rec, r = held
         w = _window(args, rec)
-    except TooLarge as e:
-        too_large = e.with_traceback(None)  # handled below: the read's arrays, which its traceback holds, let go first
-    if too_large is not None:
-        got = _streamed(args)
-        if got is not None:
-            rec, r, w = got
-        elif too_large.foreseen:  # from the file's first part, and the stream cannot take it: the whole read decides
-            rec, r = _held(args)
-            w = _window(args, rec)
-        else:
-            raise too_large
+    else:
+        rec, r, w = got
     with progress_bar("report", args.json, unit="block") as p:
         if args.no_figures:
             s = report.summary(r, w, cmd, progress=p)
