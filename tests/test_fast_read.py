@@ -814,10 +814,8 @@ def test_hil_replay_of_a_recording_too_large_to_hold_streams_it(forced_long, mon
 
     assert main(["replay", str(REF), "--offline", "--json"]) == 0
     held = json.loads(capsys.readouterr().out)
-    def holds(**kw) -> int:  # what the read holds (the budget's count: the columns and the attachments)
-        rec = recording.read(REF, latency=False, **kw)
-        cols = [c for f in rec.channels.values() for c in (f.t_ns, f.flags, f.length, f.data, f.before) if c is not None]
-        return sum(c.nbytes for c in cols) + sum(len(v) for v in rec.attachments.values())
+    def holds(**kw) -> int:  # what the read holds, as the budget counts it
+        return recording.read(REF, latency=False, **kw).held_bytes()
 
     held_bytes, placing = holds(status=False), holds(estimates="placing")
     budget = held_bytes - 1  # the run fits, the estimates with it do not (they also hold their counters apart)

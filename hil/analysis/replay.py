@@ -353,11 +353,7 @@ def streamed(path, rec: Recording, run: Run, scn, window, commanded_rad_s: float
                     same[nm] = (np.array_equal(angle[p], buf.take("theta", a, b, True)) and np.array_equal(rate[p], buf.take("omega", a, b, True))
                                 and np.array_equal(accel[p], buf.take("alpha", a, b, True)))
             at["replay"] = b
-        while scan.done < len(scan.grid) and scan.grid[scan.done][1] <= upto:
-            a, e = scan.grid[scan.done]
-            scan.add(a, e, {nm: by_name[nm].take("theta", a, e, False) for nm in scan.names},
-                     {nm: by_name[nm].take("omega", a, e, False) for nm in scan.names})
-        scanned = scan.grid[scan.done][0] if scan.done < len(scan.grid) else n
+        scanned = scan.add_ready(by_name, upto)
         for buf in bufs.values():
             buf.drop(min(at["replay"], scanned))
 

@@ -612,9 +612,8 @@ def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=No
     ``spectra`` False: a caller that needs only Tables 2 and 4 (replay's comparison) is spared
     the Welch segments (an hour's are a third of the scan). A run scanned as its estimates were
     read (:func:`streamed`) has that scan, made with everything, and no other."""
-    cache = run.__dict__.setdefault("_report_scans", {})
-    got = cache.get(window)
-    if got is not None and got.streamed:
+    got = _streamed(run, window)
+    if got is not None:
         if commanded_rad_s is not ANY and got.commanded != commanded_rad_s:
             raise ValueError(f"commanded speed: expected the {got.commanded} rad/s the run's estimates were scanned for as they "
                              f"were read, but got {commanded_rad_s}")
@@ -622,6 +621,8 @@ def _scan(run: Run, window: metrics_mod.Window, commanded_rad_s=ANY, progress=No
     names = _scan_names(run)
     if not names:
         return None
+    cache = run.__dict__.setdefault("_report_scans", {})
+    got = cache.get(window)
     fits = (got is not None and (commanded_rad_s is ANY or got.commanded == commanded_rad_s) and (got.with_figures or not figures)
             and (got.with_spectra or not spectra))
     if not fits:
@@ -658,7 +659,7 @@ class Scan:
         fs = run.sample_rate_hz
         k = run.sample_index
         n = len(k)
-        self.run, self.progress = run, progress
+        self.run, self.n, self.progress = run, n, progress
         self.names, self.with_figures, self.with_spectra, self.commanded = names, figures, spectra, commanded_rad_s
         self.streamed = False
         self.w0, self.w1 = window_positions(run, k, window)  # the metric window, as windowed() and compare() take it
@@ -725,6 +726,16 @@ class Scan:
                 for nm in self.names:
                     self.welch.push(nm, lo, om_hat[nm][lo - a:hi - a])
         self._block(a, e, th_hat, om_hat)
+
+    def add_ready(self, buffers: dict, upto: int) -> int:
+        """Every block of the grid not yet added that ends by sample ``upto``, from ``buffers``
+        (name -> a stream as it is read: :class:`hil.recording.reader.EstimateBuffer`); the first
+        sample not yet scanned, which the buffers need not hold any more before."""
+        while self.done < len(self.grid) and self.grid[self.done][1] <= upto:
+            a, e = self.grid[self.done]
+            self.add(a, e, {nm: buffers[nm].take("theta", a, e, False) for nm in self.names},
+                     {nm: buffers[nm].take("omega", a, e, False) for nm in self.names})
+        return self.grid[self.done][0] if self.done < len(self.grid) else self.n
 
     def finish(self) -> None:
         """After the last block of :meth:`add`; or, before it, to let the worker go (the scan is then not done)."""
@@ -853,6 +864,7 @@ def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: f
         raise TooLarge(f"recording: expected one whose run and scan fit the memory budget of {budget / 1e6:.0f} MB (half this machine's "
                        f"memory), but reporting {str(path)!r} as it is read needs {need / 1e6:.0f} MB")
     bufs = {k: reader.EstimateBuffer(s0, n) for k in recorded}
+    by_name = {recorded[k]: b for k, b in bufs.items()}
     scan.stream()
     env_t = run.t_ns.a  # each envelope frame's receive time (the run's frames in turn, from the first)
     latency: list = []
@@ -867,13 +879,9 @@ def streamed(path, rec, run: Run, window: metrics_mod.Window, commanded_rad_s: f
                     return False
                 if k == 0:
                     latency.append(reader.frame_latency(c.t_ns, env_t[m0:m0 + c.counter.size]))
-            upto = min(b.hi for b in bufs.values())
-            while scan.done < len(scan.grid) and scan.grid[scan.done][1] <= upto:
-                a, e = scan.grid[scan.done]
-                scan.add(a, e, {nm: bufs[k].take("theta", a, e, False) for k, nm in recorded.items()},
-                         {nm: bufs[k].take("omega", a, e, False) for k, nm in recorded.items()})
-                for b in bufs.values():
-                    b.drop(e)
+            scanned = scan.add_ready(by_name, min(b.hi for b in bufs.values()))
+            for b in bufs.values():
+                b.drop(scanned)
         if scan.done < len(scan.grid):
             return False  # the file ended before the run's estimates did
     finally:
