@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hil import offline, scenario
-from hil.analysis import report
+from hil.analysis import forking, report
 from hil.recording import model as run
 
 
@@ -63,3 +63,49 @@ def test_latency_percentiles_of_the_integers_are_numpy_s_of_the_microseconds(dty
     want = np.percentile(ns / 1e3, [50, 99, 99.9])
     assert [got["p50_us"], got["p99_us"], got["p999_us"]] == pytest.approx(want.tolist(), rel=1e-12)
     assert got["max_us"] == ns.max() / 1e3 and np.array_equal(ns, before)
+
+
+def test_figures_drawn_by_two_processes_are_the_figures_drawn_by_one(tmp_path, monkeypatch):
+    """The report's figures are split over a forked child and this process: each file is the one
+    a single process draws, byte for byte (Agg and PNG are deterministic), under its own name."""
+    r = offline.run(scenario.load("paper-case2", ["scenario.duration_s=0.6"]))
+    rn = run.from_offline(r)
+    calls = []
+    real = forking.forked
+    monkeypatch.setattr(forking, "forked", lambda fn, jobs, meanwhile=None: calls.append(len(jobs)) or real(fn, jobs, meanwhile))
+    monkeypatch.setattr(forking, "WORKERS", 2)
+    two = report.figures(rn, tmp_path / "two", r.scenario.window)
+    monkeypatch.setattr(forking, "WORKERS", 1)
+    one = report.figures(rn, tmp_path / "one", r.scenario.window)
+    assert calls == [2]  # forked once, with two processes' shares; one process: not forked
+    assert list(two) == list(one) == ["errors", "estimates", "histograms", "spectra"]
+    for key in one:
+        assert two[key] == tmp_path / "two" / f"{key}.png"
+        assert two[key].read_bytes() == one[key].read_bytes(), key
+
+
+def test_a_forked_worker_s_exception_is_raised_here_and_no_child_is_left():
+    """forking.forked: the first job here, the others in children, results in order; a child's
+    exception comes back as a RuntimeError with its type and message, and no child outlives the
+    call."""
+    import multiprocessing
+
+    assert forking.forked(pow, [(2, 3), (3, 2), (5, 1)]) == [8, 9, 5]
+    with pytest.raises(RuntimeError, match=r"ZeroDivisionError: .*by zero"):
+        forking.forked(divmod, [(1, 1), (1, 0)])
+    assert multiprocessing.active_children() == []
+
+
+def test_no_fork_here_draws_every_figure_in_this_process(tmp_path, monkeypatch):
+    """Where the platform has no fork, forked says so (None) and the report draws them all here."""
+    import multiprocessing
+
+    def no_fork(method=None):
+        raise ValueError(f"cannot find context for {method!r}")
+
+    monkeypatch.setattr(multiprocessing, "get_context", no_fork)
+    assert forking.forked(pow, [(2, 3), (3, 2)]) is None
+    monkeypatch.setattr(forking, "WORKERS", 2)
+    r = offline.run(scenario.load("paper-case2", ["scenario.duration_s=0.6"]))
+    paths = report.figures(run.from_offline(r), tmp_path, r.scenario.window)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{k}.png" for k in paths) and len(paths) == 4

@@ -21,7 +21,6 @@ Bus replay (:func:`to_bus`) re-emits recorded frames with their original timing,
 from __future__ import annotations
 
 import dataclasses
-import os
 import queue
 import threading
 import time
@@ -29,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.analysis import report
+from hil.analysis import forking, report
 from hil.analysis.report import compare, velocity_stats
 from hil.core.demodulators import DemodulatorBank, build_demodulator
 from hil.errors import UsageError
@@ -152,63 +151,7 @@ def _batch_group(scn, names: list, run: Run, keep: bool, window, commanded_rad_s
 
 
 #: processes the fast path's demodulators of a long run may use
-WORKERS = max(1, os.cpu_count() or 1)
-
-
-def _forked(fn, jobs: list, meanwhile=None) -> list:
-    """``fn(*job)`` for each job, all but the first in forked child processes (they share the
-    parent's decoded run, copy-on-write) and the first here, at the same time; the results in
-    order. None where fork is not available (the caller runs them one by one). ``meanwhile()``,
-    if given, runs here after the first job, while the children may still be at theirs."""
-    import multiprocessing
-    import pickle
-
-    try:
-        ctx = multiprocessing.get_context("fork")
-    except ValueError:
-        return None
-    children = []
-    try:
-        for job in jobs[1:]:
-            r, w = ctx.Pipe(duplex=False)
-
-            def child(w=w, job=job):
-                try:
-                    w.send_bytes(pickle.dumps(("ok", fn(*job))))
-                except BaseException as e:  # noqa: BLE001 - whatever it was goes back to the parent
-                    w.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
-                finally:
-                    w.close()
-
-            p = ctx.Process(target=child, daemon=True)
-            p.start()
-            w.close()
-            children.append((p, r))
-    except OSError:
-        for p, _r in children:
-            p.kill()
-            p.join()
-        return None
-    try:
-        first = fn(*jobs[0])
-        if meanwhile is not None:
-            meanwhile()
-        out = [first]
-        for p, r in children:
-            try:
-                status, value = pickle.loads(r.recv_bytes())
-            except EOFError:
-                status, value = "error", f"the replay worker {p.pid} ended without a result (exit code {p.exitcode})"
-            p.join()
-            if status != "ok":
-                raise RuntimeError(value)
-            out.append(value)
-        return out
-    finally:
-        for p, _r in children:
-            if p.is_alive():
-                p.kill()
-                p.join()
+WORKERS = forking.WORKERS
 
 
 def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_process: bool = False, keep: bool = True,
@@ -247,7 +190,7 @@ def offline(rec: Recording, run: Run, overrides: list[str] | None = None, force_
             DemodulatorBank([build_demodulator(c, scn.sample_rate_hz, None, scn.detection, scn.correction)
                              for c in scn.demodulators.values()]).process(
                 np.zeros(2), np.ones(2))  # load the compiled kernels here once, not in every child
-            results = _forked(_batch_group, jobs, meanwhile)
+            results = forking.forked(_batch_group, jobs, meanwhile)
         if results is None:
             results = [_batch_group(*job) for job in jobs]
         got = {nm: r for res in results for nm, r in res.items()}

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.analysis import forking
 from hil.core import kernels
 from hil.core import metrics as metrics_mod
 from hil.errors import TooLarge
@@ -1003,48 +1004,45 @@ def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
     return out
 
 
-def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> dict:
-    """Write the figures into ``out``; return their paths. Always estimates.png (the paper's Figure
-    12) and spectra.png (velocity noise); with truth also errors.png (Figures 9 and 10) and
-    histograms.png, and the truth in estimates.png."""
-    import matplotlib
+def _draw_errors(plt, path: Path, data: dict, window: metrics_mod.Window) -> Path:
+    """Errors over time (the paper's Figures 9 and 10), zoomed on the steady state."""
+    pos = {n: v[0] for n, v in data["errors"].items()}
+    vel = {n: v[1] for n, v in data["errors"].items()}
+    return _time_figure(plt, path, pos, vel, ("position error (rad)", "velocity error (rad/s)"),
+                        "Estimation errors (truth - estimate), as the paper's Figures 9 and 10", window.start_s)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    data = _figure_data(run, window, progress)
-    if run.truth is not None:
-        # errors over time (paper Figures 9 and 10), zoomed on the steady state
-        pos = {n: v[0] for n, v in data["errors"].items()}
-        vel = {n: v[1] for n, v in data["errors"].items()}
-        paths["errors"] = _time_figure(plt, out / "errors.png", pos, vel, ("position error (rad)", "velocity error (rad/s)"),
-                                       "Estimation errors (truth - estimate), as the paper's Figures 9 and 10", window.start_s)
-    # estimates (paper Figure 12), with the truth where there is truth
+def _draw_estimates(plt, path: Path, data: dict, window: metrics_mod.Window) -> Path:
+    """The estimates (the paper's Figure 12), with the truth where there is truth."""
     pos = {"truth": data["truth"][0]} if data["truth"] is not None and data["errors"] else {}
     vel = {"truth": data["truth"][1]} if data["truth"] is not None and data["errors"] else {}
     for n, (p_, v_) in data["estimates"].items():
         pos[n], vel[n] = p_, v_
-    paths["estimates"] = _time_figure(plt, out / "estimates.png", pos, vel, ("position (rad)", "velocity (rad/s)"),
-                                      "Estimated rotor position and velocity, as the paper's Figure 12", None)
-    if data["errors"]:  # error histograms over the steady-state window
-        fig, (hp, hv) = plt.subplots(1, 2, figsize=(11, 4.2))
-        for name, (hpos, hvel) in data["histograms"].items():
-            hp.stairs(hpos[0], hpos[1], label=name)
-            hv.stairs(hvel[0], hvel[1], label=name)
-        hp.set_xlabel("position error (rad)")
-        hv.set_xlabel("velocity error (rad/s)")
-        for ax in (hp, hv):
-            ax.set_ylabel("density")
-            ax.grid(True, alpha=0.3)
-            ax.legend()
-        fig.suptitle(f"Error distributions from {window.start_s:g} s")
-        fig.tight_layout()
-        paths["histograms"] = out / "histograms.png"
-        fig.savefig(paths["histograms"], dpi=100)
-        plt.close(fig)
-    # velocity noise spectra over the window: what separates the loops without a reference
+    return _time_figure(plt, path, pos, vel, ("position (rad)", "velocity (rad/s)"),
+                        "Estimated rotor position and velocity, as the paper's Figure 12", None)
+
+
+def _draw_histograms(plt, path: Path, data: dict, window: metrics_mod.Window) -> Path:
+    """The error histograms over the steady-state window."""
+    fig, (hp, hv) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, (hpos, hvel) in data["histograms"].items():
+        hp.stairs(hpos[0], hpos[1], label=name)
+        hv.stairs(hvel[0], hvel[1], label=name)
+    hp.set_xlabel("position error (rad)")
+    hv.set_xlabel("velocity error (rad/s)")
+    for ax in (hp, hv):
+        ax.set_ylabel("density")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"Error distributions from {window.start_s:g} s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _draw_spectra(plt, path: Path, data: dict, window: metrics_mod.Window) -> Path:
+    """The velocity noise spectra over the window: what separates the loops without a reference."""
     fig, ax = plt.subplots(figsize=(10, 4.5))
     for name, (f, asd) in data["spectra"].items():
         ax.loglog(f, asd, lw=0.8, label=name)
@@ -1055,10 +1053,44 @@ def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> d
     if ax.lines:
         ax.legend()
     fig.tight_layout()
-    paths["spectra"] = out / "spectra.png"
-    fig.savefig(paths["spectra"], dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    return paths
+    return path
+
+
+#: each figure's drawing, in the order the figures are listed
+_DRAW = {"errors": _draw_errors, "estimates": _draw_estimates, "histograms": _draw_histograms, "spectra": _draw_spectra}
+
+
+def _draw(names: list, data: dict, window: metrics_mod.Window, out: Path) -> dict:
+    """Draw the figures ``names`` of ``data`` into ``out``: name -> path."""
+    import matplotlib.pyplot as plt
+
+    return {n: _DRAW[n](plt, out / f"{n}.png", data, window) for n in names}
+
+
+def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> dict:
+    """Write the figures into ``out``; return their paths. Always estimates.png (the paper's Figure
+    12) and spectra.png (velocity noise); with truth also errors.png (Figures 9 and 10) and
+    histograms.png, and the truth in estimates.png. The figures are drawn by two processes at
+    once where there are two cores (one forked, sharing the figures' data): matplotlib spends a
+    third of a second a figure, most of a short run's report."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - here, before a fork, so that the child need not import it
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = _figure_data(run, window, progress)
+    names = [n for n in _DRAW if n != "errors" or run.truth is not None]
+    if not data["errors"]:
+        names.remove("histograms")
+    jobs = [(names[0::2], data, window, out), (names[1::2], data, window, out)] if forking.WORKERS > 1 and len(names) > 1 else []
+    drawn = forking.forked(_draw, jobs) if jobs else None
+    if drawn is None:
+        drawn = [_draw(names, data, window, out)]
+    got = {k: v for d in drawn for k, v in d.items()}
+    return {n: got[n] for n in names}
 
 
 #: points a spectrum is drawn with at most (log-spaced columns, min and max of each): a long run's
