@@ -2,6 +2,7 @@
 pictures, the Markdown links them, and long series are decimated without losing an excursion."""
 
 import json
+from pathlib import Path
 
 import matplotlib.image
 import numpy as np
@@ -84,16 +85,46 @@ def test_figures_drawn_by_two_processes_are_the_figures_drawn_by_one(tmp_path, m
         assert two[key].read_bytes() == one[key].read_bytes(), key
 
 
+class _Unpicklable(Exception):
+    def __reduce__(self):
+        raise TypeError("not this one")
+
+
+def _raise_unpicklable(x):
+    raise _Unpicklable(f"no pickle for {x}")
+
+
 def test_a_forked_worker_s_exception_is_raised_here_and_no_child_is_left():
     """forking.forked: the first job here, the others in children, results in order; a child's
-    exception comes back as a RuntimeError with its type and message, and no child outlives the
-    call."""
+    exception is raised here as it was (one that does not pickle: a RuntimeError with its type and
+    message), and no child outlives the call."""
     import multiprocessing
 
     assert forking.forked(pow, [(2, 3), (3, 2), (5, 1)]) == [8, 9, 5]
-    with pytest.raises(RuntimeError, match=r"ZeroDivisionError: .*by zero"):
+    with pytest.raises(ZeroDivisionError, match="by zero"):
         forking.forked(divmod, [(1, 1), (1, 0)])
+    with pytest.raises(RuntimeError, match=r"_Unpicklable: no pickle for 2"):
+        forking.forked(lambda x: x if x == 1 else _raise_unpicklable(x), [(1,), (2,)])
     assert multiprocessing.active_children() == []
+
+
+def test_a_full_disk_while_the_forked_child_draws_is_the_one_line_error(tmp_path, monkeypatch, capsys):
+    """A figure the forked child cannot write (here: the disk full as it draws the estimates)
+    reaches hil report's error handling as the OSError it was: one line, exit 1, no traceback."""
+    import errno
+    import os
+
+    from hil.cli import main as main_mod
+
+    def full(plt, path, data, window):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setitem(report._DRAW, "estimates", full)  # drawn by the child: the second of the four
+    monkeypatch.setattr(forking, "WORKERS", 2)
+    rec = Path(__file__).resolve().parent.parent / "recordings" / "reference" / "paper-case2.mcap"
+    assert main_mod.main(["report", str(rec), "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error: the system refused a write" in err and os.strerror(errno.ENOSPC) in err
 
 
 def test_no_fork_here_draws_every_figure_in_this_process(tmp_path, monkeypatch):

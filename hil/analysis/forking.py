@@ -16,8 +16,9 @@ def forked(fn, jobs: list, meanwhile=None) -> list | None:
     parent's data, copy-on-write) and the first here, at the same time; the results in order
     (each child's pickled back through a pipe). None where fork is not available (the caller
     runs them one by one). ``meanwhile()``, if given, runs here after the first job, while the
-    children may still be at theirs. A child's exception is a RuntimeError here, with its type
-    and message; children still running when this returns or raises are killed."""
+    children may still be at theirs. A child's exception is raised here as it was raised there (an
+    OSError with its errno and path, say); one that does not pickle, as a RuntimeError with its
+    type and message. Children still running when this returns or raises are killed."""
     import multiprocessing
     import pickle
 
@@ -34,7 +35,10 @@ def forked(fn, jobs: list, meanwhile=None) -> list | None:
                 try:
                     w.send_bytes(pickle.dumps(("ok", fn(*job))))
                 except BaseException as e:  # noqa: BLE001 - whatever it was goes back to the parent
-                    w.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
+                    try:  # itself, so that the parent's callers see what they would have in one process
+                        w.send_bytes(pickle.dumps(("raise", e)))
+                    except Exception:  # noqa: BLE001 - an exception that does not pickle: its type and message
+                        w.send_bytes(pickle.dumps(("error", f"{type(e).__name__}: {e}")))
                 finally:
                     w.close()
 
@@ -58,6 +62,8 @@ def forked(fn, jobs: list, meanwhile=None) -> list | None:
             except EOFError:
                 status, value = "error", f"the worker process {p.pid} ended without a result (exit code {p.exitcode})"
             p.join()
+            if status == "raise":
+                raise value
             if status != "ok":
                 raise RuntimeError(value)
             out.append(value)
