@@ -12,7 +12,8 @@ Then, in a fresh child process (so its peak RSS is the steps' own, not the synth
 step a user runs: read + decode (what hil report and hil replay read), offline replay with the
 recorded configuration (the batch path), the report with its figures, and their sum (end to end);
 the peak RSS after each step. And, unless ``--no-cli``, the two commands a user types, each its
-own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS. With
+own process: ``hil report REC`` and ``hil replay REC --offline``, wall time and peak RSS, and
+``hil report`` of the 2 s reference recording (the wait a user has most often). With
 ``--streamed``, the replay and the report those commands fall back to for a recording too large
 to hold, each in a process of its own (they read the file twice, the second time only for the
 estimates).
@@ -47,6 +48,7 @@ TICK_NS = 100_000_000  # heartbeats and STATUS pages: 10 Hz
 def _rows(payloads: list[bytes]) -> np.ndarray:
     return np.frombuffer(b"".join(payloads), np.uint8).reshape(len(payloads), -1) if payloads else np.zeros((0, 8), np.uint8)
 ROOT = Path(__file__).resolve().parent.parent
+REFERENCE = ROOT / "recordings" / "reference" / "paper-case2.mcap"
 
 
 def _payloads(name: str, values: dict) -> np.ndarray:
@@ -283,6 +285,8 @@ def main() -> None:
         hil = [sys.executable, "-m", "hil"]
         out["cli_report"] = _timed(hil + ["report", str(path.resolve()), "--out", str(Path(tmp.name) / "cli-report")], args.code)
         out["cli_replay"] = _timed(hil + ["replay", str(path.resolve()), "--offline"], args.code)
+        # the everyday wait: a short bench recording's report, mostly the libraries' first use
+        out["cli_report_reference"] = _timed(hil + ["report", str(REFERENCE), "--out", str(Path(tmp.name) / "reference-report")], args.code)
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -306,6 +310,9 @@ def main() -> None:
     for name in ("cli_report", "cli_replay"):
         if name in out:
             print(f"  hil {name[4:]:14} {out[name]['s']:7.2f} s   peak RSS {out[name]['peak_rss_mb']:6.0f} MB (own process)")
+    if "cli_report_reference" in out:
+        print(f"  hil report of {REFERENCE.name} (2 s): {out['cli_report_reference']['s']:.2f} s   peak RSS "
+              f"{out['cli_report_reference']['peak_rss_mb']:.0f} MB (own process)")
 
 
 if __name__ == "__main__":
