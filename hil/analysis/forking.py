@@ -1,7 +1,6 @@
 """Work split over forked child processes that share the parent's memory copy-on-write: the
-demodulators of a long replay, the figures of a report. Threads would not help here: the
-demodulator groups decode the run in Python between their compiled calls, and matplotlib draws
-holding the GIL."""
+demodulator groups of a long replay, the figures of a report (matplotlib draws holding the GIL,
+so threads would take turns at them)."""
 
 from __future__ import annotations
 
