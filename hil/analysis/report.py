@@ -951,10 +951,9 @@ def _time_figure(plt, path: Path, top: dict, bottom: dict, ylabels: tuple, title
         ax.legend(loc="upper right")
     axes[1].set_xlabel("sample time (s)")
     axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from hil.analysis.figures import _save
+
+    return _save(fig, path)
 
 
 def _figure_data(run: Run, window: metrics_mod.Window, progress=None) -> dict:
@@ -1035,10 +1034,9 @@ def _draw_histograms(plt, path: Path, data: dict, window: metrics_mod.Window) ->
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.suptitle(f"Error distributions from {window.start_s:g} s")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from hil.analysis.figures import _save
+
+    return _save(fig, path)
 
 
 def _draw_spectra(plt, path: Path, data: dict, window: metrics_mod.Window) -> Path:
@@ -1052,10 +1050,9 @@ def _draw_spectra(plt, path: Path, data: dict, window: metrics_mod.Window) -> Pa
     ax.grid(True, which="both", alpha=0.3)
     if ax.lines:
         ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from hil.analysis.figures import _save
+
+    return _save(fig, path)
 
 
 #: each figure's drawing, in the order the figures are listed
@@ -1064,7 +1061,7 @@ _DRAW = {"errors": _draw_errors, "estimates": _draw_estimates, "histograms": _dr
 
 def _draw(names: list, data: dict, window: metrics_mod.Window, out: Path) -> dict:
     """Draw the figures ``names`` of ``data`` into ``out``: name -> path."""
-    import matplotlib.pyplot as plt
+    from hil.analysis.figures import plt
 
     return {n: _DRAW[n](plt, out / f"{n}.png", data, window) for n in names}
 
@@ -1075,10 +1072,7 @@ def figures(run: Run, out: Path, window: metrics_mod.Window, progress=None) -> d
     histograms.png, and the truth in estimates.png. The figures are drawn by two processes at
     once where there are two cores (one forked, sharing the figures' data): matplotlib spends a
     third of a second a figure, most of a short run's report."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401 - here, before a fork, so that the child need not import it
+    import hil.analysis.figures  # noqa: F401 - matplotlib (Agg) here, before a fork, so that the child need not import it
 
     out.mkdir(parents=True, exist_ok=True)
     data = _figure_data(run, window, progress)
@@ -1189,10 +1183,7 @@ def bus_markdown(b: dict) -> str:
 def _import_matplotlib():
     """Import matplotlib (Agg) in a thread of its own; the thread, to join before drawing."""
     def load():
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot  # noqa: F401 - imported for figures()
+        import hil.analysis.figures  # noqa: F401 - matplotlib (Agg), imported for figures()
 
     t = threading.Thread(target=load, name="report-matplotlib", daemon=True)
     t.start()

@@ -163,10 +163,7 @@ def tune_many(sources: list[Source], base, axes: dict, by: str = "vel_std", cons
 
 def plot_tradeoff(result: dict, path: Path, x_metric: str = "pos_peak") -> Path:
     """Scatter of |by| against |x_metric| for every configuration; feasible ones filled, best ringed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from hil.analysis.figures import _save, plt
 
     rows = result["rows"]
     by = result["by"]
@@ -190,9 +187,4 @@ def plot_tradeoff(result: dict, path: Path, x_metric: str = "pos_peak") -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax.set_title("Tuning trade-off" + (f" subject to {', '.join(result['constraints'])}" if result["constraints"] else ""))
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
