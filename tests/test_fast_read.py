@@ -74,8 +74,9 @@ def _odd_recording(path: Path) -> Path:
             if j % 45 == 2:
                 batch.append(Frame(0x7FF, b"\x01", False, t + 5))  # unknown to the DBC
             rec.write_batch(batch)
-        stray = rec._writer.register_channel("/not/frames", "json", 0)  # a frames batch where none belongs
-        rec._writer.add_message(stray, 9, framebatch.pack([9], [0x100], [0], [env]), 9, 1)
+            if j in (300, 599):  # a frames batch where none belongs, mid-file and last
+                stray = rec._writer.register_channel("/not/frames", "json", 0)
+                rec._writer.add_message(stray, t + 6, framebatch.pack([t + 6], [0x100], [0], [env]), t + 6, j)
     return path
 
 
@@ -103,6 +104,209 @@ def test_reading_by_channel_is_taking_the_channels_of_every_frame(which, workers
         env = got.channels[wire.ENVELOPE]
         assert env.data.shape[1] == 12 and not env.data[env.length == 8, 8:].any()
         assert got.counts.extended == 9 and got.counts.wide == {} and got.counts.standard[0x7FF] == 14
+
+
+def _same_channels(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        _same_frames(a[name], b[name])
+        assert (a[name].side is None) == (b[name].side is None), name
+        if a[name].side is not None:
+            assert np.array_equal(np.asarray(a[name].side), np.asarray(b[name].side)), name
+
+
+def test_a_stray_batch_mid_file_stops_the_reading_threads_writing_rows_and_the_read_is_the_same(odd, monkeypatch):
+    """The reading threads place each chunk's rows after the chunks before it; a batch on a
+    channel that is no frames channel (learnt only in file order) moves every row after it, so
+    the read stops placing there and writes the rest itself: the same channels as the whole read."""
+    stops = []
+    real = framebatch.Placing.stop
+
+    def stop(self):
+        stops.append(self.col.filled[0])
+        return real(self)
+    monkeypatch.setattr(framebatch.Placing, "stop", stop)
+    monkeypatch.setattr(mcap_io, "READ_WORKERS", 3)
+    sel = recording.selection()
+    got = mcap_io.read_channels(odd, sel)
+    channels, counts = framebatch.channels_of(mcap_io.read_recording(odd).frames, sel)
+    _same_channels(got.channels, channels)
+    _same_counts(got.counts, counts)
+    assert stops and 0 < stops[0] < len(channels[wire.ENVELOPE])  # it stopped mid-file, and had placed rows before
+
+
+def _unchunked(src: Path, path: Path) -> Path:
+    """``src``'s messages again, every one a record of its own (no chunks)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f, path.open("wb") as out:
+        reader, writer = make_reader(f), Writer(out, use_chunking=False)
+        writer.start()
+        ids = {}
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id not in ids:
+                ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, 0)
+            writer.add_message(ids[channel.id], message.log_time, message.data, message.publish_time, message.sequence)
+        writer.finish()
+    return path
+
+
+def test_frames_outside_chunks_are_placed_by_the_reading_thread_in_file_order(odd, tmp_path, monkeypatch):
+    """A file without chunks: each frames message is gathered, placed and written by the thread
+    that reads the file, in turn with nothing else: the same channels as the whole read."""
+    import threading
+
+    path = _unchunked(odd, tmp_path / "unchunked.mcap")
+    sel = recording.selection()
+    here, real = [], framebatch.Placing.place
+
+    def place(self, slot, piece):
+        here.append(threading.current_thread() is threading.main_thread())
+        return real(self, slot, piece)
+    monkeypatch.setattr(framebatch.Placing, "place", place)
+    got = mcap_io.read_channels(path, sel)
+    assert len(here) == got.topics[mcap_io.FRAMES_TOPIC] > 50 and all(here)  # every frames message, placed here
+    whole = mcap_io.read_recording(path)
+    channels, counts = framebatch.channels_of(whole.frames, sel)
+    assert len(whole.frames) == len(mcap_io.read_recording(odd).frames)
+    _same_channels(got.channels, channels)
+    _same_counts(got.counts, counts)
+
+
+def _cut(frames: framebatch.Frames, sel, sizes) -> list:
+    """``frames`` as pieces of ``sizes`` frames in turn (the last one shorter), each gathered
+    from a batch of its own as a chunk's are."""
+    out, a, i = [], 0, 0
+    while a < len(frames):
+        part = frames.select(slice(a, a + sizes[i % len(sizes)]))
+        raw, at, k = framebatch.batch_spans(framebatch.pack_arrays(part.t_ns, part.id, part.flags, part.length, part.data))
+        out.append(framebatch.gather(raw, at, k, sel))
+        a, i = a + len(part), i + 1
+    return out
+
+
+def _placed_by_threads(pieces, sel, workers=3, seed=0):
+    """A Collector given ``pieces`` in order as the reading pipeline gives them, their rows
+    placed by ``workers`` threads that finish in a shuffled order (random sleeps): every third
+    slot with no piece (passed), every fifth piece placed by this thread (as a message outside
+    chunks is). Returns (channels, counts, how many pieces the threads wrote and this one)."""
+    import random
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = random.Random(seed)
+    col = framebatch.Collector(sel)
+    placing, written = framebatch.Placing(col), {"threads": 0, "here": 0}
+
+    def place(slot, piece, delay):
+        time.sleep(delay)
+        return placing.place(slot, piece)
+    with ThreadPoolExecutor(workers) as pool:
+        jobs = []
+        for i, piece in enumerate(pieces):
+            if i % 3 == 1:
+                pool.submit(placing.skip, placing.slot())
+            slot = placing.slot()
+            jobs.append((slot, None) if i % 5 == 4 else (slot, pool.submit(place, slot, piece, rng.random() * 2e-3)))
+        try:
+            for piece, (slot, job) in zip(pieces, jobs):
+                placed = placing.place(slot, piece) if job is None else job.result()
+                written["threads" if placed.written else "here"] += 1
+                col.add(piece, 1.0, placed)  # a share read of 1: the arrays fill and grow again and again
+        finally:
+            placing.abort()
+    return col.result(), col.counts, written
+
+
+def _in_order(pieces, sel, fraction=1.0):
+    col = framebatch.Collector(sel)
+    for piece in pieces:
+        col.add(piece, fraction)
+    return col.result(), col.counts
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rows_placed_by_reading_threads_are_the_rows_one_thread_writes(seed):
+    """Pieces of the reference recording (all its channels: anchors, side bytes, several ids)
+    placed and written by threads finishing out of order, with every slot kind, the arrays
+    growing many times: the same channels and counts as one Collector written in order. Both
+    ways of writing a piece are taken (a piece that does not fit is left to the reading thread)."""
+    sel = recording.selection()
+    pieces = _cut(mcap_io.read_recording(REF).frames, sel, [700, 3000, 90, 1500])
+    got, counts, written = _placed_by_threads(pieces, sel, seed=seed)
+    want, want_counts = _in_order(pieces, sel)
+    _same_channels(got, want)
+    _same_counts(counts, want_counts)
+    assert written["threads"] > len(pieces) // 3 and written["here"] > 0, written
+
+
+def test_arrays_grown_under_rows_written_ahead_keep_those_rows():
+    """Step by step (each "thread" here places in turn): two pieces left to the reading thread
+    (no arrays yet); the first one's arrays, grown, hold the third, which is written ahead; the
+    fourth does not fit, so taking the second grows the arrays again, under the third's rows,
+    which must come along."""
+    sel = recording.selection()
+    pieces = _cut(mcap_io.read_recording(REF).frames, sel, [3000, 90, 90, 8000])
+    col = framebatch.Collector(sel)
+    placing = framebatch.Placing(col)
+    p0, p1 = placing.place(placing.slot(), pieces[0]), placing.place(placing.slot(), pieces[1])
+    assert not p0.written and not p1.written  # no arrays yet
+    col.add(pieces[0], 1.0, p0)  # grown for both, with room for a few more rows
+    p2 = placing.place(placing.slot(), pieces[2])
+    p3 = placing.place(placing.slot(), pieces[3])
+    assert p2.written and not p3.written
+    col.add(pieces[1], 1.0, p1)  # grows for the fourth, with the third's rows in it
+    col.add(pieces[2], 1.0, p2)
+    col.add(pieces[3], 1.0, p3)
+    want, want_counts = _in_order(pieces[:4], sel)
+    _same_channels(col.result(), want)
+    _same_counts(col.counts, want_counts)
+
+
+def test_a_piece_placed_and_then_taken_otherwise_leaves_every_later_row_to_the_reading_thread():
+    """A thread placed (and wrote) more frames for a chunk than the reading thread then takes of
+    it, and two later pieces were written after them: every row after it is off, so once the
+    placing stops the reading thread writes them again itself; the channels are those of the
+    pieces it took, in order."""
+    sel = recording.selection()
+    frames = mcap_io.read_recording(REF).frames
+    pieces = _cut(frames, sel, [700, 3000, 90, 1500])[:6]
+    more = _cut(frames.select(slice(0, 2500)), sel, [2500])[0]  # a chunk's worth more of every channel
+    col = framebatch.Collector(sel)
+    placing = framebatch.Placing(col)
+    for piece in pieces[:3]:
+        col.add(piece, 0.01, placing.place(placing.slot(), piece))  # arrays for a hundred times as much: every later piece fits
+    ahead = [placing.place(placing.slot(), more)] + [placing.place(placing.slot(), piece) for piece in pieces[4:]]
+    assert all(p.written for p in ahead)
+    placing.stop()
+    col.add(pieces[3], 0.01, None)
+    for piece, placed in zip(pieces[4:], ahead[1:]):
+        col.add(piece, 0.01, placed)
+    want, want_counts = _in_order(pieces, sel, 0.01)
+    _same_channels(col.result(), want)
+    _same_counts(col.counts, want_counts)
+
+
+def test_an_aborted_placing_lets_a_thread_waiting_for_its_turn_go():
+    """A read that ends early (an error, a budget passed) may leave a chunk read ahead waiting
+    for the turn of a slot that will never be taken (a message outside chunks the reading thread
+    did not reach): aborting lets it go, with nothing placed or written."""
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    sel = recording.selection()
+    piece = _cut(mcap_io.read_recording(REF).frames, sel, [700])[0]
+    col = framebatch.Collector(sel)
+    placing = framebatch.Placing(col)
+    placing.slot()  # never taken
+    with ThreadPoolExecutor(1) as pool:
+        job = pool.submit(placing.place, placing.slot(), piece)
+        time.sleep(0.05)
+        assert not job.done()  # waiting for slot 0
+        placing.abort()
+        assert job.result(timeout=10) is None
+    assert all(c is None for c in col.cols)
 
 
 def test_damaged_chunks_read_as_far_as_they_are_intact(odd, tmp_path):
@@ -1019,9 +1223,9 @@ def test_a_read_that_may_foresee_its_end_stops_early_only_where_the_whole_would_
     seen = []
     real = framebatch.Collector.add
 
-    def add(self, piece, fraction=1.0):
+    def add(self, piece, fraction=1.0, placed=None):
         seen.append(fraction)
-        return real(self, piece, fraction)
+        return real(self, piece, fraction, placed)
     monkeypatch.setattr(framebatch.Collector, "add", add)
     monkeypatch.setattr(mcap_io, "memory_budget_bytes", lambda: need // 2)
     with pytest.raises(recording.TooLarge, match="foreseen from the first") as e:

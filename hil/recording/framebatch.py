@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import mmap
 import struct
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -535,18 +536,27 @@ class _Held:
 
     def reserve(self, rows: int) -> None:
         """Fault in the pages of the rows up to ``rows`` (and POPULATE_AHEAD more)."""
+        self.populate(self.claim(rows))
+
+    def claim(self, rows: int) -> tuple[int, int] | None:
+        """The pages to fault in for the rows up to ``rows`` (start, length), counted as faulted
+        in from now on (by whoever :meth:`populate` s them); None where there are none."""
         if self.map is None:
-            return
+            return None
         end = rows * self.row_bytes
         if end <= self.ready:
-            return
+            return None
         stop = min(len(self.map), ((end + POPULATE_AHEAD) // mmap.PAGESIZE + 1) * mmap.PAGESIZE)
+        start, self.ready = self.ready, stop
+        return start, stop - start
+
+    def populate(self, span: tuple[int, int] | None) -> None:
+        if span is None or self.map is None:
+            return
         try:
-            self.map.madvise(_MADV_POPULATE_WRITE, self.ready, stop - self.ready)
+            self.map.madvise(_MADV_POPULATE_WRITE, *span)
         except (OSError, ValueError):  # an older kernel: the pages fault in as they are written
             self.map = None
-            return
-        self.ready = stop
 
 
 class Collector:
@@ -568,11 +578,17 @@ class Collector:
         self.anchors = 0
         self.counts = Counts()
         self.nbytes = 0
+        self.placing: Placing | None = None  # the reading threads that write pieces' rows, where there are
 
-    def _grow(self, k: int, need: int, width: int, fraction: float) -> dict:
+    def _grow(self, k: int, need: int, width: int, fraction: float, keep: int | None = None, read: int | None = None) -> dict:
+        """Channel ``k``'s arrays made to hold ``need`` rows of ``width``, and what ``fraction``
+        of the file says the whole will hold from the ``read`` rows it gave (``need``); the rows
+        filled copied, or the first ``keep`` (rows a :class:`Placing` wrote ahead count too)."""
         c, old, n = self.sel.channels[k], self.cols[k], self.filled[k]
         cap = 0 if old is None else old["data"].shape[0]
-        rows = max(need, int(need / min(max(fraction, 1e-6), 1.0) * 1.1) + 1024, cap + cap // 2)
+        read = need if read is None else read
+        rows = max(need, int(read / min(max(fraction, 1e-6), 1.0) * 1.1) + 1024, cap + cap // 2)
+        n = min(n if keep is None else max(n, keep), cap)
         width = max(width, 0 if old is None else old["data"].shape[1])
         held = {"t_ns": _Held((rows,), np.int64) if c.times else None, "id": _Held((rows,), np.uint32) if len(c.ids) > 1 else None,
                 "flags": _Held((rows,), np.uint8) if c.meta else None, "length": _Held((rows,), np.uint8) if c.meta else None,
@@ -590,31 +606,71 @@ class Collector:
         self.cols[k], self.held[k] = new, held
         return new
 
-    def add(self, piece: Piece, fraction: float = 1.0) -> None:
+    def add(self, piece: Piece, fraction: float = 1.0, placed: Placed | None = None) -> None:
         """A chunk's piece, written straight into the arrays held; ``fraction``: the share of the
-        recording read with it."""
+        recording read with it. ``placed``: where a :class:`Placing` put it, its rows already
+        written there where ``placed.written`` (pieces in file order either way)."""
+        placing = self.placing
+        here = placed is None or not placed.written or (placing is not None and placing.stopped)
+        spans = placing.main_writes(piece, fraction) if here and placing is not None else None
+        for held, span in spans or ():
+            held.populate(span)
         for k in range(len(self.sel.channels)):
             m = piece.sizes[k]
             if m == 0:
                 continue
-            cols, n = self.cols[k], self.filled[k]
-            if cols is None or n + m > cols["data"].shape[0] or piece.widths[k] > cols["data"].shape[1]:
-                cols = self._grow(k, n + m, piece.widths[k], fraction)
-            for name, col in cols.items():
-                if col is not None:
-                    self.held[k][name].reserve(n + m)
-            side = self.sides[k]
-            # the side bytes go to a chunk's array of their own: held as steps while they step evenly
-            to = {name: None if col is None else col[n:n + m] for name, col in cols.items()}
+            n, side = self.filled[k], self.sides[k]
+            if here:
+                cols = self._fit(k, n + m, piece.widths[k], fraction)
+                to = self._rows(k, n, m, populate=spans is None)
+                piece.write(k, to, self.anchors)
+                rows = to.get("side")
+            else:
+                if placed.starts[k] != n:  # the placing's order is the file's: a bug if not
+                    raise RuntimeError(f"framebatch: {self.sel.channels[k].name} rows placed at {placed.starts[k]}, expected {n}")
+                cols, rows = self.cols[k], placed.side[k]
             if side is not None:
-                to["side"] = np.empty((m, side.width), np.uint8)
-            piece.write(k, to, self.anchors)
-            if side is not None:
-                side.add(to["side"])
+                side.add(rows)
             self.filled[k] = n + m
-            self.nbytes += m * sum(col.itemsize * (col.shape[1] if col.ndim > 1 else 1) for col in to.values() if col is not None)
+            self.nbytes += m * (sum(col.itemsize * (col.shape[1] if col.ndim > 1 else 1) for col in cols.values() if col is not None)
+                                + (side.width if side is not None else 0))
         self.anchors += piece.anchors
         self.counts.add(piece.counts)
+
+    def _fit(self, k: int, need: int, width: int, fraction: float) -> dict:
+        """Channel ``k``'s arrays, grown where they do not hold ``need`` rows of ``width``."""
+        cols = self.cols[k]
+        if cols is None or need > cols["data"].shape[0] or width > cols["data"].shape[1]:
+            cols = self._grow(k, need, width, fraction)
+        return cols
+
+    def _rows(self, k: int, n: int, m: int, populate: bool) -> dict:
+        """Where channel ``k``'s rows n..n+m go (``side``: an array of their own, to add in
+        order); with ``populate`` their pages faulted in here (else :meth:`claims` says which)."""
+        to = {name: None if col is None else col[n:n + m] for name, col in self.cols[k].items()}
+        if populate:
+            for name, col in to.items():
+                if col is not None:
+                    self.held[k][name].reserve(n + m)
+        if self.sides[k] is not None:
+            to["side"] = np.empty((m, self.sides[k].width), np.uint8)
+        return to
+
+    def _holds(self, piece: Piece, starts: list) -> bool:
+        """Whether the arrays held take ``piece``'s rows from ``starts`` as they are (no growing)."""
+        for k, m in enumerate(piece.sizes):
+            cols = self.cols[k]
+            if m and (cols is None or starts[k] + m > cols["data"].shape[0] or piece.widths[k] > cols["data"].shape[1]):
+                return False
+        return True
+
+    def _claims(self, piece: Piece, starts: list) -> list:
+        """The pages to fault in for ``piece``'s rows from ``starts`` (:meth:`_Held.claim`)."""
+        out = []
+        for k, m in enumerate(piece.sizes):
+            if m:
+                out += [(h, h.claim(starts[k] + m)) for h in self.held[k].values() if h is not None]
+        return out
 
     def result(self) -> dict:
         out = {}
@@ -632,6 +688,133 @@ class Collector:
                 got["id"] = np.broadcast_to(np.uint32(c.ids[0]), (n,))
             out[c.name] = Frames(**got)
         return out
+
+
+@dataclass
+class Placed:
+    """Where a :class:`Placing` put a piece: each channel's first row and the anchor frames
+    before it; ``written`` where the thread that gathered it wrote its rows there (``side``:
+    each channel's side bytes, for the :class:`Collector` to add in order)."""
+
+    starts: list
+    before0: int
+    side: list
+    written: bool = False
+
+
+class Placing:
+    """The rows of a :class:`Collector`'s pieces written by the threads that gathered them,
+    while the thread that reads the file takes the next chunks: the writes of two chunks run at
+    once, each with its chunk's bytes still in its core's cache (docs/recordings-speed.md).
+
+    Each piece has a slot, handed out in file order (:meth:`slot`); a piece's rows go after the
+    rows of every slot before it, so the threads take turns, in slot order, to learn where their
+    rows go (:meth:`place`), and then write at once. A slot with no piece is passed (:meth:`skip`).
+    Only the thread that reads grows the arrays, and only with no write in flight: a piece that
+    does not fit the arrays held is left to it (``written`` False) and so is every later one,
+    until it has grown them for every row placed so far (:meth:`main_writes`). :meth:`stop`: from
+    here on the reading thread writes every piece (where it gathers one again, whose rows the
+    slots' order no longer holds); :meth:`abort`: a read that ends early lets every waiting thread go."""
+
+    def __init__(self, col: Collector):
+        self.col = col
+        col.placing = self
+        self.stopped = False
+        self._cond = threading.Condition()
+        self._slots = self._turn = 0
+        self._ends = [0] * len(col.sel.channels)  # rows placed so far, by channel
+        self._widths = [0] * len(col.sel.channels)  # their widest row
+        self._anchors = 0
+        self._frozen = False  # a piece was left to the reading thread: no thread writes until it has grown the arrays
+        self._inflight = 0  # writes under way
+        self._aborted = False
+
+    def slot(self) -> int:
+        """The next piece's slot, in file order (the reading thread's)."""
+        self._slots += 1
+        return self._slots - 1
+
+    def _take(self, slot: int) -> bool:
+        while self._turn < slot and not self._aborted:
+            self._cond.wait()
+        return self._turn == slot and not self._aborted
+
+    def skip(self, slot: int) -> None:
+        """Slot ``slot`` has no piece (or already had its turn)."""
+        with self._cond:
+            if self._take(slot):
+                self._turn += 1
+                self._cond.notify_all()
+
+    def place(self, slot: int, piece: Piece) -> Placed | None:
+        """Place ``piece`` after the slots before ``slot`` (waiting for their turns) and write its
+        rows here where the arrays hold them; None where the read was aborted."""
+        col = self.col
+        with self._cond:
+            if not self._take(slot):
+                return None
+            placed = Placed(list(self._ends), self._anchors, [None] * len(piece.sizes))
+            for k, m in enumerate(piece.sizes):
+                if m:
+                    self._ends[k] += m
+                    self._widths[k] = max(self._widths[k], piece.widths[k])
+            self._anchors += piece.anchors
+            write = not (self._frozen or self.stopped) and col._holds(piece, placed.starts)
+            if write:
+                self._inflight += 1
+                claims = col._claims(piece, placed.starts)
+                rows = {k: col._rows(k, placed.starts[k], m, populate=False) for k, m in enumerate(piece.sizes) if m}
+            else:
+                self._frozen = True
+            self._turn += 1
+            self._cond.notify_all()
+        if not write:
+            return placed
+        try:
+            for held, span in claims:
+                held.populate(span)
+            for k, to in rows.items():
+                piece.write(k, to, placed.before0)
+                placed.side[k] = to.get("side")
+            placed.written = True
+        finally:
+            with self._cond:
+                self._inflight -= 1
+                self._cond.notify_all()
+        return placed
+
+    def main_writes(self, piece: Piece, fraction: float) -> list | None:
+        """Before the reading thread writes ``piece`` itself: grow, with no write in flight, every
+        channel's arrays to hold every row placed so far, and let the threads write again. The
+        pages to fault in for its rows (:meth:`Collector._claims`); None once stopped (no thread
+        claims any then)."""
+        col = self.col
+        with self._cond:
+            if self.stopped:
+                return None
+            ends = [max(e, col.filled[k] + piece.sizes[k]) for k, e in enumerate(self._ends)]
+            widths = [max(w, piece.widths[k] if piece.sizes[k] else 0) for k, w in enumerate(self._widths)]
+            short = [k for k, e in enumerate(ends) if e and (col.cols[k] is None or e > col.cols[k]["data"].shape[0]
+                                                              or widths[k] > col.cols[k]["data"].shape[1])]
+            if short:
+                while self._inflight:
+                    self._cond.wait()
+                for k in short:  # the rows written ahead of the pieces taken in so far are kept too
+                    col._grow(k, ends[k], widths[k], fraction, keep=self._ends[k], read=col.filled[k] + piece.sizes[k])
+            self._frozen = False
+            return col._claims(piece, col.filled)
+
+    def stop(self) -> None:
+        """From here on the reading thread writes every piece (once the writes in flight are done)."""
+        with self._cond:
+            self.stopped = True
+            while self._inflight:
+                self._cond.wait()
+
+    def abort(self) -> None:
+        with self._cond:
+            self._aborted = True
+            self._cond.notify_all()
 
 
 def piece_channels(piece: Piece, before0: int = 0) -> dict:

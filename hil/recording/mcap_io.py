@@ -622,6 +622,15 @@ def _open_chunk(comp: str, data, declared: int, crc: int, where: str, sel, table
     return out
 
 
+def _open_placed(placing: framebatch.Placing, slot: int, *args) -> _Opened:
+    """:func:`_open_chunk`, its piece's rows placed (and written) by ``placing`` in ``slot``,
+    which is passed where the chunk has no piece."""
+    try:
+        return _open_chunk(*args, own=lambda piece: placing.place(slot, piece))
+    finally:
+        placing.skip(slot)  # nothing where the piece was placed
+
+
 def _body_stream(body) -> ReadDataStream:
     return ReadDataStream(io.BytesIO(body))
 
@@ -672,7 +681,7 @@ class _DataCrc:
 
 
 def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Selection | None = None, messages: bool = False,
-              progress=None, with_batches: bool = False, work=None, own=None):
+              progress=None, with_batches: bool = False, work=None, own=None, placing: framebatch.Placing | None = None):
     """Read the file's records in order, chunks decompressed ahead by worker threads, filling
     ``out`` (topics, metadata, attachments, warnings, complete, compression, frame_count) as it
     goes, and yield, in file order:
@@ -682,6 +691,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
       of a chunk (or of a message outside chunks), with ``with_batches`` its batches' columns
       (else None), the share of the file read with it, and what ``own(piece)`` made of it in the
       worker thread that read it (None without ``own``, or where the piece was gathered again here);
+      with ``placing`` (and no ``own``), where it placed the piece instead (a :class:`framebatch.Placed`),
+      stopped where a piece is gathered again here;
     - with ``messages``: ``("message", topic, log_time, data)`` for every other message.
 
     No chunk over ``budget`` bytes is decompressed, and the chunks in flight together stay
@@ -755,10 +766,14 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
             if skip is not None:
                 pending.append(("warn", skip, state["pos"]))
                 return
-            fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers, work, own)
+            if placing is None:
+                fut = pool.submit(_open_chunk, comp, data, declared, ccrc, where, sel, table, buffers, work, own)
+            else:
+                fut = pool.submit(_open_placed, placing, placing.slot(), comp, data, declared, ccrc, where, sel, table, buffers, work)
             pending.append(("chunk", fut, where, declared + length, state["pos"]))
         else:
-            pending.append(("record", op, body, where, length, state["pos"]))
+            slot = placing.slot() if placing is not None and op == Opcode.MESSAGE and state["in_data"] else None
+            pending.append(("record", op, body, where, slot, length, state["pos"]))
         inflight[0] += 1
         inflight[1] += pending[-1][-2]
         if op == Opcode.FOOTER:
@@ -832,12 +847,15 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                 if opened.messages is not None:
                     others, ok = on_messages(opened.raw, opened.channels, opened.messages)
                     yield from others
+                    same = sel is not None and opened.piece is not None and ok.size and np.array_equal(ok, opened.used)
+                    if placing is not None and opened.owned is not None and not same:
+                        placing.stop()  # rows placed for batches that are not frames: the rows after them are off
                     if sel is None:
                         for cols in columns(opened.raw, opened.messages, ok):
                             yield ("batch", cols)
                     elif ok.size:
                         cols = columns(opened.raw, opened.messages, ok) if with_batches else None
-                        if opened.piece is not None and np.array_equal(ok, opened.used):
+                        if same:
                             yield ("piece", opened.piece, cols, done_at / size, opened.owned)
                         else:  # a batch on a channel that is no frames channel: gathered again without it
                             m = opened.messages
@@ -848,7 +866,7 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                 if opened.buffer is not None:
                     buffers.put(opened.buffer)
             else:
-                _k, op, body, where, _n, _at = item
+                _k, op, body, where, slot, _n, _at = item
                 try:
                     if op in (Opcode.CHANNEL, Opcode.MESSAGE):
                         if op == Opcode.CHANNEL:
@@ -865,8 +883,9 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                             if ok.size and sel is None:
                                 yield ("batch", columns(raw, msgs, ok)[0])
                             elif ok.size:
-                                yield ("piece", framebatch.gather(u8, msgs.data[ok], msgs.frames[ok], sel, table, work),
-                                       columns(raw, msgs, ok) if with_batches else None, done_at / size, None)
+                                piece = framebatch.gather(u8, msgs.data[ok], msgs.frames[ok], sel, table, work)
+                                yield ("piece", piece, columns(raw, msgs, ok) if with_batches else None, done_at / size,
+                                       None if slot is None else placing.place(slot, piece))
                     elif op == Opcode.DATA_END:
                         stored = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
                         value = crc.value()
@@ -883,6 +902,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
                     raise
                 except Exception as e:  # noqa: BLE001 - any damage inside one record skips that record
                     out.warn(f"{where} is damaged ({type(e).__name__}: {e}): skipped")
+                if slot is not None:
+                    placing.skip(slot)  # nothing where its piece was placed
             used_to[0] = done_at
             let_go()
             if progress is not None:
@@ -893,6 +914,8 @@ def _pipeline(f, size: int, out: RecordingFile, budget: int, sel: framebatch.Sel
         for item in pending:
             if item[0] == "chunk":
                 item[1].cancel()
+        if placing is not None:  # a chunk read ahead may wait for the turn of one that will not come
+            placing.abort()
         pool.shutdown(wait=True, cancel_futures=True)
         crc_pool.shutdown(wait=True, cancel_futures=True)
 
@@ -1005,11 +1028,12 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
     f, size, out = _open(path)
     budget = memory_budget_bytes()
     col = framebatch.Collector(sel)
+    placing = framebatch.Placing(col)  # each chunk's rows written by the thread that decompressed it
     counts = framebatch.Counts()
     dropped = None
     with f:
-        for _item_kind, piece, batches, fraction, _owned in _pipeline(f, size, out, budget, sel, progress=progress,
-                                                                      with_batches=visit is not None, work=work):
+        for _item_kind, piece, batches, fraction, placed in _pipeline(f, size, out, budget, sel, progress=progress,
+                                                                      with_batches=visit is not None, work=work, placing=placing):
             if visit is not None:
                 visit(batches)
             if take is not None:
@@ -1017,7 +1041,7 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
             if dropped is not None:
                 counts.add(piece.counts)
                 continue
-            col.add(piece, fraction)
+            col.add(piece, fraction, placed)
             attached = sum(len(v) for v in out.attachments.values())
             need = col.nbytes + attached
             if need > budget:
@@ -1026,6 +1050,7 @@ def read_channels(path: str | Path, sel: framebatch.Selection, progress=None, vi
                                      f"machine's memory), but reading {str(path)!r} needs more than {need / 1e6:.0f} MB "
                                      f"({out.frame_count} frames so far); hil info and hil export stream it")
                 dropped, counts = need, col.counts
+                placing.stop()
                 col = None
             elif foresee and fraction >= FORESEE_FROM and col.nbytes / fraction + attached > FORESEE_MARGIN * budget:
                 raise TooLarge(f"recording: expected one that fits the memory budget of {budget / 1e6:.0f} MB (half this machine's "
