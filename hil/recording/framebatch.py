@@ -540,7 +540,7 @@ class _Held:
 
     def claim(self, rows: int) -> tuple[int, int] | None:
         """The pages to fault in for the rows up to ``rows`` (start, length), counted as faulted
-        in from now on (by whoever :meth:`populate` s them); None where there are none."""
+        in from now on (by whoever calls :meth:`populate` with them); None where there are none."""
         if self.map is None:
             return None
         end = rows * self.row_bytes
@@ -581,9 +581,10 @@ class Collector:
         self.placing: Placing | None = None  # the reading threads that write pieces' rows, where there are
 
     def _grow(self, k: int, need: int, width: int, fraction: float, keep: int | None = None, read: int | None = None) -> dict:
-        """Channel ``k``'s arrays made to hold ``need`` rows of ``width``, and what ``fraction``
-        of the file says the whole will hold from the ``read`` rows it gave (``need``); the rows
-        filled copied, or the first ``keep`` (rows a :class:`Placing` wrote ahead count too)."""
+        """Channel ``k``'s arrays made to hold ``need`` rows of ``width``, and as many as the
+        ``read`` rows (default ``need``) of the ``fraction`` of the file read say the whole will
+        have; the rows filled copied over, or the first ``keep`` (a :class:`Placing`'s rows
+        written ahead of those filled)."""
         c, old, n = self.sel.channels[k], self.cols[k], self.filled[k]
         cap = 0 if old is None else old["data"].shape[0]
         read = need if read is None else read
@@ -646,7 +647,8 @@ class Collector:
 
     def _rows(self, k: int, n: int, m: int, populate: bool) -> dict:
         """Where channel ``k``'s rows n..n+m go (``side``: an array of their own, to add in
-        order); with ``populate`` their pages faulted in here (else :meth:`claims` says which)."""
+        order, held as steps while they step evenly); with ``populate`` their pages faulted in
+        here (else :meth:`_claims` says which)."""
         to = {name: None if col is None else col[n:n + m] for name, col in self.cols[k].items()}
         if populate:
             for name, col in to.items():
