@@ -823,6 +823,23 @@ def counter_steps_all(counter, step, bits):  # pragma: no cover - compiled
     return True
 
 
+@numba.njit(cache=True, nogil=True)
+def intact_in_step(counter, valid, i, j, first, bits):  # pragma: no cover - compiled
+    """The stretch of frames i .. j-1 in order from the expected frame ``first``: how many
+    intact frames (``valid``) at its start have the counters ``first``, ``first`` + 1, ...
+    modulo 2^bits, and where the stretch stops (the first intact frame that does not, else
+    ``j``). What np.flatnonzero, a fancy index, a subtraction, a modulo and a comparison over
+    every frame did (hil.protocol.sequence.Sequence.offer_many), in one pass."""
+    mask = (np.int64(1) << bits) - 1
+    k = 0
+    for p in range(i, j):
+        if valid[p]:
+            if ((np.int64(counter[p]) - first - k) & mask) != 0:
+                return k, p
+            k += 1
+    return k, j
+
+
 # --- the records of an MCAP chunk and the frame batches in them (hil.recording.mcap_io) ----------
 # A chunk holds ~30 records; taken apart one by one in Python they held the GIL for a few
 # microseconds each, and two reading threads then took turns instead of working side by side.

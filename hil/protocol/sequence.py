@@ -68,6 +68,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hil.core import kernels
 from hil.protocol import counters
 
 #: frames whose fate (processed or lost) is remembered, for telling duplicates from late frames;
@@ -275,7 +276,7 @@ class Sequence:
     def offer_many(self, t_ns, counter, valid, first_item: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many frames in arrival order, exactly as :meth:`offer` one by one, with ``first_item +
         position`` as each one's item: the releases as arrays (items, frames, missing). Stretches
-        of frames in order (corrupt ones among them) are taken whole, with numpy: an intact frame
+        of frames in order (corrupt ones among them) are taken whole, in one compiled pass: an intact frame
         whose counter is the expected one's is the expected frame (:meth:`index`), so a stretch is
         the intact frames counting on from the expected one, whatever their times."""
         t = np.asarray(t_ns, dtype=np.int64)
@@ -287,12 +288,10 @@ class Sequence:
         while i < n:
             if self._can_bulk():
                 j = min(n, i + window)
-                vi = np.flatnonzero(v[i:j]) + i
-                u = self.expected + np.arange(vi.size, dtype=np.int64)
-                bad = np.flatnonzero((cn[vi] - u) % (1 << self.bits) != 0)
-                k = int(bad[0]) if bad.size else int(vi.size)  # intact frames in order
-                stop = int(vi[k]) if k < vi.size else j  # frames [i, stop) taken whole
+                k, stop = kernels.intact_in_step(cn, v, i, j, self.expected, self.bits)  # k intact in order; [i, stop) taken whole
                 if stop > i:
+                    vi = np.flatnonzero(v[i:stop]) + i
+                    u = self.expected + np.arange(k, dtype=np.int64)
                     self.counts.received += stop - i
                     self.counts.corrupt += stop - i - k
                     if k:
