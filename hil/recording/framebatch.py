@@ -638,12 +638,14 @@ class Collector:
         self.anchors += piece.anchors
         self.counts.add(piece.counts)
 
+    def _room(self, k: int, rows: int, width: int) -> bool:
+        """Whether channel ``k``'s arrays hold ``rows`` rows of ``width`` as they are."""
+        cols = self.cols[k]
+        return cols is not None and rows <= cols["data"].shape[0] and width <= cols["data"].shape[1]
+
     def _fit(self, k: int, need: int, width: int, fraction: float) -> dict:
         """Channel ``k``'s arrays, grown where they do not hold ``need`` rows of ``width``."""
-        cols = self.cols[k]
-        if cols is None or need > cols["data"].shape[0] or width > cols["data"].shape[1]:
-            cols = self._grow(k, need, width, fraction)
-        return cols
+        return self.cols[k] if self._room(k, need, width) else self._grow(k, need, width, fraction)
 
     def _rows(self, k: int, n: int, m: int, populate: bool) -> dict:
         """Where channel ``k``'s rows n..n+m go (``side``: an array of their own, to add in
@@ -660,11 +662,7 @@ class Collector:
 
     def _holds(self, piece: Piece, starts: list) -> bool:
         """Whether the arrays held take ``piece``'s rows from ``starts`` as they are (no growing)."""
-        for k, m in enumerate(piece.sizes):
-            cols = self.cols[k]
-            if m and (cols is None or starts[k] + m > cols["data"].shape[0] or piece.widths[k] > cols["data"].shape[1]):
-                return False
-        return True
+        return all(self._room(k, starts[k] + m, piece.widths[k]) for k, m in enumerate(piece.sizes) if m)
 
     def _claims(self, piece: Piece, starts: list) -> list:
         """The pages to fault in for ``piece``'s rows from ``starts`` (:meth:`_Held.claim`)."""
@@ -796,8 +794,7 @@ class Placing:
                 return None
             ends = [max(e, col.filled[k] + piece.sizes[k]) for k, e in enumerate(self._ends)]
             widths = [max(w, piece.widths[k] if piece.sizes[k] else 0) for k, w in enumerate(self._widths)]
-            short = [k for k, e in enumerate(ends) if e and (col.cols[k] is None or e > col.cols[k]["data"].shape[0]
-                                                              or widths[k] > col.cols[k]["data"].shape[1])]
+            short = [k for k, e in enumerate(ends) if e and not col._room(k, e, widths[k])]
             if short:
                 while self._inflight:
                     self._cond.wait()
